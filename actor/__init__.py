@@ -1,0 +1,1 @@
+"""Self-play actors: expecti-max MCTS (EXPI, EXPIRE) and DQN."""

@@ -1,0 +1,1 @@
+"""TensorFlow learner, checkpoints, weights broadcast and dashboard."""

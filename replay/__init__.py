@@ -1,0 +1,1 @@
+"""Replay service: durable episode store that feeds the learner."""

@@ -1,0 +1,1 @@
+"""TAT simulator side: protocol, client, observation encoding, Gymnasium env, terminal play."""

@@ -1,0 +1,309 @@
+"""A TCP client for one TAT world (one connection = one world, rules §Randomness).
+
+Every input byte gets exactly one reply, in order (terminate excepted), so inputs can be
+pipelined: `send()` writes many inputs in one syscall and `recv(n)` reads the n replies.
+Searches and actors that evaluate many candidate actions from one saved state
+(restore, a, restore, b, ...) spend most of their time in round trips; pipelining turns
+n round trips into one.
+
+The hot path is one `recv_into` a fixed buffer, one `struct.unpack_from` and one
+`np.frombuffer` per reply; no per-byte Python.
+
+The wire does not carry the clock, so the client keeps it: `time` is dt times the accepted
+actions since the last reset, with save/restore tracked too. Pass the server's dt when
+connecting to a server you did not start.
+"""
+from __future__ import annotations
+
+import socket
+import time as _time
+from collections import deque
+from collections.abc import Sequence
+from types import TracebackType
+
+from .protocol import (
+    INPUT_RESET,
+    INPUT_RESTORE,
+    INPUT_SAVE,
+    INPUT_TERMINATE,
+    MAX_MESSAGE_LEN,
+    N_ACTIONS,
+    Header,
+    Observation,
+    ProtocolError,
+    decode_first_output,
+    decode_observation,
+    first_output_length,
+    message_length,
+)
+from .server import ServerConfig, TatServer
+
+BUFFER_SIZE = 1 << 16
+MAX_PENDING = 4096
+"""Most unanswered inputs allowed: our input bytes must fit the socket buffers, or the server
+blocks writing replies we are not reading while we block writing inputs it is not reading."""
+PIPELINE_CHUNK = 1024
+_TERMINATE_BYTES = bytes(range(INPUT_TERMINATE, INPUT_TERMINATE + 32))
+
+
+class ConnectionClosedError(ConnectionError):
+    """The server closed the connection while replies were still owed."""
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """'host:port' -> (host, port); a bare ':port' or 'port' means 127.0.0.1."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "", text
+    try:
+        number = int(port)
+    except ValueError:
+        raise ValueError(f"address {text!r} is not host:port") from None
+    if not 0 < number < 65536:
+        raise ValueError(f"port {number} out of range in {text!r}")
+    return host or "127.0.0.1", number
+
+
+class TatClient:
+    """One connection to a tat-server, optionally owning the server process.
+
+    `TatClient(port=p)` connects to an existing server; `TatClient()` starts a private
+    server (with `dt`, `seed`, `max_time`) and stops it on `close()`.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int | None = None,
+        *,
+        dt: float | None = None,
+        seed: int | None = None,
+        max_time: float | None = None,
+        timeout: float = 10.0,
+        binary: str | None = None,
+    ) -> None:
+        self.server: TatServer | None = None
+        if port is None:
+            self.server = TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time, host=host, once=True), binary=binary)
+            self.server.start()
+            host, port = self.server.address
+        elif seed is not None or max_time is not None:
+            raise ValueError("seed/max_time are server options; they need a server this client starts")
+        self.address = (host, port)
+        self.dt = 1.0 if dt is None else float(dt)
+        self.timeout = timeout
+        self._buf = bytearray(BUFFER_SIZE)
+        self._view = memoryview(self._buf)
+        self._r = 0
+        self._w = 0
+        self._pending: deque[int] = deque()
+        self._steps = 0
+        self._saved_steps: int | None = None
+        self.last: Observation | None = None
+        """The most recent reply."""
+        try:
+            self._sock: socket.socket | None = socket.create_connection(self.address, timeout=timeout)
+            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.header: Header = self._read_header()
+        except BaseException:
+            self.close()
+            raise
+
+    # --- one input, one reply ----------------------------------------------------
+
+    def step(self, action: int) -> Observation:
+        """Take action 0-9; rejected actions come back with `rejected` set and the state unchanged."""
+        if not 0 <= action < N_ACTIONS:
+            raise ValueError(f"action id must be 0-{N_ACTIONS - 1}, got {action}")
+        return self._one(int(action))
+
+    def reset(self) -> Observation:
+        """Back to the initial state; the PRNG keeps running, so episodes differ."""
+        return self._one(INPUT_RESET)
+
+    def save(self) -> Observation:
+        """Copy the world (not the PRNG) into this connection's one save slot."""
+        return self._one(INPUT_SAVE)
+
+    def restore(self) -> Observation:
+        """Copy the saved world back (rejected if nothing was saved); futures are resampled."""
+        return self._one(INPUT_RESTORE)
+
+    def _one(self, byte: int) -> Observation:
+        self.send((byte,))
+        return self.recv(1)[0]
+
+    # --- pipelining ----------------------------------------------------------------
+
+    def send(self, inputs: Sequence[int] | bytes) -> None:
+        """Write input bytes in one syscall without waiting; read the replies with `recv`.
+
+        Each item is one input byte: action ids 0-9 are their own byte, controls are
+        INPUT_RESET/INPUT_SAVE/INPUT_RESTORE. Unknown bytes are sent as they are (the server
+        answers them as rejected); terminate is refused here because it gets no reply — use
+        `close()`.
+        """
+        data = bytes(inputs)
+        if len(data.translate(None, _TERMINATE_BYTES)) != len(data):
+            raise ValueError("terminate has no reply and cannot be pipelined; call close()")
+        if len(self._pending) + len(data) > MAX_PENDING:
+            raise ValueError(f"more than {MAX_PENDING} unanswered inputs; recv() some first")
+        sock = self._socket()
+        try:
+            sock.sendall(data)
+        except OSError as exc:
+            self._broken()
+            raise ConnectionClosedError(f"sending to {self._where()} failed: {exc}") from exc
+        self._pending.extend(data)
+
+    def recv(self, n: int) -> list[Observation]:
+        """Read the next n replies, in the order their inputs were sent."""
+        if n > len(self._pending):
+            raise ValueError(f"asked for {n} replies but only {len(self._pending)} inputs are unanswered")
+        out: list[Observation] = []
+        while len(out) < n:
+            try:
+                length = message_length(self._view[: self._w], self._r)
+                complete = length is not None and self._w - self._r >= length
+                obs = decode_observation(self._view[self._r : self._r + length]) if complete else None
+            except ProtocolError:
+                self._broken()
+                raise
+            if obs is not None:
+                self._r += len(obs.raw)
+                self._account(self._pending.popleft(), obs)
+                out.append(obs)
+            else:
+                self._fill(f"reply {len(out) + 1} of {n}")
+        return out
+
+    def pipeline(self, inputs: Sequence[int] | bytes) -> list[Observation]:
+        """send + recv for any number of inputs, chunked so the socket buffers never jam."""
+        data = bytes(inputs)
+        out: list[Observation] = []
+        for start in range(0, len(data), PIPELINE_CHUNK):
+            chunk = data[start : start + PIPELINE_CHUNK]
+            self.send(chunk)
+            out += self.recv(len(chunk))
+        return out
+
+    @property
+    def pending(self) -> int:
+        """Inputs sent whose replies have not been read."""
+        return len(self._pending)
+
+    @property
+    def time(self) -> float:
+        """Simulated seconds since reset (dt x accepted actions; rejected ones do not count)."""
+        return self._steps * self.dt
+
+    # --- buffer and bookkeeping ------------------------------------------------------
+
+    def _account(self, byte: int, obs: Observation) -> None:
+        """Track the clock and save slot from each (input, reply) pair."""
+        self.last = obs
+        if obs.rejected:
+            return
+        if byte < N_ACTIONS:
+            self._steps += 1
+        elif byte == INPUT_RESET:
+            self._steps = 0
+        elif byte == INPUT_SAVE:
+            self._saved_steps = self._steps
+        elif byte == INPUT_RESTORE and self._saved_steps is not None:
+            self._steps = self._saved_steps
+
+    def _fill(self, what: str) -> None:
+        """recv_into the buffer once, compacting first so a whole message always fits."""
+        if self._r == self._w:
+            self._r = self._w = 0
+        elif BUFFER_SIZE - self._w < MAX_MESSAGE_LEN:
+            rest = bytes(self._view[self._r : self._w])
+            self._view[: len(rest)] = rest
+            self._r, self._w = 0, len(rest)
+        sock = self._socket()
+        try:
+            got = sock.recv_into(self._view[self._w :])
+        except TimeoutError:
+            raise TimeoutError(
+                f"no data from {self._where()} for {self.timeout} s while waiting for {what} "
+                f"({self._w - self._r} bytes buffered, {len(self._pending)} replies owed)"
+            ) from None
+        except OSError as exc:
+            self._broken()
+            raise ConnectionClosedError(f"receiving from {self._where()} failed: {exc}") from exc
+        if got == 0:
+            buffered = self._w - self._r
+            self._broken()
+            raise ConnectionClosedError(
+                f"{self._where()} closed the connection while waiting for {what} "
+                f"({buffered} bytes of a partial message buffered, {len(self._pending)} replies owed)"
+            )
+        self._w += got
+
+    def _read_header(self) -> Header:
+        """Read the first output: 3 bytes tell how many health floats follow."""
+        while self._w < 3:
+            self._fill("the first output")
+        want = first_output_length(self._buf[2])  # at most 3 + 4 * 255, fits the buffer
+        while self._w < want:
+            self._fill("the first output")
+        header = decode_first_output(self._view[:want])
+        self._r = want
+        return header
+
+    def _socket(self) -> socket.socket:
+        if self._sock is None:
+            raise ConnectionClosedError(f"connection to {self._where()} is closed")
+        return self._sock
+
+    def _where(self) -> str:
+        return f"tat-server {self.address[0]}:{self.address[1]}"
+
+    def _broken(self) -> None:
+        """The stream cannot be trusted after a failed read/write: drop the socket."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    # --- teardown --------------------------------------------------------------------
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Send terminate, wait (bounded) for the server to close, stop an owned server."""
+        sock, self._sock = getattr(self, "_sock", None), None
+        if sock is not None:
+            try:
+                sock.sendall(bytes((INPUT_TERMINATE,)))
+                sock.shutdown(socket.SHUT_WR)
+                deadline = _time.monotonic() + timeout
+                while (left := deadline - _time.monotonic()) > 0:
+                    sock.settimeout(left)
+                    if not sock.recv(BUFFER_SIZE):
+                        break
+            except OSError:
+                pass
+            finally:
+                sock.close()
+        self._pending.clear()
+        if self.server is not None:
+            self.server.stop()
+
+    @property
+    def closed(self) -> bool:
+        """True once the connection is gone (closed by us or lost)."""
+        return self._sock is None
+
+    def __enter__(self) -> TatClient:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if getattr(self, "_sock", None) is not None or getattr(self, "server", None) is not None:
+            try:
+                self.close(timeout=0.2)
+            except Exception:  # noqa: BLE001 - never raise from a finaliser
+                pass

@@ -1,0 +1,134 @@
+/* encode.c — the byte layout of protocol.h, written from the world's accessors. */
+#include "encode.h"
+
+#include <assert.h>
+#include <math.h>
+#include <string.h>
+
+static_assert(TAT_WIRE_FIELDS == TAT_FIELDS, "protocol.h and world.h disagree on the map");
+static_assert(TAT_WIRE_ACTIONS == TAT_ACTIONS, "protocol.h and world.h disagree on actions");
+static_assert(TAT_WIRE_BUILDING_TYPES == TAT_BUILDING_TYPES, "building types differ");
+static_assert(TAT_MAX_OUTPUT_LEN == 183, "the longest message is a 56-field sparse map");
+static_assert(sizeof(float) == 4, "f32 on the wire needs a 32-bit float");
+
+/* === Numbers =============================================================== */
+
+/* Write v big-endian at p. */
+void tat_put_u16(uint8_t *p, uint16_t v) {
+    p[0] = (uint8_t)(v >> 8);
+    p[1] = (uint8_t)v;
+}
+
+/* Write the IEEE 754 bits of v big-endian at p. */
+void tat_put_f32(uint8_t *p, float v) {
+    uint32_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    p[0] = (uint8_t)(bits >> 24);
+    p[1] = (uint8_t)(bits >> 16);
+    p[2] = (uint8_t)(bits >> 8);
+    p[3] = (uint8_t)bits;
+}
+
+/* Read a big-endian u16 at p. */
+uint16_t tat_get_u16(const uint8_t *p) { return (uint16_t)((p[0] << 8) | p[1]); }
+
+/* Read a big-endian f32 at p. */
+float tat_get_f32(const uint8_t *p) {
+    uint32_t bits = ((uint32_t)p[0] << 24) | ((uint32_t)p[1] << 16) | ((uint32_t)p[2] << 8) | p[3];
+    float v;
+    memcpy(&v, &bits, sizeof v);
+    return v;
+}
+
+/* === First output ========================================================== */
+
+/* Map size, action count, building types, then the maximum healths. */
+size_t tat_encode_first_output(uint8_t *out) {
+    out[TAT_FIRST_OFF_SIZE] = TAT_WIRE_MAP_SIZE;
+    out[TAT_FIRST_OFF_ACTIONS] = TAT_WIRE_ACTIONS;
+    out[TAT_FIRST_OFF_TYPES] = TAT_WIRE_BUILDING_TYPES;
+    for (int t = 0; t < TAT_BUILDING_TYPES; t++)
+        tat_put_f32(out + TAT_FIRST_OFF_HEALTH + 4 * t, (float)TAT_BUILDING_MAX_HEALTH[t]);
+    return TAT_FIRST_OUTPUT_LEN;
+}
+
+/* === Fields ================================================================ */
+
+/* Sixteenths of the maximum health, reduced by one: ceil(16 hp / max) - 1 in [0, 15]. */
+static unsigned health_sixteenths(tat_building_type type, double health) {
+    double q = ceil(TAT_FIELD_HEALTH_STEPS * health / TAT_BUILDING_MAX_HEALTH[type]) - 1.0;
+    if (!(q > 0.0)) return 0; /* also NaN */
+    if (q > TAT_FIELD_HEALTH_MASK) return TAT_FIELD_HEALTH_MASK;
+    return (unsigned)q;
+}
+
+/* `1ttt hhhh` for a building, `0ccc cccc` otherwise. */
+uint8_t tat_encode_field(tat_building_type type, double health, uint32_t infected) {
+    if ((unsigned)type < TAT_BUILDING_TYPES)
+        return (uint8_t)(TAT_FIELD_BUILDING | ((unsigned)type << TAT_FIELD_TYPE_SHIFT) |
+                         health_sixteenths(type, health));
+    return (uint8_t)(infected > TAT_FIELD_INFECTED_MAX ? TAT_FIELD_INFECTED_MAX : infected);
+}
+
+/* Bit a -> bit 9 - a, for the ten actions. */
+uint16_t tat_encode_valid(uint16_t world_mask) {
+    uint16_t wire = 0;
+    for (unsigned a = 0; a < TAT_WIRE_ACTIONS; a++)
+        if (world_mask & (1u << a)) wire |= TAT_VALID_BIT(a);
+    return wire;
+}
+
+/* Fill fields[] with every field byte; returns how many are non-empty. */
+static int encode_fields(const tat_world *w, uint8_t fields[TAT_WIRE_FIELDS]) {
+    int nonempty = 0;
+    for (int f = 0; f < TAT_WIRE_FIELDS; f++) {
+        double health = 0.0;
+        tat_building_type type = tat_world_building(w, f, &health);
+        uint32_t infected = type == TAT_NO_BUILDING ? tat_world_infected_on(w, f) : 0;
+        fields[f] = tat_encode_field(type, health, infected);
+        if (fields[f] != 0) nonempty++;
+    }
+    return nonempty;
+}
+
+/* === Regular output ======================================================== */
+
+/* The 13-byte header. */
+static void encode_header(const tat_world *w, float reward, uint8_t flags, uint8_t *out) {
+    int x = 0, y = 0;
+    tat_world_target(w, &x, &y);
+    tat_put_f32(out + TAT_OFF_REWARD, reward);
+    tat_put_f32(out + TAT_OFF_GOLD, (float)tat_world_gold(w));
+    out[TAT_OFF_TARGET_X] = (uint8_t)x;
+    out[TAT_OFF_TARGET_Y] = (uint8_t)y;
+    tat_put_u16(out + TAT_OFF_VALID, tat_encode_valid(tat_world_valid_actions(w)));
+    out[TAT_OFF_FLAGS] = flags;
+}
+
+/* Count, then (field byte, x, y) for each non-empty field in index order. */
+static size_t encode_sparse(const uint8_t fields[TAT_WIRE_FIELDS], int n, uint8_t *out) {
+    uint8_t *p = out + TAT_OFF_SPARSE_ENTRIES;
+    tat_put_u16(out + TAT_OFF_SPARSE_COUNT, (uint16_t)n);
+    for (int f = 0; f < TAT_WIRE_FIELDS; f++) {
+        if (fields[f] == 0) continue;
+        p[0] = fields[f];
+        p[1] = (uint8_t)(f % TAT_WIRE_MAP_SIZE);
+        p[2] = (uint8_t)(f / TAT_WIRE_MAP_SIZE);
+        p += TAT_SPARSE_ENTRY_LEN;
+    }
+    return TAT_SPARSE_LEN((size_t)n);
+}
+
+/* Header, then the sparse map when at most 56 fields are non-empty, else the dense one. */
+size_t tat_encode_state(const tat_world *w, float reward, uint8_t extra_flags, uint8_t *out) {
+    uint8_t fields[TAT_WIRE_FIELDS];
+    int nonempty = encode_fields(w, fields);
+    uint8_t flags = extra_flags & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED | TAT_FLAG_REJECTED);
+    if (tat_world_terminal(w)) flags |= TAT_FLAG_TERMINAL;
+    if (tat_world_truncated(w)) flags |= TAT_FLAG_TRUNCATED;
+    if (nonempty <= TAT_SPARSE_MAX) flags |= TAT_FLAG_SPARSE;
+    encode_header(w, reward, flags, out);
+    if (flags & TAT_FLAG_SPARSE) return encode_sparse(fields, nonempty, out);
+    memcpy(out + TAT_OFF_MAP, fields, TAT_WIRE_FIELDS);
+    return TAT_DENSE_LEN;
+}

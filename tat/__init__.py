@@ -1,0 +1,1 @@
+"""TAT: distributed self-play on the They Are Trillions simulator."""
