@@ -68,8 +68,8 @@ void heap_clear(heap *h) {
 
 bool heap_copy(heap *dst, const heap *src) {
     if (!heap_reserve(dst, src->tag_cap)) return false;
-    memcpy(dst->entries, src->entries, (size_t)src->size * sizeof *src->entries);
-    memcpy(dst->pos, src->pos, (size_t)src->tag_cap * sizeof *src->pos);
+    if (src->size) memcpy(dst->entries, src->entries, (size_t)src->size * sizeof *src->entries);
+    if (src->tag_cap) memcpy(dst->pos, src->pos, (size_t)src->tag_cap * sizeof *src->pos);
     for (uint32_t t = src->tag_cap; t < dst->tag_cap; t++) dst->pos[t] = -1;
     dst->size = src->size;
     return true;

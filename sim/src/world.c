@@ -68,8 +68,9 @@ bool tat_world_copy(tat_world *dst, const tat_world *src) {
     if (!world_reserve_infected(dst, src->s.slots_used)) return false;
     if (!heap_copy(&dst->events, &src->events)) return false;
     dst->s = src->s;
-    memcpy(dst->inf, src->inf, (size_t)src->s.slots_used * sizeof *src->inf);
-    memcpy(dst->free_slots, src->free_slots, (size_t)src->s.free_count * sizeof *src->free_slots);
+    if (src->s.slots_used) memcpy(dst->inf, src->inf, (size_t)src->s.slots_used * sizeof *src->inf);
+    if (src->s.free_count)
+        memcpy(dst->free_slots, src->free_slots, (size_t)src->s.free_count * sizeof *src->free_slots);
     dst->out_of_memory = src->out_of_memory;
     return true;
 }
