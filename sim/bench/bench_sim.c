@@ -1,0 +1,113 @@
+/* bench_sim.c — in-process figures of libtat, printed as one JSON object:
+ * steps/s under an idle and a uniformly random valid policy (median over whole
+ * episodes), the cost of save and restore at 50 and 500 infected, bytes per world,
+ * and the survival time of both policies (mean, p10, p90 over the episodes).
+ *
+ *   bench_sim [episodes=1000] [seed=1] */
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "world.h"
+
+static double now_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static int cmp_double(const void *a, const void *b) {
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+static double quantile(double *v, int n, double q) {
+    qsort(v, (size_t)n, sizeof *v, cmp_double);
+    return v[(int)(q * (n - 1) + 0.5)];
+}
+
+static unsigned pick_action(const tat_world *w, tat_rng *policy, int random_policy) {
+    if (!random_policy) return TAT_ACT_IDLE;
+    uint16_t mask = tat_world_valid_actions(w);
+    unsigned valid[TAT_ACTIONS], n = 0;
+    for (unsigned a = 0; a < TAT_ACTIONS; a++)
+        if (mask & (1u << a)) valid[n++] = a;
+    return valid[tat_rng_next(policy) % n];
+}
+
+/* Whole episodes under one policy: steps/s of each episode and its survival. */
+static void run_policy(const char *name, int random_policy, int episodes, uint64_t seed, const tat_params *p) {
+    tat_rng rng, policy;
+    tat_rng_seed(&rng, seed);
+    tat_rng_seed(&policy, seed + 1);
+    tat_world *w = tat_world_new(p);
+    double *rate = malloc(sizeof(double) * (size_t)episodes), *survival = malloc(sizeof(double) * (size_t)episodes);
+    double survival_sum = 0;
+    long total_steps = 0;
+    for (int e = 0; e < episodes; e++) {
+        tat_world_reset(w);
+        long steps = 0;
+        double start = now_s(), stood = 0;
+        while (!tat_world_terminal(w) && !tat_world_truncated(w)) {
+            stood += tat_world_step(w, &rng, pick_action(w, &policy, random_policy)).reward;
+            steps++;
+        }
+        rate[e] = steps / (now_s() - start);
+        survival[e] = stood;
+        survival_sum += stood;
+        total_steps += steps;
+    }
+    printf("  \"%s\": {\"episodes\": %d, \"steps\": %ld, \"median_steps_per_s\": %.0f, "
+           "\"survival_mean_s\": %.2f, \"survival_p10_s\": %.2f, \"survival_p90_s\": %.2f},\n",
+           name, episodes, total_steps, quantile(rate, episodes, 0.5), survival_sum / episodes,
+           quantile(survival, episodes, 0.1), quantile(survival, episodes, 0.9));
+    free(rate);
+    free(survival);
+    tat_world_free(w);
+}
+
+/* Median ns of one save (world → slot) and one restore (slot → world). */
+static void run_copy(int infected, const tat_params *p) {
+    enum { ROUNDS = 51, REPS = 2000 };
+    tat_rng rng;
+    tat_rng_seed(&rng, 7);
+    tat_world *w = tat_world_new(p), *slot = tat_world_new(p);
+    tat_world_put_building(w, TAT_FIELD(3, 9), TAT_TURRET, 0);
+    tat_world_put_building(w, TAT_FIELD(9, 9), TAT_WALL, 0);
+    while (tat_world_infected_total(w) < (uint32_t)infected)
+        tat_world_spawn_infected(w, &rng, 13 * tat_rng_uniform(&rng), 6 * tat_rng_uniform(&rng), true);
+    double save[ROUNDS], restore[ROUNDS];
+    for (int r = 0; r < ROUNDS; r++) {
+        double t0 = now_s();
+        for (int i = 0; i < REPS; i++) tat_world_copy(slot, w);
+        double t1 = now_s();
+        for (int i = 0; i < REPS; i++) tat_world_copy(w, slot);
+        double t2 = now_s();
+        save[r] = (t1 - t0) / REPS * 1e9;
+        restore[r] = (t2 - t1) / REPS * 1e9;
+    }
+    printf("  \"copy_%d\": {\"infected\": %d, \"save_ns\": %.0f, \"restore_ns\": %.0f, \"world_bytes\": %zu},\n",
+           infected, infected, quantile(save, ROUNDS, 0.5), quantile(restore, ROUNDS, 0.5), tat_world_memory(w));
+    tat_world_free(slot);
+    tat_world_free(w);
+}
+
+int main(int argc, char **argv) {
+    int episodes = argc > 1 ? atoi(argv[1]) : 1000;
+    uint64_t seed = argc > 2 ? strtoull(argv[2], NULL, 10) : 1;
+    if (episodes < 1) {
+        fprintf(stderr, "usage: bench_sim [episodes>=1] [seed]\n");
+        return 2;
+    }
+    tat_params p;
+    tat_params_init(&p, 1.0, 1000);
+    printf("{\n");
+    run_policy("idle", 0, episodes, seed, &p);
+    run_policy("random", 1, episodes, seed, &p);
+    run_copy(50, &p);
+    run_copy(500, &p);
+    tat_world *w = tat_world_new(&p);
+    printf("  \"world_bytes_initial\": %zu\n}\n", tat_world_memory(w));
+    tat_world_free(w);
+    return 0;
+}
