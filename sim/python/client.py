@@ -9,25 +9,30 @@ n round trips into one.
 The hot path is one `recv_into` a fixed buffer, one `struct.unpack_from` and one
 `np.frombuffer` per reply; no per-byte Python.
 
-The wire does not carry the clock, so the client keeps it: `time` is dt times the accepted
-actions since the last reset, with save/restore tracked too. Pass the server's dt when
-connecting to a server you did not start.
+The wire does not carry the clock, so the client keeps it from the rewards: every accepted
+action's reward is the time the main building stood during it — dt, or less on the step that
+hits --max-time or in which the main building falls. `time` counts full steps times dt plus
+those partial steps (exact, no float drift), across save/restore. Without the server's dt
+it is still right, only summed in float.
 """
 from __future__ import annotations
 
 import socket
+import struct
 import time as _time
 from collections import deque
 from collections.abc import Sequence
 from types import TracebackType
 
 from .protocol import (
+    CONTROL_SHIFT,
     INPUT_RESET,
     INPUT_RESTORE,
     INPUT_SAVE,
     INPUT_TERMINATE,
     MAX_MESSAGE_LEN,
     N_ACTIONS,
+    Control,
     Header,
     Observation,
     ProtocolError,
@@ -97,12 +102,16 @@ class TatClient:
         self._r = 0
         self._w = 0
         self._pending: deque[int] = deque()
-        self._steps = 0
-        self._saved_steps: int | None = None
+        self._dt32 = struct.unpack(">f", struct.pack(">f", self.dt))[0]  # dt as the wire sends it
+        self._clock = (0, 0.0)  # (full steps, seconds of partial steps) since reset
+        self._saved_clock: tuple[int, float] | None = None
         self.last: Observation | None = None
         """The most recent reply."""
         try:
-            self._sock: socket.socket | None = socket.create_connection(self.address, timeout=timeout)
+            try:
+                self._sock: socket.socket | None = socket.create_connection(self.address, timeout=timeout)
+            except OSError as exc:
+                raise ConnectionError(f"cannot connect to {self._where()}: {exc.strerror or exc}") from exc
             self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.header: Header = self._read_header()
         except BaseException:
@@ -194,8 +203,9 @@ class TatClient:
 
     @property
     def time(self) -> float:
-        """Simulated seconds since reset (dt x accepted actions; rejected ones do not count)."""
-        return self._steps * self.dt
+        """Simulated seconds the main building has stood since reset (the sum of rewards)."""
+        steps, partial = self._clock
+        return steps * self.dt + partial
 
     # --- buffer and bookkeeping ------------------------------------------------------
 
@@ -205,13 +215,16 @@ class TatClient:
         if obs.rejected:
             return
         if byte < N_ACTIONS:
-            self._steps += 1
-        elif byte == INPUT_RESET:
-            self._steps = 0
-        elif byte == INPUT_SAVE:
-            self._saved_steps = self._steps
-        elif byte == INPUT_RESTORE and self._saved_steps is not None:
-            self._steps = self._saved_steps
+            steps, partial = self._clock
+            self._clock = (steps + 1, partial) if obs.reward == self._dt32 else (steps, partial + obs.reward)
+            return
+        control = byte >> CONTROL_SHIFT  # the server ignores a control's low bits
+        if control == Control.RESET:
+            self._clock = (0, 0.0)
+        elif control == Control.SAVE:
+            self._saved_clock = self._clock
+        elif control == Control.RESTORE and self._saved_clock is not None:
+            self._clock = self._saved_clock
 
     def _fill(self, what: str) -> None:
         """recv_into the buffer once, compacting first so a whole message always fits."""

@@ -7,6 +7,10 @@ Observations are the [13, 13, 8] float32 tensor of thesis §8.1 (`observation.to
 actions are Discrete(10) with the ids of Table 6.2; the reward is the seconds the main
 building stood during the step, so an episode's return is its survival time.
 
+`info` of reset and step: `action_mask` bool[10] (index = action id), `time` (simulated seconds
+the main building has stood since reset — the world clock while it stands, the survival time
+once it fell), `gold`, and `rejected`.
+
 Design decisions:
 - `reset(seed=s)` starts a fresh private server with `--seed s`, which makes seeded episodes
   reproducible whatever the server does with its PRNG across connections. `reset()` without a

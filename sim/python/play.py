@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import argparse
 import curses
+import sys
 from dataclasses import dataclass, field
 
 from .board import BUILDING_CHARS, board_lines, buildings
 from .client import TatClient, parse_address
 from .protocol import MAP_SIZE, Action, Observation
+from .server import ServerError
 
 ACTION_NAMES = ("idle", "left", "right", "up", "down", "house", "turret", "tesla", "wall", "remove")
 KEYS: dict[int, Action] = {
@@ -170,7 +172,12 @@ def play(config: PlayConfig) -> list[float]:
 def run(args: argparse.Namespace) -> int:
     """Entry point of `tat play`."""
     config = PlayConfig(dt=args.dt, seed=args.seed, realtime=args.realtime, sim=args.sim)
-    for survived in play(config):
+    try:
+        episodes = play(config)
+    except (ServerError, OSError, ValueError) as exc:  # ServerNotFoundError is an OSError
+        print(f"tat play: {exc}", file=sys.stderr)
+        return 1
+    for survived in episodes:
         print(f"survived {survived:.1f} s")
     return 0
 

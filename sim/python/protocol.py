@@ -244,13 +244,39 @@ def message_length(buf: bytes | bytearray | memoryview, offset: int = 0) -> int 
     return SPARSE_PREFIX_LEN + 3 * count
 
 
-def _check_fields(values: np.ndarray, where: str) -> None:
-    """Reject building bytes with the unused types 5-7."""
-    types = (values >> FIELD_TYPE_SHIFT) & FIELD_TYPE_BITS
-    bad = (values & FIELD_BUILDING).astype(bool) & (types >= N_BUILDING_TYPES)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise ProtocolError(f"{where}: field byte 0x{int(values[i]):02x} has unused building type {int(types[i])}")
+def _field_ok_table() -> np.ndarray:
+    """bool[256]: bytes a field may carry (buildings of types 0-4, any infected count)."""
+    byte = np.arange(256)
+    kind = (byte >> FIELD_TYPE_SHIFT) & FIELD_TYPE_BITS
+    return ~((byte & FIELD_BUILDING).astype(bool) & (kind >= N_BUILDING_TYPES))
+
+
+def _coord_index_table() -> np.ndarray:
+    """int16[65536]: field index x + 13y of the little-endian u16 (x | y << 8), -1 off the map.
+
+    Read as little-endian, a triplet's (x, y) bytes become y * 256 + x, so one gather both
+    bounds-checks the coordinates and yields the index whose order the sparse rule fixes.
+    """
+    key = np.arange(1 << 16)
+    x, y = key & 0xFF, key >> 8
+    return np.where((x < MAP_SIZE) & (y < MAP_SIZE), x + MAP_SIZE * y, -1).astype(np.int16)
+
+
+_VALID = ((np.arange(VALID_MASK_BITS + 1)[:, None] >> _SHIFTS) & 1).astype(bool)
+"""bool[1024, 10]: the valid-action row of every mask, index = action id."""
+_VALID.flags.writeable = False
+_FIELD_OK = _field_ok_table()
+_FIELD_OK_NONEMPTY = _FIELD_OK & (np.arange(256) != 0)
+_COORD_INDEX = _coord_index_table()
+_TRIPLET = np.dtype([("field", "u1"), ("xy", "<u2")])
+
+
+def _bad_field(values: np.ndarray, where: str) -> ProtocolError:
+    """The error for the first unacceptable field byte in `values`."""
+    i = int(np.flatnonzero(~_FIELD_OK_NONEMPTY[values])[0])
+    b = int(values[i])
+    why = "an empty field (byte 0)" if b == 0 else f"unused building type {(b >> FIELD_TYPE_SHIFT) & FIELD_TYPE_BITS}"
+    return ProtocolError(f"{where}: field byte 0x{b:02x} is {why}")
 
 
 def _decode_sparse(raw: bytes, count: int) -> np.ndarray:
@@ -258,16 +284,15 @@ def _decode_sparse(raw: bytes, count: int) -> np.ndarray:
     flat = np.zeros(N_FIELDS, dtype=np.uint8)
     if count == 0:
         return flat
-    trip = np.frombuffer(raw, dtype=np.uint8, count=3 * count, offset=SPARSE_PREFIX_LEN).reshape(count, 3)
-    values, xs, ys = trip[:, 0], trip[:, 1], trip[:, 2]
-    if (xs >= MAP_SIZE).any() or (ys >= MAP_SIZE).any():
+    trip = np.frombuffer(raw, dtype=_TRIPLET, count=count, offset=SPARSE_PREFIX_LEN)
+    values = trip["field"]
+    index = _COORD_INDEX[trip["xy"]]
+    if index.min() < 0:
         raise ProtocolError(f"sparse map has a coordinate outside 0-{MAP_SIZE - 1}")
-    if not values.all():
-        raise ProtocolError("sparse map lists an empty field (field byte 0)")
-    index = xs.astype(np.intp) + MAP_SIZE * ys.astype(np.intp)
-    if count > 1 and not (np.diff(index) > 0).all():
+    if count > 1 and not (index[1:] > index[:-1]).all():
         raise ProtocolError("sparse triplets are not in strictly increasing field index x + 13*y")
-    _check_fields(values, "sparse map")
+    if not _FIELD_OK_NONEMPTY[values].all():
+        raise _bad_field(values, "sparse map")
     flat[index] = values
     return flat
 
@@ -292,13 +317,13 @@ def decode_observation(data: bytes | bytearray | memoryview) -> Observation:
         flat = _decode_sparse(raw, (len(raw) - SPARSE_PREFIX_LEN) // 3)
     else:
         flat = np.frombuffer(raw, dtype=np.uint8, count=N_FIELDS, offset=HEADER_LEN)
-        _check_fields(flat, "dense map")
+        if not _FIELD_OK[flat].all():
+            raise _bad_field(flat[flat != 0], "dense map")
         if np.count_nonzero(flat) <= SPARSE_MAX_FIELDS:
             raise ProtocolError(f"dense map with <= {SPARSE_MAX_FIELDS} non-empty fields must be sparse")
     grid = flat.reshape(MAP_SIZE, MAP_SIZE).T  # flat[x + 13y] -> grid[x, y]
     grid.flags.writeable = False
-    valid = ((mask >> _SHIFTS) & 1).astype(bool)
-    valid.flags.writeable = False
+    valid = _VALID[mask]  # a read-only row, shared by equal masks
     return Observation(
         reward=reward,
         gold=gold,

@@ -111,6 +111,7 @@ class TatServer:
         self.port: int | None = None
         self._proc: subprocess.Popen[bytes] | None = None
         self._tail: deque[str] = deque(maxlen=50)
+        self._drainer: threading.Thread | None = None
 
     # --- lifecycle ----------------------------------------------------------------
 
@@ -129,7 +130,8 @@ class TatServer:
             self._tail.append(str(exc))
             self.stop()
             raise ServerError(f"{' '.join(cmd)} did not report a port: {self.output()}") from None
-        threading.Thread(target=self._drain, args=(self._proc.stdout,), daemon=True).start()
+        self._drainer = threading.Thread(target=self._drain, args=(self._proc.stdout,), daemon=True)
+        self._drainer.start()
         return self
 
     def _read_first_line(self, stream: IO[bytes]) -> str:
@@ -153,8 +155,11 @@ class TatServer:
 
     def _drain(self, stream: IO[bytes]) -> None:
         """Keep the pipe empty for the life of the process, remembering the last lines."""
-        for line in stream:
-            self._tail.append(line.decode(errors="replace").rstrip())
+        try:
+            for line in stream:
+                self._tail.append(line.decode(errors="replace").rstrip())
+        except (OSError, ValueError):  # closed under us: nothing left to keep
+            pass
 
     def stop(self, timeout: float = 5.0) -> int | None:
         """SIGTERM, then SIGKILL after `timeout`; returns the exit code (None if never started)."""
@@ -168,6 +173,9 @@ class TatServer:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout)
+        if self._drainer is not None:
+            self._drainer.join(timeout)  # the pipe reaches EOF once the process is gone
+            self._drainer = None
         if proc.stdout:
             proc.stdout.close()
         return proc.returncode

@@ -1,0 +1,183 @@
+"""The Python decoder on hand-made bytes: good messages decode, malformed ones raise ProtocolError."""
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from tat.sim import protocol as p
+from tat.sim.protocol import Decoder, ProtocolError, decode_first_output, decode_observation, encode_input
+
+FIRST = bytes([13, 10, 5]) + struct.pack(">5f", 500, 100, 500, 100, 500)
+
+
+def header(reward=1.0, gold=30.0, tx=6, ty=6, mask=0b1111111000, flags=0) -> bytes:
+    """13 header bytes, packed by hand (not by the code under test)."""
+    return struct.pack(">ffBBHB", reward, gold, tx, ty, mask, flags)
+
+
+def sparse(triplets: list[tuple[int, int, int]], **kw) -> bytes:
+    kw["flags"] = kw.get("flags", 0) | 2
+    body = b"".join(bytes(t) for t in triplets)
+    return header(**kw) + struct.pack(">H", len(triplets)) + body
+
+
+# --- inputs ---------------------------------------------------------------------------
+
+
+def test_encode_input() -> None:
+    assert [encode_input(action=a) for a in range(10)] == [bytes([a]) for a in range(10)]
+    assert encode_input(control=p.Control.RESET) == b"\x20"
+    assert encode_input(control=2) == b"\x40"
+    assert encode_input(control=3) == b"\x60"
+    assert encode_input(control=4) == b"\x80"
+    for bad in ({}, {"action": 1, "control": 1}, {"action": 10}, {"action": -1}, {"control": 0}, {"control": 5}):
+        with pytest.raises(ValueError):
+            encode_input(**bad)
+
+
+# --- first output ---------------------------------------------------------------------
+
+
+def test_first_output() -> None:
+    h = decode_first_output(FIRST)
+    assert (h.map_size, h.n_actions, h.n_building_types) == (13, 10, 5)
+    assert h.max_health == (500.0, 100.0, 500.0, 100.0, 500.0)
+
+
+@pytest.mark.parametrize(
+    "data",
+    [b"", FIRST[:22], FIRST + b"\0", bytes([12]) + FIRST[1:], bytes([13, 10, 4]) + FIRST[3:19],
+     FIRST[:3] + struct.pack(">f", -1) + FIRST[7:], FIRST[:3] + struct.pack(">f", math.nan) + FIRST[7:]],
+)
+def test_first_output_malformed(data: bytes) -> None:
+    with pytest.raises(ProtocolError):
+        decode_first_output(data)
+
+
+# --- regular output -------------------------------------------------------------------
+
+
+def test_sparse_initial_like_state() -> None:
+    """Main building at [6, 11] (0x8F = main, 16/16), 3 infected on [6, 0]."""
+    raw = sparse([(3, 6, 0), (0x8F, 6, 11)], reward=0.0, mask=0b1111100000)
+    assert len(raw) == 15 + 6
+    o = decode_observation(raw)
+    assert o.raw == raw and o.sparse and not (o.terminal or o.truncated or o.rejected)
+    assert (o.reward, o.gold, o.target) == (0.0, 30.0, (6, 6))
+    assert o.valid.dtype == bool and o.valid.shape == (10,)
+    assert o.valid_actions == [0, 1, 2, 3, 4]  # bits 9..5 set = actions 0..4
+    assert o.map.shape == (13, 13) and o.map.dtype == np.uint8
+    assert o.map[6, 11] == 0x8F and o.map[6, 0] == 3
+    assert np.count_nonzero(o.map) == 2
+    assert not o.map.flags.writeable and not o.valid.flags.writeable
+
+
+def test_mask_bit_order() -> None:
+    """Action a is valid iff bit 9 - a is set: bit 9 = idle, bit 0 = remove."""
+    for a in range(10):
+        o = decode_observation(sparse([], mask=1 << (9 - a)))
+        assert o.valid_actions == [a]
+
+
+def test_flags() -> None:
+    for bit, name in [(1, "terminal"), (4, "truncated"), (8, "rejected")]:
+        o = decode_observation(sparse([], flags=bit))
+        assert getattr(o, name)
+        assert [k for k in ("terminal", "truncated", "rejected") if getattr(o, k)] == [name]
+
+
+def test_dense_indexing() -> None:
+    """Field [x, y] is byte x + 13y; 60 non-empty fields force dense."""
+    flat = bytearray(169)
+    for i in range(60):
+        flat[i] = 1 + i % 100  # infected counts
+    flat[6 + 13 * 11] = 0xC7  # turret ([6, 11]), 8/16
+    flat[12 + 13 * 12] = 127
+    raw = header(flags=0) + bytes(flat)
+    assert len(raw) == 182
+    o = decode_observation(raw)
+    assert not o.sparse
+    assert o.map[6, 11] == 0xC7 and o.map[12, 12] == 127
+    assert o.map[1, 0] == 2 and o.map[0, 1] == flat[13]
+    assert np.array_equal(o.map.T.reshape(-1), np.frombuffer(bytes(flat), np.uint8))
+
+
+def test_equality_is_bytes() -> None:
+    a = decode_observation(sparse([(1, 0, 0)]))
+    b = decode_observation(sparse([(1, 0, 0)]))
+    c = decode_observation(sparse([(2, 0, 0)]))
+    assert a == b and hash(a) == hash(b) and a != c
+    assert len({a, b, c}) == 2
+
+
+def test_encode_observation_round_trip() -> None:
+    grid = np.zeros((13, 13), np.uint8)
+    grid[6, 11] = p.building_byte(p.Building.MAIN)
+    grid[3, 4] = p.infected_byte(200)
+    raw = p.encode_observation(1.0, 42.5, (2, 3), [True] * 5 + [False] * 5, grid, rejected=True)
+    assert raw == sparse([(127, 3, 4), (0x8F, 6, 11)], gold=42.5, tx=2, ty=3, mask=0b1111100000, flags=8)
+    o = decode_observation(raw)
+    assert o.rejected and o.gold == 42.5 and np.array_equal(o.map, grid)
+    full = np.full((13, 13), 5, np.uint8)
+    assert len(p.encode_observation(0, 0, (0, 0), 0, full)) == 182
+
+
+# --- malformed regular output ---------------------------------------------------------
+
+MALFORMED = {
+    "too short": header()[:12],
+    "dense truncated": header() + bytes(168),
+    "dense too long": header() + bytes([1] * 169) + b"\0",
+    "unknown flag bit": header(flags=0x10) + bytes([1] * 169),
+    "dense but few fields": header() + bytes(169),
+    "sparse count too big": header(flags=2) + struct.pack(">H", 57) + bytes(3 * 57),
+    "sparse missing triplet": header(flags=2) + struct.pack(">H", 2) + bytes([1, 0, 0]),
+    "sparse x out of range": sparse([(1, 13, 0)]),
+    "sparse y out of range": sparse([(1, 0, 13)]),
+    "sparse empty field": sparse([(0, 1, 1)]),
+    "sparse unordered": sparse([(1, 2, 0), (1, 1, 0)]),
+    "sparse duplicate": sparse([(1, 2, 0), (1, 2, 0)]),
+    "building type 5": sparse([(0xD0, 0, 0)]),
+    "dense building type 7": header() + bytes([0xF0] * 169),
+    "target out of map": sparse([], tx=13),
+    "mask high bits": sparse([], mask=0x0400),
+    "nan reward": sparse([], reward=math.nan),
+    "negative gold": sparse([], gold=-1.0),
+}
+
+
+@pytest.mark.parametrize("name", MALFORMED)
+def test_malformed(name: str) -> None:
+    with pytest.raises(ProtocolError):
+        decode_observation(MALFORMED[name])
+
+
+# --- incremental decoding -------------------------------------------------------------
+
+
+def test_message_length_needs_flags_then_count() -> None:
+    dense = header() + bytes([1] * 169)
+    sp = sparse([(1, 0, 0), (2, 1, 0)])
+    for n in range(13):
+        assert p.message_length(dense[:n]) is None
+    assert p.message_length(dense[:13]) == 182
+    assert p.message_length(sp[:13]) is None and p.message_length(sp[:14]) is None
+    assert p.message_length(sp[:15]) == 21
+    assert p.message_length(b"xx" + sp, offset=2) == 21
+
+
+def test_decoder_byte_by_byte() -> None:
+    """A stream of mixed messages fed one byte at a time decodes to the same messages."""
+    msgs = [header() + bytes([1] * 169), sparse([]), sparse([(5, 12, 12)], flags=1), header(gold=7) + bytes([2] * 169)]
+    stream = b"".join(msgs)
+    dec = Decoder()
+    out = []
+    for i in range(len(stream)):
+        dec.feed(stream[i : i + 1])
+        out.extend(dec)
+    assert [o.raw for o in out] == msgs and dec.buffered == 0
+    dec.feed(stream)
+    assert [o.raw for o in dec] == msgs
