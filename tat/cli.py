@@ -14,6 +14,7 @@ import sys
 
 COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
+    "tat.sim.baseline",
     "tat.sim.play",
 )
 

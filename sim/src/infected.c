@@ -148,8 +148,8 @@ static void start_roam(tat_world *w, tat_rng *rng, int32_t slot) {
     rebase(w, in);
     in->mode = TAT_INF_WALKING;
     double r = ROAM_MIN + (ROAM_MAX - ROAM_MIN) * tat_rng_uniform(rng);
-    double alpha = TAT_TAU * bias_angle_index(w, rng, in) / TAT_BIAS_PRECISION;
-    double dx = r * cos(alpha), dy = r * sin(alpha);
+    int angle = bias_angle_index(w, rng, in);
+    double dx = r * w->params->angle_cos[angle], dy = r * w->params->angle_sin[angle];
     double x = in->x, y = in->y;
     if (x + dx < 0 || x + dx >= TAT_MAP_SIZE) dx = -dx;
     if (y + dy < 0 || y + dy >= TAT_MAP_SIZE) dy = -dy;

@@ -8,6 +8,7 @@
  * pipelined; replies are queued per connection and written when the socket is
  * writable. This file is the only place that logs or decides to exit. */
 #include <arpa/inet.h>
+#include <ctype.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <math.h>
@@ -61,14 +62,22 @@ static bool parse_double(const char *s, double *out) {
     return errno == 0 && end != s && *end == '\0' && isfinite(*out);
 }
 
-/* Parse a whole-string unsigned 64-bit number (decimal or 0x hex). */
+/* Parse a whole-string unsigned 64-bit number: decimal, or hex after 0x. */
 static bool parse_u64(const char *s, uint64_t *out) {
+    int base = (s[0] == '0' && (s[1] == 'x' || s[1] == 'X')) ? 16 : 10;
+    const char *digits = base == 16 ? s + 2 : s;
+    if (!isxdigit((unsigned char)digits[0])) return false; /* no sign, space or empty */
     char *end = NULL;
-    if (*s == '-' || *s == '\0') return false;
     errno = 0;
-    unsigned long long v = strtoull(s, &end, 0);
+    unsigned long long v = strtoull(s, &end, base);
     *out = (uint64_t)v;
     return errno == 0 && *end == '\0';
+}
+
+/* Whether s is a numeric IPv4 or IPv6 address (no name lookups). */
+static bool host_ok(const char *s) {
+    unsigned char addr[sizeof(struct in6_addr)];
+    return inet_pton(AF_INET, s, addr) == 1 || inet_pton(AF_INET6, s, addr) == 1;
 }
 
 /* Fill o from argv; false (with a message in err) on any bad flag. */
@@ -92,6 +101,7 @@ static bool parse_options(int argc, char **argv, options *o, char *err, size_t e
             o->port = (long)u;
         } else if (strcmp(flag, "--host") == 0) {
             o->host = v;
+            ok = host_ok(v);
         } else if (strcmp(flag, "--dt") == 0) {
             ok = parse_double(v, &o->dt) && o->dt > 0;
         } else if (strcmp(flag, "--max-time") == 0) {

@@ -46,5 +46,9 @@ bool tat_params_init(tat_params *params, double dt, double max_time) {
     params->vision_count = disc_offsets(params->vision_offsets, VISION_R2);
     params->turret_count = disc_offsets(params->turret_offsets, TURRET_R2);
     bias_distribution(params->bias_cdf);
+    for (int i = 0; i < TAT_BIAS_PRECISION; i++) {
+        params->angle_cos[i] = cos(TAT_TAU * i / TAT_BIAS_PRECISION);
+        params->angle_sin[i] = sin(TAT_TAU * i / TAT_BIAS_PRECISION);
+    }
     return true;
 }

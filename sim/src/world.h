@@ -79,6 +79,8 @@ typedef struct {
     /* Movement bias (Algorithm 6.1, p = 256, e = 0.8) as a cumulative distribution
      * over the offset k = i - focus_index (mod 256). */
     double bias_cdf[256];
+    /* cos and sin of the p = 256 roaming angles 2πi/p. */
+    double angle_cos[256], angle_sin[256];
 } tat_params;
 
 #define TAT_BIAS_PRECISION 256
