@@ -74,10 +74,23 @@ static bool parse_u64(const char *s, uint64_t *out) {
     return errno == 0 && *end == '\0';
 }
 
-/* Whether s is a numeric IPv4 or IPv6 address (no name lookups). */
-static bool host_ok(const char *s) {
-    unsigned char addr[sizeof(struct in6_addr)];
-    return inet_pton(AF_INET, s, addr) == 1 || inet_pton(AF_INET6, s, addr) == 1;
+/* Fill ss with the numeric IPv4 or IPv6 address host:port (no name lookups);
+ * returns its length, 0 when host is not such an address. */
+static socklen_t parse_addr(const char *host, long port, struct sockaddr_storage *ss) {
+    struct sockaddr_in *v4 = (struct sockaddr_in *)ss;
+    struct sockaddr_in6 *v6 = (struct sockaddr_in6 *)ss;
+    memset(ss, 0, sizeof *ss);
+    if (inet_pton(AF_INET, host, &v4->sin_addr) == 1) {
+        v4->sin_family = AF_INET;
+        v4->sin_port = htons((uint16_t)port);
+        return sizeof *v4;
+    }
+    if (inet_pton(AF_INET6, host, &v6->sin6_addr) == 1) {
+        v6->sin6_family = AF_INET6;
+        v6->sin6_port = htons((uint16_t)port);
+        return sizeof *v6;
+    }
+    return 0;
 }
 
 /* Fill o from argv; false (with a message in err) on any bad flag. */
@@ -100,8 +113,9 @@ static bool parse_options(int argc, char **argv, options *o, char *err, size_t e
             ok = parse_u64(v, &u) && u <= 65535;
             o->port = (long)u;
         } else if (strcmp(flag, "--host") == 0) {
+            struct sockaddr_storage ss;
             o->host = v;
-            ok = host_ok(v);
+            ok = parse_addr(v, 0, &ss) > 0;
         } else if (strcmp(flag, "--dt") == 0) {
             ok = parse_double(v, &o->dt) && o->dt > 0;
         } else if (strcmp(flag, "--max-time") == 0) {
@@ -144,31 +158,15 @@ static bool set_nonblocking(int fd) {
 /* A non-blocking listening socket on host:port, or -1 with err filled. */
 static int listen_on(const char *host, long port, char *err, size_t errlen) {
     struct sockaddr_storage ss;
-    socklen_t len;
-    memset(&ss, 0, sizeof ss);
-    struct sockaddr_in *v4 = (struct sockaddr_in *)&ss;
-    struct sockaddr_in6 *v6 = (struct sockaddr_in6 *)&ss;
-    if (inet_pton(AF_INET, host, &v4->sin_addr) == 1) {
-        v4->sin_family = AF_INET;
-        v4->sin_port = htons((uint16_t)port);
-        len = sizeof *v4;
-    } else if (inet_pton(AF_INET6, host, &v6->sin6_addr) == 1) {
-        v6->sin6_family = AF_INET6;
-        v6->sin6_port = htons((uint16_t)port);
-        len = sizeof *v6;
-    } else {
-        snprintf(err, errlen, "--host %s is not a numeric IP address", host);
-        return -1;
-    }
-    int fd = socket(ss.ss_family, SOCK_STREAM, 0);
+    socklen_t len = parse_addr(host, port, &ss);
+    int one = 1, fd = len ? socket(ss.ss_family, SOCK_STREAM, 0) : -1;
     if (fd < 0) goto fail;
-    int one = 1;
     setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
     if (bind(fd, (struct sockaddr *)&ss, len) != 0 || listen(fd, 64) != 0 || !set_nonblocking(fd))
         goto fail;
     return fd;
 fail:
-    snprintf(err, errlen, "listen on %s:%ld: %s", host, port, strerror(errno));
+    snprintf(err, errlen, "listen on %s:%ld: %s", host, port, len ? strerror(errno) : "bad address");
     if (fd >= 0) close(fd);
     return -1;
 }
@@ -204,9 +202,14 @@ typedef struct {
     bool once, accepted_first, first_gone;
 } server;
 
-/* Append bytes to c's output queue; false when out of memory. */
+/* Append bytes to c's output queue (moving the unsent bytes to the front first, so
+ * a slow reader never grows it past the high-water mark); false when out of memory. */
 static bool conn_queue(conn *c, const uint8_t *bytes, size_t n) {
-    if (c->sent == c->len) c->sent = c->len = 0;
+    if (c->sent > 0 && c->len + n > c->cap) {
+        memmove(c->out, c->out + c->sent, c->len - c->sent);
+        c->len -= c->sent;
+        c->sent = 0;
+    }
     if (c->len + n > c->cap) {
         size_t cap = c->cap ? c->cap : 1024;
         while (cap < c->len + n) cap *= 2;
@@ -318,7 +321,7 @@ static void build_pollset(server *sv) {
     }
 }
 
-/* Serve connection i after poll; false when it must be dropped. */
+/* Serve one connection after poll; false when it must be dropped. */
 static bool serve(conn *c, short revents) {
     if (revents & POLLNVAL) return false;
     if ((revents & (POLLIN | POLLHUP | POLLERR)) && !c->closing && !conn_read(c)) return false;

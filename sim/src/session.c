@@ -15,6 +15,7 @@ struct tat_session {
 
 /* === Lifecycle ============================================================= */
 
+/* A fresh world, an empty slot (allocated on the first save) and a copy of the stream. */
 tat_session *tat_session_new(const tat_params *params, const tat_rng *stream) {
     tat_session *s = calloc(1, sizeof *s);
     if (!s) return NULL;
@@ -28,6 +29,7 @@ tat_session *tat_session_new(const tat_params *params, const tat_rng *stream) {
     return s;
 }
 
+/* Free the world, the slot and the session; NULL is a no-op. */
 void tat_session_free(tat_session *s) {
     if (!s) return;
     tat_world_free(s->world);
@@ -35,6 +37,7 @@ void tat_session_free(tat_session *s) {
     free(s);
 }
 
+/* Read-only accessors for tests and tools. */
 const tat_world *tat_session_world(const tat_session *s) { return s->world; }
 
 bool tat_session_has_save(const tat_session *s) { return s->has_save; }
