@@ -58,10 +58,10 @@ def start_listening(cmd: list[str]) -> tuple[subprocess.Popen, int]:
     return proc, int(line)
 
 
-def tcp_figures(server_cmd: list[str], requests: int) -> dict:
+def tcp_figures(server_cmd: list[str], requests: int, pattern: str = "episodes") -> dict:
     proc, port = start_listening(server_cmd)
     try:
-        return run_json([str(SIM_BUILD / "bench_tcp"), str(port), str(requests)])
+        return run_json([str(SIM_BUILD / "bench_tcp"), str(port), str(requests), pattern])
     finally:
         try:
             proc.wait(timeout=10)
@@ -74,25 +74,28 @@ def median(values: list[float]) -> float:
     return ordered[len(ordered) // 2]
 
 
-def tcp_section(config: BenchConfig) -> tuple[dict, dict]:
-    """Alternate echo and tat-server runs so both see the same machine state."""
+def tcp_section(config: BenchConfig) -> tuple[dict, dict, dict]:
+    """Alternate echo and tat-server runs so all see the same machine state."""
     keys = ("one_at_a_time_per_s", "pipelined_8_per_s", "pipelined_64_per_s")
-    echo: dict[str, list[float]] = {k: [] for k in keys}
-    tat: dict[str, list[float]] = {k: [] for k in keys}
+    server = [str(SIM_BUILD / "tat-server"), "--port", "0", "--once", "--seed", "1"]
+    runs = (
+        ([str(SIM_BUILD / "echo_server")], "episodes"),
+        (server, "episodes"),
+        (server, "rejected"),
+    )
+    samples: list[dict[str, list[float]]] = [{k: [] for k in keys} for _ in runs]
     for _ in range(config.repeats):
-        for sink, cmd in (
-            (echo, [str(SIM_BUILD / "echo_server")]),
-            (tat, [str(SIM_BUILD / "tat-server"), "--port", "0", "--once", "--seed", "1"]),
-        ):
-            figures = tcp_figures(cmd, config.tcp_requests)
+        for sink, (cmd, pattern) in zip(samples, runs):
+            figures = tcp_figures(cmd, config.tcp_requests, pattern)
             for k in keys:
                 sink[k].append(figures[k])
-    return {k: median(v) for k, v in echo.items()}, {k: median(v) for k, v in tat.items()}
+    echo, tat, rejected = ({k: median(v) for k, v in s.items()} for s in samples)
+    return echo, tat, rejected
 
 
 def simulator_markdown(config: BenchConfig) -> str:
     sim = run_json([str(SIM_BUILD / "bench_sim"), str(config.episodes)])
-    echo, tat = tcp_section(config)
+    echo, tat, rejected = tcp_section(config)
     one = tat["one_at_a_time_per_s"]
     rows = [
         "## Simulator (issue: TAT simulator in C)",
@@ -126,11 +129,16 @@ def simulator_markdown(config: BenchConfig) -> str:
         f"| minimal C echo (1 byte in, 182 out) | {echo['one_at_a_time_per_s']:,.0f} | "
         f"{echo['pipelined_8_per_s']:,.0f} | {echo['pipelined_64_per_s']:,.0f} |",
         f"| tat-server | {one:,.0f} | {tat['pipelined_8_per_s']:,.0f} | {tat['pipelined_64_per_s']:,.0f} |",
+        f"| tat-server, every input rejected (no simulation) | {rejected['one_at_a_time_per_s']:,.0f} | "
+        f"{rejected['pipelined_8_per_s']:,.0f} | {rejected['pipelined_64_per_s']:,.0f} |",
         "",
         f"- tat-server one at a time / echo one at a time: **{one / echo['one_at_a_time_per_s']:.0%}** (target ≥ 80%)",
         f"- tat-server pipelined 64 / one at a time: **{tat['pipelined_64_per_s'] / one:.1f}×** (target ≥ 5×)",
+        f"- the server's own overhead (rejected inputs) one at a time / echo: "
+        f"**{rejected['one_at_a_time_per_s'] / echo['one_at_a_time_per_s']:.0%}**",
         f"- loopback round trip measured by the echo server: "
-        f"{1e6 / echo['one_at_a_time_per_s']:.1f} µs",
+        f"{1e6 / echo['one_at_a_time_per_s']:.1f} µs; one early-game step in-process: "
+        f"{1e6 / tat['pipelined_64_per_s']:.1f} µs at most (pipelined 64 is bound by the simulation)",
         "",
         "### Survival baselines (seconds the main building stands, "
         f"{config.episodes} episodes each)",

@@ -4,7 +4,11 @@
  * runs into rejected inputs. Pipelined means rounds of D inputs sent in one write,
  * then their D replies read. Prints one JSON object.
  *
- *   bench_tcp PORT [requests=20000] */
+ * With the pattern "rejected" every input is action id 10, which the server rejects
+ * without simulating: what is left is the server's own cost per request (poll, read,
+ * encode, write), the figure to hold against the echo server.
+ *
+ *   bench_tcp PORT [requests=20000] [episodes|rejected] */
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
@@ -54,7 +58,12 @@ static int read_reply(conn *c) {
     return 0;
 }
 
-static unsigned char input_at(long i) { return i % 20 == 0 ? (unsigned char)(1 << 5) : 0; }
+static int rejected_pattern;
+
+static unsigned char input_at(long i) {
+    if (rejected_pattern) return 10;
+    return i % 20 == 0 ? (unsigned char)(1 << 5) : 0;
+}
 
 /* Rounds of `depth` inputs in one write, then their `depth` replies. */
 static double run(conn *c, long requests, int depth) {
@@ -74,10 +83,11 @@ static double run(conn *c, long requests, int depth) {
 
 int main(int argc, char **argv) {
     if (argc < 2) {
-        fprintf(stderr, "usage: bench_tcp PORT [requests]\n");
+        fprintf(stderr, "usage: bench_tcp PORT [requests] [episodes|rejected]\n");
         return 2;
     }
     long requests = argc > 2 ? atol(argv[2]) : 20000;
+    rejected_pattern = argc > 3 && strcmp(argv[3], "rejected") == 0;
     conn *c = calloc(1, sizeof *c);
     c->fd = socket(AF_INET, SOCK_STREAM, 0);
     struct sockaddr_in addr = {.sin_family = AF_INET, .sin_port = htons((uint16_t)atoi(argv[1]))};

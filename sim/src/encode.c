@@ -78,15 +78,24 @@ uint16_t tat_encode_valid(uint16_t world_mask) {
     return wire;
 }
 
-/* Fill fields[] with every field byte; returns how many are non-empty. */
+/* Fill fields[] with every field byte; returns how many are non-empty. The infected
+ * counts come as one array and the buildings as a short list: this runs every step. */
 static int encode_fields(const tat_world *w, uint8_t fields[TAT_WIRE_FIELDS]) {
+    const uint32_t *counts = tat_world_infected_counts(w);
     int nonempty = 0;
     for (int f = 0; f < TAT_WIRE_FIELDS; f++) {
+        uint32_t c = counts[f];
+        fields[f] = (uint8_t)(c > TAT_FIELD_INFECTED_MAX ? TAT_FIELD_INFECTED_MAX : c);
+        nonempty += c != 0;
+    }
+    uint8_t with_building[TAT_FIELDS];
+    int n = tat_world_building_fields(w, with_building);
+    for (int i = 0; i < n; i++) {
+        int f = with_building[i];
         double health = 0.0;
         tat_building_type type = tat_world_building(w, f, &health);
-        uint32_t infected = type == TAT_NO_BUILDING ? tat_world_infected_on(w, f) : 0;
-        fields[f] = tat_encode_field(type, health, infected);
-        if (fields[f] != 0) nonempty++;
+        nonempty += fields[f] == 0; /* a building on a field with infected counts once */
+        fields[f] = tat_encode_field(type, health, 0);
     }
     return nonempty;
 }

@@ -104,6 +104,13 @@ uint32_t tat_world_infected_on(const tat_world *w, int field) {
     return field >= 0 && field < TAT_FIELDS ? w->s.infected_on[field] : 0;
 }
 
+const uint32_t *tat_world_infected_counts(const tat_world *w) { return w->s.infected_on; }
+
+int tat_world_building_fields(const tat_world *w, uint8_t fields[TAT_FIELDS]) {
+    memcpy(fields, w->s.building_list, (size_t)w->s.building_count);
+    return w->s.building_count;
+}
+
 bool tat_world_powered(const tat_world *w, int field) {
     return field >= 0 && field < TAT_FIELDS && w->s.powered_field[field];
 }

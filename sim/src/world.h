@@ -132,6 +132,10 @@ tat_building_type tat_world_building(const tat_world *world, int field, double *
 /* Infected standing on a field ([floor x, floor y]). */
 uint32_t tat_world_infected_on(const tat_world *world, int field);
 uint32_t tat_world_infected_total(const tat_world *world);
+/* The same for every field at once: TAT_FIELDS counts, valid until the world changes. */
+const uint32_t *tat_world_infected_counts(const tat_world *world);
+/* The fields holding a building, in no particular order; returns how many. */
+int tat_world_building_fields(const tat_world *world, uint8_t fields[TAT_FIELDS]);
 bool tat_world_powered(const tat_world *world, int field);
 
 /* Read-only view of one infected, for tests and tools. index < infected_total. */
