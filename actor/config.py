@@ -1,0 +1,48 @@
+"""Configuration of the expecti-max search (EXPI) and its redundancy check (EXPIRE)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Hyper-parameters of one move's search; defaults are the thesis's (§8.2.2)."""
+
+    exploration: float = math.sqrt(2.0)
+    """E of equations 4.8/7.1. The thesis gives no value; sqrt(2) is UCB1's constant for
+    values in [0, 1], which is what the min-max normalisation of 4.6/4.8 produces."""
+    nodes_per_move: int = 500
+    """M: the search stops when the root's visit count T(root) reaches M (§8.2.2). Each
+    simulation adds one decision node or revisits a known terminal, so it runs at most M."""
+    dirichlet_epsilon: float = 0.25
+    """epsilon of Algorithm 4.2 line 11: weight of the Dirichlet noise on the root prior."""
+    dirichlet_alpha: float = 0.03
+    """Concentration of the root noise (called gamma in Algorithm 4.2 and §8.2.2)."""
+    temperature: float = 0.0
+    """0 plays argmax p_t (Algorithm 4.2 line 21); > 0 samples a ~ N(a)^(1/temperature)."""
+    reuse_tree: bool = True
+    """Keep the reached child as the new root when it is in the tree (§4.3.2)."""
+    redundancy: bool = False
+    """EXPIRE: apply the redundancy check of §7.2.2 (UCT of equation 7.1)."""
+    redundant_threshold: float = 0.5
+    """A chance node with R >= this counts as redundant; when one is selected anyway, no
+    redundancy check is applied below it for the rest of that simulation (§7.2.2)."""
+
+    def __post_init__(self) -> None:
+        if self.nodes_per_move < 1:
+            raise ValueError("nodes_per_move must be >= 1")
+        if not 0.0 <= self.dirichlet_epsilon <= 1.0:
+            raise ValueError("dirichlet_epsilon must be in [0, 1]")
+        if self.dirichlet_alpha <= 0 or self.exploration < 0 or self.temperature < 0:
+            raise ValueError("dirichlet_alpha must be > 0, exploration and temperature >= 0")
+
+
+def expi(**overrides) -> SearchConfig:
+    """The EXPI agent's search (§7.1)."""
+    return SearchConfig(redundancy=False, **overrides)
+
+
+def expire(**overrides) -> SearchConfig:
+    """The EXPIRE agent's search (§7.2): EXPI plus the redundancy check."""
+    return SearchConfig(redundancy=True, **overrides)

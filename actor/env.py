@@ -1,0 +1,130 @@
+"""The environment as the search sees it: four calls and the outcome of each.
+
+Both the TAT server (through `TatEnvironment`) and the Python test MDPs of `tat.actor.toy`
+satisfy `Environment`. The search only needs, per outcome, a key that identifies the state,
+the reward, the valid-action mask, whether the episode is over and (for new nodes only) the
+network's input tensor, which is why `features()` is a method and not a field.
+
+The loop, as Algorithm 4.2 drives it::
+
+    out = env.reset()
+    while not out.terminal:
+        env.save()                      # the root state s_t
+        for each simulation:
+            env.restore(); out = env.step(a); ...   # restore leaves the PRNG running
+        out = env.step(chosen action)   # after a restore
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class Outcome(Protocol):
+    """What one environment call returns."""
+
+    @property
+    def key(self) -> bytes:
+        """Bytes that are equal iff the states are equal (the reward is not part of it)."""
+
+    @property
+    def reward(self) -> float:
+        """Reward of the step that produced this state (0 for reset/save/restore)."""
+
+    @property
+    def valid(self) -> np.ndarray:
+        """bool[A]: which actions are valid in this state."""
+
+    @property
+    def terminal(self) -> bool:
+        """The episode is over: nothing more can be earned from this state."""
+
+    def features(self) -> np.ndarray:
+        """The network's input tensor for this state (computed on demand)."""
+
+
+@runtime_checkable
+class Environment(Protocol):
+    """A resettable simulator with one save slot; `restore` keeps the randomness fresh."""
+
+    def reset(self) -> Outcome: ...
+
+    def step(self, action: int) -> Outcome: ...
+
+    def save(self) -> Outcome: ...
+
+    def restore(self) -> Outcome: ...
+
+
+class ActionRejected(RuntimeError):
+    """The server rejected an action the search believed valid: tree and world disagree."""
+
+
+# === Adapter for the TAT server =====================================================
+
+REWARD_BYTES = 4
+"""The reward float32 opens every regular output (tat-rules.md); the rest is the state."""
+
+
+def _default_encoder(observation: Any) -> np.ndarray:
+    from tat.sim.observation import to_tensor  # late: the actor must import without tat.sim
+
+    return to_tensor(observation)
+
+
+@dataclass(frozen=True, eq=False)
+class TatOutcome:
+    """A `tat.sim` Observation seen through the `Outcome` protocol."""
+
+    observation: Any
+    encoder: Callable[[Any], np.ndarray]
+
+    @property
+    def key(self) -> bytes:
+        # Gold, target, mask, flags and map: everything of the message but the reward.
+        return self.observation.raw[REWARD_BYTES:]
+
+    @property
+    def reward(self) -> float:
+        return float(self.observation.reward)
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.asarray(self.observation.valid, dtype=bool)
+
+    @property
+    def terminal(self) -> bool:
+        # A truncated episode (--max-time) is over too: no further reward can be collected.
+        return bool(self.observation.terminal or self.observation.truncated)
+
+    def features(self) -> np.ndarray:
+        return self.encoder(self.observation)
+
+
+class TatEnvironment:
+    """`Environment` over a connected `tat.sim.TatClient` (or anything with its four calls)."""
+
+    def __init__(self, client: Any, encoder: Callable[[Any], np.ndarray] = _default_encoder) -> None:
+        self.client = client
+        self.encoder = encoder
+
+    def _wrap(self, observation: Any, what: str) -> TatOutcome:
+        if observation.rejected:
+            raise ActionRejected(f"the server rejected {what}")
+        return TatOutcome(observation, self.encoder)
+
+    def reset(self) -> TatOutcome:
+        return self._wrap(self.client.reset(), "reset")
+
+    def step(self, action: int) -> TatOutcome:
+        return self._wrap(self.client.step(int(action)), f"action {action}")
+
+    def save(self) -> TatOutcome:
+        return self._wrap(self.client.save(), "save")
+
+    def restore(self) -> TatOutcome:
+        return self._wrap(self.client.restore(), "restore")

@@ -1,0 +1,258 @@
+"""The networks of thesis §8.1: a CIFAR ResNet-20 body, policy/value or Q heads, weights, inference.
+
+Body (He et al. 2016, §4.2 "CIFAR-10"): a 3x3 conv stem, then `len(filters)` stages of
+`blocks_per_stage` basic blocks (two 3x3 convs, batch norm, identity skip), the first block of
+every later stage downsampling with stride 2 and a 1x1 projection on its skip. With 13x13 input
+and 'same' padding the maps are 13 -> 7 -> 4; global average pooling feeds the heads.
+Convolutions carry no bias (the batch norm after each supplies it). The default is 1 + 2*3*3
+conv layers + 1 dense = 20 layers and 274,827 parameters with the policy/value heads
+(274,762 with the Q head), batch-norm moving statistics included.
+
+Heads:
+  * "policy_value" (EXPI/EXPIRE): `policy_logits` [B, A] and `value` [B]. The softmax is taken
+    after masking (`masked_softmax`), so invalid actions get probability exactly 0.
+  * "q" (DQN): `q` [B, A]; invalid actions are set to -inf before the argmax.
+
+Value scaling: the network's `value` and `q` outputs are in units of `value_scale` seconds
+(default 100 s, about three times the best survival of Table 8.1), so regression targets stay
+near 1 and the MSE is commensurate with the cross-entropy (§8.1 weighs both losses equally).
+Train on `seconds / value_scale` (`value_target`); `Inference` returns seconds.
+
+Weights travel as `Weights` (version + architecture fingerprint + list of numpy arrays); a
+receiver with another architecture raises `WeightsMismatch` instead of loading garbage.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import tensorflow as tf
+import keras
+from keras import layers
+
+HEADS = ("policy_value", "q")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Architecture of the network; every field enters the weights' fingerprint."""
+
+    board: int = 13
+    """Edge of the square input map, in fields (§8.1: 13)."""
+    planes: int = 8
+    """Channels per field of the input tensor (§8.1: 8)."""
+    actions: int = 10
+    """Size of the action space |A| (Table 6.2: 10)."""
+    filters: tuple[int, ...] = (16, 32, 64)
+    """Filters of each stage; stages after the first start with a stride-2 block."""
+    blocks_per_stage: int = 3
+    """Basic blocks (two 3x3 convs each) per stage; 3 gives ResNet-20."""
+    head: Literal["policy_value", "q"] = "policy_value"
+    """'policy_value' for EXPI/EXPIRE, 'q' for DQN."""
+    value_scale: float = 100.0
+    """Seconds per unit of the value/Q outputs: targets are return-to-go / value_scale."""
+
+    def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}, not {self.head!r}")
+        if not self.filters or self.blocks_per_stage < 1:
+            raise ValueError("need at least one stage of at least one block")
+        if self.value_scale <= 0:
+            raise ValueError("value_scale must be positive")
+
+    @property
+    def depth(self) -> int:
+        """Weighted layers: stem + two convs per block + the dense head."""
+        return 2 + 2 * self.blocks_per_stage * len(self.filters)
+
+    @property
+    def input_shape(self) -> tuple[int, int, int]:
+        return (self.board, self.board, self.planes)
+
+
+# === The model ======================================================================
+
+
+def _conv_bn(x, filters: int, kernel: int, stride: int, name: str):
+    x = layers.Conv2D(filters, kernel, strides=stride, padding="same", use_bias=False,
+                      kernel_initializer="he_normal", name=f"{name}_conv")(x)
+    return layers.BatchNormalization(name=f"{name}_bn")(x)
+
+
+def _basic_block(x, filters: int, stride: int, name: str):
+    """conv-bn-relu-conv-bn, plus the skip (projected when the shape changes), then relu."""
+    shortcut = x
+    if stride != 1 or x.shape[-1] != filters:
+        shortcut = _conv_bn(x, filters, 1, stride, f"{name}_proj")
+    y = layers.Activation("relu", name=f"{name}_relu1")(_conv_bn(x, filters, 3, stride, f"{name}_a"))
+    y = _conv_bn(y, filters, 3, 1, f"{name}_b")
+    return layers.Activation("relu", name=f"{name}_out")(layers.Add(name=f"{name}_add")([y, shortcut]))
+
+
+def build_model(config: NetworkConfig) -> keras.Model:
+    """The Keras model: observation [B, board, board, planes] -> dict of head outputs (scaled)."""
+    obs = keras.Input(config.input_shape, name="observation")
+    x = layers.Activation("relu", name="stem_relu")(_conv_bn(obs, config.filters[0], 3, 1, "stem"))
+    for stage, filters in enumerate(config.filters):
+        for block in range(config.blocks_per_stage):
+            stride = 2 if stage > 0 and block == 0 else 1
+            x = _basic_block(x, filters, stride, f"s{stage}b{block}")
+    x = layers.GlobalAveragePooling2D(name="pool")(x)
+    if config.head == "q":
+        outputs = {"q": layers.Dense(config.actions, name="q")(x)}
+    else:
+        value = layers.Dense(1, name="value_dense")(x)
+        outputs = {
+            "policy_logits": layers.Dense(config.actions, name="policy_logits")(x),
+            "value": layers.Reshape((), name="value")(value),
+        }
+    return keras.Model(obs, outputs, name=f"resnet{config.depth}_{config.head}")
+
+
+def masked_logits(logits: tf.Tensor, valid: tf.Tensor) -> tf.Tensor:
+    """Logits with invalid actions at -inf (for softmax, log-softmax and argmax alike)."""
+    return tf.where(valid, logits, tf.constant(-np.inf, logits.dtype))
+
+
+def masked_softmax(logits: tf.Tensor, valid: tf.Tensor) -> tf.Tensor:
+    """Softmax over the valid actions; invalid ones (and rows with none valid) are exactly 0."""
+    probs = tf.nn.softmax(masked_logits(logits, valid), axis=-1)
+    return tf.where(valid, probs, tf.zeros_like(probs))  # an all-invalid row is NaN before this
+
+
+def value_target(seconds: np.ndarray | float, config: NetworkConfig) -> np.ndarray:
+    """Regression target of the value/Q head for a return-to-go in seconds."""
+    return np.asarray(seconds, dtype=np.float32) / np.float32(config.value_scale)
+
+
+# === Weights ========================================================================
+
+
+class WeightsMismatch(ValueError):
+    """Weights built for another architecture than the receiving model."""
+
+
+@dataclass(frozen=True)
+class Weights:
+    """A snapshot of a model's variables as they travel between learner and actors."""
+
+    version: int
+    """Monotone learner step/update counter of the snapshot."""
+    fingerprint: str
+    """`fingerprint(config, shapes)` of the model the arrays came from."""
+    arrays: tuple[np.ndarray, ...]
+    """`model.get_weights()` order, batch-norm moving statistics included."""
+
+
+def fingerprint(config: NetworkConfig, shapes: Sequence[Sequence[int]]) -> str:
+    """Short hash of the architecture: the config's fields and every variable's shape."""
+    doc = {"config": dataclasses.asdict(config), "shapes": [list(map(int, s)) for s in shapes]}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def model_fingerprint(model: keras.Model, config: NetworkConfig) -> str:
+    return fingerprint(config, [w.shape for w in model.weights])
+
+
+def get_weights(model: keras.Model, config: NetworkConfig, version: int) -> Weights:
+    """Snapshot of `model`'s variables (copies, so later training does not alter it)."""
+    arrays = tuple(np.array(a, copy=True) for a in model.get_weights())
+    return Weights(version, fingerprint(config, [a.shape for a in arrays]), arrays)
+
+
+def set_weights(model: keras.Model, config: NetworkConfig, weights: Weights) -> None:
+    """Load `weights` into `model`, or raise `WeightsMismatch` saying what differs."""
+    mine = model_fingerprint(model, config)
+    shapes = [tuple(w.shape) for w in model.weights]
+    theirs = [tuple(a.shape) for a in weights.arrays]
+    if weights.fingerprint != mine or shapes != theirs:
+        raise WeightsMismatch(
+            f"weights v{weights.version} have fingerprint {weights.fingerprint} "
+            f"({len(theirs)} arrays), this model has {mine} ({len(shapes)} arrays, {config}); "
+            f"{_first_difference(shapes, theirs)}")
+    model.set_weights(list(weights.arrays))
+
+
+def _first_difference(mine: list[tuple], theirs: list[tuple]) -> str:
+    for i, (a, b) in enumerate(zip(mine, theirs)):
+        if a != b:
+            return f"first differing array #{i}: model {a} vs weights {b}"
+    if len(mine) != len(theirs):
+        return f"array counts differ: model {len(mine)} vs weights {len(theirs)}"
+    return "shapes agree, so the configs differ (e.g. head or value_scale)"
+
+
+# === Compiled inference =============================================================
+
+DEFAULT_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
+
+
+class Inference:
+    """Forward passes through one concrete graph per batch bucket, so nothing retraces.
+
+    A batch of n rows is zero-padded to the smallest bucket >= n (larger batches are split
+    into chunks of the largest bucket); each bucket's graph is traced once, on first use.
+    `trace_count` counts traces, for the tests. Outputs are numpy, values in seconds.
+    """
+
+    def __init__(self, model: keras.Model, config: NetworkConfig,
+                 buckets: Sequence[int] = DEFAULT_BUCKETS) -> None:
+        if not buckets or list(buckets) != sorted(set(buckets)) or buckets[0] < 1:
+            raise ValueError(f"buckets must be increasing positive sizes, not {buckets}")
+        self.model = model
+        self.config = config
+        self.buckets = tuple(int(b) for b in buckets)
+        self.trace_count = 0
+        self._function = tf.function(self._forward, autograph=False)
+        self._graphs: dict[int, object] = {}
+
+    def _forward(self, obs: tf.Tensor, valid: tf.Tensor) -> tuple[tf.Tensor, tf.Tensor]:
+        self.trace_count += 1  # Python side effect: runs only while tracing
+        out = self.model(obs, training=False)
+        scale = tf.constant(self.config.value_scale, tf.float32)
+        if self.config.head == "q":
+            q = masked_logits(out["q"] * scale, valid)
+            return q, tf.argmax(q, axis=-1, output_type=tf.int32)
+        return masked_softmax(out["policy_logits"], valid), out["value"] * scale
+
+    def _graph(self, bucket: int):
+        graph = self._graphs.get(bucket)
+        if graph is None:
+            graph = self._function.get_concrete_function(
+                tf.TensorSpec((bucket, *self.config.input_shape), tf.float32),
+                tf.TensorSpec((bucket, self.config.actions), tf.bool))
+            self._graphs[bucket] = graph
+        return graph
+
+    def bucket(self, n: int) -> int:
+        """The padded batch size used for n rows (n <= the largest bucket)."""
+        for b in self.buckets:
+            if b >= n:
+                return b
+        return self.buckets[-1]
+
+    def __call__(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(probs [n, A], value seconds [n]) or, for the Q head, (masked Q [n, A], argmax [n])."""
+        obs = np.asarray(obs, dtype=np.float32)
+        valid = np.asarray(valid, dtype=bool)
+        n = obs.shape[0]
+        if obs.shape[1:] != self.config.input_shape or valid.shape != (n, self.config.actions):
+            raise ValueError(f"expected obs [n, {self.config.input_shape}] and valid [n, "
+                             f"{self.config.actions}], got {obs.shape} and {valid.shape}")
+        step = self.buckets[-1]
+        parts = [self._run(obs[i:i + step], valid[i:i + step]) for i in range(0, max(n, 1), step)]
+        return (np.concatenate([p[0] for p in parts])[:n], np.concatenate([p[1] for p in parts])[:n])
+
+    def _run(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = obs.shape[0]
+        b = self.bucket(n)
+        if b != n:
+            obs = np.concatenate([obs, np.zeros((b - n, *obs.shape[1:]), np.float32)])
+            valid = np.concatenate([valid, np.zeros((b - n, valid.shape[1]), bool)])
+        first, second = self._graph(b)(tf.constant(obs), tf.constant(valid))
+        return first.numpy()[:n], second.numpy()[:n]

@@ -1,0 +1,56 @@
+"""K games' searches advanced in lock-step with one evaluator call per round."""
+from __future__ import annotations
+
+import numpy as np
+
+from tat.actor.config import expi, expire
+from tat.actor.evaluator import NetworkEvaluator, UniformEvaluator
+from tat.actor.selfplay import BatchedSearch
+from tat.actor.toy import ModelEnvironment, RandomMDP
+
+
+class RecordingEvaluator(UniformEvaluator):
+    """Uniform, and remembers the size of every batch it was asked for."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.batches: list[int] = []
+
+    def evaluate(self, features, valid):
+        self.batches.append(len(features))
+        return super().evaluate(features, valid)
+
+
+def envs(k: int, mdp: RandomMDP) -> list[ModelEnvironment]:
+    return [ModelEnvironment(mdp, np.random.default_rng(100 + i)) for i in range(k)]
+
+
+def test_one_evaluator_call_per_round_serves_all_games():
+    mdp = RandomMDP(seed=4, horizon=4, actions=3)
+    evaluator = RecordingEvaluator()
+    driver = BatchedSearch(envs(4, mdp), evaluator, expire(nodes_per_move=40), np.random.default_rng(0))
+    trajectories = driver.play(episodes=6)
+    assert len(trajectories) == 6 and driver.stats.episodes == 6
+    assert evaluator.calls == driver.stats.rounds == len(evaluator.batches)
+    assert max(evaluator.batches) == 4 and sum(evaluator.batches) == driver.stats.leaves
+    assert np.mean(evaluator.batches) > 2.5  # mostly full batches
+    for trajectory in trajectories:
+        assert len(trajectory.samples) == mdp.horizon
+        assert np.isclose(trajectory.samples[0].value, trajectory.total_return)
+        for sample in trajectory.samples:
+            assert np.isclose(sample.policy.sum(), 1.0) and np.all(sample.policy[~sample.valid] == 0)
+    assert all(g is None for g in driver.games)
+
+
+def test_batched_through_the_compiled_network():
+    from tat.network import Inference, NetworkConfig, build_model
+
+    config = NetworkConfig(board=3, planes=2, actions=3, filters=(4,), blocks_per_stage=1)
+    inference = Inference(build_model(config), config, buckets=(1, 2, 4, 8))
+    evaluator = NetworkEvaluator(inference)
+    mdp = RandomMDP(seed=1, horizon=3, actions=3)
+    driver = BatchedSearch(envs(8, mdp), evaluator, expi(nodes_per_move=20), np.random.default_rng(1))
+    trajectories = driver.play(episodes=8)
+    assert len(trajectories) == 8
+    assert evaluator.calls == driver.stats.rounds < driver.stats.leaves
+    assert inference.trace_count <= 4  # one graph per bucket, however many rounds

@@ -1,0 +1,109 @@
+"""The §8.1 network: shapes, masking, parameter count, weights transport, no retracing."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tat.network import (Inference, NetworkConfig, Weights, WeightsMismatch, build_model,
+                         get_weights, set_weights, value_target)
+
+TINY = NetworkConfig(filters=(4, 8), blocks_per_stage=1)
+TINY_Q = dataclasses.replace(TINY, head="q")
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return build_model(TINY)
+
+
+def _batch(n: int, config: NetworkConfig = TINY, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    obs = rng.random((n, *config.input_shape), dtype=np.float32)
+    valid = rng.random((n, config.actions)) < 0.5
+    valid[:, 0] = True
+    return obs, valid
+
+
+def test_default_is_resnet20_with_thesis_parameter_count():
+    config = NetworkConfig()
+    assert config.depth == 20
+    model = build_model(config)
+    assert model.count_params() == 274_827
+    assert build_model(dataclasses.replace(config, head="q")).count_params() == 274_762
+
+
+def test_policy_value_shapes_and_exact_masking(tiny):
+    inference = Inference(tiny, TINY, buckets=(8,))
+    obs, valid = _batch(5)
+    valid[3] = False  # a row with no valid action must give zeros, not NaN
+    probs, value = inference(obs, valid)
+    assert probs.shape == (5, 10) and value.shape == (5,)
+    assert np.all(probs[~valid] == 0.0)
+    assert np.all(np.isfinite(probs)) and np.all(np.isfinite(value))
+    np.testing.assert_allclose(probs[[0, 1, 2, 4]].sum(axis=1), 1.0, rtol=1e-5)
+    assert np.all(probs[valid] > 0)
+
+
+def test_inference_agrees_with_the_keras_model_despite_padding(tiny):
+    inference = Inference(tiny, TINY, buckets=(4, 16))
+    obs, valid = _batch(3)
+    probs, value = inference(obs, valid)
+    out = tiny(obs, training=False)
+    logits = np.where(valid, out["policy_logits"].numpy(), -np.inf)
+    expected = np.exp(logits - logits.max(1, keepdims=True))
+    np.testing.assert_allclose(probs, expected / expected.sum(1, keepdims=True), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(value, out["value"].numpy() * TINY.value_scale, rtol=1e-5)
+
+
+def test_q_head_masks_before_argmax():
+    model = build_model(TINY_Q)
+    obs, valid = _batch(6, TINY_Q)
+    q, action = Inference(model, TINY_Q, buckets=(8,))(obs, valid)
+    assert q.shape == (6, 10) and action.shape == (6,)
+    assert np.all(np.isneginf(q[~valid])) and np.all(np.isfinite(q[valid]))
+    assert np.all(valid[np.arange(6), action])
+    np.testing.assert_array_equal(action, np.argmax(q, axis=1))
+
+
+def test_no_retracing_within_a_bucket(tiny):
+    inference = Inference(tiny, TINY, buckets=(1, 2, 4, 8))
+    for n in (5, 6, 7, 8):
+        inference(*_batch(n))
+    assert inference.trace_count == 1
+    for n in (3, 4, 3):
+        inference(*_batch(n))
+    assert inference.trace_count == 2
+    probs, _ = inference(*_batch(20))  # chunks of 8, 8 and 4: graphs already traced
+    assert probs.shape == (20, 10) and inference.trace_count == 2
+
+
+def test_weights_round_trip_with_version():
+    tiny, other = build_model(TINY), build_model(TINY)
+    obs, valid = _batch(4)
+    weights = get_weights(tiny, TINY, version=7)
+    assert isinstance(weights, Weights) and weights.version == 7
+    assert all(isinstance(a, np.ndarray) for a in weights.arrays)
+    set_weights(other, TINY, weights)
+    for name, out in tiny(obs, training=False).items():
+        np.testing.assert_array_equal(out.numpy(), other(obs, training=False)[name].numpy())
+    # The snapshot is a copy: changing the model afterwards leaves it alone.
+    before = weights.arrays[0].copy()
+    tiny.weights[0].assign(tiny.weights[0] + 1.0)
+    np.testing.assert_array_equal(weights.arrays[0], before)
+
+
+@pytest.mark.parametrize("config", [
+    NetworkConfig(filters=(4, 16), blocks_per_stage=1),  # other shapes
+    TINY_Q,                                               # other head
+    dataclasses.replace(TINY, value_scale=1.0),           # same shapes, other meaning
+])
+def test_fingerprint_mismatch_is_refused(tiny, config):
+    weights = get_weights(build_model(config), config, version=1)
+    with pytest.raises(WeightsMismatch, match="fingerprint"):
+        set_weights(tiny, TINY, weights)
+
+
+def test_value_target_scaling():
+    np.testing.assert_allclose(value_target([0.0, 37.0], NetworkConfig()), [0.0, 0.37])
