@@ -14,6 +14,8 @@ import sys
 
 COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
+    "tat.replay.main",
+    "tat.router",
     "tat.sim.baseline",
     "tat.sim.play",
 )

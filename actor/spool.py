@@ -1,0 +1,200 @@
+"""The actor's outbox: every episode is on disk until the replay acknowledges it.
+
+    send(episode): write <dir>/<id>.episode atomically (tmp file, fsync, rename, fsync dir),
+                   then publish it
+    Ack(ids)     : delete those files
+    resend_due() : publish again every file older than `retry_after` without an ack
+
+So an episode survives a crash of the actor (it is resent from the spool at start), of the
+replay or of the router (it is resent until acked), and a lost ack costs one resend: the
+replay deduplicates by episode id, which is why ids must be unique over the run
+(`new_id()`: actor, a boot token, a sequence number).
+
+Publishing never happens under the lock that the ack callback takes: the ack arrives on a
+zenoh thread, and a publish blocked by back-pressure must not keep it waiting.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ..bus import Keys, payload_of, reliable_publisher
+from ..schemas import Ack, Episode, SchemaError, decode, encode
+from ..wire import EPISODE_ID
+
+if TYPE_CHECKING:
+    import zenoh
+
+log = logging.getLogger(__name__)
+
+SUFFIX = ".episode"
+TMP_PREFIX = ".tmp-"
+
+
+class Spool:
+    """A directory of encoded episodes keyed by id; writes are atomic and durable."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for stale in self.directory.glob(TMP_PREFIX + "*"):  # a write cut short by a crash
+            stale.unlink(missing_ok=True)
+
+    def path(self, episode_id: str) -> Path:
+        if not EPISODE_ID.fullmatch(episode_id):
+            raise ValueError(f"episode id {episode_id!r} must match {EPISODE_ID.pattern}")
+        return self.directory / (episode_id + SUFFIX)
+
+    def write(self, episode_id: str, payload: bytes) -> None:
+        """Store `payload` under `episode_id`; when this returns it survives a crash."""
+        final = self.path(episode_id)
+        tmp = self.directory / f"{TMP_PREFIX}{episode_id}-{os.getpid()}"
+        with open(tmp, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+        fd = os.open(self.directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)  # the rename itself must be on disk, not just the file's data
+        finally:
+            os.close(fd)
+
+    def read(self, episode_id: str) -> bytes | None:
+        """The payload, or None if it is gone (acknowledged meanwhile)."""
+        try:
+            return self.path(episode_id).read_bytes()
+        except FileNotFoundError:
+            return None
+
+    def remove(self, episode_id: str) -> bool:
+        """Delete an episode; False if it was not there."""
+        try:
+            self.path(episode_id).unlink()
+            return True
+        except FileNotFoundError:
+            return False
+
+    def ids(self) -> list[str]:
+        """Ids of the stored episodes, oldest first."""
+        entries = []
+        for p in self.directory.glob("*" + SUFFIX):
+            try:
+                entries.append((p.stat().st_mtime_ns, p.name[: -len(SUFFIX)]))
+            except FileNotFoundError:
+                continue
+        return [name for _, name in sorted(entries)]
+
+    def __len__(self) -> int:
+        return len(self.ids())
+
+
+class SpooledSender:
+    """Spool, publish, and resend episodes until acknowledged."""
+
+    def __init__(self, spool: Spool, actor: str, publish: Callable[[bytes], None],
+                 retry_after: float = 10.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.spool = spool
+        self.actor = actor
+        self.publish = publish
+        self.retry_after = retry_after
+        self.clock = clock
+        self.boot = f"{int(time.time()):x}{secrets.token_hex(3)}"
+        self._seq = 0
+        self._lock = threading.Lock()
+        # id -> time of the last publish; what is already spooled at start is due at once.
+        self._sent: dict[str, float] = {i: float("-inf") for i in spool.ids()}
+        self.acked = 0
+        self.resent = 0
+        if self._sent:
+            log.info("spool %s: %d unacknowledged episodes to resend", spool.directory, len(self._sent))
+
+    def new_id(self) -> str:
+        """A fresh episode id, unique over restarts: <actor>.<boot>.<seq>."""
+        with self._lock:
+            self._seq += 1
+            return f"{self.actor}.{self.boot}.{self._seq}"
+
+    @property
+    def pending(self) -> int:
+        """Episodes not yet acknowledged."""
+        with self._lock:
+            return len(self._sent)
+
+    def send(self, episode: Episode) -> None:
+        """Spool `episode` durably, then publish it. An invalid episode raises SchemaError
+        here, at its source, instead of being rejected silently by the replay."""
+        if episode.actor != self.actor:
+            raise ValueError(f"episode of actor {episode.actor!r} sent by {self.actor!r}")
+        payload = encode(episode)
+        decode(payload, Episode)
+        self.spool.write(episode.id, payload)
+        with self._lock:
+            self._sent[episode.id] = self.clock()
+        self._publish(episode.id, payload)
+
+    def on_ack(self, ack: Ack) -> int:
+        """Forget the acknowledged episodes; how many were pending."""
+        if ack.actor != self.actor:
+            return 0
+        done = 0
+        for episode_id in ack.episode_ids:
+            with self._lock:
+                known = self._sent.pop(episode_id, None) is not None
+            if known:
+                self.spool.remove(episode_id)
+                done += 1
+        with self._lock:
+            self.acked += done
+        return done
+
+    def resend_due(self, limit: int | None = None) -> int:
+        """Publish again the episodes unacknowledged for `retry_after` s, oldest first."""
+        now = self.clock()
+        with self._lock:
+            due = sorted((t, i) for i, t in self._sent.items() if now - t >= self.retry_after)
+            due = due[:limit] if limit is not None else due
+            for _, episode_id in due:
+                self._sent[episode_id] = now
+        count = 0
+        for _, episode_id in due:
+            payload = self.spool.read(episode_id)
+            if payload is not None:  # None: acknowledged since we looked
+                self._publish(episode_id, payload)
+                count += 1
+        self.resent += count
+        return count
+
+    def _publish(self, episode_id: str, payload: bytes) -> None:
+        try:
+            self.publish(payload)
+        except Exception:  # session closed or the like: the spool keeps it, resend_due retries
+            log.warning("publishing %s failed; will retry", episode_id, exc_info=True)
+
+
+class BusSender(SpooledSender):
+    """A SpooledSender wired to the bus: publishes on trajectory/<actor>, listens on ack/<actor>."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, actor: str, spool: Spool,
+                 retry_after: float = 10.0) -> None:
+        self._publisher = reliable_publisher(session, keys.trajectory(actor))
+        super().__init__(spool, actor, self._publisher.put, retry_after)
+        self.bad_acks = 0
+        self._subscriber = session.declare_subscriber(keys.ack(actor), self._on_ack_sample)
+
+    def _on_ack_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self.on_ack(decode(payload_of(sample), Ack, max_size=1 << 20))
+        except SchemaError as exc:
+            self.bad_acks += 1
+            log.warning("ignoring a malformed ack on %s: %s", sample.key_expr, exc)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self._publisher.undeclare()

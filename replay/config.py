@@ -1,0 +1,47 @@
+"""Configuration of the replay service (parsed only in `tat.replay.main`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..schemas import MAX_ACK_IDS
+from ..wire import MAX_PAYLOAD, NAME
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """What `tat replay` needs beyond the bus session."""
+
+    store: Path
+    """Directory of the SQLite store (created if missing); survives restarts."""
+    run: str = "default"
+    """Run name: the service serves tat/<run>/..."""
+    id: str = "0"
+    """This replay's id in its acks and its metrics key tat/<run>/metrics/replay/<id>."""
+    window: int = 100_000
+    """Positions sampled from: the most recent N moves over all stored episodes."""
+    transitions: int = 5000
+    """DQN transition buffer: the most recent N moves (thesis §8.2.1)."""
+    max_payload: int = MAX_PAYLOAD
+    """Bigger episode payloads are rejected unread ("oversized"); also bounds replies."""
+    metrics_interval: float = 5.0
+    """Seconds between Metrics publications."""
+    batch: int = 64
+    """Most episodes stored in one transaction (one fsync) before they are acknowledged."""
+    inbox: int = 256
+    """Messages buffered between zenoh's threads and the service loop; when full, zenoh's
+    receive thread waits, and BLOCK congestion control slows the publishers down."""
+    seed: int | None = None
+    """Seed of the sampling RNG (None: fresh entropy)."""
+
+    def __post_init__(self) -> None:
+        for name in ("run", "id"):
+            if not NAME.fullmatch(getattr(self, name)):
+                raise ValueError(f"{name} {getattr(self, name)!r} must match {NAME.pattern}")
+        for name in ("window", "transitions", "max_payload", "batch", "inbox"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.batch > MAX_ACK_IDS:
+            raise ValueError(f"batch must be <= {MAX_ACK_IDS} (the ids of one Ack), got {self.batch}")
+        if self.metrics_interval <= 0:
+            raise ValueError(f"metrics_interval must be > 0, got {self.metrics_interval}")

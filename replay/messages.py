@@ -1,0 +1,190 @@
+"""What the learner asks the replay and what it gets back (the replay's queryables).
+
+    key (tat.bus.Keys)        request              reply
+    replay/sample             SampleRequest(n)     Positions     uniform over the last `window` positions
+    replay/transitions        TransitionsRequest   Transitions   uniform over the last 5000 moves (DQN)
+    replay/episodes           EpisodesRequest      EpisodeBatch  whole episodes after a sequence number
+
+Errors come back as zenoh error replies whose text starts with a reason ("empty: ...",
+"bad_request: ..."); `tat.replay.client` turns them into None or `ReplayError`.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..schemas import (
+    BOOL,
+    F32,
+    MAX_MOVES,
+    MAX_REWARD,
+    MAX_VERSION,
+    POLICY_TOL,
+    U8,
+    Episode,
+    Message,
+    decode,
+    encode,
+    features,
+    read_actions,
+    read_bounded,
+    read_states,
+    state_fields,
+)
+from ..sim.protocol import N_ACTIONS
+from ..wire import Fields, pack, pack_array
+
+MAX_BATCH = 1 << 16
+"""Rows of one sample reply."""
+MAX_EPISODES = 10_000
+"""Episodes of one EpisodesRequest."""
+
+
+@dataclass(frozen=True, eq=False)
+class SampleRequest(Message):
+    """Ask for `n` positions drawn uniformly (with replacement) from the replay's window."""
+
+    TAG: ClassVar[str] = "sample_request"
+    n: int
+
+    def fields(self) -> dict[str, Any]:
+        return {"n": int(self.n)}
+
+    @classmethod
+    def read(cls, f: Fields) -> SampleRequest:
+        return cls(f.int("n", 1, MAX_BATCH))
+
+
+@dataclass(frozen=True, eq=False)
+class TransitionsRequest(Message):
+    """Ask for `n` DQN transitions drawn uniformly from the replay's transition buffer."""
+
+    TAG: ClassVar[str] = "transitions_request"
+    n: int
+
+    def fields(self) -> dict[str, Any]:
+        return {"n": int(self.n)}
+
+    @classmethod
+    def read(cls, f: Fields) -> TransitionsRequest:
+        return cls(f.int("n", 1, MAX_BATCH))
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodesRequest(Message):
+    """Ask for up to `limit` whole episodes with sequence number > `after`, oldest first."""
+
+    TAG: ClassVar[str] = "episodes_request"
+    after: int
+    limit: int
+
+    def fields(self) -> dict[str, Any]:
+        return {"after": int(self.after), "limit": int(self.limit)}
+
+    @classmethod
+    def read(cls, f: Fields) -> EpisodesRequest:
+        return cls(f.int("after", 0, MAX_VERSION), f.int("limit", 1, MAX_EPISODES))
+
+
+@dataclass(frozen=True, eq=False)
+class Positions(Message):
+    """A batch of training positions (s_t, valid_t, p_t, return-to-go, a_t)."""
+
+    TAG: ClassVar[str] = "positions"
+    maps: np.ndarray
+    gold: np.ndarray
+    target: np.ndarray
+    valid: np.ndarray
+    policies: np.ndarray
+    values: np.ndarray
+    """float32[n]: return-to-go in seconds (scale with `tat.network.value_target`)."""
+    actions: np.ndarray
+    window: int
+    """Positions the sample was drawn from."""
+
+    def features(self) -> np.ndarray:
+        return features(self.maps, self.gold, self.target)
+
+    def fields(self) -> dict[str, Any]:
+        return {**state_fields(self.maps, self.gold, self.target), "valid": pack_array(self.valid, BOOL),
+                "policies": pack_array(self.policies, F32), "values": pack_array(self.values, F32),
+                "actions": pack_array(self.actions, U8), "window": int(self.window)}
+
+    @classmethod
+    def read(cls, f: Fields) -> Positions:
+        maps, gold, target = read_states(f, None)
+        n = len(maps)
+        return cls(maps, gold, target, f.array("valid", BOOL, (n, N_ACTIONS)),
+                   read_bounded(f, "policies", n, 0.0, 1.0 + POLICY_TOL, N_ACTIONS),
+                   read_bounded(f, "values", n, 0.0, MAX_REWARD * MAX_MOVES), read_actions(f, "actions", n),
+                   f.int("window", 0, MAX_VERSION))
+
+
+@dataclass(frozen=True, eq=False)
+class Transitions(Message):
+    """A batch of DQN transitions (s, a, r, s', done); `next_valid` masks the max over s'."""
+
+    TAG: ClassVar[str] = "transitions"
+    maps: np.ndarray
+    gold: np.ndarray
+    target: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_maps: np.ndarray
+    next_gold: np.ndarray
+    next_target: np.ndarray
+    next_valid: np.ndarray
+    done: np.ndarray
+    """bool[n]: s' is terminal (main building fell); False also for time-limit cuts."""
+
+    def fields(self) -> dict[str, Any]:
+        return {**state_fields(self.maps, self.gold, self.target),
+                **state_fields(self.next_maps, self.next_gold, self.next_target, "next_"),
+                "actions": pack_array(self.actions, U8), "rewards": pack_array(self.rewards, F32),
+                "next_valid": pack_array(self.next_valid, BOOL), "done": pack_array(self.done, BOOL)}
+
+    @classmethod
+    def read(cls, f: Fields) -> Transitions:
+        maps, gold, target = read_states(f, None)
+        n = len(maps)
+        next_maps, next_gold, next_target = read_states(f, n, "next_")
+        return cls(maps, gold, target, read_actions(f, "actions", n), read_bounded(f, "rewards", n, 0.0, MAX_REWARD),
+                   next_maps, next_gold, next_target, f.array("next_valid", BOOL, (n, N_ACTIONS)),
+                   f.array("done", BOOL, (n,)))
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeBatch(Message):
+    """Reply to EpisodesRequest: stored episodes with their sequence numbers, ascending."""
+
+    TAG: ClassVar[str] = "episode_batch"
+    items: tuple[tuple[int, Episode], ...]
+    newest: int
+    """Highest sequence number in the store (items may stop earlier: limit or size)."""
+
+    @staticmethod
+    def encode_raw(items: Sequence[tuple[int, bytes]], newest: int) -> bytes:
+        """Encode from stored episode payloads without decoding them again (the replay's path)."""
+        return pack(EpisodeBatch.TAG, {"items": [[seq, raw] for seq, raw in items], "newest": newest})
+
+    def fields(self) -> dict[str, Any]:
+        return {"items": [[seq, encode(ep)] for seq, ep in self.items], "newest": self.newest}
+
+    @classmethod
+    def read(cls, f: Fields) -> EpisodeBatch:
+        items = []
+        for i, item in enumerate(f.list("items", 100_000)):
+            if not (isinstance(item, list) and len(item) == 2 and isinstance(item[0], int)
+                    and not isinstance(item[0], bool) and isinstance(item[1], bytes)):
+                raise f.fail("field_type", "items", f"item {i} is not [seq, episode bytes]")
+            items.append((item[0], decode(item[1], Episode)))
+        seqs = [s for s, _ in items]
+        if any(b <= a for a, b in zip(seqs, seqs[1:])) or (seqs and seqs[0] < 1):
+            raise f.fail("inconsistent", "items", "sequence numbers not positive and ascending")
+        newest = f.int("newest", 0, MAX_VERSION)
+        if seqs and seqs[-1] > newest:
+            raise f.fail("inconsistent", "newest", f"{newest} < last item {seqs[-1]}")
+        return cls(tuple(items), newest)

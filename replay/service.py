@@ -1,0 +1,244 @@
+"""The replay service: episodes in, durably stored, acknowledged, and served to the learner.
+
+The shape of zenoh's examples/z_storage.py: a subscriber and queryables over a store. All
+zenoh callbacks only put (kind, ...) into one bounded inbox; a single loop thread owns the
+store and the window and handles the inbox in order, so nothing here needs a lock. Per
+round the loop takes up to `batch` messages, validates the episodes, stores the good ones in
+ONE transaction, and only after that commit publishes the acks; then it answers queries.
+
+A full inbox makes zenoh's receive thread wait in our callback; with BLOCK congestion
+control that back-pressure reaches the publishers instead of dropping episodes.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from ..bus import Keys, payload_of, put_lossy
+from ..schemas import Ack, Episode, Metrics, SchemaError, decode, encode
+from .config import ReplayConfig
+from .messages import EpisodeBatch, EpisodesRequest, SampleRequest, TransitionsRequest
+from .stats import Stats
+from .store import Store
+from .window import MoveWindow
+
+log = logging.getLogger(__name__)
+
+POLL_S = 0.2
+REQUEST_MAX = 4096
+"""Bytes of a learner request; they are a few numbers."""
+REPLY_OVERHEAD = 4096
+"""Envelope bytes kept free when filling an EpisodeBatch up to max_payload."""
+
+
+class ReplayService:
+    """One replay on one zenoh session; `run(stop)` serves until `stop` is set."""
+
+    def __init__(self, config: ReplayConfig, session: zenoh.Session) -> None:
+        self.config = config
+        self.session = session
+        self.keys = Keys(config.run)
+        self.window = MoveWindow(max(config.window, config.transitions))
+        self.stats = Stats()
+        self.rng = np.random.default_rng(config.seed)
+        self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue(config.inbox)
+        self._closing = threading.Event()
+        self.store: Store | None = None
+        self._answers: dict[str, Callable[[bytes], bytes]] = {
+            "sample": self._sample, "transitions": self._transitions, "episodes": self._episodes}
+        # Replies go on the queryable's own key: a query's key may be a wildcard.
+        self._reply_keys = {"sample": self.keys.replay_sample, "transitions": self.keys.replay_transitions,
+                            "episodes": self.keys.replay_episodes}
+
+    # --- lifecycle ------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        self.store = Store(self.config.store)
+        try:
+            self._load_window()
+            entities = self._declare()
+            try:
+                log.info("replay %s ready on %s/ (%d episodes, %d positions)",
+                         self.config.id, self.keys.root, self.store.episodes, self.store.moves)
+                self._loop(stop)
+            finally:
+                self._closing.set()
+                for entity in entities:
+                    entity.undeclare()
+                self._drop_pending()
+        finally:
+            self.store.close()
+            log.info("replay %s stopped", self.config.id)
+
+    def _declare(self) -> list[Any]:
+        k = self.keys
+        return [self.session.declare_subscriber(k.trajectories, self._on_sample),
+                self.session.declare_queryable(k.replay_sample, self._on_query("sample")),
+                self.session.declare_queryable(k.replay_transitions, self._on_query("transitions")),
+                self.session.declare_queryable(k.replay_episodes, self._on_query("episodes"))]
+
+    def _load_window(self) -> None:
+        """Refill the in-memory window from the newest stored episodes after a restart."""
+        assert self.store is not None
+        for payload in self.store.recent(self.window.capacity):
+            try:
+                self.window.add(decode(payload, Episode, max_size=len(payload)))
+            except SchemaError as exc:  # e.g. stored under an older schema version
+                log.warning("stored episode not reloaded: %s", exc)
+
+    def _drop_pending(self) -> None:
+        """Finalize queued queries so their queriers stop waiting; episodes are retried."""
+        while True:
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if item[0] == "query":
+                item[2].drop()
+
+    # --- zenoh callbacks (zenoh's threads) ------------------------------------------
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        size = len(sample.payload)
+        if size > self.config.max_payload:  # do not even copy it
+            self._enqueue(("oversized", str(sample.key_expr), size))
+        else:
+            self._enqueue(("episode", str(sample.key_expr), payload_of(sample)))
+
+    def _on_query(self, kind: str) -> Callable[[zenoh.Query], None]:
+        return lambda q: self._enqueue(("query", kind, q))
+
+    def _enqueue(self, item: tuple[Any, ...]) -> None:
+        while not self._closing.is_set():
+            try:
+                self.inbox.put(item, timeout=POLL_S)
+                return
+            except queue.Full:
+                continue
+        if item[0] == "query":
+            item[2].drop()
+
+    # --- the loop -------------------------------------------------------------------
+
+    def _loop(self, stop: threading.Event) -> None:
+        next_metrics = time.monotonic()
+        while not stop.is_set():
+            items = self._take(timeout=max(0.0, min(POLL_S, next_metrics - time.monotonic())))
+            self._ingest([i for i in items if i[0] in ("episode", "oversized")])
+            for item in items:
+                if item[0] == "query":
+                    self._answer(item[1], item[2])
+            if time.monotonic() >= next_metrics:
+                self._publish_metrics()
+                next_metrics = time.monotonic() + self.config.metrics_interval
+
+    def _take(self, timeout: float) -> list[tuple[Any, ...]]:
+        """The next inbox items: wait up to `timeout` for one, then take what is there."""
+        try:
+            items = [self.inbox.get(timeout=timeout)] if timeout > 0 else [self.inbox.get_nowait()]
+        except queue.Empty:
+            return []
+        while len(items) < self.config.batch:
+            try:
+                items.append(self.inbox.get_nowait())
+            except queue.Empty:
+                break
+        return items
+
+    def _ingest(self, items: list[tuple[Any, ...]]) -> None:
+        """Validate, store in one transaction, then acknowledge every good episode."""
+        good: list[tuple[Episode, bytes]] = []
+        for kind, key, payload in items:
+            try:
+                if kind == "oversized":
+                    raise SchemaError("oversized", f"{payload} bytes > limit {self.config.max_payload}")
+                good.append((self._validate(key, payload), payload))
+            except SchemaError as exc:
+                self._rejected(key, exc)
+        if not good:
+            return
+        assert self.store is not None
+        try:
+            seqs = self.store.add(good)
+        except Exception:  # disk full, I/O error: nothing is acked, the actors will resend
+            self.stats.count("store_errors")
+            log.exception("could not store %d episodes", len(good))
+            return
+        acks: dict[str, list[str]] = defaultdict(list)
+        for (ep, _), seq in zip(good, seqs):
+            if seq is None:
+                self.stats.count("duplicates")
+            else:
+                self.window.add(ep)
+                self.stats.count("stored")
+                self.stats.count("stored_positions", ep.moves)
+            acks[ep.actor].append(ep.id)
+        for actor, ids in acks.items():
+            self._send(self.keys.ack(actor), encode(Ack(actor, tuple(ids), self.config.id)))
+
+    def _send(self, key: str, payload: bytes) -> None:
+        """A lossy put that cannot stop the loop: a lost ack means one resend, nothing worse."""
+        try:
+            put_lossy(self.session, key, payload)
+        except Exception:
+            self.stats.count("send_errors")
+            log.warning("could not publish on %s", key, exc_info=True)
+
+    def _validate(self, key: str, payload: bytes) -> Episode:
+        ep = decode(payload, Episode, self.config.max_payload)
+        if ep.actor != Keys.last_chunk(key):
+            raise SchemaError("actor_mismatch", f"episode of actor {ep.actor!r} published on {key}")
+        return ep
+
+    def _rejected(self, key: str, exc: SchemaError) -> None:
+        n = self.stats.reject(exc.reason)
+        if n <= 10 or n % 1000 == 0:  # a flood of bad messages must not flood the log
+            log.warning("rejected message #%d for %s on %s: %s", n, exc.reason, key, exc)
+
+    # --- queries --------------------------------------------------------------------
+
+    def _answer(self, kind: str, q: zenoh.Query) -> None:
+        with q:
+            self.stats.count(f"queries/{kind}")
+            try:
+                reply = self._answers[kind](payload_of(q))
+            except SchemaError as exc:
+                self.stats.count("bad_queries")
+                q.reply_err(f"bad_request: {exc}".encode())
+            except LookupError as exc:
+                q.reply_err(f"empty: {exc}".encode())
+            else:
+                q.reply(self._reply_keys[kind], reply)
+
+    def _sample(self, payload: bytes) -> bytes:
+        req = decode(payload, SampleRequest, REQUEST_MAX)
+        return encode(self.window.sample_positions(req.n, self.config.window, self.rng))
+
+    def _transitions(self, payload: bytes) -> bytes:
+        req = decode(payload, TransitionsRequest, REQUEST_MAX)
+        return encode(self.window.sample_transitions(req.n, self.config.transitions, self.rng))
+
+    def _episodes(self, payload: bytes) -> bytes:
+        req = decode(payload, EpisodesRequest, REQUEST_MAX)
+        assert self.store is not None
+        items = self.store.after(req.after, req.limit, self.config.max_payload - REPLY_OVERHEAD)
+        return EpisodeBatch.encode_raw(items, self.store.newest)
+
+    # --- metrics --------------------------------------------------------------------
+
+    def _publish_metrics(self) -> None:
+        assert self.store is not None
+        gauges = {"episodes": self.store.episodes, "positions": self.store.moves,
+                  "newest_seq": self.store.newest, "window_positions": self.window.available(self.config.window),
+                  "transition_buffer": self.window.available(self.config.transitions),
+                  "inbox": self.inbox.qsize()}
+        metrics = Metrics("replay", self.config.id, self.stats.snapshot(gauges), time.time())
+        self._send(self.keys.metrics("replay", self.config.id), encode(metrics))

@@ -1,0 +1,118 @@
+"""The most recent moves in memory, for uniform sampling of positions and transitions.
+
+Moves are numbered globally in arrival order: episode k holds the moves
+[start_k, start_k + T_k). Sampling "uniform over the last N moves" draws global indices in
+[total - N, total) and finds each one's episode with one searchsorted, so an episode that
+straddles the window's edge contributes only its newest moves. Whole episodes are kept
+while any of their moves lies in the last `capacity` moves.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..schemas import Episode
+from ..sim.protocol import MAP_SIZE, N_ACTIONS
+from .messages import Positions, Transitions
+
+
+@dataclass(frozen=True)
+class _Entry:
+    episode: Episode
+    start: int
+    """Global index of the episode's first move."""
+    values: np.ndarray
+    """float32[T] returns-to-go, computed once at arrival."""
+
+    @property
+    def end(self) -> int:
+        return self.start + self.episode.moves
+
+
+class MoveWindow:
+    """Recent episodes covering at least the last `capacity` moves."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._entries: deque[_Entry] = deque()
+        self._total = 0
+        self._starts: np.ndarray | None = None  # cache for searchsorted, rebuilt after changes
+
+    @property
+    def total(self) -> int:
+        """Moves ever added (the global index of the next move)."""
+        return self._total
+
+    @property
+    def held(self) -> int:
+        """Moves currently kept (>= min(capacity, total))."""
+        return self._total - self._entries[0].start if self._entries else 0
+
+    def add(self, episode: Episode) -> None:
+        self._entries.append(_Entry(episode, self._total, episode.returns_to_go()))
+        self._total += episode.moves
+        while self._entries and self._entries[0].end <= self._total - self.capacity:
+            self._entries.popleft()
+        self._starts = None
+
+    def available(self, last: int) -> int:
+        """Moves a sample restricted to the last `last` moves draws from."""
+        return min(last, self.held)
+
+    def _draw(self, n: int, last: int, rng: np.random.Generator) -> list[tuple[_Entry, np.ndarray, np.ndarray]]:
+        """n uniform moves among the last `last`: (entry, output rows, move indices) groups."""
+        if self._starts is None:
+            self._starts = np.fromiter((e.start for e in self._entries), dtype=np.int64, count=len(self._entries))
+        g = rng.integers(self._total - self.available(last), self._total, size=n)
+        which = np.searchsorted(self._starts, g, side="right") - 1
+        groups = []
+        for k in np.unique(which):
+            rows = np.flatnonzero(which == k)
+            entry = self._entries[int(k)]
+            groups.append((entry, rows, g[rows] - entry.start))
+        return groups
+
+    def sample_positions(self, n: int, last: int, rng: np.random.Generator) -> Positions:
+        """n positions (s_t, valid_t, p_t, return-to-go_t, a_t) uniform over the last `last` moves."""
+        if self.held == 0:
+            raise LookupError("no positions yet")
+        out = _empty_positions(n)
+        for entry, rows, t in self._draw(n, last, rng):
+            ep = entry.episode
+            out["maps"][rows], out["gold"][rows], out["target"][rows] = ep.maps[t], ep.gold[t], ep.target[t]
+            out["valid"][rows], out["policies"][rows] = ep.valid[t], ep.policies[t]
+            out["values"][rows], out["actions"][rows] = entry.values[t], ep.actions[t]
+        return Positions(**out, window=self.available(last))
+
+    def sample_transitions(self, n: int, last: int, rng: np.random.Generator) -> Transitions:
+        """n transitions (s_t, a_t, r_t, s_t+1, done) uniform over the last `last` moves."""
+        if self.held == 0:
+            raise LookupError("no transitions yet")
+        out = _empty_transitions(n)
+        for entry, rows, t in self._draw(n, last, rng):
+            ep = entry.episode
+            out["maps"][rows], out["gold"][rows], out["target"][rows] = ep.maps[t], ep.gold[t], ep.target[t]
+            out["actions"][rows], out["rewards"][rows] = ep.actions[t], ep.rewards[t]
+            out["next_maps"][rows], out["next_gold"][rows] = ep.maps[t + 1], ep.gold[t + 1]
+            out["next_target"][rows], out["next_valid"][rows] = ep.target[t + 1], ep.valid[t + 1]
+            # Only the last move of an episode that ended by destruction is terminal; a cut
+            # at the time limit bootstraps from s_T like any other move.
+            out["done"][rows] = ep.terminal & (t == ep.moves - 1)
+        return Transitions(**out)
+
+
+def _states(n: int, prefix: str = "") -> dict[str, np.ndarray]:
+    return {prefix + "maps": np.zeros((n, MAP_SIZE, MAP_SIZE), np.uint8), prefix + "gold": np.zeros(n, np.float32),
+            prefix + "target": np.zeros((n, 2), np.uint8)}
+
+
+def _empty_positions(n: int) -> dict[str, np.ndarray]:
+    return {**_states(n), "valid": np.zeros((n, N_ACTIONS), bool), "policies": np.zeros((n, N_ACTIONS), np.float32),
+            "values": np.zeros(n, np.float32), "actions": np.zeros(n, np.uint8)}
+
+
+def _empty_transitions(n: int) -> dict[str, np.ndarray]:
+    return {**_states(n), "actions": np.zeros(n, np.uint8), "rewards": np.zeros(n, np.float32),
+            **_states(n, "next_"), "next_valid": np.zeros((n, N_ACTIONS), bool), "done": np.zeros(n, bool)}

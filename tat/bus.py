@@ -1,0 +1,229 @@
+"""The bus: key expressions, the zenoh session config, and publishing/query helpers.
+
+Every key lives under `tat/<run>/` so several runs can share one router::
+
+    tat/<run>/trajectory/<actor>          Episode        actor -> replay   BLOCK, reliable
+    tat/<run>/ack/<actor>                 Ack            replay -> actor   DROP (retries cover loss)
+    tat/<run>/weights                     Weights        learner -> all    BLOCK, reliable
+    tat/<run>/weights/latest              queryable      learner: the newest Weights
+    tat/<run>/eval/<version>              EvalResult     evaluator -> all  BLOCK
+    tat/<run>/metrics/<component>/<id>    Metrics        anyone            DROP (telemetry)
+    tat/<run>/replay/sample               queryable      SampleRequest -> Positions
+    tat/<run>/replay/transitions          queryable      TransitionsRequest -> Transitions
+    tat/<run>/replay/episodes             queryable      EpisodesRequest -> EpisodeBatch
+
+Messages are in `tat.schemas` (and `tat.replay.messages`). Measured with zenoh 1.10.2:
+
+* Congestion control DROP (the default) lost most messages of a fast publisher (131 of 2000
+  50 kB puts arrived through a router); BLOCK delivered all 2000 — so episodes and weights
+  block. Acks and metrics use DROP: they are small, a lost ack only costs one resend (the
+  replay deduplicates), and a lossy path cannot take part in a back-pressure deadlock.
+* A peer that does not listen cannot be reached through a router (the router does not
+  broker between peers, even with peers_failover_brokering); so services that go through a
+  router run in client mode (the CLI default). A client cannot open without a router up, but
+  reconnects (and re-declares) by itself when the router restarts.
+* Shared memory is on by default; it is turned off here because segments left in /dev/shm
+  by a SIGTERMed process outlive it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from .wire import NAME
+
+if TYPE_CHECKING:  # zenoh is imported where it is used, so `tat --help` does not load it
+    import zenoh
+
+log = logging.getLogger(__name__)
+
+MODES = ("peer", "client", "router")
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+DEFAULT_RUN = "default"
+QUERY_TIMEOUT = 10.0
+
+
+class BusError(RuntimeError):
+    """A query got no usable reply (timeout, error reply, or no queryable)."""
+
+
+def check_name(name: str, what: str = "name") -> str:
+    """`name` if it is one safe key-expression chunk, else ValueError."""
+    if not NAME.fullmatch(name):
+        raise ValueError(f"{what} {name!r} must match {NAME.pattern}")
+    return name
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions of one run."""
+
+    run: str = DEFAULT_RUN
+
+    def __post_init__(self) -> None:
+        check_name(self.run, "run name")
+
+    @property
+    def root(self) -> str:
+        return f"tat/{self.run}"
+
+    def trajectory(self, actor: str) -> str:
+        return f"{self.root}/trajectory/{check_name(actor, 'actor id')}"
+
+    @property
+    def trajectories(self) -> str:
+        """Every actor's trajectory key (what the replay subscribes to)."""
+        return f"{self.root}/trajectory/*"
+
+    def ack(self, actor: str) -> str:
+        return f"{self.root}/ack/{check_name(actor, 'actor id')}"
+
+    @property
+    def weights(self) -> str:
+        return f"{self.root}/weights"
+
+    @property
+    def weights_latest(self) -> str:
+        return f"{self.root}/weights/latest"
+
+    def eval(self, version: int) -> str:
+        return f"{self.root}/eval/{int(version)}"
+
+    @property
+    def evals(self) -> str:
+        return f"{self.root}/eval/*"
+
+    def metrics(self, component: str, id: str) -> str:
+        return f"{self.root}/metrics/{check_name(component, 'component')}/{check_name(id, 'id')}"
+
+    @property
+    def all_metrics(self) -> str:
+        return f"{self.root}/metrics/**"
+
+    @property
+    def replay_sample(self) -> str:
+        return f"{self.root}/replay/sample"
+
+    @property
+    def replay_transitions(self) -> str:
+        return f"{self.root}/replay/transitions"
+
+    @property
+    def replay_episodes(self) -> str:
+        return f"{self.root}/replay/episodes"
+
+    @staticmethod
+    def last_chunk(key: str) -> str:
+        """The final chunk of a concrete key, e.g. the actor id of a trajectory key."""
+        return str(key).rsplit("/", 1)[-1]
+
+
+# === Session ========================================================================
+
+def make_config(connect: list[str], listen: list[str], mode: str = "peer") -> zenoh.Config:
+    """A zenoh Config with exactly these tcp endpoints, multicast scouting and shm off."""
+    import zenoh
+
+    if mode not in MODES:
+        raise ValueError(f"mode {mode!r} not in {MODES}")
+    for endpoint in (*connect, *listen):
+        if not endpoint.startswith("tcp/"):
+            raise ValueError(f"endpoint {endpoint!r}: only tcp/<host>:<port> endpoints are used")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # An empty list means "listen nowhere" rather than zenoh's default tcp/[::]:0 for peers.
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
+    return conf
+
+
+def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
+    """--connect, --listen, --mode and --run, as zenoh's examples/common.py does."""
+    g = parser.add_argument_group("bus")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help=f"zenoh endpoint to connect to, repeatable (default {DEFAULT_ROUTER} in client mode)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on, repeatable (e.g. tcp/127.0.0.1:7450)")
+    g.add_argument("--mode", "-m", choices=MODES[:2], default=default_mode,
+                   help=f"zenoh session mode (default {default_mode}: everything through the router)")
+    g.add_argument("--run", default=DEFAULT_RUN, type=run_name,
+                   help=f"run name: all keys live under tat/<run>/ (default {DEFAULT_RUN})")
+
+
+def run_name(text: str) -> str:
+    """argparse type of --run."""
+    return check_name(text, "run name")
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The session config of a command that called `add_session_args`."""
+    connect = list(args.connect)
+    if not connect and (args.mode == "client" or not args.listen):  # a client needs a router
+        connect = [DEFAULT_ROUTER]
+    return make_config(connect, list(args.listen), args.mode)
+
+
+# === Publishing and querying ========================================================
+
+def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher that blocks rather than drops when queues are full (episodes, weights)."""
+    import zenoh
+
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def put_reliable(session: zenoh.Session, key: str, payload: bytes) -> None:
+    """One blocking put (for rare messages that must arrive, e.g. an EvalResult)."""
+    import zenoh
+
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def put_lossy(session: zenoh.Session, key: str, payload: bytes) -> None:
+    """One put that never blocks the caller (acks, metrics)."""
+    import zenoh
+
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.DROP)
+
+
+def payload_of(sample: zenoh.Sample | zenoh.Query) -> bytes:
+    """The payload bytes of a sample or query (b"" for a query without one)."""
+    p = sample.payload
+    return b"" if p is None else p.to_bytes()
+
+
+def query(session: zenoh.Session, key: str, payload: bytes, timeout: float = QUERY_TIMEOUT) -> bytes:
+    """The payload of the first successful reply to a get on `key`, or BusError.
+
+    An error reply raises BusError with the queryable's text, which starts with a reason.
+    """
+    errors: list[str] = []
+    for reply in session.get(key, payload=payload, timeout=timeout):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+    if errors:
+        raise BusError(errors[0])
+    raise BusError(f"no reply on {key} within {timeout} s")
+
+
+def serve_latest(session: zenoh.Session, key: str, latest: Callable[[], bytes | None]) -> zenoh.Queryable:
+    """A queryable on `key` replying with `latest()` (e.g. the newest encoded Weights).
+
+    `latest` runs on a zenoh thread and must be quick; None replies "empty: ...".
+    """
+    def on_query(q: zenoh.Query) -> None:
+        with q:
+            value = latest()
+            if value is None:
+                q.reply_err(f"empty: nothing published on {key} yet".encode())
+            else:
+                q.reply(key, value)
+    return session.declare_queryable(key, on_query)

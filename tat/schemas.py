@@ -1,0 +1,345 @@
+"""Every message on the bus, as frozen dataclasses with validating msgpack codecs.
+
+    encode(message) -> bytes                      any message below
+    decode(payload, Episode, max_size) -> Episode  raises SchemaError(reason, message)
+
+The envelope and field checks are `tat.wire`'s; this module says what each message holds.
+The learner <-> replay queries and replies are in `tat.replay.messages`. Decoded arrays are
+read-only views of the payload (no copies).
+
+An episode of T moves carries T+1 *states* s_0..s_T (map field bytes, gold, target, valid
+mask; s_T is the state after the last move) and T *moves* (action, search policy, reward).
+The final state is what DQN bootstraps from when the episode was cut at the time limit
+(terminal=False), and what the (s, a, r, s', done) of the last move needs. The [13,13,8]
+network tensor is derived, not sent: `features(maps, gold, target)`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+
+from .sim.observation import CH_GOLD, CH_TARGET, field_table
+from .sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES
+from .wire import (
+    EPISODE_ID,
+    MAX_PAYLOAD,
+    NAME,
+    Fields,
+    SchemaError,
+    pack,
+    pack_array,
+    read_array,
+    unpack,
+)
+
+U8, F32, BOOL = "|u1", "<f4", "|b1"
+AGENTS = ("expi", "expire", "dqn")
+MAX_MOVES = 200_000
+"""Moves per episode: 1000 s at dt = 0.005 s, and still under MAX_PAYLOAD."""
+MAX_REWARD = 3600.0
+"""A step's reward is at most its dt in seconds."""
+MAX_FIELD_BYTE = 0x80 + (N_BUILDING_TYPES << 4) - 1
+"""0xCF: building type 4 (wall) at full health; higher bytes name no building type."""
+MAX_VERSION = 1 << 53
+FINGERPRINT = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
+WEIGHT_DTYPES = ("<f2", "<f4", "<f8", "|i1", "<i2", "<i4", "<i8", "|u1", "|b1")
+POLICY_TOL = 1e-3
+MAX_ACK_IDS = 4096
+
+M = TypeVar("M", bound="Message")
+
+
+class Message:
+    """Base of the messages: a type tag, field-wise equality that understands arrays."""
+
+    TAG: ClassVar[str]
+    __hash__ = None  # type: ignore[assignment]  # arrays are mutable-typed; no hashing
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_same(getattr(self, f.name), getattr(other, f.name)) for f in dataclasses.fields(self))
+
+    def fields(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    @classmethod
+    def read(cls: type[M], f: Fields) -> M:
+        raise NotImplementedError
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype \
+            and np.array_equal(a, b)
+    if isinstance(a, (tuple, list)) and isinstance(b, (tuple, list)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def encode(message: Message) -> bytes:
+    """The wire bytes of `message` (arrays cast to their schema dtypes)."""
+    return pack(message.TAG, message.fields())
+
+
+def decode(payload: bytes | bytearray | memoryview, kind: type[M], max_size: int = MAX_PAYLOAD) -> M:
+    """Validate `payload` as a message of class `kind`, or raise SchemaError with a reason."""
+    f = unpack(payload, kind.TAG, max_size)
+    message = kind.read(f)
+    f.finish()
+    return message
+
+
+def features(maps: np.ndarray, gold: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """float32[B, 13, 13, 8] network input of B states (as `tat.sim.observation.to_batch`)."""
+    b = len(maps)
+    out = field_table()[maps]
+    out[np.arange(b), target[:, 0], target[:, 1], CH_TARGET] = 1.0
+    out[:, :, :, CH_GOLD] = np.floor(gold.astype(np.float64))[:, None, None]
+    return out
+
+
+# === Field groups ===================================================================
+
+def read_states(f: Fields, n: int | None, prefix: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """maps uint8[n,13,13] (known field bytes), gold float32[n] >= 0, target uint8[n,2] < 13."""
+    maps = f.array(prefix + "maps", U8, (n, MAP_SIZE, MAP_SIZE))
+    n = len(maps)
+    gold = f.array(prefix + "gold", F32, (n,))
+    target = f.array(prefix + "target", U8, (n, 2))
+    if maps.size and maps.max() > MAX_FIELD_BYTE:
+        raise f.fail("range", prefix + "maps", f"field byte {maps.max():#x} names no building type")
+    if not np.all(np.isfinite(gold) & (gold >= 0)):
+        raise f.fail("range", prefix + "gold", "negative or non-finite gold")
+    if target.size and target.max() >= MAP_SIZE:
+        raise f.fail("range", prefix + "target", f"coordinate {target.max()} >= {MAP_SIZE}")
+    return maps, gold, target
+
+
+def read_actions(f: Fields, name: str, n: int) -> np.ndarray:
+    a = f.array(name, U8, (n,))
+    if a.size and a.max() >= N_ACTIONS:
+        raise f.fail("range", name, f"action {a.max()} >= {N_ACTIONS}")
+    return a
+
+
+def read_bounded(f: Fields, name: str, n: int, lo: float, hi: float, cols: int | None = None) -> np.ndarray:
+    """float32 [n] or [n, cols] with every value finite and in [lo, hi]."""
+    a = f.array(name, F32, (n,) if cols is None else (n, cols))
+    if not np.all(np.isfinite(a) & (a >= lo) & (a <= hi)):
+        raise f.fail("range", name, f"values outside [{lo}, {hi}] or non-finite")
+    return a
+
+
+def state_fields(maps: np.ndarray, gold: np.ndarray, target: np.ndarray, prefix: str = "") -> dict[str, Any]:
+    return {prefix + "maps": pack_array(maps, U8), prefix + "gold": pack_array(gold, F32),
+            prefix + "target": pack_array(target, U8)}
+
+
+# === Episodes =======================================================================
+
+@dataclass(frozen=True, eq=False)
+class Episode(Message):
+    """One finished self-play episode of T moves, as an actor sends it to the replay."""
+
+    TAG: ClassVar[str] = "episode"
+    id: str
+    """Unique over the run (e.g. `<actor>.<boot>.<seq>`); the replay deduplicates on it."""
+    actor: str
+    agent: str
+    """One of AGENTS: expi, expire, dqn."""
+    weights_version: int
+    """Version of the weights that played it."""
+    maps: np.ndarray
+    """uint8[T+1, 13, 13]: field bytes of s_0..s_T, indexed [x, y] as on the wire."""
+    gold: np.ndarray
+    """float32[T+1]"""
+    target: np.ndarray
+    """uint8[T+1, 2]: target location (x, y)."""
+    valid: np.ndarray
+    """bool[T+1, 10]: valid actions of each state."""
+    actions: np.ndarray
+    """uint8[T]: a_t, valid in s_t."""
+    policies: np.ndarray
+    """float32[T, 10]: search policy at s_t, 0 on invalid actions; all zeros allowed for dqn."""
+    rewards: np.ndarray
+    """float32[T]: reward of move t (seconds the main building stood)."""
+    total_return: float
+    """Sum of the rewards = survival time in seconds."""
+    terminal: bool
+    """True if the main building fell in s_T; False if the episode was cut (time limit)."""
+    created: float
+    """Unix time the episode ended."""
+    wall_time: float
+    """Seconds the actor spent playing it."""
+    timing: Mapping[str, float] = field(default_factory=dict)
+    """Optional breakdown of wall_time, e.g. {"search_s": .., "network_s": .., "env_s": ..}."""
+
+    @property
+    def moves(self) -> int:
+        return len(self.actions)
+
+    def returns_to_go(self) -> np.ndarray:
+        """float32[T]: sum of the rewards from move t to the end (the value target, gamma = 1)."""
+        return np.cumsum(self.rewards[::-1].astype(np.float64))[::-1].astype(np.float32)
+
+    def features(self) -> np.ndarray:
+        """float32[T+1, 13, 13, 8]: the network input of every state."""
+        return features(self.maps, self.gold, self.target)
+
+    def fields(self) -> dict[str, Any]:
+        return {
+            "id": self.id, "actor": self.actor, "agent": self.agent,
+            "weights_version": int(self.weights_version),
+            **state_fields(self.maps, self.gold, self.target),
+            "valid": pack_array(self.valid, BOOL), "actions": pack_array(self.actions, U8),
+            "policies": pack_array(self.policies, F32), "rewards": pack_array(self.rewards, F32),
+            "total_return": float(self.total_return), "terminal": bool(self.terminal),
+            "created": float(self.created), "wall_time": float(self.wall_time),
+            "timing": {k: float(v) for k, v in self.timing.items()},
+        }
+
+    @classmethod
+    def read(cls, f: Fields) -> Episode:
+        head = dict(id=f.str("id", EPISODE_ID), actor=f.str("actor", NAME), agent=f.str("agent", NAME),
+                    weights_version=f.int("weights_version", 0, MAX_VERSION))
+        if head["agent"] not in AGENTS:
+            raise f.fail("range", "agent", f"{head['agent']!r} not in {AGENTS}")
+        actions = f.array("actions", U8, (None,))
+        moves = len(actions)
+        if not 1 <= moves <= MAX_MOVES:
+            raise f.fail("range", "actions", f"{moves} moves not in [1, {MAX_MOVES}]")
+        maps, gold, target = read_states(f, moves + 1)
+        valid = f.array("valid", BOOL, (moves + 1, N_ACTIONS))
+        actions = read_actions(f, "actions", moves)
+        rewards = read_bounded(f, "rewards", moves, 0.0, MAX_REWARD)
+        policies = read_bounded(f, "policies", moves, 0.0, 1.0 + POLICY_TOL, N_ACTIONS)
+        ep = cls(**head, maps=maps, gold=gold, target=target, valid=valid, actions=actions,
+                 policies=policies, rewards=rewards, total_return=f.float("total_return", 0.0),
+                 terminal=f.bool("terminal"), created=f.float("created", 0.0),
+                 wall_time=f.float("wall_time", 0.0), timing=f.floats("timing", 32))
+        _check_episode(ep, f)
+        return ep
+
+
+def _check_episode(ep: Episode, f: Fields) -> None:
+    """Cross-field rules: actions valid, policies on valid actions summing to 1, the return."""
+    moves = np.arange(ep.moves)
+    if not ep.valid[moves, ep.actions].all():
+        t = int(np.flatnonzero(~ep.valid[moves, ep.actions])[0])
+        raise f.fail("inconsistent", "actions", f"move {t}: action {ep.actions[t]} is not valid")
+    if np.any(ep.policies[~ep.valid[:-1]] > 1e-6):
+        raise f.fail("inconsistent", "policies", "probability on an invalid action")
+    sums = ep.policies.astype(np.float64).sum(axis=1)
+    normal = np.abs(sums - 1.0) <= POLICY_TOL
+    if not np.all(normal | ((sums == 0.0) & (ep.agent == "dqn"))):
+        raise f.fail("inconsistent", "policies", "a row does not sum to 1")
+    total = float(ep.rewards.astype(np.float64).sum())
+    if abs(total - ep.total_return) > 1e-4 * max(1.0, total) + 1e-6 * ep.moves:
+        raise f.fail("inconsistent", "total_return", f"{ep.total_return} != sum of rewards {total}")
+
+
+# === Acknowledgements, weights, metrics, evaluation =================================
+
+@dataclass(frozen=True, eq=False)
+class Ack(Message):
+    """The replay has durably stored (or already had) these episodes: the actor may forget them."""
+
+    TAG: ClassVar[str] = "ack"
+    actor: str
+    episode_ids: tuple[str, ...]
+    replay: str
+    """Id of the acknowledging replay service."""
+
+    def fields(self) -> dict[str, Any]:
+        return {"actor": self.actor, "episode_ids": list(self.episode_ids), "replay": self.replay}
+
+    @classmethod
+    def read(cls, f: Fields) -> Ack:
+        actor = f.str("actor", NAME)
+        ids = f.list("episode_ids", MAX_ACK_IDS)
+        for i in ids:
+            if not isinstance(i, str) or not EPISODE_ID.fullmatch(i):
+                raise f.fail("range", "episode_ids", f"bad episode id {str(i)[:80]!r}")
+        return cls(actor, tuple(ids), f.str("replay", NAME))
+
+
+@dataclass(frozen=True, eq=False)
+class Weights(Message):
+    """A snapshot of the network; same fields as `tat.network.Weights` (convert field-wise)."""
+
+    TAG: ClassVar[str] = "weights"
+    version: int
+    fingerprint: str
+    """Architecture hash (`tat.network.fingerprint`); receivers check it before loading."""
+    arrays: tuple[np.ndarray, ...]
+
+    def fields(self) -> dict[str, Any]:
+        return {"version": int(self.version), "fingerprint": self.fingerprint,
+                "arrays": [pack_array(a) for a in self.arrays]}
+
+    @classmethod
+    def read(cls, f: Fields) -> Weights:
+        version = f.int("version", 0, MAX_VERSION)
+        fingerprint = f.str("fingerprint", FINGERPRINT)
+        arrays = []
+        for i, v in enumerate(f.list("arrays", 4096)):
+            a = read_array(v, f"weights.arrays[{i}]", WEIGHT_DTYPES)
+            if a.dtype.kind == "f" and not np.isfinite(a).all():
+                raise f.fail("range", "arrays", f"array {i} has NaN or infinite values")
+            arrays.append(a)
+        return cls(version, fingerprint, tuple(arrays))
+
+
+@dataclass(frozen=True, eq=False)
+class Metrics(Message):
+    """A component's current measurements; names are slash-namespaced (`replay/episodes`)."""
+
+    TAG: ClassVar[str] = "metrics"
+    component: str
+    id: str
+    values: Mapping[str, float]
+    """NaN and infinities are allowed: a diverged loss is worth reporting."""
+    timestamp: float
+    """Unix time of the measurement."""
+
+    def fields(self) -> dict[str, Any]:
+        return {"component": self.component, "id": self.id,
+                "values": {k: float(v) for k, v in self.values.items()}, "timestamp": float(self.timestamp)}
+
+    @classmethod
+    def read(cls, f: Fields) -> Metrics:
+        return cls(f.str("component", NAME), f.str("id", NAME), f.floats("values", 1024, finite=False),
+                   f.float("timestamp", 0.0))
+
+
+@dataclass(frozen=True, eq=False)
+class EvalResult(Message):
+    """Greedy evaluation of one weights version."""
+
+    TAG: ClassVar[str] = "eval"
+    version: int
+    mean_return: float
+    """Mean survival time in seconds."""
+    episodes: int
+    wall_time: float
+
+    def fields(self) -> dict[str, Any]:
+        return {"version": int(self.version), "mean_return": float(self.mean_return),
+                "episodes": int(self.episodes), "wall_time": float(self.wall_time)}
+
+    @classmethod
+    def read(cls, f: Fields) -> EvalResult:
+        return cls(f.int("version", 0, MAX_VERSION), f.float("mean_return", 0.0),
+                   f.int("episodes", 1, 10_000_000), f.float("wall_time", 0.0))
+
+
+__all__ = [
+    "AGENTS", "Ack", "Episode", "EvalResult", "MAX_PAYLOAD", "Message", "Metrics", "SchemaError",
+    "Weights", "decode", "encode", "features",
+]

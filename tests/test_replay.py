@@ -1,0 +1,274 @@
+"""The replay: its store and window alone, then the real service — as a `tat replay`
+process behind a `tat router` process, and in-process for the cases that need a fresh one."""
+from __future__ import annotations
+
+import sqlite3
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from busutil import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
+from tat.bus import BusError, Keys, make_config, payload_of, query, reliable_publisher
+from tat.replay.client import ReplayClient, ReplayError
+from tat.replay.config import ReplayConfig
+from tat.replay.service import ReplayService
+from tat.replay.store import FILENAME, Store
+from tat.replay.window import MoveWindow
+from tat.schemas import Ack, Episode, Metrics, decode, encode
+
+pytestmark = pytest.mark.timeout(60)
+
+MAX_PAYLOAD = 1 << 20
+
+
+# === Store ==========================================================================
+
+def test_store_deduplicates_and_survives_reopening(tmp_path: Path) -> None:
+    eps = [make_episode("a", i, moves=5 + i) for i in range(4)]
+    store = Store(tmp_path)
+    assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert store.db.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
+    assert store.add([(e, encode(e)) for e in eps[:3]]) == [1, 2, 3]
+    assert store.add([(eps[1], encode(eps[1])), (eps[3], encode(eps[3])), (eps[3], encode(eps[3]))]) == [None, 4, None]
+    store.close()
+    store = Store(tmp_path)
+    assert (store.episodes, store.moves, store.newest) == (4, 5 + 6 + 7 + 8, 4)
+    assert store.ids() == [e.id for e in eps]
+    assert [s for s, _ in store.after(1, 10, 1 << 30)] == [2, 3, 4]
+    assert [s for s, _ in store.after(0, 2, 1 << 30)] == [1, 2]
+    assert [s for s, _ in store.after(0, 10, 1)] == [1]  # over budget: still one, never stuck
+    assert decode(store.recent(8)[0], Episode) == eps[3]
+    assert [decode(p, Episode).id for p in store.recent(9)] == [eps[2].id, eps[3].id]
+    store.close()
+
+
+# === Window =========================================================================
+
+def _numbered(actor: str, seq: int, moves: int, first: int, terminal: bool = True) -> Episode:
+    """An episode whose state t has gold = first + t, so samples show where they came from."""
+    ep = make_episode(actor, seq, moves=moves, terminal=terminal)
+    return Episode(**{**ep.__dict__, "gold": np.arange(first, first + moves + 1, dtype=np.float32)})
+
+
+def test_positions_come_from_the_last_n_moves_only() -> None:
+    window = MoveWindow(capacity=50)
+    first = 0
+    for seq in range(10):
+        window.add(_numbered("a", seq, 20, first * 1000))
+        first += 1
+    assert window.total == 200 and 50 <= window.held < 70
+    rng = np.random.default_rng(1)
+    pos = window.sample_positions(2000, last=50, rng=rng)
+    # the last 50 moves: 10 of episode 7, all of episodes 8 and 9
+    assert set(np.unique(pos.gold // 1000)) == {7, 8, 9}
+    assert pos.gold[pos.gold // 1000 == 7].min() >= 7000 + 10
+    assert pos.window == 50
+    ep9 = [g for g in pos.gold if g >= 9000]
+    assert len(set(ep9)) == 20  # every move of the newest episode, not its final state
+    small = window.sample_positions(500, last=5, rng=rng)
+    assert set(small.gold) <= {9015.0, 9016.0, 9017.0, 9018.0, 9019.0}
+
+
+def test_transitions_pair_each_move_with_the_next_state() -> None:
+    window = MoveWindow(capacity=5000)
+    window.add(_numbered("a", 0, 6, 0, terminal=True))
+    window.add(_numbered("a", 1, 4, 100, terminal=False))
+    tr = window.sample_transitions(500, last=5000, rng=np.random.default_rng(2))
+    np.testing.assert_array_equal(tr.next_gold, tr.gold + 1)
+    assert set(tr.gold[tr.done]) == {5.0}  # only the last move of the destroyed episode
+    assert 103.0 in set(tr.gold[~tr.done])  # the cut episode's last move bootstraps
+    ep = window._entries[0].episode
+    rows = tr.gold < 100
+    np.testing.assert_array_equal(tr.actions[rows], ep.actions[tr.gold[rows].astype(int)])
+    np.testing.assert_array_equal(tr.next_valid[rows], ep.valid[tr.gold[rows].astype(int) + 1])
+
+
+# === In-process service =============================================================
+
+@contextmanager
+def replay_in_process(store: Path, run: str = "inproc") -> Iterator[ReplayClient]:
+    """A ReplayService thread on a listening peer session, and a client session's ReplayClient."""
+    port = free_port()
+    with zenoh.open(make_config([], [endpoint(port)], "peer")) as service_session, \
+            zenoh.open(make_config([endpoint(port)], [], "client")) as client_session:
+        stop_event = threading.Event()
+        service = ReplayService(ReplayConfig(store=store, run=run, metrics_interval=1.0), service_session)
+        thread = threading.Thread(target=service.run, args=(stop_event,), daemon=True)
+        thread.start()
+        client = ReplayClient(client_session, Keys(run), timeout=2.0)
+        try:
+            wait_until(lambda: _answers(client), 10, "the replay to answer")
+            yield client
+        finally:
+            stop_event.set()
+            thread.join(10)
+            assert not thread.is_alive()
+
+
+def _answers(client: ReplayClient) -> bool:
+    try:
+        client.episodes(0, 1)
+        return True
+    except ReplayError:
+        return False
+
+
+def _publish_and_wait_acks(session: zenoh.Session, keys: Keys, eps: list[Episode], timeout: float = 30) -> set[str]:
+    acked: set[str] = set()
+    actor = eps[0].actor
+    sub = session.declare_subscriber(keys.ack(actor), lambda s: acked.update(decode(payload_of(s), Ack).episode_ids))
+    time.sleep(0.2)
+    pub = reliable_publisher(session, keys.trajectory(actor))
+    for payload in [encode(e) for e in eps]:
+        pub.put(payload)
+    try:
+        wait_until(lambda: acked >= {e.id for e in eps}, timeout, f"acks of {len(eps)} episodes")
+    finally:
+        pub.undeclare()
+        sub.undeclare()
+    return acked
+
+
+def test_an_empty_replay_answers_none_and_a_restarted_one_reloads(tmp_path: Path) -> None:
+    with replay_in_process(tmp_path) as client:
+        assert client.sample(8) is None
+        assert client.transitions(8) is None
+        assert client.episodes(0).items == ()
+        _publish_and_wait_acks(client.session, client.keys, [make_episode("r", i, moves=4) for i in range(3)])
+    with replay_in_process(tmp_path) as client:
+        batch = client.sample(100)
+        assert batch is not None and batch.window == 12
+        assert client.episodes(0).newest == 3
+
+
+# === The replay as processes behind a router ========================================
+
+@dataclass
+class Cluster:
+    router: subprocess.Popen
+    port: int
+    replay: subprocess.Popen
+    session: zenoh.Session
+    keys: Keys
+    client: ReplayClient
+    store: Path
+    log: Path
+
+
+def start_replay(store: Path, router_port: int, run: str, log: Path) -> subprocess.Popen:
+    return tat_process(["replay", "--store", str(store), "--connect", endpoint(router_port), "--run", run,
+                        "--id", "r0", "--max-payload", str(MAX_PAYLOAD), "--metrics-interval", "0.3",
+                        "--window", "1000", "--transitions", "50"], log)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    tmp = tmp_path_factory.mktemp("cluster")
+    port = free_port()
+    router = start_router(port, tmp / "router.log")
+    replay = start_replay(tmp / "store", port, "proc", tmp / "replay.log")
+    try:
+        with zenoh.open(make_config([endpoint(port)], [], "client")) as session:
+            keys = Keys("proc")
+            client = ReplayClient(session, keys, timeout=2.0)
+            wait_until(lambda: replay.poll() is not None or _answers(client), 15, "the replay process")
+            assert replay.poll() is None, (tmp / "replay.log").read_text()
+            yield Cluster(router, port, replay, session, keys, client, tmp / "store", tmp / "replay.log")
+    finally:
+        assert stop(replay) == 0, (tmp / "replay.log").read_text()
+        stop(router)
+
+
+def _stored(store: Path, actor: str) -> tuple[int, int]:
+    """(rows, distinct ids) of `actor` in the store, read by a second SQLite connection."""
+    with sqlite3.connect(f"file:{store / FILENAME}?mode=ro", uri=True) as db:
+        return db.execute("SELECT COUNT(*), COUNT(DISTINCT id) FROM episodes WHERE actor = ?", (actor,)).fetchone()
+
+
+def test_200_fast_episodes_are_stored_exactly_once(cluster: Cluster) -> None:
+    eps = [make_episode("fast", i, moves=20) for i in range(200)]
+    _publish_and_wait_acks(cluster.session, cluster.keys, eps)
+    assert _stored(cluster.store, "fast") == (200, 200)
+    # Resending (what a spool does after a lost ack) is acknowledged again but not stored again.
+    _publish_and_wait_acks(cluster.session, cluster.keys, eps[:20])
+    assert _stored(cluster.store, "fast") == (200, 200)
+    ids, cursor = [], 0
+    while True:
+        page = cluster.client.episodes(after=cursor, limit=64)
+        if not page.items:
+            break
+        ids += [ep.id for _, ep in page.items if ep.actor == "fast"]
+        cursor = page.items[-1][0]
+    assert ids == [e.id for e in eps]  # in the order they came
+
+
+def test_learner_queries(cluster: Cluster) -> None:
+    newest = cluster.client.episodes(0, 1).newest
+    eps = [make_episode("learn", i, moves=10, terminal=i != 2) for i in range(5)]
+    _publish_and_wait_acks(cluster.session, cluster.keys, eps)
+    page = cluster.client.episodes(after=newest, limit=50)
+    assert [ep for _, ep in page.items] == eps and page.newest == newest + 5
+    assert [s for s, _ in page.items] == list(range(newest + 1, newest + 6))
+    pos = cluster.client.sample(64)
+    assert pos is not None and pos.maps.shape == (64, 13, 13) and pos.features().shape == (64, 13, 13, 8)
+    assert 50 <= pos.window <= 1000 and np.all(pos.values >= 0)
+    assert np.all(pos.valid[np.arange(64), pos.actions])
+    tr = cluster.client.transitions(32)
+    assert tr is not None and tr.next_maps.shape == (32, 13, 13) and tr.done.dtype == bool
+    # The transition buffer is the last 50 moves: the 5 episodes of 10 moves just sent.
+    learn_maps = {ep.maps[t].tobytes() for ep in eps for t in range(10)}
+    assert all(m.tobytes() in learn_maps for m in tr.maps)
+
+
+def _metrics(session: zenoh.Session, keys: Keys) -> tuple[list[Metrics], zenoh.Subscriber]:
+    got: list[Metrics] = []
+    sub = session.declare_subscriber(keys.metrics("replay", "r0"), lambda s: got.append(decode(payload_of(s), Metrics)))
+    return got, sub
+
+
+def test_malformed_and_oversized_messages_are_counted_and_serving_goes_on(cluster: Cluster) -> None:
+    import pickle
+
+    import msgpack
+
+    metrics, sub = _metrics(cluster.session, cluster.keys)
+    pub = reliable_publisher(cluster.session, cluster.keys.trajectory("bad"))
+    wrong_version = msgpack.unpackb(encode(make_episode("bad", 1)))
+    wrong_version["schema"] = 99
+    for payload in [b"\xc1garbage", pickle.dumps({"x": 1}), msgpack.packb(wrong_version),
+                    b"\0" * (2 * MAX_PAYLOAD), encode(make_episode("someone-else", 2)),
+                    encode(make_episode("bad", 3, moves=MAX_PAYLOAD // 200))]:
+        pub.put(payload)
+    want = {"replay/rejected/not_msgpack": 2, "replay/rejected/version": 1, "replay/rejected/oversized": 2,
+            "replay/rejected/actor_mismatch": 1}
+    wait_until(lambda: metrics and all(metrics[-1].values.get(k, 0) >= v for k, v in want.items()), 10,
+               f"metrics counting {want}")
+    assert cluster.replay.poll() is None
+    assert "rejected message" in cluster.log.read_text()
+    _publish_and_wait_acks(cluster.session, cluster.keys, [make_episode("bad", 4)])
+    assert cluster.client.sample(4) is not None
+    with pytest.raises(BusError, match="^bad_request"):
+        query(cluster.session, cluster.keys.replay_sample, b"not a request", timeout=2)
+    values = metrics[-1].values
+    assert values["replay/episodes"] >= 1 and values["replay/positions"] >= values["replay/episodes"]
+    assert "replay/stored_per_s" in values and values["replay/rejected"] >= 6
+    pub.undeclare()
+    sub.undeclare()
+
+
+def test_sigterm_stops_the_replay_cleanly(tmp_path: Path, cluster: Cluster) -> None:
+    proc = start_replay(tmp_path / "store", cluster.port, "other", tmp_path / "replay.log")
+    client = ReplayClient(cluster.session, Keys("other"), timeout=2.0)
+    wait_until(lambda: _answers(client), 15, "the second replay")
+    t0 = time.monotonic()
+    assert stop(proc) == 0
+    assert time.monotonic() - t0 < 3
+    assert "replay r0 stopped" in (tmp_path / "replay.log").read_text()

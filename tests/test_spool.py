@@ -1,0 +1,141 @@
+"""The actor's spool: atomic files, resends until acked, and the end-to-end guarantee —
+kill -9 the replay mid-stream, restart it, and every episode is stored exactly once."""
+from __future__ import annotations
+
+import json
+import signal
+import sqlite3
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from busutil import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
+from tat.actor.spool import SUFFIX, TMP_PREFIX, Spool, SpooledSender
+from tat.replay.store import FILENAME
+from tat.schemas import Ack, Episode, SchemaError, decode
+
+pytestmark = pytest.mark.timeout(60)
+
+HERE = Path(__file__).parent
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_spool_writes_atomically_and_lists_oldest_first(tmp_path: Path) -> None:
+    (tmp_path / f"{TMP_PREFIX}half-written-1").write_bytes(b"partial")  # a crash mid-write
+    spool = Spool(tmp_path)
+    assert not list(tmp_path.glob(TMP_PREFIX + "*"))
+    for i in range(3):
+        spool.write(f"a.b.{i}", b"payload %d" % i)
+        time.sleep(0.01)  # distinct mtimes
+    assert spool.ids() == ["a.b.0", "a.b.1", "a.b.2"] and len(spool) == 3
+    assert spool.read("a.b.1") == b"payload 1"
+    assert not list(tmp_path.glob(TMP_PREFIX + "*"))
+    assert spool.remove("a.b.1") and not spool.remove("a.b.1")
+    assert spool.read("a.b.1") is None
+    assert Spool(tmp_path).ids() == ["a.b.0", "a.b.2"]  # what a restarted actor finds
+    with pytest.raises(ValueError):
+        spool.write("../escape", b"x")
+
+
+def test_sender_resends_until_acked(tmp_path: Path) -> None:
+    sent: list[bytes] = []
+    clock = FakeClock()
+    sender = SpooledSender(Spool(tmp_path), "a", sent.append, retry_after=5.0, clock=clock)
+    ids = [sender.new_id() for _ in range(3)]
+    assert len(set(ids)) == 3 and all(i.startswith(f"a.{sender.boot}.") for i in ids)
+    for i in ids:
+        sender.send(make_episode("a", 0, episode_id=i))
+    assert len(sent) == 3 and sender.pending == 3 and len(list(tmp_path.glob("*" + SUFFIX))) == 3
+    assert decode(sent[0], Episode).id == ids[0]
+    clock.now += 4.9
+    assert sender.resend_due() == 0
+    assert sender.on_ack(Ack("a", (ids[0], "unknown.id"), "r")) == 1
+    assert sender.on_ack(Ack("other-actor", (ids[1],), "r")) == 0
+    clock.now += 0.2
+    assert sender.resend_due() == 2 and [decode(p, Episode).id for p in sent[3:]] == ids[1:]
+    assert sender.resend_due() == 0  # not again before retry_after
+    sender.on_ack(Ack("a", tuple(ids), "r"))
+    assert sender.pending == 0 and not list(tmp_path.iterdir())
+
+
+def test_a_restarted_sender_resends_the_spool_at_once_and_survives_publish_errors(tmp_path: Path) -> None:
+    def broken(payload: bytes) -> None:
+        raise RuntimeError("session closed")
+
+    first = SpooledSender(Spool(tmp_path), "a", broken, retry_after=60.0)
+    first.send(make_episode("a", 1, episode_id="a.x.1"))  # spooled even though publish failed
+    sent: list[bytes] = []
+    second = SpooledSender(Spool(tmp_path), "a", sent.append, retry_after=60.0)
+    assert second.pending == 1 and second.resend_due() == 1
+    assert decode(sent[0], Episode).id == "a.x.1"
+
+
+def test_invalid_episodes_fail_at_the_sender(tmp_path: Path) -> None:
+    sender = SpooledSender(Spool(tmp_path), "a", lambda p: None)
+    ep = make_episode("a", 1)
+    with pytest.raises(SchemaError):
+        sender.send(Episode(**{**ep.__dict__, "total_return": 1e6}))
+    with pytest.raises(ValueError):
+        sender.send(make_episode("b", 1))
+    assert sender.pending == 0 and not list(tmp_path.iterdir())
+
+
+# === kill -9 =========================================================================
+
+def _count(store: Path) -> int:
+    try:
+        with sqlite3.connect(f"file:{store / FILENAME}?mode=ro", uri=True) as db:
+            return db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+    except sqlite3.OperationalError:  # not created yet
+        return 0
+
+
+def _replay(store: Path, port: int, log: Path) -> subprocess.Popen:
+    return tat_process(["replay", "--store", str(store), "--connect", endpoint(port), "--run", "crash",
+                        "--id", "r0", "--metrics-interval", "1"], log)
+
+
+def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> None:
+    count = 150
+    port = free_port()
+    router = start_router(port, tmp_path / "router.log")
+    store = tmp_path / "store"
+    replay = _replay(store, port, tmp_path / "replay.log")
+    publisher = None
+    try:
+        wait_until(lambda: "ready" in (tmp_path / "replay.log").read_text(), 15, "the replay")
+        publisher = subprocess.Popen(
+            [PYTHON, str(HERE / "busutil.py"), "publish", "--connect", endpoint(port), "--run", "crash",
+             "--actor", "spooler", "--spool", str(tmp_path / "spool"), "--count", str(count),
+             "--interval", "0.02", "--retry-after", "0.5", "--timeout", "40"],
+            stdout=subprocess.PIPE, stderr=open(tmp_path / "publisher.log", "wb"))
+        wait_until(lambda: _count(store) >= 30, 20, "30 episodes stored")
+        replay.send_signal(signal.SIGKILL)
+        replay.wait(5)
+        stored_at_kill = _count(store)
+        assert stored_at_kill < count, "the kill must happen mid-stream"
+        time.sleep(0.5)  # the publisher keeps sending into the void meanwhile
+        replay = _replay(store, port, tmp_path / "replay2.log")
+        out, _ = publisher.communicate(timeout=45)
+        assert publisher.returncode == 0, (tmp_path / "publisher.log").read_text()
+        report = json.loads(out)
+        assert report["pending"] == 0 and report["resent"] > 0
+        assert not list((tmp_path / "spool").glob("*" + SUFFIX))  # acks emptied the spool
+    finally:
+        if publisher and publisher.poll() is None:
+            publisher.kill()
+        assert stop(replay) == 0
+        stop(router)
+    with sqlite3.connect(store / FILENAME) as db:
+        ids = [r[0] for r in db.execute("SELECT id FROM episodes ORDER BY seq")]
+    assert len(ids) == count == len(set(ids))
+    assert set(ids) == {f"spooler.{report['boot']}.{i}" for i in range(1, count + 1)}
