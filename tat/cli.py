@@ -5,12 +5,20 @@ subparser and sets `func` (called with the parsed namespace, returns the exit co
 command, write that function and add the module's name to COMMANDS — one line, so parallel
 work does not collide. Keep heavy imports (TensorFlow, zenoh) inside `func`, not at the
 module's top, so that `tat --help` stays instant.
+
+Every option can also come from the environment, as containers and Kubernetes prefer:
+`--connect` from TAT_CONNECT, `--store` from TAT_STORE, and so on (TAT_ + the option's
+name in upper case, dashes as underscores). The command line wins over the environment;
+list options take whitespace- or comma-separated values.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
 import sys
+from collections.abc import Mapping
 
 COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
@@ -34,9 +42,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+ENV_PREFIX = "TAT_"
+
+
+def env_name(action: argparse.Action) -> str | None:
+    """TAT_CONNECT for --connect; None for positionals and --help-like actions."""
+    longs = [o for o in action.option_strings if o.startswith("--")]
+    if not longs or action.dest in (argparse.SUPPRESS, "help"):
+        return None
+    return ENV_PREFIX + longs[0][2:].replace("-", "_").upper()
+
+
+def apply_environment(parser: argparse.ArgumentParser, environ: Mapping[str, str]) -> None:
+    """Turn TAT_* variables into the defaults of every subcommand's options."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in set(action.choices.values()):
+                apply_environment(sub, environ)
+            continue
+        name = env_name(action)
+        if name is None or name not in environ:
+            continue
+        value = environ[name]
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            truthy = value.strip().lower() in ("1", "true", "yes", "on")
+            action.default = truthy if isinstance(action, argparse._StoreTrueAction) else not truthy
+        elif action.nargs in ("*", "+") or isinstance(action, argparse._AppendAction):
+            convert = action.type or str
+            action.default = [convert(v) for v in re.split(r"[,\s]+", value.strip()) if v]
+        else:
+            action.default = value  # argparse applies `type` to string defaults
+        action.required = False
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse `argv` and run the chosen command."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    apply_environment(parser, os.environ)
+    args = parser.parse_args(argv)
     return int(args.func(args) or 0)
 
 
