@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv sim test test-c test-py bench run clean
+.PHONY: all venv sim deps-system test test-c test-py bench run clean
 
 all: sim venv
 
@@ -19,7 +19,21 @@ $(STAMP): pyproject.toml requirements.lock
 sim:
 	$(MAKE) -C sim
 
-test: test-c test-py
+# Debian packages some tests drive (docker-compose validates docker-compose.yml, tmux runs
+# `tat play`). Installs only what is missing, only as root with apt; otherwise a note, and
+# those tests skip.
+SYSTEM_DEPS := docker-compose tmux
+
+deps-system:
+	@missing=""; for p in $(SYSTEM_DEPS); do command -v $$p >/dev/null || missing="$$missing $$p"; done; \
+	if [ -z "$$missing" ]; then exit 0; fi; \
+	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing$$missing"; \
+	  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends$$missing >/dev/null; } \
+	    || echo "note: could not install$$missing; the tests that need them will skip"; \
+	else echo "note:$$missing not installed (as root: apt-get install$$missing); the tests that need them will skip"; fi
+
+test: deps-system test-c test-py
 
 test-c:
 	$(MAKE) -C sim test

@@ -1,0 +1,73 @@
+# One image for every Python service: `docker run tat:0.1.0 <command>` runs `tat <command>`.
+# Build from the repository root:  docker build -f deploy/Dockerfile -t tat:0.1.0 .
+#
+# Stage `build` has the compilers; stage `runtime` gets only the venv and tat-server, so the
+# image carries no gcc. Both stages use the same base so the venv's interpreter path matches.
+ARG PYTHON_IMAGE=python:3.11.13-slim-bookworm
+
+# ---------------------------------------------------------------------------- build ---
+FROM ${PYTHON_IMAGE} AS build
+
+ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1
+# libc6-dev: gcc's --no-install-recommends leaves out the C headers the simulator includes.
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends gcc make libc6-dev \
+ && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /src
+RUN python -m venv /opt/venv
+ENV PATH=/opt/venv/bin:$PATH
+
+# Dependencies before the sources: editing code must not reinstall TensorFlow. The direct
+# dependencies come from pyproject.toml, their versions (and the whole tree's) from the lock.
+COPY pyproject.toml requirements.lock ./
+RUN pip install --constraint requirements.lock \
+    $(python -c 'import tomllib; print(*tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"])')
+
+COPY sim/ sim/
+RUN make -C sim
+
+COPY tat/ tat/
+COPY actor/ actor/
+COPY learner/ learner/
+COPY replay/ replay/
+RUN pip install --constraint requirements.lock . \
+ && pip check
+
+# Inside the venv so the runtime stage gets it with one COPY; stdlib only (see the script).
+COPY deploy/healthcheck.py /opt/venv/bin/tat-healthcheck
+RUN chmod 0755 /opt/venv/bin/tat-healthcheck
+
+# -------------------------------------------------------------------------- runtime ---
+FROM ${PYTHON_IMAGE} AS runtime
+
+# A fixed numeric uid, so Kubernetes' runAsNonRoot can check it and fsGroup can match it.
+# The data directories exist in the image, owned by that user: Docker copies ownership into
+# an empty named volume on first mount, so the volumes are writable without a root step.
+RUN groupadd --gid 10001 tat \
+ && useradd --uid 10001 --gid 10001 --create-home --home-dir /home/tat --shell /usr/sbin/nologin tat \
+ && mkdir -p /data/replay /data/checkpoints /data/logs \
+ && chown -R 10001:10001 /data
+
+COPY --from=build /opt/venv /opt/venv
+COPY --from=build /src/sim/build/tat-server /usr/local/bin/tat-server
+
+# TAT_SERVER: the installed package cannot find sim/build/ next to itself, so say where the
+# simulator is (actors start their own tat-server inside the container).
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    TAT_SERVER=/usr/local/bin/tat-server
+
+USER 10001:10001
+WORKDIR /home/tat
+
+# 7447: the router's zenoh port; 8080: the learner's dashboard.
+EXPOSE 7447 8080
+
+# Default check: the router probes its own TAT_LISTEN, the others the router in TAT_CONNECT.
+# docker-compose.yml and the Kubernetes probes name a more specific check where there is one.
+HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 CMD ["tat-healthcheck"]
+
+ENTRYPOINT ["tat"]
+CMD ["--help"]

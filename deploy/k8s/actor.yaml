@@ -1,0 +1,61 @@
+# Self-play actors (`tat actor`). Each pod starts its own tat-server inside its container
+# and takes its id from its hostname, the pod name, so replicas never collide:
+# `kubectl -n tat scale deploy/actor --replicas=32` is all scaling takes.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: actor
+  labels:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: actor
+spec:
+  replicas: 8
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: tat
+      app.kubernetes.io/component: actor
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: tat
+        app.kubernetes.io/component: actor
+    spec:
+      automountServiceAccountToken: false
+      shareProcessNamespace: true  # SIGTERM and zombie reaping: see router.yaml
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: actor
+          image: tat:0.1.0
+          args: ["actor"]
+          env:
+            - name: TAT_CONNECT
+              valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
+            - name: TAT_RUN
+              valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
+            - name: TAT_AGENT
+              valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_AGENT}}
+            - name: TAT_GAMES
+              value: "8"
+          # Requests sized for K=8 games: the search, batched inference and the simulator.
+          resources:
+            requests: {cpu: "1", memory: 2Gi}
+            limits: {cpu: "2", memory: 4Gi}
+          # No port of its own: see replay.yaml.
+          readinessProbe:
+            exec: {command: ["tat-healthcheck"]}
+            periodSeconds: 10
+            timeoutSeconds: 5
+          livenessProbe:
+            exec: {command: ["tat-healthcheck"]}
+            initialDelaySeconds: 30
+            periodSeconds: 30
+            timeoutSeconds: 5
+            failureThreshold: 10
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: ["ALL"]}

@@ -1,0 +1,54 @@
+# The evaluator (`tat eval`): plays the latest weights and reports their score.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: evaluator
+  labels:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: evaluator
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: tat
+      app.kubernetes.io/component: evaluator
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: tat
+        app.kubernetes.io/component: evaluator
+    spec:
+      automountServiceAccountToken: false
+      shareProcessNamespace: true  # SIGTERM and zombie reaping: see router.yaml
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: evaluator
+          image: tat:0.1.0
+          args: ["eval"]
+          env:
+            - name: TAT_CONNECT
+              valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
+            - name: TAT_RUN
+              valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
+          resources:
+            requests: {cpu: "1", memory: 2Gi}
+            limits: {cpu: "2", memory: 4Gi}
+          # No port of its own: see replay.yaml.
+          readinessProbe:
+            exec: {command: ["tat-healthcheck"]}
+            periodSeconds: 10
+            timeoutSeconds: 5
+          livenessProbe:
+            exec: {command: ["tat-healthcheck"]}
+            initialDelaySeconds: 30
+            periodSeconds: 30
+            timeoutSeconds: 5
+            failureThreshold: 10
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: ["ALL"]}

@@ -1,0 +1,85 @@
+# The replay buffer (`tat replay`): a StatefulSet, so its store is a volume of its own that
+# follows the pod across restarts and reschedules (volumeClaimTemplates below).
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: replay
+  labels:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: replay
+spec:
+  serviceName: replay
+  replicas: 1
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: tat
+      app.kubernetes.io/component: replay
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: tat
+        app.kubernetes.io/component: replay
+    spec:
+      automountServiceAccountToken: false
+      shareProcessNamespace: true  # SIGTERM and zombie reaping: see router.yaml
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001  # makes the fresh volume writable by the non-root user
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: replay
+          image: tat:0.1.0
+          args: ["replay"]
+          env:
+            - name: TAT_CONNECT
+              valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
+            - name: TAT_RUN
+              valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
+            - name: TAT_STORE
+              value: /data/replay
+          volumeMounts:
+            - name: store
+              mountPath: /data/replay
+          resources:
+            requests: {cpu: 500m, memory: 2Gi}
+            limits: {cpu: "2", memory: 8Gi}
+          # No port of its own: ready when the router answers. Liveness allows 5 minutes
+          # without it, so a router restart does not restart the replay too.
+          readinessProbe:
+            exec: {command: ["tat-healthcheck"]}
+            periodSeconds: 10
+            timeoutSeconds: 5
+          livenessProbe:
+            exec: {command: ["tat-healthcheck"]}
+            initialDelaySeconds: 30
+            periodSeconds: 30
+            timeoutSeconds: 5
+            failureThreshold: 10
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: ["ALL"]}
+  volumeClaimTemplates:
+    - metadata:
+        name: store
+      spec:
+        accessModes: ["ReadWriteOnce"]
+        resources:
+          requests:
+            storage: 50Gi
+---
+# The headless Service the StatefulSet's serviceName names: a stable DNS name, no virtual IP.
+apiVersion: v1
+kind: Service
+metadata:
+  name: replay
+  labels:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: replay
+spec:
+  clusterIP: None
+  selector:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: replay

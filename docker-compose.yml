@@ -1,0 +1,142 @@
+# The whole system on one Docker host, every service from the one image of deploy/Dockerfile.
+#
+#   docker compose up --build -d              router, replay, learner, evaluator, one actor
+#   docker compose up -d --scale actor=8      eight actors
+#   TAT_RUN=exp2 TAT_AGENT=expire docker compose up -d
+#
+# Settings reach the services as TAT_<FLAG> variables, the same names as the `tat` flags
+# (--connect -> TAT_CONNECT). Host-side knobs that are no flag (where to publish ports) have
+# no TAT_ prefix: ROUTER_PUBLISH, DASHBOARD_PUBLISH, DASHBOARD_PORT. See deploy/README.md.
+
+x-service: &service
+  image: ${TAT_IMAGE:-tat:0.1.0}
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+  # An init as PID 1 forwards SIGTERM to `tat` and reaps the actor's tat-server children.
+  init: true
+  # Self-play runs for days: bound the json-file logs so they cannot fill the disk.
+  logging:
+    driver: json-file
+    options:
+      max-size: "10m"
+      max-file: "3"
+
+# Every client of the bus: where the router is, and which run the data belongs to.
+# TAT_CONNECT is overridable for actors on another machine (deploy/README.md).
+x-bus: &bus
+  TAT_CONNECT: ${TAT_CONNECT:-tcp/router:7447}
+  TAT_RUN: ${TAT_RUN:-default}
+
+services:
+  router:
+    <<: *service
+    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    # Loopback only by default; ROUTER_PUBLISH=0.0.0.0 lets actors on other machines in.
+    ports:
+      - "${ROUTER_PUBLISH:-127.0.0.1}:7447:7447"
+    healthcheck:
+      test: ["CMD", "tat-healthcheck", "tcp", "127.0.0.1:7447"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 10s
+    # Infrastructure: back after a crash and after a daemon restart, until stopped by hand.
+    restart: unless-stopped
+
+  replay:
+    <<: *service
+    command: ["replay"]
+    environment:
+      <<: *bus
+      TAT_STORE: /data/replay
+    volumes:
+      - replay:/data/replay
+    healthcheck:
+      test: ["CMD", "tat-healthcheck"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+      start_period: 30s
+    restart: unless-stopped
+    depends_on:
+      router:
+        condition: service_healthy
+
+  learner:
+    <<: *service
+    command: ["learner"]
+    environment:
+      <<: *bus
+      TAT_AGENT: ${TAT_AGENT:-expi}
+      TAT_CHECKPOINT_DIR: /data/checkpoints
+      TAT_LOG_DIR: /data/logs
+      TAT_DASHBOARD: 0.0.0.0:8080
+    volumes:
+      - checkpoints:/data/checkpoints
+      - logs:/data/logs
+    # The dashboard: http://127.0.0.1:8080 on the Docker host (DASHBOARD_PUBLISH=0.0.0.0 to share).
+    ports:
+      - "${DASHBOARD_PUBLISH:-127.0.0.1}:${DASHBOARD_PORT:-8080}:8080"
+    healthcheck:
+      test: ["CMD", "tat-healthcheck", "http", "http://127.0.0.1:8080/"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+      # TensorFlow's import plus restoring a checkpoint take a while.
+      start_period: 120s
+    # Workers restart on a crash but stay down once they exit 0 (a finished run).
+    restart: on-failure
+    # Time to write a last checkpoint after SIGTERM.
+    stop_grace_period: 60s
+    depends_on:
+      router:
+        condition: service_healthy
+      replay:
+        condition: service_started
+
+  evaluator:
+    <<: *service
+    command: ["eval"]
+    environment:
+      <<: *bus
+    healthcheck:
+      test: ["CMD", "tat-healthcheck"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+      start_period: 60s
+    restart: on-failure
+    depends_on:
+      router:
+        condition: service_healthy
+      learner:
+        condition: service_started
+
+  # Scales with `--scale actor=N`: no container_name, no host ports, no hostname and no
+  # TAT_ID, so replicas never collide; each takes its id from its container's hostname and
+  # starts its own tat-server inside its container.
+  actor:
+    <<: *service
+    command: ["actor"]
+    environment:
+      <<: *bus
+      TAT_AGENT: ${TAT_AGENT:-expi}
+      TAT_GAMES: ${TAT_GAMES:-8}
+    healthcheck:
+      test: ["CMD", "tat-healthcheck"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+      start_period: 60s
+    restart: on-failure
+    depends_on:
+      router:
+        condition: service_healthy
+      learner:
+        condition: service_started
+
+volumes:
+  replay:
+  checkpoints:
+  logs:
