@@ -29,8 +29,9 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every command's subparser."""
+def build_parser(environ: Mapping[str, str] | None = None) -> argparse.ArgumentParser:
+    """The top-level parser with every command's subparser, its defaults taken from the TAT_*
+    variables of `environ` (default: the process environment; pass {} for none)."""
     parser = argparse.ArgumentParser(
         prog="tat",
         description="Distributed self-play on TAT (They Are Trillions): EXPI, EXPIRE and DQN agents.",
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="<command>", title="commands")
     for name in COMMANDS:
         importlib.import_module(name).add_parser(subparsers)
+    apply_environment(parser, os.environ if environ is None else environ)
     return parser
 
 
@@ -77,9 +79,7 @@ def apply_environment(parser: argparse.ArgumentParser, environ: Mapping[str, str
 
 def main(argv: list[str] | None = None) -> int:
     """Parse `argv` and run the chosen command."""
-    parser = build_parser()
-    apply_environment(parser, os.environ)
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 
 

@@ -17,7 +17,7 @@ def test_help_lists_every_command() -> None:
 
 
 def test_environment_supplies_defaults_and_the_command_line_wins() -> None:
-    parser = build_parser()
+    parser = build_parser({})
     apply_environment(parser, {"TAT_EPISODES": "7", "TAT_POLICY": "idle", "TAT_SIM": "127.0.0.1:9"})
     args = parser.parse_args(["baseline"])
     assert (args.episodes, args.policy, args.sim) == (7, "idle", "127.0.0.1:9")
@@ -26,7 +26,7 @@ def test_environment_supplies_defaults_and_the_command_line_wins() -> None:
 
 
 def test_required_option_can_come_from_the_environment() -> None:
-    parser = build_parser()
+    parser = build_parser({})
     apply_environment(parser, {"TAT_STORE": "/tmp/store", "TAT_CONNECT": "tcp/10.0.0.1:7447, tcp/127.0.0.1:7447"})
     args = parser.parse_args(["replay"])
     assert str(args.store) == "/tmp/store"
