@@ -1,1 +1,1 @@
-"""TensorFlow learner, checkpoints, weights broadcast and dashboard."""
+"""The learner (losses, schedules, checkpoints, weights broadcast) and the greedy evaluator of §8.3."""

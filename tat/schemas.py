@@ -271,17 +271,24 @@ class Ack(Message):
 
 @dataclass(frozen=True, eq=False)
 class Weights(Message):
-    """A snapshot of the network; same fields as `tat.network.Weights` (convert field-wise)."""
+    """A snapshot of the network: `tat.network.Weights`' fields (convert field-wise) plus
+    the learner's progress at the snapshot."""
 
     TAG: ClassVar[str] = "weights"
     version: int
     fingerprint: str
     """Architecture hash (`tat.network.fingerprint`); receivers check it before loading."""
     arrays: tuple[np.ndarray, ...]
+    episodes: int = 0
+    """Episodes the learner had counted when it took the snapshot (DQN's epsilon of §8.2.1
+    is a function of this global episode number)."""
+    train_time: float = 0.0
+    """The learner's training wall time at the snapshot, in seconds (summed over restarts)."""
 
     def fields(self) -> dict[str, Any]:
         return {"version": int(self.version), "fingerprint": self.fingerprint,
-                "arrays": [pack_array(a) for a in self.arrays]}
+                "arrays": [pack_array(a) for a in self.arrays], "episodes": int(self.episodes),
+                "train_time": float(self.train_time)}
 
     @classmethod
     def read(cls, f: Fields) -> Weights:
@@ -293,7 +300,7 @@ class Weights(Message):
             if a.dtype.kind == "f" and not np.isfinite(a).all():
                 raise f.fail("range", "arrays", f"array {i} has NaN or infinite values")
             arrays.append(a)
-        return cls(version, fingerprint, tuple(arrays))
+        return cls(version, fingerprint, tuple(arrays), f.int("episodes", 0, MAX_VERSION), f.float("train_time", 0.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -328,15 +335,19 @@ class EvalResult(Message):
     """Mean survival time in seconds."""
     episodes: int
     wall_time: float
+    """Seconds the evaluation took."""
+    train_time: float = 0.0
+    """The learner's training wall time when it published this version (Weights.train_time)."""
 
     def fields(self) -> dict[str, Any]:
         return {"version": int(self.version), "mean_return": float(self.mean_return),
-                "episodes": int(self.episodes), "wall_time": float(self.wall_time)}
+                "episodes": int(self.episodes), "wall_time": float(self.wall_time),
+                "train_time": float(self.train_time)}
 
     @classmethod
     def read(cls, f: Fields) -> EvalResult:
         return cls(f.int("version", 0, MAX_VERSION), f.float("mean_return", 0.0),
-                   f.int("episodes", 1, 10_000_000), f.float("wall_time", 0.0))
+                   f.int("episodes", 1, 10_000_000), f.float("wall_time", 0.0), f.float("train_time", 0.0))
 
 
 __all__ = [

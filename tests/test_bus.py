@@ -82,9 +82,10 @@ ROUND_TRIPS = [
     make_episode("actor-1", 1, moves=30),
     make_episode("actor-1", 2, moves=1, agent="dqn", terminal=False),
     Ack("actor-1", ("actor-1.x.1", "actor-1.x.2"), "replay-0"),
-    Weights(12, "0123abcd", (np.ones((3, 3, 8, 16), np.float32), np.zeros(16, np.float32), np.arange(3))),
+    Weights(12, "0123abcd", (np.ones((3, 3, 8, 16), np.float32), np.zeros(16, np.float32), np.arange(3)),
+            episodes=150, train_time=3600.5),
     Metrics("learner", "0", {"losses/value": 0.5, "steps": 10.0}, 1.7e9),
-    EvalResult(version=4, mean_return=31.5, episodes=20, wall_time=12.0),
+    EvalResult(version=4, mean_return=31.5, episodes=20, wall_time=12.0, train_time=7200.0),
     *_batch_messages(),
 ]
 
@@ -212,7 +213,10 @@ def test_other_messages_validate_their_fields() -> None:
         (_mutated(lambda d: d["arrays"][0].update(dtype="|O"), nan_weights), Weights, "dtype"),
         (_mutated(lambda d: d.update(episode_ids=["ok", "no/slash"]), Ack("a", ("x",), "r")), Ack, "range"),
         (_mutated(lambda d: d.update(values={"bad name!": 1.0}), Metrics("c", "i", {}, 0.0)), Metrics, "range"),
+        (_mutated(lambda d: d.pop("train_time"), Weights(1, "f", ())), Weights, "missing_field"),
+        (_mutated(lambda d: d.update(episodes=-1), Weights(1, "f", ())), Weights, "range"),
         (_mutated(lambda d: d.update(episodes=0), EvalResult(1, 2.0, 3, 4.0)), EvalResult, "range"),
+        (_mutated(lambda d: d.pop("train_time"), EvalResult(1, 2.0, 3, 4.0)), EvalResult, "missing_field"),
         (_mutated(lambda d: d.update(n=0), SampleRequest(1)), SampleRequest, "range"),
         (_mutated(lambda d: d.update(n=1 << 20), SampleRequest(1)), SampleRequest, "range"),
     ]

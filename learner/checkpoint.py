@@ -1,0 +1,131 @@
+"""Learner checkpoints: written whole into a temporary directory, then renamed into place.
+
+    <dir>/ckpt-000000000007/arrays.npz   model/NNNN, optimizer/NNNN, target/NNNN (DQN)
+                           meta.json    progress, agent, network, fingerprint, time
+
+A rename within one filesystem is atomic, so `ckpt-*` directories are always complete; a
+crash mid-write leaves only a `.tmp-*` directory, removed at the next save or load. Files
+and directories are fsynced before and after the rename, so a checkpoint that `save`
+returned survives a power cut. The newest `KEEP` checkpoints are kept: if the last one
+cannot be read, the one before it is used. No pickle: arrays load with allow_pickle=False.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import shutil
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+KEEP = 2
+PREFIX = "ckpt-"
+_NAME = re.compile(r"ckpt-(\d{12})")
+FORMAT = 1
+"""Bumped when the layout of a checkpoint changes."""
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used by this learner (unreadable, or another architecture)."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """Everything a learner needs to continue where it stopped."""
+
+    meta: dict[str, Any]
+    """JSON-able: "progress" (schedule.Progress.to_dict), "agent", "network", "fingerprint"."""
+    model: list[np.ndarray]
+    optimizer: list[np.ndarray]
+    target: list[np.ndarray] | None = None
+    """DQN's target network."""
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _numbered(directory: Path) -> list[tuple[int, Path]]:
+    """Complete checkpoints, oldest first."""
+    out = []
+    for p in directory.iterdir() if directory.is_dir() else ():
+        m = _NAME.fullmatch(p.name)
+        if m and p.is_dir():
+            out.append((int(m.group(1)), p))
+    return sorted(out)
+
+
+def _remove_partial(directory: Path) -> None:
+    for p in directory.glob(".tmp-*"):
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def save(directory: Path, ckpt: Checkpoint) -> Path:
+    """Write `ckpt` as the newest checkpoint in `directory`; its path."""
+    directory.mkdir(parents=True, exist_ok=True)
+    _remove_partial(directory)
+    existing = _numbered(directory)
+    seq = existing[-1][0] + 1 if existing else 1
+    final = directory / f"{PREFIX}{seq:012d}"
+    tmp = directory / f".tmp-{final.name}-{os.getpid()}"
+    tmp.mkdir()
+    arrays = {f"model/{i:04d}": a for i, a in enumerate(ckpt.model)}
+    arrays.update({f"optimizer/{i:04d}": a for i, a in enumerate(ckpt.optimizer)})
+    if ckpt.target is not None:
+        arrays.update({f"target/{i:04d}": a for i, a in enumerate(ckpt.target)})
+    with open(tmp / "arrays.npz", "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    meta = {**ckpt.meta, "format": FORMAT, "saved": time.time()}
+    with open(tmp / "meta.json", "w") as f:
+        json.dump(meta, f, indent=1, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    _fsync(tmp)
+    os.rename(tmp, final)
+    _fsync(directory)
+    for _, old in existing[:max(0, len(existing) + 1 - KEEP)]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def _read(path: Path) -> Checkpoint:
+    with open(path / "meta.json") as f:
+        meta = json.load(f)
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')!r}, expected {FORMAT}")
+    groups: dict[str, list[tuple[str, np.ndarray]]] = {"model": [], "optimizer": [], "target": []}
+    with np.load(path / "arrays.npz", allow_pickle=False) as z:
+        for key in z.files:
+            group, _, index = key.partition("/")
+            if group not in groups or not index.isdigit():
+                raise CheckpointError(f"{path}: unexpected array {key!r}")
+            groups[group].append((index, z[key]))
+    model, optimizer, target = ([a for _, a in sorted(groups[g])] for g in ("model", "optimizer", "target"))
+    return Checkpoint(meta, model, optimizer, target or None)
+
+
+def load_latest(directory: Path) -> tuple[Path, Checkpoint] | None:
+    """The newest readable checkpoint in `directory` (None if there is none)."""
+    if not directory.is_dir():
+        return None
+    _remove_partial(directory)
+    for _, path in reversed(_numbered(directory)):
+        try:
+            return path, _read(path)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, CheckpointError) as exc:
+            log.warning("checkpoint %s unreadable, trying an older one: %s", path, exc)
+    return None

@@ -1,0 +1,173 @@
+"""Configuration of the learner and the evaluator (parsed only in their `main` modules)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ..wire import NAME
+
+if TYPE_CHECKING:  # TensorFlow is imported by tat.network; configs must import without it
+    from ..network import NetworkConfig
+
+AGENTS = ("expi", "expire", "dqn")
+SCHEDULES = ("thesis", "continuous")
+NETWORKS: dict[str, dict[str, object]] = {
+    "default": {},  # ResNet-20 of §8.1
+    "tiny": {"filters": (4, 8, 8), "blocks_per_stage": 1},  # for tests: ~3k parameters
+}
+
+
+def network_config(network: str, agent: str) -> NetworkConfig:
+    """The NetworkConfig of a named architecture, with the head the agent needs."""
+    from ..network import NetworkConfig
+
+    if network not in NETWORKS:
+        raise ValueError(f"network {network!r} not in {sorted(NETWORKS)}")
+    if agent not in AGENTS:
+        raise ValueError(f"agent {agent!r} not in {AGENTS}")
+    return NetworkConfig(head="q" if agent == "dqn" else "policy_value", **NETWORKS[network])  # type: ignore[arg-type]
+
+
+def _check_name(value: str, what: str) -> None:
+    if not NAME.fullmatch(value):
+        raise ValueError(f"{what} {value!r} must match {NAME.pattern}")
+
+
+def _check_address(text: str) -> None:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"dashboard address {text!r} is not host:port")
+
+
+def _check_positive(obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        if getattr(obj, name) <= 0:
+            raise ValueError(f"{name} must be > 0, got {getattr(obj, name)}")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """What `tat learner` needs beyond the bus session. Defaults are the thesis's (§8.1, §8.2)."""
+
+    agent: str = "expire"
+    """expi or expire (policy/value network, AlphaZero losses) or dqn (Q network)."""
+    schedule: str = "thesis"
+    """thesis: train after every `episodes_per_update` new episodes (Algorithm 4.2) or, for
+    DQN, one training step per new episode (§4.1.3); continuous: train all the time on
+    uniform samples of the replay, as fast as `replay_ratio` allows."""
+    network: str = "default"
+    """A key of NETWORKS: default (ResNet-20) or tiny (tests)."""
+    checkpoint_dir: Path | None = None
+    """Where checkpoints go and are resumed from; None: no checkpoints (a warning)."""
+    log_dir: Path | None = None
+    """TensorBoard event files; None: no TensorBoard."""
+    checkpoint_every: float = 300.0
+    """Seconds between checkpoints (also one on SIGTERM); 0: after every published update."""
+    episodes_per_update: int = 50
+    """N of Algorithm 4.2 (§8.2.2): new episodes per update (thesis schedule, EXPI/EXPIRE)."""
+    replay_ratio: float = 1.0
+    """Continuous schedule: most samples trained per position stored (a DQN sample counts
+    once per epoch). 1.0 uses each position about once, as the thesis schedule does."""
+    batch_size: int = 32
+    """Positions (or transitions) per gradient step (§8.1: 32)."""
+    learning_rate: float = 1e-3
+    """Adam's learning rate (§8.1)."""
+    beta_1: float = 0.9
+    """Adam's beta_1 (§8.1)."""
+    beta_2: float = 0.999
+    """Adam's beta_2 (§8.1)."""
+    dqn_epochs: int = 10
+    """DQN: epochs over each training step's sampled batch (§8.2.1)."""
+    target_sync: int = 100
+    """DQN: copy the candidate into the target network every this many episodes (§8.2.1)."""
+    publish_every: int = 100
+    """Continuous schedule: gradient steps (DQN: training steps) between weight publications."""
+    run: str = "default"
+    """Run name: the learner serves tat/<run>/..."""
+    id: str = "0"
+    """This learner's id in its metrics key tat/<run>/metrics/learner/<id>."""
+    poll_interval: float = 0.2
+    """Seconds to wait when there is nothing to train on."""
+    metrics_interval: float = 5.0
+    """Seconds between Metrics publications while idle (one also follows every update)."""
+    page: int = 64
+    """Episodes asked for per episodes query."""
+    sample_chunk: int = 16
+    """Continuous schedule: batches drawn per sample query (fewer round trips)."""
+    query_timeout: float = 10.0
+    """Seconds to wait for the replay's answer."""
+    seed: int | None = None
+    """Seed of the initial weights and of the shuffles (None: fresh entropy)."""
+    dashboard: str | None = None
+    """host:port for the dashboard over `LearnerService.summary` (the deployment's
+    contract); the dashboard itself is not built yet, so this is only validated and logged."""
+
+    def __post_init__(self) -> None:
+        if self.dashboard is not None:
+            _check_address(self.dashboard)
+        if self.agent not in AGENTS:
+            raise ValueError(f"agent {self.agent!r} not in {AGENTS}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule {self.schedule!r} not in {SCHEDULES}")
+        if self.network not in NETWORKS:
+            raise ValueError(f"network {self.network!r} not in {sorted(NETWORKS)}")
+        _check_name(self.run, "run")
+        _check_name(self.id, "id")
+        _check_positive(self, ("episodes_per_update", "replay_ratio", "batch_size", "learning_rate",
+                               "dqn_epochs", "target_sync", "publish_every", "poll_interval",
+                               "metrics_interval", "page", "sample_chunk", "query_timeout"))
+        if self.checkpoint_every < 0:
+            raise ValueError(f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
+        for name in ("beta_1", "beta_2"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
+
+    @property
+    def dqn(self) -> bool:
+        return self.agent == "dqn"
+
+    def network_config(self) -> NetworkConfig:
+        return network_config(self.network, self.agent)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What `tat eval` needs beyond the bus session (thesis §8.3)."""
+
+    store: Path = Path("evals")
+    """Directory of the results' SQLite file."""
+    run: str = "default"
+    """Run name: weights come from tat/<run>/weights, results go to tat/<run>/eval/<version>."""
+    id: str = "0"
+    """This evaluator's id in its metrics key tat/<run>/metrics/eval/<id>."""
+    episodes: int = 50
+    """Episodes per evaluated version, played in lockstep (§8.3: 50)."""
+    every: int = 1
+    """Evaluate versions that are multiples of this (1: every version)."""
+    dt: float | None = None
+    """The tat-server's --dt (None: its default); must match the actors' for comparable returns."""
+    max_time: float | None = None
+    """The tat-server's --max-time episode cut (None: its default)."""
+    seed: int | None = None
+    """The tat-server's --seed (None: fresh entropy)."""
+    poll_interval: float = 0.5
+    """Seconds between looks for newer weights while idle."""
+    wait_log_interval: float = 30.0
+    """Seconds between "waiting for weights" log lines."""
+    query_timeout: float = 10.0
+    """Seconds to wait for the learner's weights/latest answer."""
+    networks: tuple[str, ...] = field(default=tuple(NETWORKS))
+    """Architectures the evaluator recognises by fingerprint."""
+
+    def __post_init__(self) -> None:
+        _check_name(self.run, "run")
+        _check_name(self.id, "id")
+        _check_positive(self, ("episodes", "every", "poll_interval", "wait_log_interval", "query_timeout"))
+        for name in ("dt", "max_time"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        unknown = set(self.networks) - set(NETWORKS)
+        if unknown:
+            raise ValueError(f"unknown networks {sorted(unknown)}; known: {sorted(NETWORKS)}")

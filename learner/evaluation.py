@@ -1,0 +1,201 @@
+"""The thesis's metric (§8.3): the mean return of greedy episodes played by the network alone.
+
+For every new weights version (or every k-th), `episodes` episodes are played with no
+search: argmax of P over the valid actions (EXPI/EXPIRE) or of Q (DQN). They run in
+lockstep on as many connections to one private tat-server: each step is one batched
+network call for all unfinished episodes, then one write to every connection before any
+reply is read, so the server steps the worlds while we wait for the first reply.
+
+The architecture is recognised from the weights' fingerprint (default or tiny network,
+policy/value or Q head), so the evaluator needs no --agent. Results are published on
+tat/<run>/eval/<version> and stored in a `ResultStore`; versions already stored are not
+evaluated again after a restart.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from ..bus import BusError, Keys, payload_of, put_lossy, put_reliable, query
+from ..network import Inference, NetworkConfig, WeightsMismatch, build_model, model_fingerprint, set_weights
+from ..network import Weights as NetWeights
+from ..schemas import EvalResult, Metrics, SchemaError, Weights, decode, encode
+from ..sim.client import TatClient
+from ..sim.observation import to_batch
+from ..sim.protocol import INPUT_RESET
+from ..sim.server import ServerConfig, TatServer
+from .config import AGENTS, EvalConfig, network_config
+from .results import EvalRecord, ResultStore
+
+log = logging.getLogger(__name__)
+
+MAX_MOVES = 10_000_000
+"""Guard against a server that never ends an episode (its --max-time always does)."""
+
+
+# === Greedy play ====================================================================
+
+def greedy_actions(inference: Inference, obs: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """The network's best valid action per row: argmax P (policy/value) or argmax Q."""
+    first, second = inference(obs, valid)
+    if inference.config.head == "q":
+        return second.astype(np.int64)  # already the argmax of Q with invalid actions at -inf
+    return np.where(valid, first, -1.0).argmax(axis=1)
+
+
+def play_greedy(inference: Inference, address: tuple[str, int], episodes: int) -> tuple[np.ndarray, int]:
+    """(return of each of `episodes` lockstep episodes on the server at `address`, moves played)."""
+    clients = [TatClient(*address) for _ in range(episodes)]
+    try:
+        for c in clients:
+            c.send((INPUT_RESET,))  # all written before any is read
+        state = [c.recv(1)[0] for c in clients]
+        returns = np.zeros(episodes)
+        active = [i for i, o in enumerate(state) if not (o.terminal or o.truncated)]
+        moves = 0
+        while active:
+            valid = np.stack([state[i].valid for i in active])
+            actions = greedy_actions(inference, to_batch([state[i] for i in active]), valid)
+            for i, a in zip(active, actions):
+                clients[i].send((int(a),))
+            for i, a in zip(active, actions):
+                o = clients[i].recv(1)[0]
+                if o.rejected:
+                    raise RuntimeError(f"the server rejected action {a}, which its mask called valid")
+                returns[i] += o.reward
+                state[i] = o
+            moves += len(active)
+            if moves > MAX_MOVES:
+                raise RuntimeError(f"episodes still running after {moves} moves: is --max-time set?")
+            active = [i for i in active if not (state[i].terminal or state[i].truncated)]
+        return returns, moves
+    finally:
+        for c in clients:
+            c.close(timeout=0.5)
+
+
+class Networks:
+    """Models of every known architecture, found by the fingerprint of the weights."""
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        self.names = names
+        self._known: dict[str, tuple[str, Inference]] | None = None
+
+    def _build(self) -> dict[str, tuple[str, Inference]]:
+        known = {}
+        for name in self.names:
+            for agent in ("expire", "dqn"):  # one per head: expi and expire share theirs
+                config: NetworkConfig = network_config(name, agent)
+                model = build_model(config)
+                known[model_fingerprint(model, config)] = (f"{name}/{config.head}", Inference(model, config))
+        return known
+
+    def load(self, weights: Weights) -> tuple[str, Inference]:
+        """(architecture name, Inference holding `weights`), or WeightsMismatch."""
+        if self._known is None:
+            self._known = self._build()
+        found = self._known.get(weights.fingerprint)
+        if found is None:
+            raise WeightsMismatch(f"weights v{weights.version} have fingerprint {weights.fingerprint}, which "
+                                  f"is none of the networks {self.names} x heads of agents {AGENTS}")
+        name, inference = found
+        set_weights(inference.model, inference.config, NetWeights(weights.version, weights.fingerprint, weights.arrays))
+        return name, inference
+
+
+# === The service ====================================================================
+
+class EvalService:
+    """Evaluates weights as the learner publishes them, until `stop` is set."""
+
+    def __init__(self, config: EvalConfig, session: zenoh.Session, store: ResultStore) -> None:
+        self.config, self.session, self.store = config, session, store
+        self.keys = Keys(config.run)
+        self.networks = Networks(config.networks)
+        self._lock = threading.Lock()
+        self._newest: Weights | None = None  # the newest eligible weights not evaluated yet
+        self._done = -1  # newest version evaluated (or found in the store) by this process
+
+    def _offer(self, weights: Weights) -> None:
+        """Keep `weights` if eligible and newer than what is kept (any thread)."""
+        if weights.version % self.config.every or weights.version <= self._done:
+            return
+        with self._lock:
+            if self._newest is None or weights.version > self._newest.version:
+                self._newest = weights
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self._offer(decode(payload_of(sample), Weights))
+        except SchemaError as exc:
+            log.warning("ignored invalid weights on %s: %s", sample.key_expr, exc)
+
+    def _ask_latest(self) -> None:
+        try:
+            self._offer(decode(query(self.session, self.keys.weights_latest, b"", self.config.query_timeout), Weights))
+        except BusError:
+            pass  # no learner yet, or it has published nothing: keep waiting
+        except SchemaError as exc:
+            log.warning("ignored invalid weights from %s: %s", self.keys.weights_latest, exc)
+
+    def _take(self) -> Weights | None:
+        with self._lock:
+            w, self._newest = self._newest, None
+        if w is not None and self.store.has(self.config.run, w.version):
+            log.info("version %d is already in %s: not evaluated again", w.version, self.store.path)
+            self._done = max(self._done, w.version)
+            return None
+        return w
+
+    def run(self, stop: threading.Event) -> None:
+        c = self.config
+        server = TatServer(ServerConfig(dt=c.dt, seed=c.seed, max_time=c.max_time)).start()
+        sub = self.session.declare_subscriber(self.keys.weights, self._on_sample)
+        try:
+            log.info("evaluator %s on %s/: %d episodes per version, every %d", c.id, self.keys.root, c.episodes, c.every)
+            self._ask_latest()
+            waited = None
+            while not stop.is_set():
+                weights = self._take()
+                if weights is not None:
+                    try:
+                        self._evaluate(weights, server.address)
+                    except WeightsMismatch as exc:  # another architecture cannot fix itself: skip it
+                        log.error("version %d not evaluated: %s", weights.version, exc)
+                        self._done = max(self._done, weights.version)
+                    waited = None
+                    continue
+                if self._done < 0 and (waited is None or time.monotonic() - waited >= c.wait_log_interval):
+                    log.info("waiting for weights on %s (none published yet)", self.keys.weights)
+                    waited = time.monotonic()
+                if stop.wait(c.poll_interval) or self._done >= 0:
+                    continue
+                self._ask_latest()  # until the first version: the learner may have started earlier
+        finally:
+            sub.undeclare()
+            server.stop()
+            log.info("evaluator %s stopped", c.id)
+
+    def _evaluate(self, weights: Weights, address: tuple[str, int]) -> EvalRecord:
+        t0 = time.monotonic()
+        name, inference = self.networks.load(weights)
+        returns, moves = play_greedy(inference, address, self.config.episodes)
+        record = EvalRecord(self.config.run, weights.version, float(returns.mean()), float(returns.std()),
+                            float(returns.min()), float(returns.max()), len(returns), moves, weights.train_time,
+                            time.monotonic() - t0, time.time())
+        self.store.add(record)
+        self._done = max(self._done, weights.version)
+        result = EvalResult(record.version, record.mean_return, record.episodes, record.wall_time, record.train_time)
+        put_reliable(self.session, self.keys.eval(record.version), encode(result))
+        metrics = {"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,
+                   "eval/version": float(record.version), "eval/train_time": record.train_time,
+                   "eval/wall_time": record.wall_time}
+        put_lossy(self.session, self.keys.metrics("eval", self.config.id),
+                  encode(Metrics("eval", self.config.id, metrics, time.time())))
+        log.info("version %d (%s, %.0f s of training): mean return %.2f s over %d episodes (%d moves, %.1f s)",
+                 record.version, name, record.train_time, record.mean_return, record.episodes, moves, record.wall_time)
+        return record

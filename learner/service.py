@@ -1,0 +1,296 @@
+"""The learner service: replay data in, trained and versioned weights out.
+
+One thread owns the networks: it runs the schedule (`tat.learner.schedule`) step by step,
+publishes a new `Weights` version after every update (BLOCK, on tat/<run>/weights) and
+keeps the newest payload for the `weights/latest` queryable, which zenoh answers from its
+own thread. Version 0 (the random initialisation) or, after a restart, the checkpoint's
+version is published at start, so actors can begin at once.
+
+Checkpoints are written every `checkpoint_every` seconds (or after every update when it is
+0) and once more when `stop` is set (SIGTERM); a start resumes from the newest one.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import fields
+
+import keras
+import numpy as np
+import zenoh
+
+from ..bus import Keys, put_lossy, reliable_publisher, serve_latest
+from ..network import build_model, get_weights, model_fingerprint
+from ..replay.client import ReplayClient, ReplayError
+from ..replay.messages import Transitions
+from ..schemas import Episode, Metrics, SchemaError, Weights, encode
+from . import checkpoint
+from .checkpoint import Checkpoint, CheckpointError
+from .config import LearnerConfig
+from .schedule import EpisodeFeed, Item, Progress, Schedule, Trained, epsilon, make_schedule
+from .summary import ScalarWriter, Summary, VersionRecord
+from .training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, make_optimizer
+
+log = logging.getLogger(__name__)
+
+REPLAY_LOG_INTERVAL = 60.0
+"""Seconds between repeated "replay does not answer" warnings."""
+
+
+def _rows(t: Transitions, rows: slice) -> Transitions:
+    """The transitions of `rows` (one training batch of a bigger sample)."""
+    return Transitions(**{f.name: getattr(t, f.name)[rows] for f in fields(t)})
+
+
+class ReplayTrainer:
+    """`schedule.Trainer` over the TensorFlow trainers and the replay's queries."""
+
+    def __init__(self, config: LearnerConfig, client: ReplayClient, trainer: PolicyValueTrainer | QTrainer,
+                 rng: np.random.Generator, totals: LossTotals) -> None:
+        self.config, self.client, self.trainer, self.rng, self.totals = config, client, trainer, rng, totals
+        self._warned = float("-inf")  # monotonic time of the last replay warning
+
+    @property
+    def samples_per_batch(self) -> int:
+        return self.config.batch_size * (self.config.dqn_epochs if self.config.dqn else 1)
+
+    def train_episodes(self, episodes: Sequence[Episode]) -> Trained:
+        assert isinstance(self.trainer, PolicyValueTrainer)
+        data = PositionBatch.from_episodes(episodes)
+        steps = self.trainer.train_pass(data, self.config.batch_size, self.rng, self.totals)
+        return Trained(len(data), steps)
+
+    def train_sampled(self, batches: int) -> Trained:
+        b = self.config.batch_size
+        try:
+            if isinstance(self.trainer, QTrainer):
+                t = self.client.transitions(batches * b)
+                if t is None:
+                    return Trained()
+                epochs = self.config.dqn_epochs
+                steps = sum(self.trainer.step(_rows(t, slice(i, i + b)), epochs, self.totals)
+                            for i in range(0, batches * b, b))
+                return Trained(batches * b * epochs, steps)
+            p = self.client.sample(batches * b)
+        except ReplayError as exc:
+            self._replay_trouble(exc)
+            return Trained()
+        if p is None:
+            return Trained()
+        data = PositionBatch.from_positions(p)
+        for i in range(0, batches * b, b):
+            self.totals.add(self.trainer.train_batch(data.take(np.arange(i, i + b))), b)
+        return Trained(batches * b, batches)
+
+    def sync_target(self) -> None:
+        assert isinstance(self.trainer, QTrainer)
+        self.trainer.sync_target()
+        log.info("DQN target network synced with the candidate")
+
+    def fetch(self, after: int, limit: int) -> Sequence[Item]:
+        """schedule.Fetch over the episodes query; none while the replay does not answer."""
+        try:
+            return self.client.episodes(after, limit).items
+        except ReplayError as exc:
+            self._replay_trouble(exc)
+            return ()
+        except SchemaError as exc:  # nothing after this cursor could ever be read: stop loudly
+            raise RuntimeError(f"the replay served an invalid episode batch after #{after}: {exc}") from exc
+
+    def _replay_trouble(self, exc: Exception) -> None:
+        now = time.monotonic()
+        if now - self._warned >= REPLAY_LOG_INTERVAL:
+            self._warned = now
+            log.warning("replay query failed (retrying): %s", exc)
+
+
+class LearnerService:
+    """One learner on one zenoh session; `run(stop)` trains until `stop` is set."""
+
+    def __init__(self, config: LearnerConfig, session: zenoh.Session) -> None:
+        self.config, self.session = config, session
+        self.keys = Keys(config.run)
+        self.net = config.network_config()
+        self.summary = Summary()
+        """Latest metrics and version history for a dashboard (thread-safe)."""
+        self.progress = Progress()
+        self.totals = LossTotals.empty()
+        self.client = ReplayClient(session, self.keys, timeout=config.query_timeout)
+        self.rng = np.random.default_rng(config.seed)
+        self._latest: bytes | None = None
+        self._busy = 0.0  # seconds spent training since the last report
+        self._samples = 0  # samples trained since the last report
+        self._speed = 0.0  # samples per second of training, as last measured
+        self._build()
+
+    # --- networks and checkpoints -----------------------------------------------------
+
+    def _build(self) -> None:
+        c = self.config
+        if c.seed is not None:
+            keras.utils.set_random_seed(c.seed)
+        self.model = build_model(self.net)
+        self.fingerprint = model_fingerprint(self.model, self.net)
+        self.optimizer = make_optimizer(c.learning_rate, c.beta_1, c.beta_2)
+        self.target: keras.Model | None = None
+        if c.dqn:
+            self.target = build_model(self.net)
+            trainer: PolicyValueTrainer | QTrainer = QTrainer(self.model, self.target, self.net, self.optimizer)
+        else:
+            trainer = PolicyValueTrainer(self.model, self.net, self.optimizer)
+        self.trainer = ReplayTrainer(c, self.client, trainer, self.rng, self.totals)
+        self._restore()
+        feed = EpisodeFeed(self.trainer.fetch, self.progress.cursor, c.page)
+        self.schedule: Schedule = make_schedule(
+            c.schedule, c.dqn, self.progress, feed, self.trainer, episodes_per_update=c.episodes_per_update,
+            target_sync=c.target_sync, replay_ratio=c.replay_ratio, publish_every=c.publish_every,
+            chunk=c.sample_chunk)
+
+    def _restore(self) -> None:
+        if self.config.checkpoint_dir is None:
+            log.warning("no --checkpoint-dir: this learner's training is lost when it stops")
+            return
+        found = checkpoint.load_latest(self.config.checkpoint_dir)
+        if found is None:
+            log.info("no checkpoint in %s: starting from random weights", self.config.checkpoint_dir)
+            return
+        path, ckpt = found
+        mine = {"agent": self.config.agent, "network": self.config.network, "fingerprint": self.fingerprint}
+        theirs = {k: ckpt.meta.get(k) for k in mine}
+        if theirs != mine:
+            raise CheckpointError(f"{path} was written by a learner with {theirs}, this one has {mine}; "
+                                  "use another --checkpoint-dir or the same --agent/--network")
+        self.model.set_weights(ckpt.model)
+        _assign(self.optimizer.variables, ckpt.optimizer, f"{path} optimizer")
+        if self.target is not None:
+            if ckpt.target is None:
+                raise CheckpointError(f"{path} has no DQN target network")
+            self.target.set_weights(ckpt.target)
+        restored = Progress.from_dict(ckpt.meta["progress"])
+        for f in fields(Progress):
+            setattr(self.progress, f.name, getattr(restored, f.name))
+        log.info("resumed from %s: version %d, %d steps, %d episodes, %.0f s of training", path,
+                 restored.version, restored.steps, restored.episodes, restored.train_time)
+
+    def _checkpoint(self) -> None:
+        if self.config.checkpoint_dir is None:
+            return
+        meta = {"progress": self.progress.to_dict(), "agent": self.config.agent, "network": self.config.network,
+                "fingerprint": self.fingerprint, "run": self.config.run}
+        ckpt = Checkpoint(meta, self.model.get_weights(), [np.asarray(v) for v in self.optimizer.variables],
+                          None if self.target is None else self.target.get_weights())
+        path = checkpoint.save(self.config.checkpoint_dir, ckpt)
+        log.info("checkpoint %s (version %d, %d steps)", path, self.progress.version, self.progress.steps)
+
+    # --- the loop -----------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Publish the current version, then train and publish until `stop` (an Event) is set."""
+        writer = ScalarWriter(self.config.log_dir) if self.config.log_dir else None
+        self.publisher = reliable_publisher(self.session, self.keys.weights)
+        queryable = serve_latest(self.session, self.keys.weights_latest, lambda: self._latest)
+        try:
+            log.info("learner %s (%s, %s schedule, %s network) on %s/", self.config.id, self.config.agent,
+                     self.config.schedule, self.config.network, self.keys.root)
+            if self.config.dashboard:
+                log.warning("--dashboard %s: no dashboard is served yet (LearnerService.summary has its data)",
+                            self.config.dashboard)
+            self._publish()
+            self._loop(stop, writer)
+        finally:
+            try:
+                self._checkpoint()
+            finally:
+                queryable.undeclare()
+                self.publisher.undeclare()
+                if writer is not None:
+                    writer.close()
+                log.info("learner %s stopped at version %d", self.config.id, self.progress.version)
+
+    def _loop(self, stop: threading.Event, writer: ScalarWriter | None) -> None:
+        c = self.config
+        last = time.monotonic()
+        next_checkpoint = last + c.checkpoint_every
+        next_metrics = last
+        while not stop.is_set():
+            began = time.monotonic()
+            result = self.schedule.step()
+            now = time.monotonic()
+            self.progress.train_time += now - last  # wall time, waits included
+            if result.trained.samples:
+                self._busy += now - began
+                self._samples += result.trained.samples
+            last = now
+            if result.publish:
+                self.progress.version += 1
+                self._publish()
+                self._report(writer)
+                next_metrics = now + c.metrics_interval
+                if c.checkpoint_every == 0:
+                    self._checkpoint()
+            elif now >= next_metrics:
+                self._report(writer)
+                next_metrics = now + c.metrics_interval
+            if c.checkpoint_every > 0 and now >= next_checkpoint:
+                self._checkpoint()
+                next_checkpoint = time.monotonic() + c.checkpoint_every
+            if result.idle:
+                stop.wait(c.poll_interval)
+
+    # --- publishing ---------------------------------------------------------------------
+
+    def _publish(self) -> None:
+        p = self.progress
+        w = get_weights(self.model, self.net, p.version)
+        payload = encode(Weights(w.version, w.fingerprint, w.arrays, episodes=p.episodes, train_time=p.train_time))
+        self._latest = payload  # first, so a query racing the put already gets this version
+        self.publisher.put(payload)
+        self.summary.record_version(VersionRecord(p.version, time.time(), p.train_time, p.steps, p.episodes))
+        log.info("published weights v%d (%d steps, %d episodes, %.0f s of training)",
+                 p.version, p.steps, p.episodes, p.train_time)
+
+    def metrics(self) -> dict[str, float]:
+        """The current values under their slash-namespaced names (losses since the last report)."""
+        p = self.progress
+        if self._busy > 0:
+            self._speed = self._samples / self._busy
+        values = {**self.totals.means(),
+                  "learner/learning_rate": float(np.asarray(self.optimizer.learning_rate)),
+                  "learner/samples_per_s": self._speed,
+                  "learner/replay_ratio": p.samples / p.positions if p.positions else 0.0,
+                  "learner/version": float(p.version), "learner/steps": float(p.steps),
+                  "learner/samples": float(p.samples), "learner/episodes": float(p.episodes),
+                  "learner/positions": float(p.positions), "learner/train_time": p.train_time}
+        if self.config.dqn:
+            values["learner/target_syncs"] = float(p.target_syncs)
+            values["learner/epsilon"] = epsilon(p.episodes)
+        return values
+
+    def _report(self, writer: ScalarWriter | None) -> None:
+        """Metrics on the bus and in the summary; TensorBoard too after training."""
+        values = self.metrics()
+        if writer is not None and self.totals.samples:
+            writer.write(values, self.progress.steps)
+        if self.totals.samples:
+            log.info("v%d: %s", self.progress.version,
+                     ", ".join(f"{k} {v:.4g}" for k, v in values.items() if k.startswith("losses/")))
+            self.totals.reset()
+            self._busy, self._samples = 0.0, 0
+        self.summary.record_metrics(values)
+        try:
+            put_lossy(self.session, self.keys.metrics("learner", self.config.id),
+                      encode(Metrics("learner", self.config.id, values, time.time())))
+        except Exception:  # telemetry must never stop training
+            log.warning("could not publish metrics", exc_info=True)
+
+
+def _assign(variables: Sequence, arrays: Sequence[np.ndarray], what: str) -> None:
+    """Assign saved arrays to variables, or CheckpointError saying what does not fit."""
+    if len(variables) != len(arrays):
+        raise CheckpointError(f"{what}: {len(arrays)} arrays for {len(variables)} variables")
+    for i, (v, a) in enumerate(zip(variables, arrays)):
+        if tuple(v.shape) != a.shape:
+            raise CheckpointError(f"{what}: array {i} has shape {a.shape}, the variable {tuple(v.shape)}")
+        v.assign(a)

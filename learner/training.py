@@ -1,0 +1,226 @@
+"""Losses and gradient steps of §8.1: AlphaZero's (EXPI/EXPIRE) and DQN's (§4.1.3).
+
+Policy/value: MSE of the value head against value_target(return-to-go) plus the categorical
+cross-entropy -sum_a p(a) log q(a) of the MCTS visit distribution p against the network's
+policy q, softmaxed over the valid actions only; equally weighted (§8.1), Adam.
+
+DQN: the candidate's Q(s, a) regresses by MSE on r + max_{a' valid in s'} Q_target(s', a'),
+with the bootstrap 0 when s' is terminal (equation 4.5) and no discount (gamma = 1: the
+thesis's return, equations 4.1 and 4.3, is the plain sum of rewards). Rewards are seconds,
+so they are divided by value_scale like every value target. The targets of one training
+step are computed once and the batch is fitted `epochs` times (§8.2.1's "10 epochs").
+
+Every step is one tf.function with a None batch dimension, so batches of any size (the last,
+short batch of a pass) reuse one graph.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import keras
+import numpy as np
+import tensorflow as tf
+
+from ..network import NetworkConfig
+from ..schemas import Episode, features
+from ..replay.messages import Positions, Transitions
+
+MASKED = -1e9
+"""Logit of an invalid action: finite, so no inf - inf and no NaN gradient anywhere."""
+
+
+# === Losses =========================================================================
+
+def masked_log_softmax(logits: tf.Tensor, valid: tf.Tensor) -> tf.Tensor:
+    """log q over the valid actions (invalid entries are about -1e9; mask them before use)."""
+    return tf.nn.log_softmax(tf.where(valid, logits, tf.constant(MASKED, logits.dtype)), axis=-1)
+
+
+def policy_loss(logits: tf.Tensor, valid: tf.Tensor, target: tf.Tensor) -> tf.Tensor:
+    """Mean over the batch of -sum_{a valid} target(a) log q(a); invalid actions contribute 0
+    whatever the target holds there (the schema tolerates 1e-6)."""
+    terms = tf.where(valid, target * masked_log_softmax(logits, valid), tf.zeros_like(target))
+    return -tf.reduce_mean(tf.reduce_sum(terms, axis=-1))
+
+
+def value_loss(value: tf.Tensor, target: tf.Tensor) -> tf.Tensor:
+    """Mean squared error, in value_scale units."""
+    return tf.reduce_mean(tf.square(value - target))
+
+
+def make_optimizer(learning_rate: float = 1e-3, beta_1: float = 0.9, beta_2: float = 0.999) -> keras.optimizers.Optimizer:
+    return keras.optimizers.Adam(learning_rate=learning_rate, beta_1=beta_1, beta_2=beta_2)
+
+
+# === Training data ==================================================================
+
+@dataclass(frozen=True)
+class PositionBatch:
+    """Training positions as compact states; `features()` makes the network input per batch."""
+
+    maps: np.ndarray
+    gold: np.ndarray
+    target: np.ndarray
+    valid: np.ndarray
+    policies: np.ndarray
+    values: np.ndarray
+    """float32[n] return-to-go in seconds."""
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+    @staticmethod
+    def from_episodes(episodes: Sequence[Episode]) -> PositionBatch:
+        """Every move's pre-move state of `episodes` (s_0..s_{T-1}), in order."""
+        if not episodes:
+            raise ValueError("no episodes to train on")
+        cat = np.concatenate
+        return PositionBatch(cat([e.maps[:-1] for e in episodes]), cat([e.gold[:-1] for e in episodes]),
+                             cat([e.target[:-1] for e in episodes]), cat([e.valid[:-1] for e in episodes]),
+                             cat([e.policies for e in episodes]), cat([e.returns_to_go() for e in episodes]))
+
+    @staticmethod
+    def from_positions(p: Positions) -> PositionBatch:
+        return PositionBatch(p.maps, p.gold, p.target, p.valid, p.policies, p.values)
+
+    def take(self, rows: np.ndarray) -> PositionBatch:
+        return PositionBatch(self.maps[rows], self.gold[rows], self.target[rows], self.valid[rows],
+                             self.policies[rows], self.values[rows])
+
+    def features(self) -> np.ndarray:
+        return features(self.maps, self.gold, self.target)
+
+
+@dataclass
+class LossTotals:
+    """Sums of per-batch losses (weighted by batch size) since the last `pop`."""
+
+    sums: dict[str, float]
+    samples: int = 0
+
+    @staticmethod
+    def empty() -> LossTotals:
+        return LossTotals({})
+
+    def add(self, losses: dict[str, float], n: int) -> None:
+        for k, v in losses.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v * n
+        self.samples += n
+
+    def reset(self) -> None:
+        self.sums.clear()
+        self.samples = 0
+
+    def means(self) -> dict[str, float]:
+        return {k: v / self.samples for k, v in self.sums.items()} if self.samples else {}
+
+
+# === Policy/value ===================================================================
+
+class PolicyValueTrainer:
+    """Adam steps on the AlphaZero loss of a policy_value model."""
+
+    def __init__(self, model: keras.Model, config: NetworkConfig, optimizer: keras.optimizers.Optimizer) -> None:
+        if config.head != "policy_value":
+            raise ValueError("PolicyValueTrainer needs a policy_value network")
+        self.model, self.config, self.optimizer = model, config, optimizer
+        optimizer.build(model.trainable_variables)  # its variables exist before a restore
+        a = config.actions
+        spec = [tf.TensorSpec((None, *config.input_shape), tf.float32), tf.TensorSpec((None, a), tf.bool),
+                tf.TensorSpec((None, a), tf.float32), tf.TensorSpec((None,), tf.float32)]
+        self._train = tf.function(self._train_step, input_signature=spec)
+        self._eval = tf.function(self._losses, input_signature=spec)
+
+    def _losses(self, obs, valid, policy, value, training: bool = False) -> dict[str, tf.Tensor]:
+        out = self.model(obs, training=training)
+        v = value_loss(out["value"], value)
+        p = policy_loss(out["policy_logits"], valid, policy)
+        return {"losses/value": v, "losses/policy": p, "losses/total": v + p}
+
+    def _train_step(self, obs, valid, policy, value) -> dict[str, tf.Tensor]:
+        with tf.GradientTape() as tape:
+            losses = self._losses(obs, valid, policy, value, training=True)
+        variables = self.model.trainable_variables
+        self.optimizer.apply_gradients(zip(tape.gradient(losses["losses/total"], variables), variables))
+        return losses
+
+    def _tensors(self, batch: PositionBatch) -> list[tf.Tensor]:
+        return [tf.constant(batch.features()), tf.constant(batch.valid, tf.bool),
+                tf.constant(batch.policies, tf.float32),
+                tf.constant(batch.values / np.float32(self.config.value_scale), tf.float32)]
+
+    def train_batch(self, batch: PositionBatch) -> dict[str, float]:
+        """One gradient step on `batch`; its losses (before the step)."""
+        return {k: float(v) for k, v in self._train(*self._tensors(batch)).items()}
+
+    def losses(self, batch: PositionBatch) -> dict[str, float]:
+        """The losses on `batch` in inference mode, without a step."""
+        return {k: float(v) for k, v in self._eval(*self._tensors(batch)).items()}
+
+    def train_pass(self, data: PositionBatch, batch_size: int, rng: np.random.Generator,
+                   totals: LossTotals) -> int:
+        """One pass over `data` in shuffled batches (the last one shorter); gradient steps."""
+        order = rng.permutation(len(data))
+        steps = 0
+        for start in range(0, len(order), batch_size):
+            rows = order[start:start + batch_size]
+            totals.add(self.train_batch(data.take(rows)), len(rows))
+            steps += 1
+        return steps
+
+
+# === DQN ============================================================================
+
+class QTrainer:
+    """Candidate and target Q networks; Adam steps on the candidate, copies into the target."""
+
+    def __init__(self, candidate: keras.Model, target: keras.Model, config: NetworkConfig,
+                 optimizer: keras.optimizers.Optimizer) -> None:
+        if config.head != "q":
+            raise ValueError("QTrainer needs a q network")
+        self.model, self.target, self.config, self.optimizer = candidate, target, config, optimizer
+        optimizer.build(candidate.trainable_variables)
+        obs = tf.TensorSpec((None, *config.input_shape), tf.float32)
+        rows = tf.TensorSpec((None,), tf.float32)
+        self._targets = tf.function(self._target_values, input_signature=[
+            rows, obs, tf.TensorSpec((None, config.actions), tf.bool), tf.TensorSpec((None,), tf.bool)])
+        self._train = tf.function(self._train_step, input_signature=[obs, tf.TensorSpec((None,), tf.int32), rows])
+        self.sync_target()  # §4.1.3: both start from the same random initialisation
+
+    def sync_target(self) -> None:
+        self.target.set_weights(self.model.get_weights())
+
+    def _target_values(self, rewards, next_obs, next_valid, done) -> tf.Tensor:
+        q = self.target(next_obs, training=False)["q"]
+        best = tf.reduce_max(tf.where(next_valid, q, tf.constant(-np.inf, q.dtype)), axis=-1)
+        # No valid action in s' (possible in a cut episode's last state): nothing to add.
+        best = tf.where(tf.reduce_any(next_valid, axis=-1), best, tf.zeros_like(best))
+        return rewards / self.config.value_scale + tf.where(done, tf.zeros_like(best), best)
+
+    def _q_loss(self, obs, actions, targets, training: bool) -> tf.Tensor:
+        q = self.model(obs, training=training)["q"]
+        return value_loss(tf.gather(q, actions, axis=1, batch_dims=1), targets)
+
+    def _train_step(self, obs, actions, targets) -> tf.Tensor:
+        with tf.GradientTape() as tape:
+            loss = self._q_loss(obs, actions, targets, training=True)
+        variables = self.model.trainable_variables
+        self.optimizer.apply_gradients(zip(tape.gradient(loss, variables), variables))
+        return loss
+
+    def targets(self, t: Transitions) -> np.ndarray:
+        """float32[n]: (r + max_a' Q_target(s', a')) / value_scale, bootstrap 0 when done."""
+        next_obs = features(t.next_maps, t.next_gold, t.next_target)
+        return self._targets(tf.constant(t.rewards, tf.float32), tf.constant(next_obs),
+                             tf.constant(t.next_valid, tf.bool), tf.constant(t.done, tf.bool)).numpy()
+
+    def step(self, t: Transitions, epochs: int, totals: LossTotals) -> int:
+        """One DQN training step: targets once, then `epochs` gradient steps on the batch."""
+        obs = tf.constant(features(t.maps, t.gold, t.target))
+        actions = tf.constant(t.actions.astype(np.int32))
+        targets = tf.constant(self.targets(t))
+        for _ in range(epochs):
+            loss = float(self._train(obs, actions, targets))
+            totals.add({"losses/q": loss, "losses/total": loss}, len(t.actions))
+        return epochs

@@ -1,0 +1,108 @@
+"""The evaluator: greedy lockstep play on a real tat-server, then `tat eval` as a process that
+evaluates each version published on the bus, and `tat eval --report` printing the table."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from busutil import endpoint, free_port, start_router, stop, tat_process, wait_until
+from tat.bus import Keys, make_config, payload_of, reliable_publisher, serve_latest
+from tat.learner.config import network_config
+from tat.learner.evaluation import Networks, greedy_actions, play_greedy
+from tat.learner.results import EvalRecord, ResultStore, format_table
+from tat.network import WeightsMismatch, build_model, get_weights
+from tat.schemas import EvalResult, Weights, decode, encode
+from tat.sim.client import TatClient
+from tat.sim.observation import to_batch
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def _weights(agent: str, version: int, seed: int, train_time: float = 0.0) -> Weights:
+    import keras
+
+    keras.utils.set_random_seed(seed)
+    config = network_config("tiny", agent)
+    w = get_weights(build_model(config), config, version)
+    return Weights(w.version, w.fingerprint, w.arrays, episodes=version * 2, train_time=train_time)
+
+
+@pytest.mark.parametrize("agent", ["expire", "dqn"])
+def test_greedy_lockstep_episodes_on_a_real_server(agent: str, start_server) -> None:
+    server = start_server(seed=2, max_time=12)
+    name, inference = Networks(("tiny",)).load(_weights(agent, 0, seed=3))
+    assert name == f"tiny/{'q' if agent == 'dqn' else 'policy_value'}"
+    returns, moves = play_greedy(inference, server.address, 5)
+    assert returns.shape == (5,) and np.all((returns > 0) & (returns <= 12.0 + 1e-6))
+    assert moves >= 5
+    with TatClient(*server.address) as client:  # the greedy choice is the best valid action
+        obs = [client.reset()]
+        valid = np.stack([o.valid for o in obs])
+        a = greedy_actions(inference, to_batch(obs), valid)
+        first, _ = inference(to_batch(obs), valid)
+        assert valid[0, a[0]] and first[0, a[0]] == np.max(np.where(valid[0], first[0], -np.inf))
+
+
+def test_unknown_architectures_are_refused() -> None:
+    w = _weights("expire", 0, seed=1)
+    with pytest.raises(WeightsMismatch, match="none of the networks"):
+        Networks(("tiny",)).load(Weights(0, "0123456789abcdef", w.arrays))
+
+
+def test_the_report_table(tmp_path: Path) -> None:
+    store = ResultStore(tmp_path)
+    store.add(EvalRecord("r", 3, 21.5, 2.0, 18.0, 25.0, 50, 1000, 3725.0, 30.0, 0.0))
+    store.add(EvalRecord("r", 0, 17.25, 1.0, 15.0, 19.0, 50, 900, 0.0, 29.0, 0.0))
+    store.add(EvalRecord("other", 1, 1.0, 0.0, 1.0, 1.0, 50, 10, 5.0, 1.0, 0.0))
+    assert [r.version for r in store.records("r")] == [0, 3] and store.has("r", 3) and not store.has("r", 1)
+    lines = format_table(store.records("r")).splitlines()
+    assert lines[0].split()[:4] == ["run", "version", "train", "time"]
+    assert lines[2].split()[:4] == ["r", "0", "0:00:00", "17.25"]
+    assert lines[3].split()[:4] == ["r", "3", "1:02:05", "21.50"]
+
+
+def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_binary: Path) -> None:
+    port = free_port()
+    router = start_router(port, tmp_path / "router.log")
+    log, store, keys = tmp_path / "eval.log", tmp_path / "evals", Keys("ev")
+    proc = tat_process(["eval", "--connect", endpoint(port), "--run", "ev", "--store", str(store),
+                        "--episodes", "4", "--max-time", "60", "--seed", "1"], log)
+    try:
+        with zenoh.open(make_config([endpoint(port)], [], "client")) as session:
+            results: list[EvalResult] = []
+            sub = session.declare_subscriber(keys.evals, lambda s: results.append(decode(payload_of(s), EvalResult)))
+            wait_until(lambda: "waiting for weights" in log.read_text() or proc.poll() is not None, 40,
+                       "the evaluator to wait for weights")
+            assert proc.poll() is None, log.read_text()
+            latest: list[bytes] = []
+            queryable = serve_latest(session, keys.weights_latest, lambda: latest[-1] if latest else None)
+            pub = reliable_publisher(session, keys.weights)
+            for version, seed, train_time in ((0, 1, 0.0), (1, 2, 65.0)):
+                latest.append(encode(_weights("expire", version, seed, train_time)))
+                pub.put(latest[-1])
+                wait_until(lambda: any(r.version == version for r in results) or proc.poll() is not None, 30,
+                           f"the evaluation of version {version}")
+                assert proc.poll() is None, log.read_text()
+            by_version = {r.version: r for r in results}
+            assert by_version[1].train_time == 65.0 and by_version[1].episodes == 4
+            assert all(0 < r.mean_return <= 60.0 + 1e-6 for r in results)
+            pub.undeclare()
+            queryable.undeclare()
+            sub.undeclare()
+    finally:
+        assert stop(proc) == 0, log.read_text()
+        stop(router)
+    report = subprocess.run([sys.executable, "-m", "tat.cli", "eval", "--report", "--store", str(store), "--run", "ev"],
+                            capture_output=True, text=True, timeout=30)
+    assert report.returncode == 0, report.stderr
+    rows = [line.split() for line in report.stdout.splitlines()[2:]]
+    assert [(r[0], r[1], r[2]) for r in rows] == [("ev", "0", "0:00:00"), ("ev", "1", "0:01:05")]
+    assert float(rows[1][3]) == pytest.approx(by_version[1].mean_return, abs=0.01)
+    missing = subprocess.run([sys.executable, "-m", "tat.cli", "eval", "--report", "--store", str(tmp_path / "none")],
+                             capture_output=True, text=True, timeout=30)
+    assert missing.returncode == 1 and "no evaluation results" in missing.stderr
