@@ -1,9 +1,10 @@
 """The environment as the search sees it: four calls and the outcome of each.
 
-Both the TAT server (through `TatEnvironment`) and the Python test MDPs of `tat.actor.toy`
-satisfy `Environment`. The search only needs, per outcome, a key that identifies the state,
-the reward, the valid-action mask, whether the episode is over and (for new nodes only) the
-network's input tensor, which is why `features()` is a method and not a field.
+Both the TAT server (through `TatEnvironment`, or the leaner `tat.actor.link.TatLink`) and
+the Python test MDPs of `tat.actor.toy` satisfy `Environment`. The search only needs, per
+outcome, a key that identifies the state, the reward, the valid-action mask, whether the
+episode is over and (for new nodes only) the network's input tensor, which is why
+`features()` is a method and not a field.
 
 The loop, as Algorithm 4.2 drives it::
 
@@ -13,9 +14,18 @@ The loop, as Algorithm 4.2 drives it::
         for each simulation:
             env.restore(); out = env.step(a); ...   # restore leaves the PRNG running
         out = env.step(chosen action)   # after a restore
+
+The search does not make these calls itself: it asks for them as *calls* (`Call`), short
+byte strings of controls followed by at most one action - b"\x60\x03" is "restore, then
+action 3". Whoever drives the search runs a call with `run_call` (one env method per byte),
+or, for a `PipelinedEnvironment`, writes the calls of many games before reading any reply
+(`send_call`/`recv_call`), so that K games cost K writes and K reads per stage instead of
+K round trips one after the other. Control bytes are TAT's input bytes, so on the wire a
+call is its own message.
 """
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -58,6 +68,51 @@ class Environment(Protocol):
     def save(self) -> Outcome: ...
 
     def restore(self) -> Outcome: ...
+
+
+# === Calls ==========================================================================
+
+Call = bytes
+"""Controls (RESET, SAVE, RESTORE) then at most one action id; only the last input's
+outcome is wanted. Action ids are their own byte, so an environment has < 32 actions."""
+
+RESET = 0x20
+SAVE = 0x40
+RESTORE = 0x60
+"""Control bytes, equal to TAT's input bytes (tat-rules.md, control id << 5)."""
+
+ACTION_CALLS: tuple[Call, ...] = tuple(bytes((a,)) for a in range(RESET))
+"""The one-byte call of each action id, prebuilt: the descent issues one per level."""
+
+
+def run_call(env: Environment, call: Call) -> Outcome:
+    """Run `call` on `env` one input at a time; the outcome of its last input."""
+    outcome: Outcome | None = None
+    for byte in call:
+        if byte == RESTORE:
+            outcome = env.restore()
+        elif byte == SAVE:
+            outcome = env.save()
+        elif byte == RESET:
+            outcome = env.reset()
+        elif byte < RESET:
+            outcome = env.step(byte)
+        else:
+            raise ValueError(f"unknown input 0x{byte:02x} in call {call!r}")
+    if outcome is None:
+        raise ValueError("an empty call has no outcome")
+    return outcome
+
+
+@runtime_checkable
+class PipelinedEnvironment(Environment, Protocol):
+    """An environment whose calls can be written ahead of reading their replies."""
+
+    def send_call(self, call: Call) -> None:
+        """Write every input of `call` without waiting for a reply."""
+
+    def recv_call(self) -> Outcome:
+        """The outcome of the last input of the oldest unanswered call (replies in order)."""
 
 
 class ActionRejected(RuntimeError):
@@ -111,6 +166,7 @@ class TatEnvironment:
     def __init__(self, client: Any, encoder: Callable[[Any], np.ndarray] = _default_encoder) -> None:
         self.client = client
         self.encoder = encoder
+        self._owed: deque[int] = deque()  # inputs per call sent and not yet read
 
     def _wrap(self, observation: Any, what: str) -> TatOutcome:
         if observation.rejected:
@@ -128,3 +184,16 @@ class TatEnvironment:
 
     def restore(self) -> TatOutcome:
         return self._wrap(self.client.restore(), "restore")
+
+    # --- PipelinedEnvironment: a call is one write, its replies are read later ------------
+
+    def send_call(self, call: Call) -> None:
+        self.client.send(call)
+        self._owed.append(len(call))
+
+    def recv_call(self) -> TatOutcome:
+        replies = self.client.recv(self._owed.popleft())
+        for observation in replies:
+            if observation.rejected:
+                raise ActionRejected("the server rejected an input of a pipelined call")
+        return TatOutcome(replies[-1], self.encoder)

@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from .env import Outcome
+
 if TYPE_CHECKING:  # TensorFlow is imported only by those who build a network
     from tat.network import Inference
 
@@ -19,10 +21,15 @@ if TYPE_CHECKING:  # TensorFlow is imported only by those who build a network
 class Request:
     """A state the search needs evaluated before its simulation can finish."""
 
-    features: np.ndarray
-    """The network input of the state."""
+    outcome: Outcome
+    """The state; its network input is computed when the batch is built."""
     valid: np.ndarray
     """bool[A]: the state's valid actions (the prior must be 0 elsewhere)."""
+
+    @property
+    def features(self) -> np.ndarray:
+        """The network input of the state."""
+        return self.outcome.features()
 
 
 class Evaluator(Protocol):
@@ -31,11 +38,21 @@ class Evaluator(Protocol):
     def evaluate(self, features: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+def stack_requests(requests: list[Request]) -> tuple[np.ndarray, np.ndarray]:
+    """The batch of `requests`, in order: (features [B, ...], valid [B, A]).
+
+    Outcomes that can encode many of their kind at once (a `batch_features(outcomes)`
+    static method, as `tat.actor.link.RawOutcome` has) are encoded in one vectorised call.
+    """
+    outcomes = [r.outcome for r in requests]
+    encode = getattr(outcomes[0], "batch_features", None)
+    features = encode(outcomes) if encode is not None else np.stack([o.features() for o in outcomes])
+    return features, np.stack([r.valid for r in requests])
+
+
 def evaluate_requests(evaluator: Evaluator, requests: list[Request]) -> tuple[np.ndarray, np.ndarray]:
     """One evaluator call for all `requests` (stacked in order)."""
-    features = np.stack([r.features for r in requests])
-    valid = np.stack([r.valid for r in requests])
-    return evaluator.evaluate(features, valid)
+    return evaluator.evaluate(*stack_requests(requests))
 
 
 class UniformEvaluator:

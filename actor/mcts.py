@@ -1,43 +1,81 @@
-"""One game's expecti-max search (§4.2, §4.3, Algorithm 4.2), one simulation at a time.
+"""One game's expecti-max search (§4.2, §4.3, Algorithm 4.2) as a resumable state machine.
 
-A simulation is split at the network call so that many games can share one batch:
+The search never waits on anything itself. `need()` says what it waits for, the driver
+answers, and the search moves on:
 
-    request = search.next_request()     # restore, select, step the env, expand a leaf
-    prior, value = evaluate(request)    # by whoever batches the requests
-    search.incorporate(prior, value)    # backup (eq. 4.7), redundancy upkeep (EXPIRE)
+    need = search.need()
+    Call      an environment call (env.Call: "save/restore, then action a", or just "a");
+              answer with search.feed(outcome of the call's last input)
+    Request   a leaf for the network; answer with search.incorporate(prior, value)
+    None      T(root) >= M: the move's budget is spent; policy(), choose(), play(action)
 
-`next_request` returns None once T(root) >= M; then `policy()`, `choose()` and
-`play(action)` make the move, reusing the subtree of the reached state when it is known.
-Simulations that end on a terminal state need no evaluation and finish inside
-`next_request`; every simulation raises T(root) by one, so a move takes at most M of them.
+A simulation is: select at the root (no environment needed for that), one call "restore +
+a0" - both inputs in one write - then one call "a" per level while the descent stays inside
+the tree, then either a new leaf (a Request; its backup happens in `incorporate`) or a
+terminal (backed up at once). Because every call and every leaf is handed out, a driver can
+hold them for many games: write the pending calls of all K games, then read all replies
+(selfplay.BatchedSearch), and evaluate the leaves of all K games in one network call.
+`next_request()` runs the same machine sequentially on `self.env`, for one game.
+
+The first call after a new root is "save + a0" instead of "restore + a0": saving is
+deferred until the search leaves the root, so that it travels in the same write.
+Every simulation raises T(root) by one, so a move takes at most M of them.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from .config import SearchConfig
-from .env import Environment, Outcome
+from .env import ACTION_CALLS, RESTORE, SAVE, Call, Environment, Outcome, run_call
 from .evaluator import Request
 from .redundancy import ChanceRef, RedundancyIndex
-from .tree import (DecisionNode, add_dirichlet_noise, backup, choose_action, uct_scores,
+from .tree import (DecisionNode, add_dirichlet_noise, backup, choose_action, uct_action,
                    visit_policy)
+
+Need = Call | Request | None
+"""What a search or a game waits for: an environment call, an evaluation, or nothing."""
+
+_FIRST_CALLS = {prelude: tuple(bytes((prelude, a)) for a in range(len(ACTION_CALLS)))
+                for prelude in (SAVE, RESTORE)}
+"""Prebuilt "save + a" and "restore + a" calls: one per simulation, so no concatenation."""
+
+
+class Machine(Protocol):
+    """Anything advanced by need()/feed(): a Search, a Game."""
+
+    def need(self) -> Need: ...
+
+    def feed(self, outcome: Outcome) -> None: ...
+
+
+def drive(machine: Machine, env: Environment) -> Request | None:
+    """Answer `machine`'s environment calls on `env` one by one until it needs the network
+    (or nothing more): the sequential driver of one game."""
+    need = machine.need()
+    while isinstance(need, bytes):
+        machine.feed(run_call(env, need))
+        need = machine.need()
+    return need
 
 
 def select(node: DecisionNode, config: SearchConfig, check: bool) -> tuple[int, bool]:
     """The chance node to descend into (eq. 4.8, or 7.1 while `check`) and whether the
     redundancy check still applies below it: not after a redundant node won anyway (§7.2.2)."""
-    scores = uct_scores(node, config.exploration, node.child_R if check else None)
-    action = int(np.argmax(scores))
+    action = uct_action(node, config.exploration, node.child_R if check else None)
     return action, bool(check and node.child_R[action] < config.redundant_threshold)
 
 
 @dataclass
-class _Pending:
-    """A simulation waiting for the value of its leaf."""
+class _Simulation:
+    """One descent from the root, suspended while it waits for the env or the network."""
 
     leaf: DecisionNode
+    """The node reached so far; the new or terminal node once the descent ends."""
+    check: bool = False
+    """EXPIRE: the redundancy check still applies at the next selection."""
     path: list[ChanceRef] = field(default_factory=list)
     """The chance nodes selected on the way, root first."""
     touched: set[ChanceRef] = field(default_factory=set)
@@ -45,10 +83,11 @@ class _Pending:
 
 
 class Search:
-    """The tree of one game over its environment; the environment must not be used meanwhile."""
+    """The tree of one game; its environment calls go through whoever answers `need()`."""
 
     def __init__(self, env: Environment, config: SearchConfig, rng: np.random.Generator) -> None:
         self.env = env
+        """Used only by the sequential `next_request()` and `play()`."""
         self.config = config
         self.rng = rng
         self.root: DecisionNode | None = None
@@ -56,8 +95,10 @@ class Search:
         self.index: RedundancyIndex | None = None
         self.simulations = 0
         self.evaluations = 0
-        self._pending: _Pending | None = None
-        self._at_root = False  # the env is at the saved root state: restore can be skipped
+        self._sim: _Simulation | None = None
+        self._call: Call | None = None        # the environment call the descent waits for
+        self._request: Request | None = None  # the leaf the simulation waits for
+        self._fresh = False  # the env is at a new root that is not saved yet
 
     # --- the move's search ----------------------------------------------------------
 
@@ -68,74 +109,93 @@ class Search:
         self.root = DecisionNode((outcome.key, 0.0), outcome.valid, False)  # (s_t, 0), line 9
         self.root_outcome = outcome
         self.index = RedundancyIndex(self.rng) if self.config.redundancy else None
-        self.env.save()
-        self._at_root = True
+        self._fresh = True
 
     @property
     def done(self) -> bool:
         """The move's budget is spent: T(root) >= M."""
         return self.root.evaluated and self.root.N >= self.config.nodes_per_move
 
-    def next_request(self) -> Request | None:
-        """Run simulations until one needs the network; None when the budget is spent."""
-        if self._pending is not None:
-            raise RuntimeError("incorporate() the pending evaluation first")
+    def need(self) -> Need:
+        """What the search waits for; asking again before answering returns the same."""
+        if self._call is not None:
+            return self._call
+        if self._request is not None:
+            return self._request
         if not self.root.evaluated:
-            self._pending = _Pending(self.root)
-            return Request(self.root_outcome.features(), self.root.valid)
-        while self.root.N < self.config.nodes_per_move:
-            request = self._simulate()
-            if request is not None:
-                return request
-        return None
+            self._sim = _Simulation(self.root)
+            self._request = Request(self.root_outcome, self.root.valid)
+            return self._request
+        if self.root.N >= self.config.nodes_per_move:
+            return None
+        return self._begin_simulation()
+
+    def feed(self, outcome: Outcome) -> None:
+        """The outcome of the pending call: descend one level, or end at a leaf."""
+        if self._call is None:
+            raise RuntimeError("no environment call is pending")
+        self._call = None
+        self._descend(outcome)
 
     def incorporate(self, prior: np.ndarray, value: float) -> None:
         """The evaluation of the pending leaf: its prior, and its value (seconds) backed up."""
-        pending, self._pending = self._pending, None
-        if pending is None:
+        if self._request is None:
             raise RuntimeError("no evaluation is pending")
-        pending.leaf.set_prior(prior)
-        pending.leaf.evaluated = True
+        sim, self._request = self._sim, None
+        sim.leaf.set_prior(prior)
+        sim.leaf.evaluated = True
         self.evaluations += 1
-        if pending.leaf is self.root:
+        if sim.leaf is self.root:
             add_dirichlet_noise(self.root, self.config.dirichlet_epsilon,
                                 self.config.dirichlet_alpha, self.rng)
-        self._finish(pending, float(value))
+        self._finish(sim, float(value))
 
-    def _simulate(self) -> Request | None:
-        """Restore, descend by UCT to a new or terminal node; return its request if new."""
-        if not self._at_root:
-            self.env.restore()
-        self._at_root = False
+    def next_request(self) -> Request | None:
+        """Run simulations on `self.env` until one needs the network; None when the budget is spent."""
+        if self._request is not None:
+            raise RuntimeError("incorporate() the pending evaluation first")
+        return drive(self, self.env)
+
+    def _begin_simulation(self) -> Call:
+        """Select at the root; the call restores (or saves) the root and takes that action."""
         self.simulations += 1
-        pending = _Pending(self.root)
-        node, check = self.root, self.index is not None
-        while True:
-            action, check = select(node, self.config, check)
-            pending.path.append((node, action))
-            outcome = self.env.step(action)
-            key = (outcome.key, float(outcome.reward))
-            child = node.child(action, key)
-            if child is None:
-                child = node.add_child(action, key, outcome.valid, outcome.terminal)
-                if self.index is not None:
-                    pending.touched |= self.index.move((node, action))
-                pending.leaf = child
-                if child.terminal:
-                    self._finish(pending, 0.0)
-                    return None
-                self._pending = pending
-                return Request(outcome.features(), child.valid)
-            if child.terminal:  # known end: no new node, but the visit counts (budget)
-                pending.leaf = child
-                self._finish(pending, 0.0)
-                return None
-            node = child
+        sim = _Simulation(self.root, check=self.index is not None)
+        action, sim.check = select(self.root, self.config, sim.check)
+        sim.path.append((self.root, action))
+        self._sim = sim
+        self._call = _FIRST_CALLS[SAVE if self._fresh else RESTORE][action]
+        self._fresh = False
+        return self._call
 
-    def _finish(self, pending: _Pending, value: float) -> None:
-        backup(pending.leaf, value)
+    def _descend(self, outcome: Outcome) -> None:
+        """Follow the sampled outcome: into a known child (next call), or end at a leaf."""
+        sim = self._sim
+        node, action = sim.path[-1]
+        key = (outcome.key, float(outcome.reward))
+        child = node.child(action, key)
+        if child is None:
+            child = node.add_child(action, key, outcome.valid, outcome.terminal)
+            if self.index is not None:
+                sim.touched |= self.index.move((node, action))
+            sim.leaf = child
+            if child.terminal:
+                self._finish(sim, 0.0)
+            else:
+                self._request = Request(outcome, child.valid)
+            return
+        sim.leaf = child
+        if child.terminal:  # known end: no new node, but the visit counts (budget)
+            self._finish(sim, 0.0)
+            return
+        action, sim.check = select(child, self.config, sim.check)
+        sim.path.append((child, action))
+        self._call = ACTION_CALLS[action]
+
+    def _finish(self, sim: _Simulation, value: float) -> None:
+        self._sim = None
+        backup(sim.leaf, value)
         if self.index is not None:
-            self.index.after_simulation(pending.path, pending.touched)
+            self.index.after_simulation(sim.path, sim.touched)
 
     # --- the move -------------------------------------------------------------------
 
@@ -147,21 +207,28 @@ class Search:
         """a_t: argmax p_t, or a sample at the configured temperature."""
         return choose_action(self.root, self.config.temperature, self.rng)
 
-    def play(self, action: int) -> Outcome:
-        """Execute `action` from the root state and re-root the tree at the outcome."""
-        if self._pending is not None:
-            raise RuntimeError("incorporate() the pending evaluation first")
-        if not self._at_root:
-            self.env.restore()
-        self._at_root = False
-        outcome = self.env.step(action)
+    def play_call(self, action: int) -> Call:
+        """The call that plays `action` from the root state; answer it with `played`."""
+        if self._call is not None or self._request is not None:
+            raise RuntimeError("finish the pending simulation first")
+        call = ACTION_CALLS[action] if self._fresh else _FIRST_CALLS[RESTORE][action]
+        self._fresh = False
+        return call
+
+    def played(self, action: int, outcome: Outcome) -> None:
+        """Re-root the tree at the outcome of the move, keeping its subtree when known."""
         if outcome.terminal:
-            return outcome
+            return
         child = self.root.child(action, (outcome.key, float(outcome.reward)))
         if self.config.reuse_tree and child is not None and child.evaluated:
             self._reroot(child, outcome)
         else:
             self.start(outcome)
+
+    def play(self, action: int) -> Outcome:
+        """Execute `action` from the root state on `self.env` and re-root the tree."""
+        outcome = run_call(self.env, self.play_call(action))
+        self.played(action, outcome)
         return outcome
 
     def _reroot(self, child: DecisionNode, outcome: Outcome) -> None:
@@ -171,5 +238,4 @@ class Search:
         add_dirichlet_noise(child, self.config.dirichlet_epsilon, self.config.dirichlet_alpha, self.rng)
         if self.index is not None:
             self.index.prune(child)
-        self.env.save()
-        self._at_root = True
+        self._fresh = True

@@ -1,124 +1,96 @@
-"""Self-play episodes (Algorithm 4.2 lines 5-29) and K of them sharing one network call.
+"""K self-play games sharing one network call per round, their server calls pipelined.
 
-`Game` is one episode as a resumable state machine: `next_request()` runs its search (and
-its moves) until a leaf needs the network, `incorporate()` hands the answer back. The
-`BatchedSearch` driver keeps K games on K environments in lock-step: each round it takes
-one request from every running game and answers them all with ONE evaluator call
-(minigo's strategies.py). Environment calls of different games are still sequential.
+`BatchedSearch` keeps K games (`tat.actor.game.Game`) on K environments in lock-step. A
+round advances every game until it reaches a leaf, then answers all leaves with ONE
+evaluator call (minigo's strategies.py). Getting there is a sequence of *stages*: each
+stage collects the pending environment call of every game that is still descending (a
+"restore + a" or a one-action step), runs them all - on a `PipelinedEnvironment` that is
+one write per game, then one read per game, so the K round trips overlap instead of
+queueing - and feeds each game its outcome. A game that ends its episode is replaced by a
+new one in the same slot, within the same round.
+
+The sequential executor runs the same calls one round trip at a time, in the same order,
+so both give the same games for the same seeds; only the time differs.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .config import SearchConfig
-from .env import Environment
-from .evaluator import Evaluator, Request, evaluate_requests
-from .mcts import Search
+from .env import Call, Environment, Outcome, PipelinedEnvironment, run_call
+from .evaluator import Evaluator, Request, stack_requests
+from .game import Game, Sample, Trajectory
+
+__all__ = ["BatchStats", "BatchedSearch", "Game", "Sample", "Trajectory",
+           "run_pipelined", "run_sequential"]
+
+Executor = Callable[[Sequence[tuple[Environment, Call]]], list[Outcome]]
+"""Runs one call on each of distinct environments; their outcomes, in order."""
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One training example (s_t, p_t, return-to-go) of Algorithm 4.2 line 28."""
-
-    features: np.ndarray
-    """Network input of s_t."""
-    valid: np.ndarray
-    """bool[A]: valid actions at s_t (the policy loss masks with it)."""
-    policy: np.ndarray
-    """p_t: root visit counts, normalised (0 on invalid actions)."""
-    value: float
-    """Return-to-go in seconds: sum of the rewards from t to the end (gamma = 1). Train the
-    value head on value / NetworkConfig.value_scale (`tat.network.value_target`)."""
+def run_sequential(calls: Sequence[tuple[Environment, Call]]) -> list[Outcome]:
+    """One call after the other, each waiting for its replies."""
+    return [run_call(env, call) for env, call in calls]
 
 
-@dataclass(frozen=True)
-class Trajectory:
-    """A finished episode."""
-
-    samples: tuple[Sample, ...]
-    rewards: tuple[float, ...]
-    """r_{t+1} of every move; their sum is the survival time."""
-    actions: tuple[int, ...]
-
-    @property
-    def total_return(self) -> float:
-        return float(sum(self.rewards))
-
-
-class Game:
-    """One episode of self-play on one environment, advanced request by request."""
-
-    def __init__(self, env: Environment, config: SearchConfig, rng: np.random.Generator) -> None:
-        self.search = Search(env, config, rng)
-        self.env = env
-        self.finished = False
-        self._started = False
-        self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self._rewards: list[float] = []
-        self._actions: list[int] = []
-
-    def next_request(self) -> Request | None:
-        """The next leaf to evaluate, playing moves as budgets run out; None at the end."""
-        if not self._started:
-            self._started = True
-            outcome = self.env.reset()
-            if outcome.terminal:
-                self.finished = True
-                return None
-            self.search.start(outcome)
-        while not self.finished:
-            request = self.search.next_request()
-            if request is not None:
-                return request
-            self._move()
-        return None
-
-    def incorporate(self, prior: np.ndarray, value: float) -> None:
-        self.search.incorporate(prior, value)
-
-    def _move(self) -> None:
-        """Lines 20-25 of Algorithm 4.2: record (s_t, p_t), play a_t, note r_{t+1}."""
-        state = self.search.root_outcome
-        policy = self.search.policy()
-        action = self.search.choose()
-        outcome = self.search.play(action)
-        self._steps.append((state.features(), np.array(state.valid, dtype=bool), policy))
-        self._rewards.append(float(outcome.reward))
-        self._actions.append(action)
-        self.finished = bool(outcome.terminal)
-
-    def trajectory(self) -> Trajectory:
-        """Lines 27-29: every state paired with the return that followed it."""
-        to_go = np.cumsum(np.asarray(self._rewards[::-1], dtype=np.float64))[::-1]
-        samples = tuple(Sample(f, v, p, float(g)) for (f, v, p), g in zip(self._steps, to_go))
-        return Trajectory(samples, tuple(self._rewards), tuple(self._actions))
+def run_pipelined(calls: Sequence[tuple[PipelinedEnvironment, Call]]) -> list[Outcome]:
+    """Write every call first, then read every reply: the round trips overlap."""
+    for env, call in calls:
+        env.send_call(call)
+    return [env.recv_call() for env, _ in calls]
 
 
 @dataclass
 class BatchStats:
-    """Counters of a `BatchedSearch`, for selfplay/* metrics."""
+    """Counters and time accumulators of a `BatchedSearch`, for selfplay/* metrics."""
 
     rounds: int = 0
     """Evaluator calls made (one per round)."""
     leaves: int = 0
     """States evaluated (the summed batch sizes)."""
     episodes: int = 0
+    stages: int = 0
+    """Executor calls: each writes (at most) one call per game, then reads the replies."""
+    env_calls: int = 0
+    """Environment calls run (a call is one write of one or two inputs)."""
+    round_s: float = 0.0
+    """Seconds in `round()`, the three below included."""
+    env_s: float = 0.0
+    """Seconds in the executor: writes, reads and decoding of the server's replies."""
+    encode_s: float = 0.0
+    """Seconds stacking the leaves' network inputs into one batch."""
+    network_s: float = 0.0
+    """Seconds in the evaluator (the network call)."""
+
+    @property
+    def tree_s(self) -> float:
+        """The rest: the search's own Python (selection, expansion, backup, bookkeeping)."""
+        return self.round_s - self.env_s - self.encode_s - self.network_s
 
 
 class BatchedSearch:
     """K searches over K environments, one batched evaluator call per round."""
 
     def __init__(self, envs: Sequence[Environment], evaluator: Evaluator, config: SearchConfig,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, pipeline: bool | None = None) -> None:
+        """`pipeline`: overlap the games' server calls (None: whenever every environment is
+        a `PipelinedEnvironment`; False: one round trip at a time)."""
         if not envs:
             raise ValueError("need at least one environment")
+        if len({id(env) for env in envs}) != len(envs):
+            raise ValueError("every game needs its own environment")
+        can_pipeline = all(isinstance(env, PipelinedEnvironment) for env in envs)
+        if pipeline and not can_pipeline:
+            raise ValueError("pipelining needs environments with send_call/recv_call")
         self.envs = list(envs)
         self.evaluator = evaluator
         self.config = config
         self.rng = rng
+        self.executor: Executor = run_pipelined if can_pipeline and pipeline is not False else run_sequential
         self.stats = BatchStats()
         self.games: list[Game | None] = [None] * len(self.envs)
         self._to_start = 0
@@ -137,37 +109,86 @@ class BatchedSearch:
         # Each game its own stream, so a game's search does not depend on the others'.
         return Game(self.envs[slot], self.config, np.random.default_rng(self.rng.integers(2**63)))
 
+    def _need(self, slot: int, finished: list[Trajectory]) -> Call | Request | None:
+        """The need of the game in `slot`, replacing games that have ended."""
+        game = self.games[slot]
+        while game is not None:
+            need = game.need()
+            if need is not None:
+                return need
+            finished.append(game.trajectory())
+            self._finished_simulations += game.search.simulations
+            self.stats.episodes += 1
+            game = self.games[slot] = self._new_game(slot)
+        return None
+
     def round(self) -> list[Trajectory]:
-        """One request from each running game, one evaluator call; returns finished episodes."""
+        """Advance every running game to a leaf, evaluate all leaves at once; returns the
+        episodes that finished."""
+        began = time.perf_counter()
         finished: list[Trajectory] = []
-        requests: list[Request] = []
-        owners: list[Game] = []
-        for slot, game in enumerate(self.games):
-            while game is not None:
-                request = game.next_request()
-                if request is not None:
-                    requests.append(request)
-                    owners.append(game)
-                    break
-                finished.append(game.trajectory())
-                self._finished_simulations += game.search.simulations
-                self.stats.episodes += 1
-                game = self.games[slot] = self._new_game(slot)
-        if requests:
-            priors, values = evaluate_requests(self.evaluator, requests)
-            for game, prior, value in zip(owners, priors, values):
-                game.incorporate(prior, value)
-            self.stats.rounds += 1
-            self.stats.leaves += len(requests)
+        leaves: list[tuple[int, Request]] = []
+        calls: list[tuple[int, Call]] = []
+        for slot in range(len(self.games)):
+            self._sort(slot, self._need(slot, finished), calls, leaves)
+        while calls:
+            self._stage(calls, finished, leaves)
+        if leaves:
+            self._evaluate(leaves)
+        self.stats.round_s += time.perf_counter() - began
         return finished
 
-    def play(self, episodes: int) -> list[Trajectory]:
-        """Run `episodes` episodes over the K environments (in completion order)."""
+    def _stage(self, calls: list[tuple[int, Call]], finished: list[Trajectory],
+               leaves: list[tuple[int, Request]]) -> None:
+        """Run the pending calls (one per game) and sort each game's next need; `calls` is
+        refilled with the next stage's."""
+        began = time.perf_counter()
+        outcomes = self.executor([(self.envs[slot], call) for slot, call in calls])
+        self.stats.env_s += time.perf_counter() - began
+        self.stats.stages += 1
+        self.stats.env_calls += len(calls)
+        slots = [slot for slot, _ in calls]
+        calls.clear()
+        for slot, outcome in zip(slots, outcomes):
+            self.games[slot].feed(outcome)
+            self._sort(slot, self._need(slot, finished), calls, leaves)
+
+    @staticmethod
+    def _sort(slot: int, need: Call | Request | None, calls: list[tuple[int, Call]],
+              leaves: list[tuple[int, Request]]) -> None:
+        if isinstance(need, bytes):
+            calls.append((slot, need))
+        elif need is not None:
+            leaves.append((slot, need))
+
+    def _evaluate(self, leaves: list[tuple[int, Request]]) -> None:
+        """One evaluator call for every game's leaf."""
+        began = time.perf_counter()
+        features, valid = stack_requests([request for _, request in leaves])
+        encoded = time.perf_counter()
+        priors, values = self.evaluator.evaluate(features, valid)
+        self.stats.encode_s += encoded - began
+        self.stats.network_s += time.perf_counter() - encoded
+        for (slot, _), prior, value in zip(leaves, priors, values):
+            self.games[slot].incorporate(prior, value)
+        self.stats.rounds += 1
+        self.stats.leaves += len(leaves)
+
+    def start(self, episodes: int) -> None:
+        """Queue `episodes` more episodes; idle slots start one at once."""
         self._to_start += episodes
         for slot in range(len(self.games)):
             if self.games[slot] is None:
                 self.games[slot] = self._new_game(slot)
+
+    @property
+    def running(self) -> bool:
+        return any(g is not None for g in self.games)
+
+    def play(self, episodes: int) -> list[Trajectory]:
+        """Run `episodes` episodes over the K environments (in completion order)."""
+        self.start(episodes)
         trajectories: list[Trajectory] = []
-        while any(g is not None for g in self.games):
+        while self.running:
             trajectories.extend(self.round())
         return trajectories

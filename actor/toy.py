@@ -7,12 +7,15 @@ exhaustive recursion. They let the search be tested and benchmarked without the 
 """
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
+
+from .env import Call, run_call
 
 State = Hashable
 
@@ -95,6 +98,24 @@ class ModelEnvironment:
         self.restores += 1
         self.state = self.saved
         return self._outcome()
+
+
+class PipelinedModelEnvironment(ModelEnvironment):
+    """A `ModelEnvironment` taking calls ahead of their replies, as a pipelined server does:
+    each call runs when it is written, its outcome waits to be read (tests of the drivers)."""
+
+    def __init__(self, model: MDPModel, rng: np.random.Generator) -> None:
+        super().__init__(model, rng)
+        self.calls: list[Call] = []
+        """Every call written, in order."""
+        self._replies: deque[ToyOutcome] = deque()
+
+    def send_call(self, call: Call) -> None:
+        self.calls.append(call)
+        self._replies.append(run_call(self, call))
+
+    def recv_call(self) -> ToyOutcome:
+        return self._replies.popleft()
 
 
 def exact_q_values(model: MDPModel, state: State) -> np.ndarray:

@@ -1,9 +1,11 @@
 """The expecti-max tree (§4.2): decision nodes holding their chance nodes as arrays.
 
 A decision node is a (state, reward) pair. Its chance nodes - one per action - are not
-objects: they are the entries of the node's arrays (minigo's `child_N`/`child_W`/prior), so
-selection is one vectorised score and one argmax. The decision children of chance node `a`
-live in `children[a]`, a dict from (state key, reward) to node, created lazily.
+objects: they are the entries of the node's arrays (minigo's `child_N`/`child_W`/prior).
+The decision children of chance node `a` live in `children[a]`, a dict from (state key,
+reward) to node, created lazily. Selection (`uct_action`) reads the arrays once as Python
+lists and scores the valid actions in a loop: with at most 10 actions a numpy call costs
+more than its arithmetic, and selection runs at every level of every simulation.
 
 Values follow equation 4.7 with gamma = 1: a decision node's value is the running mean of
 the remaining return seen from it (the network's estimate counts as its first sample, a
@@ -12,6 +14,7 @@ simulations that passed through it.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 
 import numpy as np
@@ -26,26 +29,28 @@ _TIE = 1e-12
 class DecisionNode:
     """One (state, reward) pair and the statistics of its chance nodes."""
 
-    __slots__ = ("key", "valid", "terminal", "parent", "action", "N", "W", "prior",
+    __slots__ = ("key", "valid", "actions", "terminal", "parent", "action", "N", "W", "prior",
                  "child_N", "child_W", "children", "child_R", "own_R", "R", "evaluated")
 
     def __init__(self, key: Key, valid: np.ndarray, terminal: bool,
                  parent: DecisionNode | None = None, action: int = -1) -> None:
         self.key = key
         self.valid = np.asarray(valid, dtype=bool)
+        # On a 10-element mask a comprehension beats np.flatnonzero (~1 us vs ~4 us).
+        self.actions: tuple[int, ...] = tuple(a for a, ok in enumerate(self.valid.tolist()) if ok)
         # A state with no valid action cannot be searched further: treat it as an end.
-        self.terminal = bool(terminal) or not self.valid.any()
+        self.terminal = bool(terminal) or not self.actions
         self.parent = parent
         self.action = action
         self.N = 0
         self.W = 0.0
-        actions = self.valid.shape[0]
-        self.prior = np.zeros(actions)
-        self.child_N = np.zeros(actions)
-        self.child_W = np.zeros(actions)
+        # One allocation for the five per-action arrays (rows of one block): a node is made
+        # at nearly every simulation.
+        block = np.zeros((5, self.valid.shape[0]))
+        self.prior, self.child_N, self.child_W = block[0], block[1], block[2]
         self.children: dict[int, dict[Key, DecisionNode]] = {}
-        self.child_R = np.zeros(actions)  # EXPIRE: R of each chance node (own or propagated)
-        self.own_R = np.zeros(actions)    # EXPIRE: R of equation 7.4 alone
+        self.child_R = block[3]  # EXPIRE: R of each chance node (own or propagated)
+        self.own_R = block[4]    # EXPIRE: R of equation 7.4 alone
         self.R = 0.0                      # EXPIRE: min over the chance nodes
         self.evaluated = self.terminal    # a terminal needs no network call
 
@@ -78,22 +83,32 @@ class DecisionNode:
         self.prior = prior / total if total > 0 else self.valid / self.valid.sum()
 
 
-def uct_scores(node: DecisionNode, exploration: float, redundancy: np.ndarray | None = None) -> np.ndarray:
-    """Equation 4.8 (or 7.1 when `redundancy` R per action is given); -inf for invalid actions.
+def uct_action(node: DecisionNode, exploration: float, redundancy: np.ndarray | None = None) -> int:
+    """argmax over the valid actions of equation 4.8 (7.1 when `redundancy` R is given).
 
-    V_r is the min-max normalised chance value over the valid actions (0 when all are equal).
+    Score: V_r + P * (E * sqrt(T(d)) / (T(c) + 1) - R), with V_r the chance value min-max
+    normalised over the valid actions (0 for all when they are equal) and an unvisited chance
+    node valued as its parent. Ties go to the lowest action id, as np.argmax would.
     """
-    q = node.chance_values()
-    valid_q = q[node.valid]
-    lo, hi = valid_q.min(), valid_q.max()
-    if hi - lo > _TIE * max(1.0, abs(hi)):
-        relative = (q - lo) / (hi - lo)
-    else:
-        relative = np.zeros_like(q)
-    explore = exploration * np.sqrt(node.N) / (node.child_N + 1.0)
-    if redundancy is not None:
-        explore = explore - redundancy
-    return np.where(node.valid, relative + node.prior * explore, -np.inf)
+    n, w, prior = node.child_N.tolist(), node.child_W.tolist(), node.prior.tolist()
+    cost = redundancy.tolist() if redundancy is not None else None
+    parent_value = node.W / node.N if node.N else 0.0
+    actions = node.actions
+    q = [w[a] / n[a] if n[a] > 0 else parent_value for a in actions]
+    lo, hi = min(q), max(q)
+    spread = hi - lo
+    if not spread > _TIE * max(1.0, abs(hi)):
+        spread = 0.0
+    scale = exploration * math.sqrt(node.N)
+    best, best_score = actions[0], -math.inf
+    for a, qa in zip(actions, q):
+        explore = scale / (n[a] + 1.0)
+        if cost is not None:
+            explore -= cost[a]
+        score = ((qa - lo) / spread if spread else 0.0) + prior[a] * explore
+        if score > best_score:
+            best, best_score = a, score
+    return best
 
 
 def backup(leaf: DecisionNode, value: float) -> None:

@@ -229,6 +229,22 @@ class Inference:
             self._graphs[bucket] = graph
         return graph
 
+    def warm_up(self, up_to: int | None = None) -> None:
+        """Trace every bucket up to `up_to` rows (all by default) and run it twice through
+        `__call__`, so that no later call pays for a trace or for oneDNN's first-run setup
+        (the first run of a graph on numpy input costs ~10x a steady one)."""
+        for b in self.buckets:
+            if up_to is None or b <= self.bucket(up_to):
+                obs = np.zeros((b, *self.config.input_shape), np.float32)
+                valid = np.ones((b, self.config.actions), bool)
+                for _ in range(2):
+                    self(obs, valid)
+
+    @property
+    def traces(self) -> int:
+        """Traces tf.function itself counts (a cross-check of `trace_count`)."""
+        return self._function.experimental_get_tracing_count()
+
     def bucket(self, n: int) -> int:
         """The padded batch size used for n rows (n <= the largest bucket)."""
         for b in self.buckets:
