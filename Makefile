@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv sim deps-system test test-c test-py bench run clean
+.PHONY: all venv sim deps-system test test-c test-py smoke bench run clean
 
 all: sim venv
 
@@ -33,13 +33,17 @@ deps-system:
 	    || echo "note: could not install$$missing; the tests that need them will skip"; \
 	else echo "note:$$missing not installed (as root: apt-get install$$missing); the tests that need them will skip"; fi
 
-test: deps-system test-c test-py
+test: deps-system test-c test-py smoke
 
 test-c:
 	$(MAKE) -C sim test
 
 test-py: sim venv
 	$(BIN)/pytest
+
+# The whole system, tiny, as separate processes on loopback: must close the loop in 3 minutes.
+smoke: sim venv
+	$(BIN)/tat smoke
 
 bench: sim venv
 	$(MAKE) -C sim bench

@@ -44,6 +44,8 @@ class Trajectory:
     rewards: tuple[float, ...]
     """r_{t+1} of every move; their sum is the survival time."""
     actions: tuple[int, ...]
+    states: tuple[Outcome, ...] = ()
+    """s_0 .. s_T: the outcome of the reset, then of every move (the actor ships them)."""
     wall_time: float = 0.0
     """Seconds from the episode's reset to its end (shared with the other games of a
     BatchedSearch: this is elapsed time, not this game's share of the core)."""
@@ -65,6 +67,7 @@ class Game:
         self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._rewards: list[float] = []
         self._actions: list[int] = []
+        self._states: list[Outcome] = []
         self._began: float | None = None  # monotonic time of the first need()
         self._ended: float | None = None
 
@@ -107,6 +110,7 @@ class Game:
         return drive(self, self.env)
 
     def _reset(self, outcome: Outcome) -> None:
+        self._states.append(outcome)
         if outcome.terminal:
             self.finished = True
         else:
@@ -126,6 +130,7 @@ class Game:
         """Lines 23-25: note r_{t+1} and move the search's root to s_{t+1}."""
         action, self._move = self._move, None
         self._rewards.append(float(outcome.reward))
+        self._states.append(outcome)
         self.search.played(action, outcome)
         self.finished = bool(outcome.terminal)
 
@@ -135,4 +140,4 @@ class Game:
         samples = tuple(Sample(f, v, p, float(g)) for (f, v, p), g in zip(self._steps, to_go))
         began = self._began if self._began is not None else time.monotonic()
         ended = self._ended if self._ended is not None else time.monotonic()
-        return Trajectory(samples, tuple(self._rewards), tuple(self._actions), ended - began)
+        return Trajectory(samples, tuple(self._rewards), tuple(self._actions), tuple(self._states), ended - began)

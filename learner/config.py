@@ -3,30 +3,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from ..architecture import PRESETS, NetworkConfig, preset
 from ..wire import NAME
-
-if TYPE_CHECKING:  # TensorFlow is imported by tat.network; configs must import without it
-    from ..network import NetworkConfig
 
 AGENTS = ("expi", "expire", "dqn")
 SCHEDULES = ("thesis", "continuous")
-NETWORKS: dict[str, dict[str, object]] = {
-    "default": {},  # ResNet-20 of §8.1
-    "tiny": {"filters": (4, 8, 8), "blocks_per_stage": 1},  # for tests: ~3k parameters
-}
+NETWORKS = PRESETS
+"""The architectures by name: `tat.architecture.PRESETS`, the one table of them."""
 
 
 def network_config(network: str, agent: str) -> NetworkConfig:
     """The NetworkConfig of a named architecture, with the head the agent needs."""
-    from ..network import NetworkConfig
-
-    if network not in NETWORKS:
-        raise ValueError(f"network {network!r} not in {sorted(NETWORKS)}")
     if agent not in AGENTS:
         raise ValueError(f"agent {agent!r} not in {AGENTS}")
-    return NetworkConfig(head="q" if agent == "dqn" else "policy_value", **NETWORKS[network])  # type: ignore[arg-type]
+    return preset(network, "q" if agent == "dqn" else "policy_value")
 
 
 def _check_name(value: str, what: str) -> None:

@@ -20,15 +20,15 @@ import time
 import numpy as np
 import zenoh
 
-from ..bus import BusError, Keys, payload_of, put_lossy, put_reliable, query
-from ..network import Inference, NetworkConfig, WeightsMismatch, build_model, model_fingerprint, set_weights
-from ..network import Weights as NetWeights
-from ..schemas import EvalResult, Metrics, SchemaError, Weights, decode, encode
+from ..bus import Keys, put_lossy, put_reliable
+from ..network import Inference, WeightsMismatch
+from ..schemas import EvalResult, Metrics, Weights, encode
 from ..sim.client import TatClient
 from ..sim.observation import to_batch
 from ..sim.protocol import INPUT_RESET
 from ..sim.server import ServerConfig, TatServer
-from .config import AGENTS, EvalConfig, network_config
+from ..weights import Networks, WeightsFeed
+from .config import EvalConfig
 from .results import EvalRecord, ResultStore
 
 log = logging.getLogger(__name__)
@@ -78,35 +78,6 @@ def play_greedy(inference: Inference, address: tuple[str, int], episodes: int) -
             c.close(timeout=0.5)
 
 
-class Networks:
-    """Models of every known architecture, found by the fingerprint of the weights."""
-
-    def __init__(self, names: tuple[str, ...]) -> None:
-        self.names = names
-        self._known: dict[str, tuple[str, Inference]] | None = None
-
-    def _build(self) -> dict[str, tuple[str, Inference]]:
-        known = {}
-        for name in self.names:
-            for agent in ("expire", "dqn"):  # one per head: expi and expire share theirs
-                config: NetworkConfig = network_config(name, agent)
-                model = build_model(config)
-                known[model_fingerprint(model, config)] = (f"{name}/{config.head}", Inference(model, config))
-        return known
-
-    def load(self, weights: Weights) -> tuple[str, Inference]:
-        """(architecture name, Inference holding `weights`), or WeightsMismatch."""
-        if self._known is None:
-            self._known = self._build()
-        found = self._known.get(weights.fingerprint)
-        if found is None:
-            raise WeightsMismatch(f"weights v{weights.version} have fingerprint {weights.fingerprint}, which "
-                                  f"is none of the networks {self.names} x heads of agents {AGENTS}")
-        name, inference = found
-        set_weights(inference.model, inference.config, NetWeights(weights.version, weights.fingerprint, weights.arrays))
-        return name, inference
-
-
 # === The service ====================================================================
 
 class EvalService:
@@ -116,35 +87,15 @@ class EvalService:
         self.config, self.session, self.store = config, session, store
         self.keys = Keys(config.run)
         self.networks = Networks(config.networks)
-        self._lock = threading.Lock()
-        self._newest: Weights | None = None  # the newest eligible weights not evaluated yet
         self._done = -1  # newest version evaluated (or found in the store) by this process
+        self.feed = WeightsFeed(session, self.keys, accept=self._eligible, query_timeout=config.query_timeout)
 
-    def _offer(self, weights: Weights) -> None:
-        """Keep `weights` if eligible and newer than what is kept (any thread)."""
-        if weights.version % self.config.every or weights.version <= self._done:
-            return
-        with self._lock:
-            if self._newest is None or weights.version > self._newest.version:
-                self._newest = weights
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            self._offer(decode(payload_of(sample), Weights))
-        except SchemaError as exc:
-            log.warning("ignored invalid weights on %s: %s", sample.key_expr, exc)
-
-    def _ask_latest(self) -> None:
-        try:
-            self._offer(decode(query(self.session, self.keys.weights_latest, b"", self.config.query_timeout), Weights))
-        except BusError:
-            pass  # no learner yet, or it has published nothing: keep waiting
-        except SchemaError as exc:
-            log.warning("ignored invalid weights from %s: %s", self.keys.weights_latest, exc)
+    def _eligible(self, weights: Weights) -> bool:
+        """Every k-th version, newer than the newest evaluated (any thread)."""
+        return weights.version % self.config.every == 0 and weights.version > self._done
 
     def _take(self) -> Weights | None:
-        with self._lock:
-            w, self._newest = self._newest, None
+        w = self.feed.take()
         if w is not None and self.store.has(self.config.run, w.version):
             log.info("version %d is already in %s: not evaluated again", w.version, self.store.path)
             self._done = max(self._done, w.version)
@@ -154,10 +105,9 @@ class EvalService:
     def run(self, stop: threading.Event) -> None:
         c = self.config
         server = TatServer(ServerConfig(dt=c.dt, seed=c.seed, max_time=c.max_time)).start()
-        sub = self.session.declare_subscriber(self.keys.weights, self._on_sample)
         try:
             log.info("evaluator %s on %s/: %d episodes per version, every %d", c.id, self.keys.root, c.episodes, c.every)
-            self._ask_latest()
+            self.feed.ask_latest()
             waited = None
             while not stop.is_set():
                 weights = self._take()
@@ -174,9 +124,9 @@ class EvalService:
                     waited = time.monotonic()
                 if stop.wait(c.poll_interval) or self._done >= 0:
                     continue
-                self._ask_latest()  # until the first version: the learner may have started earlier
+                self.feed.ask_latest()  # until the first version: the learner may have started earlier
         finally:
-            sub.undeclare()
+            self.feed.close()
             server.stop()
             log.info("evaluator %s stopped", c.id)
 

@@ -22,8 +22,12 @@ from collections.abc import Mapping
 
 COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
+    "tat.actor.main",
+    "tat.learner.eval_main",
+    "tat.learner.main",
     "tat.replay.main",
     "tat.router",
+    "tat.run",
     "tat.sim.baseline",
     "tat.sim.play",
 )

@@ -56,7 +56,7 @@ class Supervisor:
             # Own process group: a Ctrl-C on the terminal reaches only us, and we stop the
             # children in order instead of all at once.
             proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                    start_new_session=True, env={"TF_CPP_MIN_LOG_LEVEL": "2", **os.environ, "PYTHONUNBUFFERED": "1"})
         child = Child(name, argv, proc, log_path)
         self.children.append(child)
         log.info("started %s (pid %d), log %s", name, proc.pid, log_path)

@@ -11,7 +11,8 @@ def test_help_lists_every_command() -> None:
     out = subprocess.run([sys.executable, "-m", "tat.cli", "--help"], capture_output=True, text=True,
                          timeout=60, check=True).stdout
     subparsers = build_parser()._subparsers._group_actions[0]  # type: ignore[union-attr]
-    assert len(subparsers.choices) == len(COMMANDS)
+    assert len(subparsers.choices) >= len(COMMANDS)  # a module may register several
+    assert {"actor", "baseline", "eval", "learner", "play", "replay", "router", "run", "smoke"} <= set(subparsers.choices)
     for name in subparsers.choices:
         assert f"    {name} " in out, name
 

@@ -13,7 +13,8 @@ import zenoh
 from busutil import endpoint, free_port, start_router, stop, tat_process, wait_until
 from tat.bus import Keys, make_config, payload_of, reliable_publisher, serve_latest
 from tat.learner.config import network_config
-from tat.learner.evaluation import Networks, greedy_actions, play_greedy
+from tat.learner.evaluation import greedy_actions, play_greedy
+from tat.weights import Networks
 from tat.learner.results import EvalRecord, ResultStore, format_table
 from tat.network import WeightsMismatch, build_model, get_weights
 from tat.schemas import EvalResult, Weights, decode, encode
@@ -50,7 +51,7 @@ def test_greedy_lockstep_episodes_on_a_real_server(agent: str, start_server) -> 
 
 def test_unknown_architectures_are_refused() -> None:
     w = _weights("expire", 0, seed=1)
-    with pytest.raises(WeightsMismatch, match="none of the networks"):
+    with pytest.raises(WeightsMismatch, match="none of the presets"):
         Networks(("tiny",)).load(Weights(0, "0123456789abcdef", w.arrays))
 
 

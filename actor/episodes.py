@@ -1,0 +1,41 @@
+"""A finished game as the replay stores it: `Trajectory` (the search's view) → `Episode`."""
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from tat.schemas import Episode
+
+from .game import Trajectory
+
+
+def state_arrays(observations: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(maps uint8[N,13,13], gold float32[N], target uint8[N,2], valid bool[N,10]) of
+    decoded `tat.sim` Observations."""
+    maps = np.stack([o.map for o in observations]).astype(np.uint8)
+    gold = np.array([o.gold for o in observations], dtype=np.float32)
+    target = np.array([o.target for o in observations], dtype=np.uint8)
+    valid = np.stack([o.valid for o in observations]).astype(bool)
+    return maps, gold, target, valid
+
+
+def to_episode(trajectory: Trajectory, *, episode_id: str, actor: str, agent: str,
+               weights_version: int, wall_time: float, timing: dict[str, float] | None = None) -> Episode:
+    """The Episode of a trajectory whose `states` hold the T+1 outcomes s_0..s_T."""
+    observations = [state.observation for state in trajectory.states]
+    maps, gold, target, valid = state_arrays(observations)
+    policies = np.stack([s.policy for s in trajectory.samples]).astype(np.float32) if trajectory.samples \
+        else np.zeros((0, valid.shape[1]), np.float32)
+    final = observations[-1]
+    return Episode(
+        id=episode_id, actor=actor, agent=agent, weights_version=int(weights_version),
+        maps=maps, gold=gold, target=target, valid=valid,
+        actions=np.asarray(trajectory.actions, dtype=np.uint8),
+        policies=policies,
+        rewards=np.asarray(trajectory.rewards, dtype=np.float32),
+        total_return=float(np.asarray(trajectory.rewards, dtype=np.float32).sum(dtype=np.float64)),
+        terminal=bool(final.terminal), created=time.time(), wall_time=float(wall_time),
+        timing=dict(timing or {}))

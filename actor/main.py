@@ -1,0 +1,55 @@
+"""`tat actor`: self-play that feeds the replay (see tat.actor.service)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    from tat.bus import add_session_args
+
+    from .service import AGENTS, ActorConfig
+
+    d = ActorConfig(actor_id="-")
+    p = subparsers.add_parser(
+        "actor", help="play self-play games and publish them to the replay",
+        description="Self-play with the newest weights: K games at once, one batched network call per "
+                    "round, episodes spooled on disk until the replay acknowledges them.")
+    p.add_argument("--agent", choices=AGENTS, default=d.agent, help="default %(default)s")
+    p.add_argument("--games", type=int, default=d.games, help="K, games played at once (default %(default)s)")
+    p.add_argument("--nodes", type=int, default=d.nodes, help="M, decision nodes per move (default %(default)s)")
+    p.add_argument("--id", dest="actor_id", default=None,
+                   help="actor id (default: hostname-pid, unique per container)")
+    p.add_argument("--sim", metavar="HOST:PORT", help="a running tat-server (default: start a private one)")
+    p.add_argument("--spool", type=Path, default=d.spool_dir, help="spool directory (default %(default)s)")
+    p.add_argument("--dt", type=float, default=d.dt, help="seconds per step (default %(default)s)")
+    p.add_argument("--max-time", type=float, default=d.max_time, help="episode cut in seconds (default %(default)s)")
+    p.add_argument("--seed", type=int, default=None, help="seed of server and search (default: entropy)")
+    p.add_argument("--heartbeat", type=float, default=d.heartbeat_s, help="seconds between heartbeats")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_session_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    import zenoh
+
+    from tat.bus import config_from_args
+    from tat.lifecycle import configure_logging, stop_on_signals
+
+    from .service import ActorConfig, default_actor_id, run_actor
+
+    configure_logging(args.verbose)
+    try:
+        config = ActorConfig(agent=args.agent, games=args.games, nodes=args.nodes,
+                             actor_id=args.actor_id or default_actor_id(), run=args.run, sim=args.sim,
+                             spool_dir=args.spool, dt=args.dt, max_time=args.max_time, seed=args.seed,
+                             heartbeat_s=args.heartbeat)
+    except ValueError as exc:
+        print(f"tat actor: {exc}", file=sys.stderr)
+        return 2
+    stop = stop_on_signals()
+    with zenoh.open(config_from_args(args)) as session:
+        return run_actor(config, session, stop)

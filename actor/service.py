@@ -1,0 +1,221 @@
+"""The actor service (`tat actor`): self-play with the newest weights, episodes to the replay.
+
+One process plays K games at once (`BatchedSearch`: one batched network call per round,
+the K games' server calls pipelined) on K connections to its own tat-server. It waits for
+weights before the first move, swaps in each newer version between rounds, and hands every
+finished episode to a `BusSender`: spooled on disk first, published, and deleted only when
+the replay acknowledges it, so a replay that is down or restarting loses nothing.
+Heartbeats go to tat/<run>/metrics/actor/<id>. DQN actors play ε-greedily on the Q
+network instead of searching (`tat.actor.dqn_play`)."""
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tat.bus import Keys, put_lossy
+from tat.schemas import Metrics, encode
+from tat.weights import Networks, WeightsFeed
+
+log = logging.getLogger(__name__)
+
+AGENTS = ("expi", "expire", "dqn")
+
+
+def default_actor_id() -> str:
+    """host-pid: unique per container or process, stable within a process's life."""
+    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname())[:40] or "actor"
+    return f"{host}-{os.getpid()}"
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    agent: str = "expire"
+    """expi, expire (search) or dqn (ε-greedy on Q)."""
+    games: int = 16
+    """K: games played at once, one network call per round for all of them."""
+    nodes: int = 500
+    """M: decision nodes per move (§8.2.2)."""
+    actor_id: str = field(default_factory=default_actor_id)
+    """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
+    run: str = "default"
+    """Run name: every key is under tat/<run>/."""
+    sim: str | None = None
+    """host:port of a running tat-server; None: start a private one."""
+    spool_dir: Path = Path("spool")
+    """Episodes wait here until the replay acknowledges them."""
+    dt: float = 1.0
+    max_time: float = 1000.0
+    seed: int | None = None
+    """Seeds the server and the search (None: fresh entropy)."""
+    heartbeat_s: float = 5.0
+    retry_after_s: float = 10.0
+    """Resend an unacknowledged episode after this long."""
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"--agent must be one of {AGENTS}, not {self.agent!r}")
+        if self.games < 1 or self.nodes < 1:
+            raise ValueError("--games and --nodes must be at least 1")
+
+
+@dataclass
+class ActorStats:
+    """What the heartbeat reports."""
+
+    started: float = field(default_factory=time.time)
+    episodes: int = 0
+    moves: int = 0
+    simulations: int = 0
+    weights_version: int = -1
+    newest_version: int = -1
+    last_return: float = float("nan")
+    sims_per_s: float = 0.0
+
+    def values(self, agent: str, games: int, spooled: int) -> dict[str, float]:
+        return {"actor/episodes": self.episodes, "actor/moves": self.moves,
+                "actor/simulations": self.simulations, "selfplay/sims_per_s": self.sims_per_s,
+                "actor/weights_version": self.weights_version,
+                "actor/weights_lag": max(0, self.newest_version - self.weights_version),
+                "actor/games": games, "actor/spooled": spooled, "actor/last_return": self.last_return,
+                f"actor/agent/{agent}": 1.0, "actor/uptime_s": time.time() - self.started}
+
+
+class ActorService:
+    """Everything an actor process holds: bus, weights, sender, stats."""
+
+    def __init__(self, config: ActorConfig, session: object) -> None:
+        from .spool import BusSender, Spool
+        self.config = config
+        self.session = session
+        self.keys = Keys(config.run)
+        head = "q" if config.agent == "dqn" else "policy_value"
+        self.networks = Networks(heads=(head,))
+        self.feed = WeightsFeed(session, self.keys)
+        self.sender = BusSender(session, self.keys, config.actor_id, Spool(config.spool_dir / config.actor_id),
+                                retry_after=config.retry_after_s)
+        self.stats = ActorStats()
+        self.inference = None
+        self.global_episodes = 0
+        self._last_beat = 0.0
+        self._last_sims = (time.monotonic(), 0)
+
+    # --- weights ---------------------------------------------------------------------
+
+    def wait_for_weights(self, stop: threading.Event) -> bool:
+        """Block until weights arrive (True) or `stop` is set (False), saying so in the log."""
+        said = 0.0
+        while not stop.is_set():
+            self.feed.ask_latest()
+            if self.swap_weights():
+                return True
+            if time.monotonic() - said > 10:
+                log.info("waiting for weights from the learner on %s", self.keys.weights_latest)
+                said = time.monotonic()
+            stop.wait(1.0)
+        return False
+
+    def swap_weights(self) -> bool:
+        """Load the newest weights if a newer version came in; True if it did."""
+        weights = self.feed.take()
+        if weights is None:
+            return False
+        _, self.inference = self.networks.load(weights)
+        self.stats.weights_version = weights.version
+        self.global_episodes = weights.episodes
+        log.info("playing with weights version %d", weights.version)
+        return True
+
+    # --- episodes and heartbeats -------------------------------------------------------
+
+    def publish(self, episode: object, moves: int, total_return: float) -> None:
+        self.sender.send(episode)
+        self.stats.episodes += 1
+        self.stats.moves += moves
+        self.stats.last_return = total_return
+
+    def tick(self, simulations: int = 0, force: bool = False) -> None:
+        """Resend what is due; send a heartbeat every heartbeat_s."""
+        self.sender.resend_due()
+        now = time.monotonic()
+        if not force and now - self._last_beat < self.config.heartbeat_s:
+            return
+        began, sims = self._last_sims
+        self.stats.simulations = simulations
+        self.stats.sims_per_s = (simulations - sims) / max(now - began, 1e-9)
+        self.stats.newest_version = max(self.feed.newest_seen, self.stats.weights_version)
+        self._last_sims, self._last_beat = (now, simulations), now
+        values = self.stats.values(self.config.agent, self.config.games, self.sender.pending)
+        metrics = Metrics("actor", self.config.actor_id, values, time.time())
+        put_lossy(self.session, self.keys.metrics("actor", self.config.actor_id), encode(metrics))
+
+    def close(self) -> None:
+        self.feed.close()
+        self.sender.close()
+
+
+def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> int:
+    """Play until `stop`; the exit code."""
+    from tat.sim.client import parse_address
+    from tat.sim.server import ServerConfig, TatServer
+
+    service = ActorService(config, session)
+    server = None
+    try:
+        if config.sim:
+            address = parse_address(config.sim)
+        else:
+            server = TatServer(ServerConfig(dt=config.dt, seed=config.seed, max_time=config.max_time)).start()
+            address = server.address
+        log.info("actor %s: %s, %d games, M = %d, simulator at %s:%d", config.actor_id, config.agent,
+                 config.games, config.nodes, *address)
+        if not service.wait_for_weights(stop):
+            return 0
+        if config.agent == "dqn":
+            from .dqn_play import play_dqn
+            play_dqn(service, address, stop)
+        else:
+            play_search(service, address, stop)
+        return 0
+    finally:
+        if service.inference is not None:
+            service.tick(force=True)
+        service.close()
+        if server is not None:
+            server.stop()
+
+
+def play_search(service: ActorService, address: tuple[str, int], stop: threading.Event) -> None:
+    """EXPI/EXPIRE self-play: K searches, one network call per round."""
+    from .config import expi, expire
+    from .episodes import to_episode
+    from .evaluator import NetworkEvaluator
+    from .link import TatLink
+    from .selfplay import BatchedSearch
+
+    config = service.config
+    search_config = (expire if config.agent == "expire" else expi)(nodes_per_move=config.nodes)
+    links = [TatLink(address) for _ in range(config.games)]
+    rng = np.random.default_rng(config.seed)
+    try:
+        evaluator = NetworkEvaluator(service.inference)
+        search = BatchedSearch(links, evaluator, search_config, rng)
+        search.start(1 << 62)  # play until stopped
+        while not stop.is_set():
+            if service.swap_weights():
+                evaluator.inference = service.inference
+            for trajectory in search.round():
+                episode = to_episode(trajectory, episode_id=service.sender.new_id(), actor=config.actor_id,
+                                     agent=config.agent, weights_version=service.stats.weights_version,
+                                     wall_time=trajectory.wall_time)
+                service.publish(episode, len(trajectory.actions), trajectory.total_return)
+            service.tick(search.simulations)
+    finally:
+        for link in links:
+            link.close()

@@ -1,0 +1,258 @@
+"""`tat run` and `tat smoke`: the whole system on one machine, as separate processes.
+
+A zenoh router, the replay service, the learner, the evaluator and N actors, each a
+`tat <command>` child process talking over the bus on loopback (`tat.supervise`).
+`tat run` trains until Ctrl-C, printing progress; stopping checkpoints the learner and
+the next `tat run` with the same --dir resumes from its store and checkpoint.
+`tat smoke` runs a tiny version for at most a few minutes and passes only if the loop
+really closed: episodes stored, two weights versions published and used by every actor,
+and an evaluation published."""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from .supervise import Supervisor, wait_until
+
+log = logging.getLogger(__name__)
+
+
+def default_actors() -> int:
+    """One actor per core, leaving one for the learner, router, replay and evaluator."""
+    return max(1, (os.cpu_count() or 2) - 1)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    agent: str = "expire"
+    """expi, expire or dqn (the learner and every actor)."""
+    actors: int = field(default_factory=default_actors)
+    games: int = 16
+    """Games per actor (K)."""
+    nodes: int = 500
+    """MCTS decision nodes per move (M, §8.2.2)."""
+    network: str = "default"
+    """default (ResNet-20 of §8.1) or tiny."""
+    run: str = "default"
+    directory: Path | None = None
+    """Store, checkpoints, logs and spools (default runs/<run>)."""
+    port: int = 7447
+    """The router listens on 127.0.0.1:<port>."""
+    episodes_per_update: int = 50
+    """N of the thesis schedule (§8.2.2)."""
+    eval_episodes: int = 50
+    eval_every: int = 1
+    max_time: float = 1000.0
+    seed: int | None = None
+
+    @property
+    def root(self) -> Path:
+        return self.directory or Path("runs") / self.run
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def port_open(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+def start_system(sup: Supervisor, c: RunConfig) -> None:
+    """Router first (everyone connects to it), then the services, then the actors."""
+    if port_open(c.port):
+        raise RuntimeError(f"127.0.0.1:{c.port} is taken: is another run going? (choose --port)")
+    sup.start("router", "router", "--listen", c.endpoint)
+    if not wait_until(lambda: port_open(c.port), 30):
+        raise RuntimeError("the router did not start listening")
+    bus = ["--connect", c.endpoint, "--run", c.run]
+    seed = [] if c.seed is None else ["--seed", str(c.seed)]
+    sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus)
+    sup.start("learner", "learner", "--agent", c.agent, "--network", c.network,
+              "--episodes-per-update", str(c.episodes_per_update), "--checkpoint-dir", str(c.root / "learner"),
+              "--log-dir", str(c.root / "tensorboard"), *seed, *bus)
+    sup.start("eval", "eval", "--store", str(c.root / "eval"), "--episodes", str(c.eval_episodes),
+              "--every", str(c.eval_every), "--max-time", str(c.max_time), *bus)
+    for i in range(c.actors):
+        actor_seed = [] if c.seed is None else ["--seed", str(c.seed + 1 + i)]
+        sup.start(f"actor-{i}", "actor", "--agent", c.agent, "--games", str(c.games), "--nodes", str(c.nodes),
+                  "--id", f"actor-{i}", "--spool", str(c.root / "spool"), "--max-time", str(c.max_time),
+                  *actor_seed, *bus)
+
+
+def open_monitor(c: RunConfig):  # type: ignore[no-untyped-def]
+    import zenoh
+
+    from .bus import Keys, make_config
+    from .monitor import RunMonitor
+    session = zenoh.open(make_config([c.endpoint], [], mode="client"))
+    return session, RunMonitor(session, Keys(c.run))
+
+
+def report_dead(sup: Supervisor) -> str | None:
+    dead = sup.dead()
+    if not dead:
+        return None
+    child = dead[0]
+    return f"{child.name} exited with {child.proc.returncode}; last lines of {child.log_path}:\n{child.tail()}"
+
+
+# === tat run ==========================================================================
+
+def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
+    from .lifecycle import stop_on_signals
+    stop = stop_on_signals()
+    c.root.mkdir(parents=True, exist_ok=True)
+    with Supervisor(c.root / "logs") as sup:
+        start_system(sup, c)
+        session, monitor = open_monitor(c)
+        print(f"run {c.run!r}: {c.actors} actors x {c.games} games, {c.agent}, M = {c.nodes}, "
+              f"{c.network} network; logs in {c.root / 'logs'}; Ctrl-C stops and checkpoints", flush=True)
+        try:
+            while not stop.wait(status_every_s):
+                problem = report_dead(sup)
+                if problem:
+                    print(f"stopping: {problem}", file=sys.stderr)
+                    return 1
+                print(time.strftime("%H:%M:%S ") + monitor.status_line(), flush=True)
+        finally:
+            monitor.close()
+            session.close()
+            print("stopping every process (the learner checkpoints) …", flush=True)
+    print(f"stopped; `tat run --dir {c.root}` resumes", flush=True)
+    return 0
+
+
+# === tat smoke ========================================================================
+
+SMOKE = RunConfig(agent="expire", actors=2, games=2, nodes=8, network="tiny", run="smoke",
+                  episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1)
+
+
+@dataclass
+class SmokeVerdict:
+    checks: dict[str, bool]
+    details: list[str]
+
+    @property
+    def passed(self) -> bool:
+        return all(self.checks.values())
+
+
+def judge(monitor, actors: int) -> SmokeVerdict:  # type: ignore[no-untyped-def]
+    stored = monitor.value("replay", "replay/episodes")
+    versions = monitor.versions()
+    playing = {i: s.metrics.values.get("actor/weights_version", -1) for i, s in monitor.components("actor").items()}
+    evals = monitor.evals()
+    checks = {
+        "episodes were stored": stored >= 1,
+        "two or more weights versions were published": len(versions) >= 2,
+        "every actor played with a new version": len(playing) >= actors and all(v >= 1 for v in playing.values()),
+        "an evaluation was published": bool(evals),
+    }
+    details = [f"episodes stored: {stored:.0f}", f"weights versions seen: {versions}",
+               f"actors' weights versions: {playing}",
+               f"evaluations: {[(e.version, round(e.mean_return, 2)) for e in evals]}"]
+    return SmokeVerdict(checks, details)
+
+
+def smoke(c: RunConfig, timeout_s: float) -> int:
+    import tempfile
+    directory = Path(tempfile.mkdtemp(prefix="tat-smoke-")) if c.directory is None else c.directory
+    c = replace(c, directory=directory, port=free_port())
+    began = time.monotonic()
+    verdict: SmokeVerdict | None = None
+    problem = None
+    with Supervisor(c.root / "logs", grace_s=20) as sup:
+        try:
+            start_system(sup, c)
+            session, monitor = open_monitor(c)
+            try:
+                while time.monotonic() - began < timeout_s:
+                    problem = report_dead(sup)
+                    verdict = judge(monitor, c.actors)
+                    if problem or verdict.passed:
+                        break
+                    time.sleep(1.0)
+            finally:
+                monitor.close()
+                session.close()
+        except RuntimeError as exc:
+            problem = str(exc)
+    print(f"tat smoke: {time.monotonic() - began:.0f} s, logs in {c.root / 'logs'}")
+    for line in verdict.details if verdict else []:
+        print(f"  {line}")
+    for name, ok in (verdict.checks.items() if verdict else []):
+        print(f"  [{'ok' if ok else 'FAILED'}] {name}")
+    if problem:
+        print(f"  [FAILED] {problem}")
+    if verdict is None or not verdict.passed or problem:
+        print("tat smoke: FAILED" + ("" if problem or verdict is None else f" within {timeout_s:.0f} s"))
+        return 1
+    print("tat smoke: passed")
+    return 0
+
+
+# === CLI ==============================================================================
+
+def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
+    p.add_argument("--agent", choices=("expi", "expire", "dqn"), default=d.agent, help="default %(default)s")
+    p.add_argument("--actors", type=int, default=d.actors, help="actor processes (default %(default)s)")
+    p.add_argument("--games", type=int, default=d.games, help="games per actor, K (default %(default)s)")
+    p.add_argument("--nodes", type=int, default=d.nodes, help="MCTS decision nodes per move, M (default %(default)s)")
+    p.add_argument("--network", choices=("default", "tiny"), default=d.network, help="default %(default)s")
+    p.add_argument("--run", default=d.run, help="run name (default %(default)s)")
+    p.add_argument("--dir", dest="directory", type=Path, default=d.directory,
+                   help="store, checkpoints and logs (default runs/<run>)")
+    p.add_argument("--episodes-per-update", type=int, default=d.episodes_per_update, metavar="N",
+                   help="the thesis schedule's N (default %(default)s)")
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="default %(default)s")
+    p.add_argument("--max-time", type=float, default=d.max_time, help="episode cut in seconds (default %(default)s)")
+    p.add_argument("--seed", type=int, default=d.seed)
+
+
+def config_from(args: argparse.Namespace, base: RunConfig) -> RunConfig:
+    return replace(base, agent=args.agent, actors=args.actors, games=args.games, nodes=args.nodes,
+                   network=args.network, run=args.run, directory=args.directory,
+                   episodes_per_update=args.episodes_per_update, eval_episodes=args.eval_episodes,
+                   max_time=args.max_time, seed=args.seed, port=getattr(args, "port", base.port))
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("run", help="train: the whole system on this machine",
+                              description=__doc__.split("\n\n")[0])
+    add_run_args(p, RunConfig())
+    p.add_argument("--port", type=int, default=RunConfig.port, help="router port on 127.0.0.1 (default %(default)s)")
+    p.set_defaults(func=lambda a: _run(a))
+    s = subparsers.add_parser("smoke", help="a tiny whole-system run that must close the loop",
+                              description="Starts router, replay, learner (tiny network), evaluator and two "
+                                          "actors as processes on loopback and checks the loop closes.")
+    add_run_args(s, SMOKE)
+    s.add_argument("--timeout", type=float, default=180.0, help="seconds before failing (default %(default)s)")
+    s.set_defaults(func=lambda a: smoke(config_from(a, SMOKE), a.timeout))
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .lifecycle import configure_logging
+    configure_logging()
+    try:
+        return run_system(config_from(args, RunConfig()))
+    except RuntimeError as exc:
+        print(f"tat run: {exc}", file=sys.stderr)
+        return 1

@@ -1,0 +1,107 @@
+"""Receiving weights: the newest version the learner has published, and a model to hold it.
+
+Actors and the evaluator both start by asking `weights/latest` (the learner answers with
+its newest snapshot) and then listen on `weights` for every new version. `WeightsFeed`
+keeps only the newest version not yet taken, so a slow consumer skips versions instead
+of queueing them. `Networks` finds the architecture of received weights by their
+fingerprint among the known presets (`tat.network.PRESETS`), so receivers need no flag
+that could disagree with the learner's."""
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from .bus import BusError, Keys, payload_of, query
+from .schemas import SchemaError, Weights, decode
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from .network import Inference
+
+log = logging.getLogger(__name__)
+
+
+class WeightsFeed:
+    """The newest weights seen on the bus and not taken yet (thread-safe)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys,
+                 accept: Callable[[Weights], bool] = lambda w: True, query_timeout: float = 5.0) -> None:
+        self.session, self.keys, self.accept = session, keys, accept
+        self.query_timeout = query_timeout
+        self.newest_seen = -1
+        self._lock = threading.Lock()
+        self._pending: Weights | None = None
+        self._taken = -1
+        self._subscriber = session.declare_subscriber(keys.weights, self._on_sample)
+
+    def offer(self, weights: Weights) -> None:
+        """Keep `weights` if acceptable and newer than anything kept or taken."""
+        with self._lock:
+            self.newest_seen = max(self.newest_seen, weights.version)
+            if weights.version <= self._taken or not self.accept(weights):
+                return
+            if self._pending is None or weights.version > self._pending.version:
+                self._pending = weights
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self.offer(decode(payload_of(sample), Weights))
+        except SchemaError as exc:
+            log.warning("ignored invalid weights on %s: %s", sample.key_expr, exc)
+
+    def ask_latest(self) -> None:
+        """Query the learner's newest snapshot (nothing happens while there is none)."""
+        try:
+            self.offer(decode(query(self.session, self.keys.weights_latest, b"", self.query_timeout), Weights))
+        except BusError:
+            pass  # no learner yet, or nothing published: the caller keeps waiting
+        except SchemaError as exc:
+            log.warning("ignored invalid weights from %s: %s", self.keys.weights_latest, exc)
+
+    def take(self) -> Weights | None:
+        """The newest weights not taken yet, or None."""
+        with self._lock:
+            weights, self._pending = self._pending, None
+            if weights is not None:
+                self._taken = weights.version
+            return weights
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
+class Networks:
+    """One model per known architecture (preset × head), found by the weights' fingerprint."""
+
+    def __init__(self, presets: tuple[str, ...] | None = None, heads: tuple[str, ...] = ("policy_value", "q")) -> None:
+        from .network import PRESETS
+        self.presets = tuple(PRESETS) if presets is None else presets
+        self.heads = heads
+        self._known: dict[str, tuple[str, Inference]] | None = None
+
+    def _build(self) -> dict[str, tuple[str, Inference]]:
+        from .network import Inference, build_model, model_fingerprint, preset
+        known = {}
+        for name in self.presets:
+            for head in self.heads:
+                config = preset(name, head)
+                model = build_model(config)
+                known[model_fingerprint(model, config)] = (f"{name}/{head}", Inference(model, config))
+        return known
+
+    def load(self, weights: Weights) -> tuple[str, Inference]:
+        """(architecture name, an Inference holding `weights`); WeightsMismatch if unknown."""
+        from .network import Weights as NetWeights
+        from .network import WeightsMismatch, set_weights
+        if self._known is None:
+            self._known = self._build()
+        found = self._known.get(weights.fingerprint)
+        if found is None:
+            raise WeightsMismatch(f"weights v{weights.version} have fingerprint {weights.fingerprint}, which is "
+                                  f"none of the presets {self.presets} with heads {self.heads}")
+        name, inference = found
+        set_weights(inference.model, inference.config, NetWeights(weights.version, weights.fingerprint, weights.arrays))
+        return name, inference
