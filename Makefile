@@ -33,7 +33,7 @@ deps-system:
 	    || echo "note: could not install$$missing; the tests that need them will skip"; \
 	else echo "note:$$missing not installed (as root: apt-get install$$missing); the tests that need them will skip"; fi
 
-test: deps-system test-c test-py smoke
+test: deps-system test-c smoke test-py
 
 test-c:
 	$(MAKE) -C sim test

@@ -153,11 +153,23 @@ static void alert_infected(tat_world *w, int field) {
     }
 }
 
+/* Count the building as a watcher of every field in its vision range (delta ±1). */
+static void watch(tat_world *w, int field, int delta) {
+    const tat_params *p = w->params;
+    for (int i = 0; i < p->vision_count; i++) {
+        int x = TAT_FIELD_X(field) + p->vision_offsets[i][0];
+        int y = TAT_FIELD_Y(field) + p->vision_offsets[i][1];
+        if (in_map(x, y)) w->s.watchers[TAT_FIELD(x, y)] = (uint16_t)(w->s.watchers[TAT_FIELD(x, y)] + delta);
+    }
+}
+
 void building_place(tat_world *w, int field, tat_building_type type, double health) {
+    infected_settle_quiet(w); /* the infected are about to be looked up by field */
     building *b = &w->s.fields[field];
     *b = (building){.type = (uint8_t)type, .turret_target = -1, .health_t = w->s.time,
                     .health = health > 0 ? health : TAT_BUILDING_MAX_HEALTH[type]};
     list_add(&w->s, field);
+    watch(w, field, +1);
     if (type == TAT_HOUSE) w->s.houses++;
     if (type == TAT_MAIN || type == TAT_TESLA) {
         recompute_power(w);
@@ -166,6 +178,7 @@ void building_place(tat_world *w, int field, tat_building_type type, double heal
         turret_acquire(w, field);
     }
     alert_infected(w, field);
+    infected_wake_quiet(w);
 }
 
 void building_remove(tat_world *w, int field) {
@@ -173,6 +186,7 @@ void building_remove(tat_world *w, int field) {
     tat_building_type type = (tat_building_type)b->type;
     if (type == TAT_TURRET) turret_release(w, field);
     list_remove(&w->s, field);
+    watch(w, field, -1);
     if (type == TAT_HOUSE) w->s.houses--;
     b->type = TAT_NO_BUILDING;
     b->attackers = b->pursuers = 0;

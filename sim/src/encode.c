@@ -78,26 +78,35 @@ uint16_t tat_encode_valid(uint16_t world_mask) {
     return wire;
 }
 
-/* Fill fields[] with every field byte; returns how many are non-empty. The infected
- * counts come as one array and the buildings as a short list: this runs every step. */
-static int encode_fields(const tat_world *w, uint8_t fields[TAT_WIRE_FIELDS]) {
-    const uint32_t *counts = tat_world_infected_counts(w);
-    int nonempty = 0;
-    for (int f = 0; f < TAT_WIRE_FIELDS; f++) {
-        uint32_t c = counts[f];
-        fields[f] = (uint8_t)(c > TAT_FIELD_INFECTED_MAX ? TAT_FIELD_INFECTED_MAX : c);
-        nonempty += c != 0;
-    }
-    uint8_t with_building[TAT_FIELDS];
-    int n = tat_world_building_fields(w, with_building);
-    for (int i = 0; i < n; i++) {
-        int f = with_building[i];
+/* One pass over the map writing both forms: every field byte into `dense`, and the
+ * (byte, x, y) triplets of the non-empty ones, in field order, into `triplets`; returns
+ * how many are non-empty. The buildings come as a short list, the infected as one array:
+ * this runs on every step. */
+static int encode_fields(const tat_world *w, uint8_t dense[TAT_WIRE_FIELDS],
+                         uint8_t triplets[TAT_WIRE_FIELDS * TAT_SPARSE_ENTRY_LEN]) {
+    uint8_t building_byte[TAT_FIELDS] = {0}, with_building[TAT_FIELDS];
+    int buildings = tat_world_building_fields(w, with_building);
+    for (int i = 0; i < buildings; i++) {
         double health = 0.0;
-        tat_building_type type = tat_world_building(w, f, &health);
-        nonempty += fields[f] == 0; /* a building on a field with infected counts once */
-        fields[f] = tat_encode_field(type, health, 0);
+        tat_building_type type = tat_world_building(w, with_building[i], &health);
+        building_byte[with_building[i]] = tat_encode_field(type, health, 0);
     }
-    return nonempty;
+    const uint32_t *counts = tat_world_infected_counts(w);
+    int n = 0;
+    for (int y = 0, f = 0; y < TAT_WIRE_MAP_SIZE; y++)
+        for (int x = 0; x < TAT_WIRE_MAP_SIZE; x++, f++) {
+            uint32_t c = counts[f];
+            uint8_t byte = building_byte[f] ? building_byte[f]
+                                            : (uint8_t)(c > TAT_FIELD_INFECTED_MAX ? TAT_FIELD_INFECTED_MAX : c);
+            dense[f] = byte;
+            if (!byte) continue;
+            if (n < TAT_WIRE_FIELDS) {
+                uint8_t *t = triplets + TAT_SPARSE_ENTRY_LEN * n;
+                t[0] = byte, t[1] = (uint8_t)x, t[2] = (uint8_t)y;
+            }
+            n++;
+        }
+    return n;
 }
 
 /* === Regular output ======================================================== */
@@ -114,30 +123,20 @@ static void encode_header(const tat_world *w, float reward, uint8_t flags, uint8
     out[TAT_OFF_FLAGS] = flags;
 }
 
-/* Count, then (field byte, x, y) for each non-empty field in index order. */
-static size_t encode_sparse(const uint8_t fields[TAT_WIRE_FIELDS], int n, uint8_t *out) {
-    uint8_t *p = out + TAT_OFF_SPARSE_ENTRIES;
-    tat_put_u16(out + TAT_OFF_SPARSE_COUNT, (uint16_t)n);
-    for (int f = 0; f < TAT_WIRE_FIELDS; f++) {
-        if (fields[f] == 0) continue;
-        p[0] = fields[f];
-        p[1] = (uint8_t)(f % TAT_WIRE_MAP_SIZE);
-        p[2] = (uint8_t)(f / TAT_WIRE_MAP_SIZE);
-        p += TAT_SPARSE_ENTRY_LEN;
-    }
-    return TAT_SPARSE_LEN((size_t)n);
-}
-
 /* Header, then the sparse map when at most 56 fields are non-empty, else the dense one. */
 size_t tat_encode_state(const tat_world *w, float reward, uint8_t extra_flags, uint8_t *out) {
-    uint8_t fields[TAT_WIRE_FIELDS];
-    int nonempty = encode_fields(w, fields);
+    uint8_t dense[TAT_WIRE_FIELDS], triplets[TAT_WIRE_FIELDS * TAT_SPARSE_ENTRY_LEN];
+    int nonempty = encode_fields(w, dense, triplets);
     uint8_t flags = extra_flags & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED | TAT_FLAG_REJECTED);
     if (tat_world_terminal(w)) flags |= TAT_FLAG_TERMINAL;
     if (tat_world_truncated(w)) flags |= TAT_FLAG_TRUNCATED;
     if (nonempty <= TAT_SPARSE_MAX) flags |= TAT_FLAG_SPARSE;
     encode_header(w, reward, flags, out);
-    if (flags & TAT_FLAG_SPARSE) return encode_sparse(fields, nonempty, out);
-    memcpy(out + TAT_OFF_MAP, fields, TAT_WIRE_FIELDS);
+    if (flags & TAT_FLAG_SPARSE) { /* count, then the triplets in increasing field index */
+        tat_put_u16(out + TAT_OFF_SPARSE_COUNT, (uint16_t)nonempty);
+        memcpy(out + TAT_OFF_SPARSE_ENTRIES, triplets, (size_t)nonempty * TAT_SPARSE_ENTRY_LEN);
+        return TAT_SPARSE_LEN((size_t)nonempty);
+    }
+    memcpy(out + TAT_OFF_MAP, dense, TAT_WIRE_FIELDS);
     return TAT_DENSE_LEN;
 }

@@ -95,6 +95,39 @@ static void schedule_motion(tat_world *w, int32_t slot) {
     }
 }
 
+static void set_quiet(tat_world *w, infected *in, bool quiet) {
+    if (in->quiet == quiet) return;
+    in->quiet = quiet;
+    w->s.quiet_count += quiet ? 1u : (uint32_t)-1;
+}
+
+/* No building watches any field of the box spanned by the walk from the current
+ * position to the heading: nothing can happen on the way but the arrival. */
+static bool walk_is_quiet(const tat_world *w, const infected *in) {
+    int x0 = (int)floor(fmin(in->x, in->hx)), x1 = (int)floor(fmax(in->x, in->hx));
+    int y0 = (int)floor(fmin(in->y, in->hy)), y1 = (int)floor(fmax(in->y, in->hy));
+    x0 = x0 < 0 ? 0 : x0, y0 = y0 < 0 ? 0 : y0;
+    x1 = x1 >= TAT_MAP_SIZE ? TAT_MAP_SIZE - 1 : x1, y1 = y1 >= TAT_MAP_SIZE ? TAT_MAP_SIZE - 1 : y1;
+    for (int y = y0; y <= y1; y++)
+        for (int x = x0; x <= x1; x++)
+            if (w->s.watchers[TAT_FIELD(x, y)]) return false;
+    return true;
+}
+
+/* Queue the arrival only (quiet walk) or every crossing on the way. */
+static void plan_walk(tat_world *w, int32_t slot) {
+    infected *in = &w->inf[slot];
+    bool quiet = in->target < 0 && walk_is_quiet(w, in);
+    set_quiet(w, in, quiet);
+    if (!quiet) {
+        schedule_motion(w, slot);
+        return;
+    }
+    double dx = (double)in->hx - in->x, dy = (double)in->hy - in->y;
+    in->pending = PENDING_ARRIVE;
+    heap_set(&w->events, TAG_MOTION(slot), w->s.time + sqrt(dx * dx + dy * dy) / INFECTED_SPEED);
+}
+
 static void walk_to(tat_world *w, int32_t slot, double hx, double hy) {
     infected *in = &w->inf[slot];
     rebase(w, in);
@@ -104,10 +137,11 @@ static void walk_to(tat_world *w, int32_t slot, double hx, double hy) {
     double d = sqrt(dx * dx + dy * dy);
     in->vx = d > 0 ? (float)(dx / d * INFECTED_SPEED) : 0.0f;
     in->vy = d > 0 ? (float)(dy / d * INFECTED_SPEED) : 0.0f;
-    schedule_motion(w, slot);
+    plan_walk(w, slot);
 }
 
 static void stop(tat_world *w, infected *in, int32_t slot) {
+    set_quiet(w, in, false);
     rebase(w, in);
     in->vx = in->vy = 0;
     in->hx = in->x;
@@ -262,6 +296,7 @@ static void move_to_field(tat_world *w, int32_t slot, int new_field) {
 static void on_arrival(tat_world *w, tat_rng *rng, int32_t slot) {
     infected *in = &w->inf[slot];
     (void)rng;
+    set_quiet(w, in, false);
     in->x = in->hx;
     in->y = in->hy;
     in->t0 = w->s.time;
@@ -324,6 +359,7 @@ int32_t infected_spawn(tat_world *w, tat_rng *rng, double x, double y, bool bias
 }
 
 void infected_killed(tat_world *w, int32_t slot) {
+    set_quiet(w, &w->inf[slot], false);
     release_target(w, slot);
     field_unlink(w, slot);
     infected *in = &w->inf[slot];
@@ -334,4 +370,36 @@ void infected_killed(tat_world *w, int32_t slot) {
     w->free_slots[w->s.free_count++] = (uint32_t)slot;
     w->s.alive_count--;
     turrets_forget(w, slot);
+}
+
+/* === Quiet walks ============================================================ */
+
+/* Move every quiet walker to the list of the field it stands on now. No handler runs:
+ * nothing watches the fields of a quiet walk. */
+void infected_settle_quiet(tat_world *w) {
+    if (!w->s.quiet_count) return;
+    for (uint32_t slot = 0; slot < w->s.slots_used; slot++) {
+        infected *in = &w->inf[slot];
+        if (!in->alive || !in->quiet) continue;
+        double x, y;
+        infected_position(w, in, &x, &y);
+        int field = field_of_point(x, y);
+        if (field == in->field) continue;
+        field_unlink(w, (int32_t)slot);
+        field_link(w, (int32_t)slot, field);
+    }
+}
+
+/* A building was placed: quiet walkers whose rest of the way it now watches go back to
+ * crossing events (their fields must be settled). */
+void infected_wake_quiet(tat_world *w) {
+    if (!w->s.quiet_count) return;
+    for (uint32_t slot = 0; slot < w->s.slots_used; slot++) {
+        infected *in = &w->inf[slot];
+        if (!in->alive || !in->quiet) continue;
+        rebase(w, in);
+        if (walk_is_quiet(w, in)) continue;
+        set_quiet(w, in, false);
+        schedule_motion(w, (int32_t)slot);
+    }
 }

@@ -56,6 +56,7 @@ tat_step_result tat_world_step(tat_world *w, tat_rng *rng, unsigned action) {
     double start = w->s.time;
     double t_end = fmin(start + w->params->dt, w->params->max_time);
     integrate(w, rng, t_end);
+    infected_settle_quiet(w); /* what the step's output reads is exact */
     if (w->out_of_memory) w->s.terminal = true;
     if (!w->s.terminal && w->s.time >= w->params->max_time) w->s.truncated = true;
     result.reward = (float)(w->s.time - start);

@@ -4,7 +4,13 @@
  * Continuous quantities are stored lazily: an infected's position is (x, y) at t0 plus
  * velocity · (t − t0); a health is its value at health_t minus the attackers' dps since.
  * A quantity is "settled" (rewritten at the current time) before its rate changes, which
- * is Algorithm 6.5 done only where it matters, so a step costs nothing per idle entity. */
+ * is Algorithm 6.5 done only where it matters, so a step costs nothing per idle entity.
+ *
+ * Field crossings are events because a building may come into view or a turret's range
+ * be entered. Where no building watches (no building within sqrt(29) of any field a walk
+ * can touch) neither can happen, so such a *quiet* walk has only its arrival queued; its
+ * field is brought up to date (infected_settle_quiet) before anything reads fields: at
+ * the end of every step and before a building is placed, which may wake it. */
 #ifndef TAT_WORLD_INTERNAL_H
 #define TAT_WORLD_INTERNAL_H
 
@@ -56,6 +62,7 @@ typedef struct {
     uint8_t pending;  /* PENDING_*: what its queued motion event is */
     uint8_t biased;
     uint8_t alive;
+    uint8_t quiet;    /* walking where no building sees: see infected_settle_quiet */
     int32_t next, prev; /* the list of infected on the same field */
 } infected;
 
@@ -83,6 +90,8 @@ typedef struct {
     int32_t first_on[TAT_FIELDS]; /* head of the on-field list, -1 none */
     uint8_t building_list[TAT_FIELDS];
     int building_count;
+    uint16_t watchers[TAT_FIELDS]; /* buildings within sqrt(29) of the field */
+    uint32_t quiet_count;          /* infected with quiet set */
     uint32_t slots_used; /* slots 0 .. slots_used-1 have ever been used */
     uint32_t free_count;
     uint32_t alive_count;
@@ -124,6 +133,8 @@ void infected_charge(tat_world *w, int32_t slot, int field);
 void infected_lost_target(tat_world *w, tat_rng *rng, int32_t slot);
 void infected_add_turret(tat_world *w, int32_t slot, int delta);
 int closest_visible_building(const tat_world *w, const infected *in);
+void infected_settle_quiet(tat_world *w);
+void infected_wake_quiet(tat_world *w);
 
 /* === buildings.c ============================================================ */
 
