@@ -184,4 +184,27 @@ TEST(target_destroyed_charge_the_closest_else_roam_at_once) {
     tw_close(&tw);
 }
 
+/* Far from every building a walk queues only its arrival; a building placed where it
+ * now watches the rest of the way turns the crossings back on, and the walker charges
+ * the moment the building comes into view. */
+TEST(quiet_walks_wake_when_a_building_watches) {
+    test_world tw;
+    tw_open(&tw, 0.05, 21);
+    ASSERT(tw_spawn(&tw, 6.5, 0.5, false)); /* the main building at [6, 11] is far away */
+    infected *in = &tw.world->inf[0];
+    ASSERT(in->quiet);
+    ASSERT_EQ_INT(in->pending, PENDING_ARRIVE);
+    tw_idle(&tw, 1);
+    int hx = (int)floor(in->hx), hy = (int)floor(in->hy);
+    int wall = TAT_FIELD(hx, hy < 7 ? hy + 5 : hy - 5); /* watches the heading's field */
+    ASSERT(tat_world_put_building(tw.world, wall, TAT_WALL, 0));
+    ASSERT(!in->quiet || in->target == wall);
+    for (int i = 0; i < 200 && in->target < 0; i++) {
+        ASSERT(dist2_fields(in->field, wall) > VISION_R2); /* unseen until it charges */
+        tw_idle(&tw, 1);
+    }
+    ASSERT_EQ_INT(in->target, wall);
+    tw_close(&tw);
+}
+
 int main(void) { return RUN_TESTS(); }
