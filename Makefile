@@ -20,9 +20,9 @@ sim:
 	$(MAKE) -C sim
 
 # Debian packages some tests drive (docker-compose validates docker-compose.yml, tmux runs
-# `tat play`). Installs only what is missing, only as root with apt; otherwise a note, and
-# those tests skip.
-SYSTEM_DEPS := docker-compose tmux
+# `tat play`, headless chromium loads the learner's dashboard). Installs only what is
+# missing, only as root with apt; otherwise a note, and those tests skip.
+SYSTEM_DEPS := docker-compose tmux chromium
 
 deps-system:
 	@missing=""; for p in $(SYSTEM_DEPS); do command -v $$p >/dev/null || missing="$$missing $$p"; done; \

@@ -91,8 +91,8 @@ class LearnerConfig:
     seed: int | None = None
     """Seed of the initial weights and of the shuffles (None: fresh entropy)."""
     dashboard: str | None = None
-    """host:port for the dashboard over `LearnerService.summary` (the deployment's
-    contract); the dashboard itself is not built yet, so this is only validated and logged."""
+    """host:port where the dashboard (`tat.learner.dashboard`) listens; None: no dashboard.
+    `tat learner` defaults to 127.0.0.1:8080; any other address must be asked for."""
 
     def __post_init__(self) -> None:
         if self.dashboard is not None:

@@ -6,6 +6,9 @@ from pathlib import Path
 
 from .config import AGENTS, NETWORKS, SCHEDULES, LearnerConfig
 
+DEFAULT_DASHBOARD = "127.0.0.1:8080"
+"""Loopback only: serving other machines takes an explicit --dashboard."""
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat learner`."""
@@ -38,8 +41,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"DQN: epochs per training step (default {d.dqn_epochs})")
     p.add_argument("--target-sync", type=int, default=d.target_sync, metavar="EPISODES",
                    help=f"DQN: episodes between target network syncs (default {d.target_sync})")
-    p.add_argument("--dashboard", default=None, metavar="HOST:PORT",
-                   help="where the dashboard will listen (accepted for the deployment; not served yet)")
+    p.add_argument("--dashboard", default=DEFAULT_DASHBOARD, metavar="HOST:PORT",
+                   help="where the dashboard's web page and JSON API listen, or 'off' (default "
+                        f"{DEFAULT_DASHBOARD}: this machine only; e.g. 0.0.0.0:8080 serves every interface)")
     p.add_argument("--id", default=d.id, type=_name, help=f"learner id in the metrics key (default {d.id})")
     p.add_argument("--seed", type=int, default=None, help="seed of the initial weights and the shuffles")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -60,7 +64,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         log_dir=args.log_dir, checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update,
         replay_ratio=args.replay_ratio, batch_size=args.batch_size, dqn_epochs=args.dqn_epochs,
         target_sync=args.target_sync, publish_every=args.publish_every, run=args.run, id=args.id, seed=args.seed,
-        dashboard=args.dashboard)
+        dashboard=None if args.dashboard == "off" else args.dashboard)
 
 
 def run(args: argparse.Namespace) -> int:

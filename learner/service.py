@@ -6,6 +6,9 @@ keeps the newest payload for the `weights/latest` queryable, which zenoh answers
 own thread. Version 0 (the random initialisation) or, after a restart, the checkpoint's
 version is published at start, so actors can begin at once.
 
+With `config.dashboard`, the dashboard (`tat.learner.dashboard`) serves the run's web page
+and JSON API from threads of its own, reading `summary`; it never blocks the loop.
+
 Checkpoints are written every `checkpoint_every` seconds (or after every update when it is
 0) and once more when `stop` is set (SIGTERM); a start resumes from the newest one.
 """
@@ -191,23 +194,41 @@ class LearnerService:
         writer = ScalarWriter(self.config.log_dir) if self.config.log_dir else None
         self.publisher = reliable_publisher(self.session, self.keys.weights)
         queryable = serve_latest(self.session, self.keys.weights_latest, lambda: self._latest)
+        dashboard = None
         try:
             log.info("learner %s (%s, %s schedule, %s network) on %s/", self.config.id, self.config.agent,
                      self.config.schedule, self.config.network, self.keys.root)
-            if self.config.dashboard:
-                log.warning("--dashboard %s: no dashboard is served yet (LearnerService.summary has its data)",
-                            self.config.dashboard)
+            dashboard = self._open_dashboard()
             self._publish()
             self._loop(stop, writer)
         finally:
             try:
                 self._checkpoint()
             finally:
+                if dashboard is not None:
+                    dashboard.close()
                 queryable.undeclare()
                 self.publisher.undeclare()
                 if writer is not None:
                     writer.close()
                 log.info("learner %s stopped at version %d", self.config.id, self.progress.version)
+
+    def _open_dashboard(self):  # type: ignore[no-untyped-def]
+        """The dashboard on config.dashboard, or None (not asked for, or the address is taken:
+        like all telemetry, it must not stop training)."""
+        c = self.config
+        if not c.dashboard:
+            return None
+        from .dashboard import open_dashboard
+        try:
+            dashboard = open_dashboard(c.dashboard, self.session, self.keys, c.agent, self.summary, c.id,
+                                       history_dir=c.checkpoint_dir)
+        except OSError as exc:  # the address is taken or not ours, or the static files are missing
+            log.error("dashboard on %s not served: %s; training goes on without it "
+                      "(choose another --dashboard HOST:PORT, or --dashboard off)", c.dashboard, exc)
+            return None
+        log.info("dashboard at %s", dashboard.url)
+        return dashboard
 
     def _loop(self, stop: threading.Event, writer: ScalarWriter | None) -> None:
         c = self.config

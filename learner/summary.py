@@ -50,6 +50,21 @@ class Summary:
         with self._lock:
             self._versions.append(record)
 
+    def latest(self) -> tuple[dict[str, float], float]:
+        """A copy of the newest metrics and when they were recorded (Unix time, 0 = never)."""
+        with self._lock:
+            return dict(self._metrics), self._updated
+
+    def versions_since(self, version: int) -> list[VersionRecord]:
+        """The records of versions newer than `version`, oldest first (cheap for a poller)."""
+        with self._lock:
+            newer = []
+            for record in reversed(self._versions):
+                if record.version <= version:
+                    break
+                newer.append(record)
+        return newer[::-1]
+
     def snapshot(self) -> dict[str, Any]:
         """A JSON-able copy: {"metrics": {...}, "updated": t, "versions": [{...}, ...]}."""
         with self._lock:

@@ -6,7 +6,7 @@ A zenoh router, the replay service, the learner, the evaluator and N actors, eac
 the next `tat run` with the same --dir resumes from its store and checkpoint.
 `tat smoke` runs a tiny version for at most a few minutes and passes only if the loop
 really closed: episodes stored, two weights versions published and used by every actor,
-and an evaluation published."""
+an evaluation published, and the learner's dashboard answered."""
 from __future__ import annotations
 
 import argparse
@@ -50,6 +50,8 @@ class RunConfig:
     eval_every: int = 1
     max_time: float = 1000.0
     seed: int | None = None
+    dashboard: str | None = "127.0.0.1:8080"
+    """Where the learner's dashboard listens (host:port); None: no dashboard."""
 
     @property
     def root(self) -> Path:
@@ -86,7 +88,7 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
     sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus)
     sup.start("learner", "learner", "--agent", c.agent, "--network", c.network,
               "--episodes-per-update", str(c.episodes_per_update), "--checkpoint-dir", str(c.root / "learner"),
-              "--log-dir", str(c.root / "tensorboard"), *seed, *bus)
+              "--log-dir", str(c.root / "tensorboard"), "--dashboard", c.dashboard or "off", *seed, *bus)
     sup.start("eval", "eval", "--store", str(c.root / "eval"), "--episodes", str(c.eval_episodes),
               "--every", str(c.eval_every), "--max-time", str(c.max_time), *bus)
     for i in range(c.actors):
@@ -124,6 +126,8 @@ def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
         session, monitor = open_monitor(c)
         print(f"run {c.run!r}: {c.actors} actors x {c.games} games, {c.agent}, M = {c.nodes}, "
               f"{c.network} network; logs in {c.root / 'logs'}; Ctrl-C stops and checkpoints", flush=True)
+        if c.dashboard:
+            print(f"dashboard: {dashboard_url(c.dashboard)} (once the learner is up)", flush=True)
         try:
             while not stop.wait(status_every_s):
                 problem = report_dead(sup)
@@ -155,7 +159,27 @@ class SmokeVerdict:
         return all(self.checks.values())
 
 
-def judge(monitor, actors: int) -> SmokeVerdict:  # type: ignore[no-untyped-def]
+def dashboard_url(address: str, path: str = "") -> str:
+    """The URL of the learner's dashboard at host:port (a wildcard host is asked on loopback)."""
+    host, _, port = address.rpartition(":")
+    host = host.strip("[]")
+    host = {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+    return f"http://{f'[{host}]' if ':' in host else host}:{port}/{path}"
+
+
+def dashboard_answers(address: str, run: str) -> bool:
+    """True if the dashboard's /api/summary answers for `run`."""
+    import json
+    import urllib.request
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    try:
+        with opener.open(dashboard_url(address, "api/summary"), timeout=2) as resp:
+            return resp.status == 200 and json.loads(resp.read()).get("run") == run
+    except (OSError, ValueError):
+        return False
+
+
+def judge(monitor, actors: int, dashboard: str | None = None, run: str = "") -> SmokeVerdict:  # type: ignore[no-untyped-def]
     stored = monitor.value("replay", "replay/episodes")
     versions = monitor.versions()
     playing = {i: s.metrics.values.get("actor/weights_version", -1) for i, s in monitor.components("actor").items()}
@@ -166,6 +190,8 @@ def judge(monitor, actors: int) -> SmokeVerdict:  # type: ignore[no-untyped-def]
         "every actor played with a new version": len(playing) >= actors and all(v >= 1 for v in playing.values()),
         "an evaluation was published": bool(evals),
     }
+    if dashboard:
+        checks["the dashboard answered"] = dashboard_answers(dashboard, run)
     details = [f"episodes stored: {stored:.0f}", f"weights versions seen: {versions}",
                f"actors' weights versions: {playing}",
                f"evaluations: {[(e.version, round(e.mean_return, 2)) for e in evals]}"]
@@ -175,7 +201,7 @@ def judge(monitor, actors: int) -> SmokeVerdict:  # type: ignore[no-untyped-def]
 def smoke(c: RunConfig, timeout_s: float) -> int:
     import tempfile
     directory = Path(tempfile.mkdtemp(prefix="tat-smoke-")) if c.directory is None else c.directory
-    c = replace(c, directory=directory, port=free_port())
+    c = replace(c, directory=directory, port=free_port(), dashboard=f"127.0.0.1:{free_port()}")
     began = time.monotonic()
     verdict: SmokeVerdict | None = None
     problem = None
@@ -186,7 +212,7 @@ def smoke(c: RunConfig, timeout_s: float) -> int:
             try:
                 while time.monotonic() - began < timeout_s:
                     problem = report_dead(sup)
-                    verdict = judge(monitor, c.actors)
+                    verdict = judge(monitor, c.actors, c.dashboard, c.run)
                     if problem or verdict.passed:
                         break
                     time.sleep(1.0)
@@ -231,7 +257,12 @@ def config_from(args: argparse.Namespace, base: RunConfig) -> RunConfig:
     return replace(base, agent=args.agent, actors=args.actors, games=args.games, nodes=args.nodes,
                    network=args.network, run=args.run, directory=args.directory,
                    episodes_per_update=args.episodes_per_update, eval_episodes=args.eval_episodes,
-                   max_time=args.max_time, seed=args.seed, port=getattr(args, "port", base.port))
+                   max_time=args.max_time, seed=args.seed, port=getattr(args, "port", base.port),
+                   dashboard=_dashboard(getattr(args, "dashboard", base.dashboard)))
+
+
+def _dashboard(text: str | None) -> str | None:
+    return None if text in (None, "off") else text
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -239,6 +270,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                               description=__doc__.split("\n\n")[0])
     add_run_args(p, RunConfig())
     p.add_argument("--port", type=int, default=RunConfig.port, help="router port on 127.0.0.1 (default %(default)s)")
+    p.add_argument("--dashboard", default=RunConfig.dashboard, metavar="HOST:PORT",
+                   help="the learner's dashboard, or 'off' (default %(default)s)")
     p.set_defaults(func=lambda a: _run(a))
     s = subparsers.add_parser("smoke", help="a tiny whole-system run that must close the loop",
                               description="Starts router, replay, learner (tiny network), evaluator and two "

@@ -81,4 +81,4 @@ def start_replay(store: Path, router_port: int, run: str, log: Path) -> subproce
 
 def start_learner(router_port: int, run: str, log: Path, *extra: str) -> subprocess.Popen:
     return tat_process(["learner", "--network", "tiny", "--connect", endpoint(router_port), "--run", run,
-                        "--seed", "1", *extra], log)
+                        "--seed", "1", "--dashboard", "off", *extra], log)

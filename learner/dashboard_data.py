@@ -1,0 +1,273 @@
+"""What the dashboard shows: bounded, JSON-ready snapshots, prepared off the training thread.
+
+    data = DashboardData(run="r", agent="expire", summary=service.summary, monitor=monitor,
+                         evals=EvalBoard(...), shelf=EpisodeShelf(), episodes=EpisodeSource(client))
+    collector = Collector(data).start()     # data.refresh() every second, in its own thread
+    data.section("actors")                  # the newest snapshot of one API section (a dict)
+
+Sources: the learner's `Summary` (its metrics and published versions; two short lock holds
+per refresh), a `RunMonitor` (actor, replay and evaluator metrics of this run from the bus),
+an `EvalBoard` (`tat.learner.dashboard_evals`) and the newest finished episode
+(`tat.learner.dashboard_board`). A refresh appends to `Series` only when a source has news,
+so memory is bounded by the series' capacity however long the run goes; HTTP threads only
+read what the last refresh built (and downsample series to the points they are asked for).
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from ..monitor import STALE_S, RunMonitor, Seen
+from ..schemas import AGENTS
+from .dashboard_board import EpisodeShelf, EpisodeSource
+from .dashboard_evals import EvalBoard
+from .dashboard_series import Series, downsample, finite
+from .summary import Summary
+
+log = logging.getLogger(__name__)
+
+FORGET_S = 600.0
+"""Actors silent for longer leave the table (they are counted as gone)."""
+MAX_ACTOR_ROWS = 200
+LEARNER_SERIES = ("losses/value", "losses/policy", "losses/q", "losses/total", "learner/samples_per_s",
+                  "learner/replay_ratio", "learner/version")
+REPLAY_SERIES = ("replay/positions", "replay/stored_positions_per_s", "replay/episodes")
+LEARNER_QUIET_S = 120.0
+"""No learner metrics for this long is worth a warning (it reports every 5 s)."""
+LAG_WARN = 5
+"""Versions an actor may trail the newest before it is flagged."""
+
+
+class DashboardData:
+    """The snapshots behind every API section, rebuilt by `refresh()` (see the module doc)."""
+
+    def __init__(self, run: str, agent: str, summary: Summary, monitor: RunMonitor, evals: EvalBoard,
+                 shelf: EpisodeShelf | None = None, episodes: EpisodeSource | None = None,
+                 learner_id: str = "0", episode_every: float = 5.0, clock: Callable[[], float] = time.time) -> None:
+        self.run, self.agent, self.learner_id = run, agent, learner_id
+        self.summary, self.monitor, self.evals = summary, monitor, evals
+        self.shelf = shelf or EpisodeShelf()
+        self.episodes = episodes
+        self.episode_every = episode_every
+        self.clock = clock
+        self.started = clock()
+        self._lock = threading.Lock()
+        self._sections: dict[str, dict[str, Any]] = {}
+        self._learner = {name: Series() for name in LEARNER_SERIES}
+        self._versions = Series()
+        self._newest_version = -1
+        self._learner_updated = 0.0
+        self._replay = {name: Series() for name in REPLAY_SERIES}
+        self._replay_seen = 0.0
+        self._actor_sims = Series()
+        self._actors_seen = 0.0
+        self._next_episode = 0.0
+        self.refreshes = 0
+        self.errors = 0
+
+    # --- reading (any thread) ---------------------------------------------------------
+
+    def section(self, name: str, points: int = 600) -> dict[str, Any]:
+        """The newest snapshot of `name` (summary, eval, learner, actors, replay)."""
+        if name == "eval":
+            return self.evals.snapshot(points)
+        with self._lock:
+            doc = dict(self._sections.get(name) or {})
+            series = doc.pop("_series", {})
+        if series:
+            doc["series"] = {k: s.points(points) for k, s in series.items()}
+        return doc
+
+    # --- refreshing (the collector's thread) ------------------------------------------
+
+    def refresh(self) -> None:
+        """Read every source once and rebuild the snapshots."""
+        now = self.clock()
+        learner = self._refresh_learner()
+        actors = self._refresh_actors(now)
+        replay = self._refresh_replay(now)
+        replay_up = any(not r["stale"] for r in replay["replays"])
+        if self.episodes is not None and replay_up and now >= self._next_episode:  # no query while it is away
+            self._next_episode = now + self.episode_every
+            self._refresh_episode(replay)
+        self.evals.save()
+        summary = self._summary(now, learner, actors, replay)
+        with self._lock:
+            self._sections.update(summary=summary, learner=learner, actors=actors, replay=replay)
+        self.refreshes += 1
+
+    def _refresh_learner(self) -> dict[str, Any]:
+        metrics, updated = self.summary.latest()
+        hours = metrics.get("learner/train_time", 0.0) / 3600.0
+        if updated > self._learner_updated:
+            self._learner_updated = updated
+            for name, series in self._learner.items():
+                if name in metrics:
+                    series.add(hours, metrics[name])
+        for record in self.summary.versions_since(self._newest_version):
+            self._versions.add(record.train_time / 3600.0, record.version)
+            self._newest_version = record.version
+        series = {k: _Frozen(s) for k, s in self._learner.items() if len(s)}
+        series["versions"] = _Frozen(self._versions)
+        return {"id": self.learner_id, "agent": self.agent, "updated": updated or None, "x": "train_hours",
+                "latest": {k: finite(v) for k, v in sorted(metrics.items())},
+                "newest_version": self._newest_version, "_series": series}
+
+    def _refresh_actors(self, now: float) -> dict[str, Any]:
+        seen = self.monitor.components("actor")
+        newest = self._newest_version
+        rows = [actor_row(i, s, newest, now) for i, s in seen.items() if now - s.received < FORGET_S]
+        rows.sort(key=lambda r: (r["stale"], r["id"]))
+        live = [r for r in rows if not r["stale"]]
+        total = {"live": len(live), "stale": len(rows) - len(live), "gone": len(seen) - len(rows),
+                 "games": sum(r["games"] or 0 for r in live), "episodes": sum(r["episodes"] or 0 for r in rows),
+                 "sims_per_s": finite(sum(r["sims_per_s"] or 0.0 for r in live))}
+        newest_beat = max((s.received for s in seen.values()), default=0.0)
+        if newest_beat > self._actors_seen:
+            self._actors_seen = newest_beat
+            self._actor_sims.add(now, total["sims_per_s"] or 0.0)
+        return {"actors": rows[:MAX_ACTOR_ROWS], "total": total, "newest_version": newest,
+                "stale_after_s": STALE_S, "forget_after_s": FORGET_S, "x": "unix_time",
+                "_series": {"selfplay/sims_per_s": _Frozen(self._actor_sims)}}
+
+    def _refresh_replay(self, now: float) -> dict[str, Any]:
+        seen = self.monitor.components("replay")
+        live = {i: s for i, s in seen.items() if now - s.received < STALE_S}
+        values: dict[str, float] = {}
+        for s in live.values():
+            for k, v in s.metrics.values.items():
+                values[k] = values.get(k, 0.0) + v
+        newest = max((s.received for s in seen.values()), default=0.0)
+        if newest > self._replay_seen and live:
+            self._replay_seen = newest
+            for name, series in self._replay.items():
+                series.add(now, values.get(name, 0.0))
+        prefix = "replay/rejected/"
+        rejected = {k[len(prefix):]: int(v) for k, v in sorted(values.items()) if k.startswith(prefix)}
+        counters = 0.0 if live else None  # counters a live replay has not needed yet are 0
+        latest = {name: finite(values.get(f"replay/{name}")) for name in
+                  ("episodes", "positions", "window_positions", "newest_seq", "stored_per_s", "stored_positions_per_s")}
+        latest.update({name: finite(values.get(f"replay/{name}", counters)) for name in
+                       ("duplicates", "rejected", "bad_queries")})
+        return {"latest": latest, "rejected": rejected, "x": "unix_time",
+                "replays": [{"id": i, "last_seen_s": finite(now - s.received, 3), "stale": now - s.received >= STALE_S}
+                            for i, s in sorted(seen.items())],
+                "_series": {k: _Frozen(s) for k, s in self._replay.items()}}
+
+    def _refresh_episode(self, replay: dict[str, Any]) -> None:
+        hint = replay["latest"].get("newest_seq")
+        try:
+            if self.shelf.refresh(self.episodes, None if hint is None else int(hint)):
+                log.debug("dashboard: newest episode is now %s", self.shelf.ids()[-1])
+        except Exception as exc:  # the replay may be away; the board keeps what it has
+            log.debug("dashboard: no episode from the replay: %s", exc)
+
+    def _summary(self, now: float, learner: dict, actors: dict, replay: dict) -> dict[str, Any]:
+        m = learner["latest"]
+        ev = self.evals.latest(self.run)
+        return {
+            "run": self.run, "agent": self.agent, "learner": self.learner_id, "now": now, "started": self.started,
+            "learner_state": {"version": learner["newest_version"], "steps": m.get("learner/steps"),
+                              "episodes": m.get("learner/episodes"), "train_time_s": m.get("learner/train_time"),
+                              "samples_per_s": m.get("learner/samples_per_s"), "updated": learner["updated"]},
+            "actors": actors["total"],
+            "replay": {k: replay["latest"][k] for k in ("episodes", "positions", "stored_positions_per_s")},
+            "eval": {"count": self.evals.count(self.run),
+                     "latest": None if ev is None else {"version": ev.version, "mean_return": finite(ev.mean_return),
+                                                        "train_hours": finite(ev.train_time / 3600.0)}},
+            "episode": next(iter(self.shelf.ids()[-1:]), None),
+            "health": health(now, learner, actors, replay, self.started),
+            "dashboard": {"refreshes": self.refreshes, "errors": self.errors},
+        }
+
+
+class _Frozen:
+    """A copy of a Series' points, taken under the refresh, downsampled on request."""
+
+    def __init__(self, series: Series) -> None:
+        self.xs, self.ys = list(series.xs), list(series.ys)
+
+    def points(self, n: int) -> list:
+        return downsample(self.xs, self.ys, n)
+
+
+def actor_row(actor_id: str, seen: Seen, newest_version: int, now: float) -> dict[str, Any]:
+    """One row of the actors table from the actor's latest heartbeat."""
+    v = seen.metrics.values
+    version = v.get("actor/weights_version")
+    lag = v.get("actor/weights_lag")
+    if version is not None and version >= 0 and newest_version >= 0:
+        lag = max(0.0, newest_version - version)  # behind the learner's newest, not the newest it heard of
+    age = now - seen.received
+    kinds = [a for a in AGENTS if v.get(f"actor/agent/{a}") == 1.0]
+
+    def num(name: str) -> int | None:
+        x = finite(v.get(name))
+        return None if x is None else int(x)
+    return {"id": actor_id, "agent": kinds[0] if kinds else None, "games": num("actor/games"),
+            "sims_per_s": finite(v.get("selfplay/sims_per_s"), 4), "episodes": num("actor/episodes"),
+            "moves": num("actor/moves"), "weights_version": num("actor/weights_version"),
+            "weights_lag": None if lag is None else int(lag), "last_return": finite(v.get("actor/last_return"), 4),
+            "spooled": num("actor/spooled"), "uptime_s": finite(v.get("actor/uptime_s"), 4),
+            "last_seen_s": finite(age, 3), "stale": age >= STALE_S}
+
+
+def health(now: float, learner: dict, actors: dict, replay: dict, started: float) -> list[dict[str, str]]:
+    """What a person should look at: [{"level": "ok"|"warn"|"bad", "text": ...}], worst first."""
+    out: list[tuple[int, str]] = []
+    warm = now - started > 60.0  # right after start, silence is normal
+    updated = learner["updated"]
+    if updated and now - updated > LEARNER_QUIET_S:
+        out.append((2, f"learner silent for {now - updated:.0f} s"))
+    losses = {k: v for k, v in learner["latest"].items() if k.startswith("losses/")}
+    if any(v is None for v in losses.values()):
+        out.append((2, "a loss is NaN or infinite: " + ", ".join(k for k, v in losses.items() if v is None)))
+    t = actors["total"]
+    if t["live"] == 0 and (warm or t["stale"]):
+        out.append((2, f"no live actor ({t['stale']} stale)"))
+    elif t["stale"]:
+        out.append((1, f"{t['stale']} stale actor(s)"))
+    lagging = [r["id"] for r in actors["actors"] if not r["stale"] and (r["weights_lag"] or 0) > LAG_WARN]
+    if lagging:
+        out.append((1, f"{len(lagging)} actor(s) more than {LAG_WARN} versions behind: {', '.join(lagging[:5])}"))
+    if not any(not r["stale"] for r in replay["replays"]) and (warm or replay["replays"]):
+        out.append((2, "no replay metrics in the last 30 s"))
+    rejected = replay["latest"].get("rejected")
+    if rejected:
+        out.append((1, f"{rejected:.0f} episodes rejected: " + ", ".join(f"{k} {v}" for k, v in replay["rejected"].items())))
+    out.sort(key=lambda item: -item[0])
+    levels = ("ok", "warn", "bad")
+    return [{"level": levels[lvl], "text": text} for lvl, text in out] or [{"level": "ok", "text": "healthy"}]
+
+
+class Collector:
+    """Calls `data.refresh()` every `interval` seconds in a daemon thread until `close()`."""
+
+    def __init__(self, data: DashboardData, interval: float = 1.0) -> None:
+        self.data, self.interval = data, interval
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="dashboard-collector", daemon=True)
+        self._last_warning = 0.0
+
+    def start(self) -> Collector:
+        self._thread.start()
+        return self
+
+    def _loop(self) -> None:
+        while True:
+            try:
+                self.data.refresh()
+            except Exception:  # a dashboard must never take the learner down
+                self.data.errors += 1
+                if time.monotonic() - self._last_warning > 60:
+                    self._last_warning = time.monotonic()
+                    log.warning("dashboard refresh failed", exc_info=True)
+            if self._stop.wait(self.interval):
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)

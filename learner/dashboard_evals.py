@@ -1,0 +1,203 @@
+"""The thesis metric for the dashboard: evaluation results of every run on the router.
+
+The evaluator of each run publishes an `EvalResult` per weights version on
+tat/<run>/eval/<version> (mean return of 50 network-only episodes, and the learner's training
+time at that version). `EvalBoard` listens to tat/*/eval/*, so runs of different agents
+sharing a router draw one line each on one chart; a run's agent kind is this learner's own
+or, for other runs, what their actors' heartbeats say (actor/agent/<kind> = 1).
+
+Results only travel once, so the board appends each one it sees to a JSON-lines file (in
+the learner's checkpoint directory) and reads it back at start: a restarted learner still
+draws the whole curve. `tat eval --report` stays the complete record.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ..bus import payload_of
+from ..schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
+from .dashboard_series import finite
+
+if TYPE_CHECKING:
+    import zenoh
+
+log = logging.getLogger(__name__)
+
+THESIS_RESULTS = (("dqn", 27.0), ("expi", 30.0), ("expire", 37.0))
+"""Mean survival (s) of each agent at the end of the thesis's training, Table 8.1 / §8.3."""
+THESIS_HOURS = 96.0
+"""The thesis's training wall-clock time behind those results, about four days."""
+BASELINES = (("idle", 25.72), ("uniformly random", 26.40))
+"""Mean survival (s) without learning, 1000 episodes each, measured on this simulator:
+docs/benchmarks.md, section Simulator, "Survival baselines"."""
+UNKNOWN = "unknown"
+MAX_RUNS = 16
+MAX_PER_RUN = 20_000
+
+
+@dataclass(frozen=True)
+class EvalPoint:
+    run: str
+    version: int
+    mean_return: float
+    episodes: int
+    train_time: float
+    """The learner's training wall time at this version, seconds."""
+    wall_time: float
+    """Seconds the evaluation took."""
+
+
+class EvalBoard:
+    """Evaluation results by run, with each run's agent kind (thread-safe)."""
+
+    def __init__(self, own_run: str, own_agent: str, history: Path | None = None) -> None:
+        self.own_run = own_run
+        self._lock = threading.Lock()
+        self._points: dict[str, dict[int, EvalPoint]] = {}
+        self._agents: dict[str, str] = {own_run: own_agent}
+        self._unsaved: list[EvalPoint] = []
+        self._subscribers: list = []
+        self.history = history
+        if history is not None:
+            self._load(history)
+
+    def listen(self, session: zenoh.Session) -> EvalBoard:
+        """Subscribe to every run's eval results and actor heartbeats."""
+        self._subscribers = [session.declare_subscriber("tat/*/eval/*", self._on_eval),
+                             session.declare_subscriber("tat/*/metrics/actor/*", self._on_actor)]
+        return self
+
+    def close(self) -> None:
+        for s in self._subscribers:
+            s.undeclare()
+        self._subscribers = []
+        self.save()
+
+    # --- input --------------------------------------------------------------------------
+
+    def _on_eval(self, sample: zenoh.Sample) -> None:
+        try:
+            result = decode(payload_of(sample), EvalResult)
+        except SchemaError:
+            return
+        self.add(str(sample.key_expr).split("/")[1], result)
+
+    def _on_actor(self, sample: zenoh.Sample) -> None:
+        run = str(sample.key_expr).split("/")[1]
+        if run in self._agents:
+            return
+        try:
+            values = decode(payload_of(sample), Metrics).values
+        except SchemaError:
+            return
+        kinds = [a for a in AGENTS if values.get(f"actor/agent/{a}") == 1.0]
+        if kinds:
+            with self._lock:
+                if len(self._agents) < MAX_RUNS * 4:
+                    self._agents.setdefault(run, kinds[0])
+
+    def add(self, run: str, result: EvalResult) -> None:
+        point = EvalPoint(run, result.version, result.mean_return, result.episodes, result.train_time,
+                          result.wall_time)
+        with self._lock:
+            if self._store(point):
+                self._unsaved.append(point)
+
+    def _store(self, point: EvalPoint) -> bool:
+        """Keep `point` (caller holds the lock); False when the run or per-run caps are hit."""
+        runs = self._points
+        if point.run not in runs and len(runs) >= MAX_RUNS:
+            return False
+        versions = runs.setdefault(point.run, {})
+        if point.version not in versions and len(versions) >= MAX_PER_RUN:
+            versions.pop(min(versions))
+        versions[point.version] = point
+        return True
+
+    # --- persistence --------------------------------------------------------------------
+
+    def _load(self, path: Path) -> None:
+        try:
+            lines = path.read_text(errors="replace").splitlines()[-MAX_RUNS * MAX_PER_RUN:]
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            log.warning("dashboard: cannot read %s: %s", path, exc)
+            return
+        bad = 0
+        for line in lines:
+            try:
+                item = json.loads(line)
+                agent = item.pop("agent", UNKNOWN)
+                point = EvalPoint(**item)
+            except (ValueError, TypeError):
+                bad += 1
+                continue
+            self._store(point)
+            if agent != UNKNOWN:
+                self._agents.setdefault(point.run, agent)
+        if bad:
+            log.warning("dashboard: skipped %d unreadable lines of %s", bad, path)
+
+    def save(self) -> None:
+        """Append the results not written yet (called from the collector's thread)."""
+        with self._lock:
+            pending, self._unsaved = self._unsaved, []
+            agents = dict(self._agents)
+        if self.history is None or not pending:
+            return
+        try:
+            self.history.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.history, "a") as out:
+                for p in pending:
+                    out.write(json.dumps({**asdict(p), "agent": agents.get(p.run, UNKNOWN)}) + "\n")
+        except OSError as exc:
+            log.warning("dashboard: cannot append to %s: %s", self.history, exc)
+
+    # --- output -------------------------------------------------------------------------
+
+    def count(self, run: str) -> int:
+        with self._lock:
+            return len(self._points.get(run, {}))
+
+    def latest(self, run: str) -> EvalPoint | None:
+        with self._lock:
+            versions = self._points.get(run)
+            return versions[max(versions)] if versions else None
+
+    def snapshot(self, points: int) -> dict:
+        """The /api/eval document: one line per run (own run first), references, baselines."""
+        with self._lock:
+            runs = {run: sorted(v.values(), key=lambda p: p.version) for run, v in self._points.items()}
+            agents = dict(self._agents)
+        order = sorted(runs, key=lambda r: (r != self.own_run, r))
+        lines = [{"run": run, "agent": agents.get(run, UNKNOWN), "own": run == self.own_run,
+                  "points": _thin(runs[run], points)} for run in order]
+        if self.own_run not in runs:
+            lines.insert(0, {"run": self.own_run, "agent": agents[self.own_run], "own": True, "points": []})
+        return {
+            "x": "train_hours", "y": "mean_return_s", "updated": time.time(), "lines": lines,
+            "references": [{"agent": a, "mean_return": r, "train_hours": THESIS_HOURS,
+                            "source": "thesis Table 8.1"} for a, r in THESIS_RESULTS],
+            "baselines": [{"policy": p, "mean_return": r, "source": "docs/benchmarks.md (Simulator)"}
+                          for p, r in BASELINES],
+        }
+
+
+def _point_json(p: EvalPoint) -> dict:
+    return {"version": p.version, "train_hours": finite(p.train_time / 3600.0), "mean_return": finite(p.mean_return),
+            "episodes": p.episodes, "wall_time_s": finite(p.wall_time)}
+
+
+def _thin(points: list[EvalPoint], n: int) -> list[dict]:
+    """At most n points: every k-th version, always the newest (evaluations are already means)."""
+    if len(points) > n:
+        step = -(-len(points) // n)
+        points = points[-1::-step][::-1]
+    return [_point_json(p) for p in points]

@@ -1,0 +1,306 @@
+"""The dashboard's JSON API without a browser: a real HTTP server over metrics recorded on a
+real zenoh session, an episode played on the real tat-server, and the pieces on their own
+(bounded series, stale actors, the eval history file, the vendored chart library)."""
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from dashutil import actor_values, get_json, request, serve_recorded
+from learnutil import play_uniform
+from tat.bus import Keys, make_config, put_lossy, put_reliable
+from tat.cli import build_parser
+from tat.learner.dashboard_board import EpisodeShelf, NoSuchEpisode
+from tat.learner.dashboard_data import FORGET_S, DashboardData, actor_row, health
+from tat.learner.dashboard_evals import EvalBoard
+from tat.learner.dashboard_series import Series, downsample, finite
+from tat.learner.main import config_from_args
+from tat.learner.summary import Summary
+from tat.monitor import Seen
+from tat.schemas import EvalResult, Metrics, encode
+
+STATIC = Path(__file__).resolve().parent.parent / "learner" / "static"
+
+
+@pytest.fixture(scope="module")
+def episode(server_binary: Path):  # type: ignore[no-untyped-def]
+    from tat.sim.server import TatServer
+    with TatServer(binary=server_binary, seed=3) as server:
+        return play_uniform(server.address, "actor-0", 1, 40, np.random.default_rng(2))
+
+
+@pytest.fixture(scope="module")
+def served(episode, tmp_path_factory) -> Iterator:  # type: ignore[no-untyped-def]
+    with zenoh.open(make_config([], [], "peer")) as session:
+        rec = serve_recorded(session, Keys("api"), tmp_path_factory.mktemp("dash") / "evals.jsonl", episode)
+        try:
+            yield rec
+        finally:
+            rec.close()
+
+
+# === Endpoints =========================================================================
+
+def test_every_endpoint_answers_json_of_its_shape(served) -> None:  # type: ignore[no-untyped-def]
+    u = served.url
+    index = get_json(u + "api")
+    assert set(index["endpoints"]) == {"/api", "/api/summary", "/api/eval", "/api/learner", "/api/actors",
+                                       "/api/replay", "/api/episode"}
+
+    s = get_json(u + "api/summary")
+    assert (s["run"], s["agent"]) == ("api", "expire")
+    assert s["learner_state"]["version"] == 4 and s["learner_state"]["train_time_s"] == 2400.0
+    assert s["actors"]["live"] == 2 and s["actors"]["sims_per_s"] == 800.0
+    assert s["eval"]["latest"] == {"version": 4, "mean_return": 29.5, "train_hours": pytest.approx(2 / 3, abs=1e-5)}
+    assert {h["level"] for h in s["health"]} <= {"ok", "warn", "bad"}
+    assert any("rejected" in h["text"] for h in s["health"])
+
+    ev = get_json(u + "api/eval")
+    own = ev["lines"][0]
+    assert (own["run"], own["agent"], own["own"]) == ("api", "expire", True)
+    assert [p["version"] for p in own["points"]] == [1, 2, 3, 4]
+    assert set(own["points"][0]) == {"version", "train_hours", "mean_return", "episodes", "wall_time_s"}
+    assert {(r["agent"], r["mean_return"]) for r in ev["references"]} == {("dqn", 27.0), ("expi", 30.0), ("expire", 37.0)}
+    assert [b["mean_return"] for b in ev["baselines"]] == [25.72, 26.40]
+
+    le = get_json(u + "api/learner")
+    assert le["latest"]["losses/value"] == 8.0 and le["newest_version"] == 4
+    assert len(le["series"]["losses/total"]) == 5 and le["series"]["versions"][-1] == [pytest.approx(2 / 3, abs=1e-5), 4.0]
+
+    ac = get_json(u + "api/actors")
+    assert [r["id"] for r in ac["actors"]] == ["actor-0", "actor-1"]
+    row = ac["actors"][1]
+    assert (row["agent"], row["games"], row["weights_version"], row["weights_lag"], row["stale"]) == ("expire", 2, 3, 1, False)
+    assert row["last_return"] is None  # NaN on the bus, null in JSON
+    assert ac["total"] == {"live": 2, "stale": 0, "gone": 0, "games": 4, "episodes": 14, "sims_per_s": 800.0}
+
+    rp = get_json(u + "api/replay")
+    assert rp["latest"]["positions"] == 360.0 and rp["latest"]["stored_positions_per_s"] == 12.0
+    assert rp["rejected"] == {"inconsistent": 2}
+    t, positions = rp["series"]["replay/positions"][-1]
+    assert positions == 360.0 and abs(t - time.time()) < 60  # x is Unix time, not rounded away
+
+
+def test_the_episode_endpoint_steps_through_the_board(served, episode) -> None:  # type: ignore[no-untyped-def]
+    u = served.url
+    doc = get_json(u + "api/episode")
+    head = doc["episode"]
+    assert doc["step"] is None
+    assert (head["id"], head["moves"], head["states"]) == (episode.id, episode.moves, episode.moves + 1)
+    assert head["actions"] == episode.actions.tolist()
+
+    first = get_json(u + f"api/episode?step=0&id={episode.id}")["step"]
+    assert {"x": 6, "y": 11, "type": "main", "health16": 16} in first["buildings"]
+    assert first["board"][11][6] == "M" and len(first["board"]) == 13
+    assert (first["target"], first["gold"], first["time_s"]) == ([6, 6], 30.0, 0.0)
+    assert first["action"] == int(episode.actions[0]) and len(first["policy"]) == 10
+    assert abs(sum(first["policy"]) - 1) < 1e-3
+
+    last = get_json(u + f"api/episode?step={episode.moves}")["step"]
+    assert (last["action"], last["policy"], last["reward"]) == (None, None, None)
+    assert last["time_s"] == pytest.approx(episode.total_return, rel=1e-5)
+    assert last["infected_total"] == sum(i["count"] for i in last["infected"])
+
+    status, _, body = request(u + "api/episode?step=0&id=someone-else.1")
+    assert status == 404 and "not kept" in json.loads(body)["error"]
+
+
+@pytest.mark.parametrize("path", ["nope", "api/nope", "api/", "static/nope.js", "static/../pyproject.toml",
+                                  "static/%2e%2e/dashboard.py", "index.html", "api/summary/x"])
+def test_unknown_paths_are_404(served, path: str) -> None:  # type: ignore[no-untyped-def]
+    status, headers, body = request(served.url + path)
+    assert status == 404, body
+    assert headers["Content-Type"] == "application/json" and "error" in json.loads(body)
+
+
+@pytest.mark.parametrize("query, says", [
+    ("api/episode?step=abc", "step must be an integer"),
+    ("api/episode?step=-1", "step must be in"),
+    ("api/episode?step=100000", "is not in [0,"),
+    ("api/episode?id=../../etc", "is not an episode id"),
+    ("api/episode?step=1&step=2", "given 2 times"),
+    ("api/learner?points=1", "points must be in [2,"),
+    ("api/eval?points=lots", "points must be an integer"),
+    ("api/summary?verbose=1", "takes no parameters"),
+    ("api/actors?sort=id", "unknown parameter 'sort'"),
+    ("api/replay?points", "malformed query string"),
+])
+def test_bad_parameters_are_400_with_a_message(served, query: str, says: str) -> None:  # type: ignore[no-untyped-def]
+    status, _, body = request(served.url + query)
+    assert status == 400, body
+    assert says in json.loads(body)["error"]
+
+
+@pytest.mark.parametrize("method", ["POST", "PUT", "DELETE", "PATCH"])
+@pytest.mark.parametrize("path", ["", "api/summary", "api/episode", "static/app.js"])
+def test_no_endpoint_accepts_writes(served, method: str, path: str) -> None:  # type: ignore[no-untyped-def]
+    status, headers, body = request(served.url + path, method, data=b"{}")
+    assert status == 405, body
+    assert headers["Allow"] == "GET, HEAD"
+
+
+def test_the_page_and_its_files_are_served_with_types(served) -> None:  # type: ignore[no-untyped-def]
+    status, headers, body = request(served.url)
+    assert status == 200 and headers["Content-Type"].startswith("text/html") and b'id="eval-chart"' in body
+    assert "default-src 'self'" in headers["Content-Security-Policy"]
+    for src in re.findall(rb'(?:src|href)="(/static/[^"]+)"', body):
+        status, headers, _ = request(served.url + src.decode()[1:])
+        assert status == 200, src
+    assert request(served.url + "static/vendor/uPlot.iife.min.js")[1]["Content-Type"].startswith("text/javascript")
+    status, headers, body = request(served.url + "api/summary", "HEAD")
+    assert status == 200 and body == b"" and int(headers["Content-Length"]) > 0
+
+
+def test_no_page_loads_anything_from_elsewhere() -> None:
+    """No CDN: every script, style and image the page names is one of its own files."""
+    for path in (STATIC / "index.html", *STATIC.glob("*.js"), STATIC / "style.css"):
+        text = path.read_text()
+        assert not re.search(r"(?:src|href)=\"(?:https?:)?//", text), path
+        assert not re.search(r"(?:fetch|import)\(\s*[\"'`]https?:", text), path
+
+
+# === The pieces ========================================================================
+
+def test_series_stay_bounded_and_keep_their_whole_span() -> None:
+    s = Series(capacity=64)
+    for i in range(10_000):
+        s.add(i, 2.0 * i)
+    assert len(s) <= 64
+    assert s.xs[0] < 200 and s.xs[-1] > 9_900  # the whole run, coarser for the past
+    pts = s.points(10)
+    assert len(pts) == 10 and all(y == pytest.approx(2 * x) for x, y in pts)
+    assert downsample([0, 1], [float("nan"), 1.0], 5) == [[0.0, None], [1.0, 1.0]]
+    assert (finite(float("inf")), finite(1 / 3, 3), finite(1.79e9 + 0.25, 12)) == (None, 0.333, 1790000000.25)
+
+
+class FakeMonitor:
+    """components() of a RunMonitor, with heartbeats of chosen ages."""
+
+    def __init__(self, ages: dict[str, float]) -> None:
+        now = time.time()
+        self.seen = {i: Seen(Metrics("actor", i, actor_values(version=2), now - age), now - age)
+                     for i, age in ages.items()}
+
+    def components(self, component: str) -> dict[str, Seen]:
+        return self.seen if component == "actor" else {}
+
+
+def test_actors_come_and_go_stale_ones_are_marked_then_forgotten() -> None:
+    monitor = FakeMonitor({"live": 1.0, "quiet": 45.0, "gone": FORGET_S + 5})
+    summary = Summary()
+    summary.record_metrics({"learner/version": 9.0})
+    data = DashboardData("r", "expire", summary, monitor, EvalBoard("r", "expire"))  # type: ignore[arg-type]
+    data._newest_version = 9
+    data.refresh()
+    doc = data.section("actors")
+    assert [(r["id"], r["stale"], r["weights_lag"]) for r in doc["actors"]] == [("live", False, 7), ("quiet", True, 7)]
+    assert doc["total"]["live"] == 1 and doc["total"]["stale"] == 1 and doc["total"]["gone"] == 1
+    assert actor_row("x", monitor.seen["live"], -1, time.time())["weights_lag"] == 0  # no newest known: the actor's own
+    texts = [h["text"] for h in data.section("summary")["health"]]
+    assert "1 stale actor(s)" in texts
+
+
+def test_health_says_what_is_wrong() -> None:
+    learner = {"updated": time.time() - 500, "latest": {"losses/value": None, "losses/total": 3.0}}
+    actors = {"total": {"live": 0, "stale": 2}, "actors": []}
+    replay = {"replays": [], "latest": {"rejected": None}, "rejected": {}}
+    texts = {h["level"] + ": " + h["text"].split(" for")[0] for h in health(time.time(), learner, actors, replay, 0.0)}
+    assert texts >= {"bad: learner silent", "bad: a loss is NaN or infinite: losses/value", "bad: no live actor (2 stale)",
+                     "bad: no replay metrics in the last 30 s"}
+
+
+def test_eval_history_survives_a_restart_and_other_runs_get_their_agent(tmp_path: Path) -> None:
+    history = tmp_path / "evals.jsonl"
+    with zenoh.open(make_config([], [], "peer")) as session:
+        board = EvalBoard("mine", "expi", history).listen(session)
+        put_lossy(session, Keys("theirs").metrics("actor", "a"),
+                  encode(Metrics("actor", "a", actor_values(agent="dqn"), time.time())))
+        time.sleep(0.2)
+        put_reliable(session, Keys("mine").eval(1), encode(EvalResult(1, 26.0, 50, 3.0, 3600.0)))
+        put_reliable(session, Keys("theirs").eval(5), encode(EvalResult(5, 27.5, 50, 3.0, 7200.0)))
+        deadline = time.monotonic() + 5
+        while (board.count("mine"), board.count("theirs")) != (1, 1) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        board.close()
+    history.open("a").write("not json\n")
+    again = EvalBoard("mine", "expi", history)
+    lines = {line["run"]: line for line in again.snapshot(100)["lines"]}
+    assert lines["mine"]["agent"] == "expi" and lines["mine"]["points"][0]["train_hours"] == 1.0
+    assert lines["theirs"]["agent"] == "dqn" and lines["theirs"]["points"][0]["mean_return"] == 27.5
+    assert again.snapshot(100)["lines"][0]["run"] == "mine"
+
+
+def test_the_shelf_keeps_the_last_episodes(episode) -> None:  # type: ignore[no-untyped-def]
+    from dataclasses import replace
+    shelf = EpisodeShelf(keep=2)
+    assert shelf.document(None, None) == {"episode": None, "step": None, "kept": []}
+    for seq in (1, 2, 3):
+        shelf.put(seq, replace(episode, id=f"e.{seq}"))
+    assert shelf.ids() == ["e.2", "e.3"] and shelf.seq == 3
+    assert shelf.document("e.2", 0)["episode"]["seq"] == 2
+    with pytest.raises(NoSuchEpisode):
+        shelf.document("e.1", 0)
+
+
+def test_the_vendored_chart_library_is_the_one_its_readme_names() -> None:
+    readme = (STATIC / "vendor" / "README.md").read_text()
+    for name, digest in re.findall(r"\| `([^`]+)` \|[^\n]*\| `([0-9a-f]{64})` \|", readme):
+        assert hashlib.sha256((STATIC / "vendor" / name).read_bytes()).hexdigest() == digest, name
+    assert (STATIC / "vendor" / "uPlot.LICENSE.txt").read_text().startswith("The MIT License")
+    assert "(v1.6.32)" in (STATIC / "vendor" / "uPlot.iife.min.js").read_text()[:100]
+
+
+def test_the_learner_serves_loopback_by_default_and_off_turns_it_off() -> None:
+    parser = build_parser()
+    assert config_from_args(parser.parse_args(["learner"])).dashboard == "127.0.0.1:8080"
+    assert config_from_args(parser.parse_args(["learner", "--dashboard", "off"])).dashboard is None
+    assert config_from_args(parser.parse_args(["learner", "--dashboard", "0.0.0.0:9000"])).dashboard == "0.0.0.0:9000"
+
+
+def test_open_dashboard_serves_then_frees_its_port_and_a_taken_port_is_an_oserror(tmp_path: Path) -> None:
+    import socket
+
+    from tat.learner.dashboard import open_dashboard
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with zenoh.open(make_config([], [], "peer")) as session:
+        dash = open_dashboard(f"127.0.0.1:{port}", session, Keys("open"), "dqn", Summary(), history_dir=tmp_path)
+        try:
+            assert dash.url == f"http://127.0.0.1:{port}/"
+            deadline = time.monotonic() + 10
+            while get_json(dash.url + "api/summary").get("run") != "open" and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert get_json(dash.url + "api/summary")["agent"] == "dqn"
+            with pytest.raises(OSError):
+                open_dashboard(f"127.0.0.1:{port}", session, Keys("open"), "dqn", Summary())
+        finally:
+            dash.close()
+        again = open_dashboard(f"127.0.0.1:{port}", session, Keys("open"), "dqn", Summary())  # closed: free again
+        again.close()
+
+
+def test_a_non_editable_install_ships_the_page(tmp_path: Path) -> None:
+    """The Docker image installs the wheel: the static files must be package data in it."""
+    import subprocess
+    import sys
+    import zipfile
+
+    repo = STATIC.parent.parent
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--quiet",
+                           "-w", str(tmp_path), str(repo)], capture_output=True, text=True, timeout=240)
+    if proc.returncode != 0 and ("No module named" in proc.stderr or "BackendUnavailable" in proc.stderr):
+        pytest.skip(f"cannot build a wheel here: {proc.stderr.strip().splitlines()[-1]}")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (wheel,) = tmp_path.glob("tat-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    wanted = {"tat/learner/static/" + p.relative_to(STATIC).as_posix() for p in STATIC.rglob("*") if p.is_file()}
+    assert wanted and wanted <= names, sorted(wanted - names)

@@ -1,0 +1,160 @@
+"""The dashboard in a real browser over a real run.
+
+A small run (router, replay, learner with --network tiny and --dashboard on a free port,
+evaluator, one actor with --games 2 --nodes 8), every one a `tat` process as `tat smoke`
+starts them, and headless Chromium (Debian's `chromium`) on the learner's page. The tests
+read the live DOM over the DevTools protocol (`cdp.py`): the evaluation chart has points,
+the actors table lists the actors that are running, the board shows the main building at
+[6, 11], the buttons step through the episode; then a second actor starts and stops and the
+same page, never reloaded, lists it and marks it stale. One screenshot per run is kept as
+artifacts/dashboard.png. Skipped only when Chromium is not installed.
+"""
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from dashutil import ARTIFACTS, dump_dom, find_chromium, get_json
+from tat.monitor import STALE_S
+from tat.run import RunConfig, dashboard_url, free_port, report_dead, start_system
+from tat.supervise import Child, Supervisor
+
+CHROMIUM = find_chromium()
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not found: `make deps-system` (as root) installs "
+                                                          "Debian's chromium, or set CHROMIUM=/path/to/chrome")
+READY_S = 240.0
+"""Seconds the run gets to have an evaluation, a live actor and a finished episode."""
+
+
+@dataclass
+class LiveRun:
+    sup: Supervisor
+    config: RunConfig
+    url: str
+
+    def api(self, path: str):  # type: ignore[no-untyped-def]
+        return get_json(self.url + "api/" + path)
+
+    def start_actor(self, name: str) -> Child:
+        c = self.config
+        return self.sup.start(name, "actor", "--agent", c.agent, "--games", str(c.games), "--nodes", str(c.nodes),
+                              "--id", name, "--spool", str(c.root / "spool"), "--max-time", str(c.max_time),
+                              "--connect", c.endpoint, "--run", c.run)
+
+
+def _ready(run: LiveRun) -> bool:
+    problem = report_dead(run.sup)
+    assert problem is None, problem
+    try:
+        own = run.api("eval")["lines"][0]["points"]
+        actors = [r["id"] for r in run.api("actors")["actors"] if not r["stale"]]
+        episode = run.api("episode")["episode"]
+    except (OSError, AssertionError, json.JSONDecodeError):
+        return False
+    return bool(own) and "actor-0" in actors and episode is not None
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> Iterator[LiveRun]:
+    root = tmp_path_factory.mktemp("dashboard-run")
+    c = RunConfig(agent="expire", actors=1, games=2, nodes=8, network="tiny", run="dash", directory=root,
+                  port=free_port(), episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1,
+                  dashboard=f"127.0.0.1:{free_port()}")
+    with Supervisor(root / "logs", grace_s=20) as sup:
+        start_system(sup, c)
+        run = LiveRun(sup, c, dashboard_url(c.dashboard))
+        deadline = time.monotonic() + READY_S
+        while not _ready(run):
+            if time.monotonic() > deadline:
+                logs = "\n".join(f"--- {ch.name}\n{ch.tail(15)}" for ch in sup.children)
+                pytest.fail(f"no evaluation, live actor and episode on {run.url} within {READY_S:.0f} s\n{logs}")
+            time.sleep(1.0)
+        yield run
+
+
+@pytest.fixture(scope="module")
+def browser(live_run: LiveRun) -> Iterator:  # type: ignore[no-untyped-def]
+    from cdp import Browser
+    with Browser(CHROMIUM, width=1480, height=1300) as b:  # type: ignore[arg-type]
+        b.open(live_run.url)
+        b.wait("document.readyState === 'complete'", 20)
+        b.eval("window.__loadedOnce = true")  # gone if the page ever reloads
+        yield b
+
+
+MAIN = "document.querySelector('#board .cell[data-x=\"6\"][data-y=\"11\"]')"
+
+
+def test_the_page_shows_the_eval_chart_actors_and_board(browser, live_run: LiveRun) -> None:  # type: ignore[no-untyped-def]
+    points = int(browser.wait("Number(document.getElementById('eval-chart').dataset.points)", 20, "eval points"))
+    assert points >= 1
+    assert browser.eval("document.querySelectorAll('#eval-chart canvas').length") >= 1
+    assert browser.wait("document.querySelector('#eval-table tbody tr td')?.textContent.startsWith('v')", 10)
+    rows = browser.wait("[...document.querySelectorAll('#actors tbody tr[data-actor]')]"
+                        ".map(r => [r.dataset.actor, r.classList.contains('stale')])", 20, "actor rows")
+    assert ["actor-0", False] in rows
+    browser.wait(f"{MAIN}?.classList.contains('b-main')", 20, "the main building at [6, 11]")
+    assert browser.eval(f"{MAIN}.textContent") == "M"
+    assert browser.eval("document.querySelectorAll('#board .cell').length") == 169
+    assert browser.eval("document.getElementById('run').textContent") == "run dash"
+    assert browser.eval("document.getElementById('conn').className") == "conn ok"
+    assert not [line for line in browser.console if line.startswith(("exception", "error"))], browser.console
+
+
+def test_the_buttons_step_through_the_episode(browser) -> None:  # type: ignore[no-untyped-def]
+    browser.wait("document.getElementById('board').dataset.step !== undefined", 20, "a drawn state")
+    browser.eval("document.getElementById('follow').checked = false")  # hold this episode
+    states = int(browser.eval("Number(document.getElementById('scrub').max)")) + 1
+    browser.eval("document.getElementById('first').click()")
+    browser.wait("document.getElementById('board').dataset.step === '0'", 10, "state 0")
+    browser.eval("document.getElementById('next').click()")
+    browser.wait("document.getElementById('board').dataset.step === '1'", 10, "state 1 after next")
+    assert browser.eval("document.querySelector('#step-info dd').textContent") == f"1 / {states - 1}"
+    browser.eval("document.getElementById('prev').click()")
+    browser.wait("document.getElementById('board').dataset.step === '0'", 10, "state 0 after prev")
+    assert browser.eval("document.querySelectorAll('#policy .prow').length") == 10
+    browser.eval("document.getElementById('play').click()")
+    browser.wait(f"Number(document.getElementById('board').dataset.step) >= {min(3, states - 1)}", 15, "playing")
+    browser.wait(f"document.getElementById('board').dataset.step === '{states - 1}'", 15 + states * 0.5, "the end")
+    browser.wait("document.getElementById('play').textContent.endsWith('play')", 5, "play to stop at the end")
+    assert browser.eval("document.getElementById('step-action').textContent").startswith("—")
+    browser.eval("document.getElementById('follow').checked = true")
+
+
+def test_actors_come_and_go_on_the_same_page(browser, live_run: LiveRun) -> None:  # type: ignore[no-untyped-def]
+    extra = live_run.start_actor("actor-9")
+    row = "document.querySelector('#actors tbody tr[data-actor=\"actor-9\"]')"
+    try:
+        browser.wait(f"{row} && !{row}.classList.contains('stale')", 90, "actor-9 listed as live")
+    finally:
+        live_run.sup.stop(extra)
+    browser.wait(f"{row}?.classList.contains('stale')", STALE_S + 30, "actor-9 marked stale")
+    assert "stale" in browser.eval(f"{row}.lastElementChild.textContent")
+    assert browser.eval("window.__loadedOnce") is True  # the same page all along
+    live = browser.eval("[...document.querySelectorAll('#actors tbody tr:not(.stale)')].map(r => r.dataset.actor)")
+    assert "actor-0" in live
+
+
+def test_a_screenshot_of_the_run_is_kept(browser, live_run: LiveRun) -> None:  # type: ignore[no-untyped-def]
+    states = live_run.api("episode")["episode"]["states"]
+    browser.eval("document.getElementById('follow').checked = false")
+    browser.eval(f"window.board?.go?.({states // 2})")  # a mid-game state reads better than the empty start
+    time.sleep(1.0)
+    path = browser.screenshot(ARTIFACTS / "dashboard.png")
+    assert path.stat().st_size > 20_000 and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for chart in ("eval", "loss", "speed", "version", "sims", "replay"):
+        assert browser.eval(f"document.querySelectorAll('#{chart}-chart canvas').length") == 1, chart
+    assert not [line for line in browser.console if line.startswith(("exception", "error"))], browser.console
+
+
+def test_the_page_also_renders_with_plain_dump_dom(live_run: LiveRun) -> None:
+    """The simplest client: `chromium --headless --dump-dom` sees the same DOM."""
+    dom = dump_dom(live_run.url, budget_ms=8000)
+    assert 'data-x="6" data-y="11"' in dom and 'class="cell b-main"' in dom
+    assert 'data-actor="actor-0"' in dom
+    assert 'id="eval-chart"' in dom and 'data-points="0"' not in dom
