@@ -26,6 +26,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-time", type=float, default=d.max_time, help="episode cut in seconds (default %(default)s)")
     p.add_argument("--seed", type=int, default=None, help="seed of server and search (default: entropy)")
     p.add_argument("--heartbeat", type=float, default=d.heartbeat_s, help="seconds between heartbeats")
+    p.add_argument("--tf-threads", type=int, default=d.tf_threads, metavar="N",
+                   help="TensorFlow threads, 0 = one per core (default %(default)s: fastest for the batched search)")
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     p.set_defaults(func=run)
@@ -46,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         config = ActorConfig(agent=args.agent, games=args.games, nodes=args.nodes,
                              actor_id=args.actor_id or default_actor_id(), run=args.run, sim=args.sim,
                              spool_dir=args.spool, dt=args.dt, max_time=args.max_time, seed=args.seed,
-                             heartbeat_s=args.heartbeat)
+                             heartbeat_s=args.heartbeat, tf_threads=args.tf_threads)
     except ValueError as exc:
         print(f"tat actor: {exc}", file=sys.stderr)
         return 2

@@ -95,12 +95,20 @@ class BatchedSearch:
         self.games: list[Game | None] = [None] * len(self.envs)
         self._to_start = 0
         self._finished_simulations = 0
+        self._finished_moves = 0
 
     @property
     def simulations(self) -> int:
         """Simulations run by all games so far (finished ones included)."""
         running = sum(g.search.simulations for g in self.games if g is not None)
         return self._finished_simulations + running
+
+    @property
+    def moves(self) -> int:
+        """Moves played by all games so far (finished ones included): unlike the moves of
+        finished episodes, this grows steadily, so a rate over a short window is exact."""
+        running = sum(g.moves for g in self.games if g is not None)
+        return self._finished_moves + running
 
     def _new_game(self, slot: int) -> Game | None:
         if self._to_start <= 0:
@@ -118,6 +126,7 @@ class BatchedSearch:
                 return need
             finished.append(game.trajectory())
             self._finished_simulations += game.search.simulations
+            self._finished_moves += game.moves
             self.stats.episodes += 1
             game = self.games[slot] = self._new_game(slot)
         return None

@@ -57,12 +57,18 @@ class ActorConfig:
     heartbeat_s: float = 5.0
     retry_after_s: float = 10.0
     """Resend an unacknowledged episode after this long."""
+    tf_threads: int = 1
+    """TensorFlow's intra- and inter-op threads (0: its default, one per core). One is faster
+    for the actor's K-row network calls even with idle cores, and N actors then share the
+    cores without oversubscribing them (docs/benchmarks.md, the loop section)."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
             raise ValueError(f"--agent must be one of {AGENTS}, not {self.agent!r}")
         if self.games < 1 or self.nodes < 1:
             raise ValueError("--games and --nodes must be at least 1")
+        if self.tf_threads < 0:
+            raise ValueError("--tf-threads must be >= 0")
 
 
 @dataclass
@@ -72,15 +78,22 @@ class ActorStats:
     started: float = field(default_factory=time.time)
     episodes: int = 0
     moves: int = 0
+    """Moves of the finished episodes."""
+    moves_played: int = 0
+    """Moves played, those of unfinished games included (search agents)."""
     simulations: int = 0
     weights_version: int = -1
     newest_version: int = -1
     last_return: float = float("nan")
     sims_per_s: float = 0.0
+    ack_latency_s: float = float("nan")
+    """Median seconds from publishing an episode to its ack, over the last heartbeat interval."""
 
     def values(self, agent: str, games: int, spooled: int) -> dict[str, float]:
         return {"actor/episodes": self.episodes, "actor/moves": self.moves,
+                "actor/moves_played": max(self.moves_played, self.moves),
                 "actor/simulations": self.simulations, "selfplay/sims_per_s": self.sims_per_s,
+                "actor/ack_latency_s": self.ack_latency_s,
                 "actor/weights_version": self.weights_version,
                 "actor/weights_lag": max(0, self.newest_version - self.weights_version),
                 "actor/games": games, "actor/spooled": spooled, "actor/last_return": self.last_return,
@@ -140,24 +153,43 @@ class ActorService:
         self.stats.moves += moves
         self.stats.last_return = total_return
 
-    def tick(self, simulations: int = 0, force: bool = False) -> None:
-        """Resend what is due; send a heartbeat every heartbeat_s."""
+    def tick(self, simulations: int | None = None, moves_played: int | None = None, force: bool = False) -> None:
+        """Resend what is due; send a heartbeat every heartbeat_s (None: the counts as last given)."""
         self.sender.resend_due()
+        if simulations is not None:
+            self.stats.simulations = simulations
+        if moves_played is not None:
+            self.stats.moves_played = moves_played
         now = time.monotonic()
         if not force and now - self._last_beat < self.config.heartbeat_s:
             return
         began, sims = self._last_sims
-        self.stats.simulations = simulations
+        simulations = self.stats.simulations
         self.stats.sims_per_s = (simulations - sims) / max(now - began, 1e-9)
         self.stats.newest_version = max(self.feed.newest_seen, self.stats.weights_version)
+        latencies = self.sender.take_latencies()
+        self.stats.ack_latency_s = float(np.median(latencies)) if latencies else float("nan")
         self._last_sims, self._last_beat = (now, simulations), now
         values = self.stats.values(self.config.agent, self.config.games, self.sender.pending)
         metrics = Metrics("actor", self.config.actor_id, values, time.time())
         put_lossy(self.session, self.keys.metrics("actor", self.config.actor_id), encode(metrics))
 
     def close(self) -> None:
+        """Say what this boot finished (every id <actor>.<boot>.1 .. n is stored or spooled)."""
         self.feed.close()
         self.sender.close()
+        log.info("actor %s stopped: boot %s finished %d episodes (ids %s.%s.1 to .%d), %d not yet acknowledged "
+                 "in %s", self.config.actor_id, self.sender.boot, self.stats.episodes, self.config.actor_id,
+                 self.sender.boot, self.stats.episodes, self.sender.pending, self.sender.spool.directory)
+
+
+def limit_threads(threads: int) -> None:
+    """TensorFlow's intra- and inter-op thread pools (0: leave its default); call before
+    TensorFlow runs anything."""
+    if threads > 0:
+        import tensorflow as tf
+        tf.config.threading.set_intra_op_parallelism_threads(threads)
+        tf.config.threading.set_inter_op_parallelism_threads(threads)
 
 
 def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> int:
@@ -165,6 +197,7 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> in
     from tat.sim.client import parse_address
     from tat.sim.server import ServerConfig, TatServer
 
+    limit_threads(config.tf_threads)
     service = ActorService(config, session)
     server = None
     try:
@@ -215,7 +248,7 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
                                      agent=config.agent, weights_version=service.stats.weights_version,
                                      wall_time=trajectory.wall_time)
                 service.publish(episode, len(trajectory.actions), trajectory.total_return)
-            service.tick(search.simulations)
+            service.tick(search.simulations, search.moves)
     finally:
         for link in links:
             link.close()

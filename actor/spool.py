@@ -112,6 +112,7 @@ class SpooledSender:
         self._sent: dict[str, float] = {i: float("-inf") for i in spool.ids()}
         self.acked = 0
         self.resent = 0
+        self._latencies: list[float] = []  # publish -> ack seconds since the last take
         if self._sent:
             log.info("spool %s: %d unacknowledged episodes to resend", spool.directory, len(self._sent))
 
@@ -144,15 +145,25 @@ class SpooledSender:
         if ack.actor != self.actor:
             return 0
         done = 0
+        now = self.clock()
         for episode_id in ack.episode_ids:
             with self._lock:
-                known = self._sent.pop(episode_id, None) is not None
-            if known:
+                published = self._sent.pop(episode_id, None)
+                if published is not None and published > float("-inf") and len(self._latencies) < 10_000:
+                    self._latencies.append(now - published)
+            if published is not None:
                 self.spool.remove(episode_id)
                 done += 1
         with self._lock:
             self.acked += done
         return done
+
+    def take_latencies(self) -> list[float]:
+        """Seconds from the (last) publish of each episode to its ack, for the episodes
+        acknowledged since the previous call: the bus's and the replay's commit overhead."""
+        with self._lock:
+            out, self._latencies = self._latencies, []
+        return out
 
     def resend_due(self, limit: int | None = None) -> int:
         """Publish again the episodes unacknowledged for `retry_after` s, oldest first."""

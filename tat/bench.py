@@ -277,7 +277,14 @@ def _bound_lines(r: dict) -> list[str]:
             "bookkeeping; expansion and backup once per simulation).", ""]
 
 
-SECTIONS = {"simulator": ("## Simulator", simulator_markdown), "search": (SEARCH_TITLE, search_markdown)}
+def loop_markdown(config: BenchConfig) -> str:
+    """The distributed system's rates (`tat.loopbench`: processes over the bus, ~7 min)."""
+    from .loopbench import loop_markdown as section
+    return section()
+
+
+SECTIONS = {"simulator": ("## Simulator", simulator_markdown), "search": (SEARCH_TITLE, search_markdown),
+            "loop": ("## The distributed training loop", loop_markdown)}
 
 
 def replace_sections(old: str, new: dict[str, str]) -> str:

@@ -40,6 +40,19 @@ def test_one_evaluator_call_per_round_serves_all_games():
         for sample in trajectory.samples:
             assert np.isclose(sample.policy.sum(), 1.0) and np.all(sample.policy[~sample.valid] == 0)
     assert all(g is None for g in driver.games)
+    assert driver.moves == sum(len(t.actions) for t in trajectories)  # finished games' moves
+
+
+def test_moves_count_the_unfinished_games_too():
+    mdp = RandomMDP(seed=4, horizon=6, actions=3)
+    driver = BatchedSearch(envs(3, mdp), UniformEvaluator(), expi(nodes_per_move=10), np.random.default_rng(0))
+    driver.start(3)
+    seen = [driver.moves]
+    while driver.running:
+        driver.round()
+        seen.append(driver.moves)
+    assert seen == sorted(seen) and seen[-1] == 3 * mdp.horizon
+    assert any(0 < m < 3 * mdp.horizon for m in seen)  # moves show before any game ends
 
 
 def test_batched_through_the_compiled_network():

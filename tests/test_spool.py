@@ -65,6 +65,8 @@ def test_sender_resends_until_acked(tmp_path: Path) -> None:
     assert sender.resend_due() == 0  # not again before retry_after
     sender.on_ack(Ack("a", tuple(ids), "r"))
     assert sender.pending == 0 and not list(tmp_path.iterdir())
+    # publish -> ack seconds: 4.9 for the first, 0 since their resend for the others
+    assert sender.take_latencies() == pytest.approx([4.9, 0.0, 0.0]) and sender.take_latencies() == []
 
 
 def test_a_restarted_sender_resends_the_spool_at_once_and_survives_publish_errors(tmp_path: Path) -> None:

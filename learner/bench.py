@@ -1,0 +1,87 @@
+"""Training speed of the learner alone: `python -m tat.learner.bench`.
+
+The thesis schedule's gradient step on the default network (ResNet-20 of §8.1, AlphaZero
+losses, Adam), exactly as the learner runs it: `PolicyValueTrainer.train_batch` on rows of
+a `PositionBatch`, so each step includes turning compact states into the [13,13,8] input.
+The positions are random but valid (field bytes, gold, target, a policy on the valid
+actions, returns-to-go). TensorFlow keeps its default threads (every core), as in
+`tat learner`. Per batch size: the graph is traced and run a few times untimed, then
+timed in chunks of about a second; the median chunk is reported.
+
+Prints one JSON document (tat/loopbench.py puts it in docs/benchmarks.md).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+POOL = 8192
+"""Positions to draw batches from."""
+
+
+def random_positions(n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
+    from tat.schemas import MAX_FIELD_BYTE
+
+    from .training import PositionBatch
+
+    valid = rng.random((n, 10)) < 0.5
+    valid[:, 0] = True  # idle is always valid
+    policies = rng.random((n, 10)).astype(np.float32) * valid
+    policies /= policies.sum(axis=1, keepdims=True)
+    return PositionBatch(maps=rng.integers(0, MAX_FIELD_BYTE + 1, (n, 13, 13), dtype=np.uint8),
+                         gold=rng.uniform(0, 200, n).astype(np.float32),
+                         target=rng.integers(0, 13, (n, 2), dtype=np.uint8), valid=valid,
+                         policies=policies, values=rng.uniform(0, 60, n).astype(np.float32))
+
+
+def samples_per_s(batch_size: int, seconds: float, network: str, seed: int) -> dict:
+    """Median samples/s of `train_batch` over timed chunks of about a second."""
+    import keras
+
+    from tat.network import build_model
+
+    from .config import network_config
+    from .training import PolicyValueTrainer, make_optimizer
+
+    keras.utils.set_random_seed(seed)
+    net = network_config(network, "expire")
+    model = build_model(net)
+    trainer = PolicyValueTrainer(model, net, make_optimizer())
+    rng = np.random.default_rng(seed)
+    pool = random_positions(POOL, rng)
+    batches = [pool.take(rng.integers(0, POOL, batch_size)) for _ in range(16)]
+    for b in batches[:3]:  # trace and warm up
+        trainer.train_batch(b)
+    chunk = max(2, 1024 // batch_size)  # about a second of steps
+    rates, steps, began = [], 0, time.perf_counter()
+    while time.perf_counter() - began < seconds or len(rates) < 3:
+        t0 = time.perf_counter()
+        for i in range(chunk):
+            trainer.train_batch(batches[(steps + i) % len(batches)])
+        steps += chunk
+        rates.append(chunk * batch_size / (time.perf_counter() - t0))
+    return {"batch": batch_size, "samples_per_s": float(np.median(rates)), "steps_per_s":
+            float(np.median(rates)) / batch_size, "chunks": len(rates), "steps": steps,
+            "params": int(model.count_params())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tat.learner.bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batch", type=int, action="append", help="batch size, repeatable (default 32 and 256)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="timed seconds per batch size")
+    parser.add_argument("--network", default="default")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args(argv)
+    rows = [samples_per_s(b, args.seconds, args.network, args.seed) for b in args.batch or (32, 256)]
+    json.dump({"network": args.network, "rows": rows}, sys.stdout, indent=1)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
