@@ -206,6 +206,8 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> in
         else:
             server = TatServer(ServerConfig(dt=config.dt, seed=config.seed, max_time=config.max_time)).start()
             address = server.address
+            from .link import serve_in_batches
+            serve_in_batches(server.pid)  # it shares our core: let it serve whole stages
         log.info("actor %s: %s, %d games, M = %d, simulator at %s:%d", config.actor_id, config.agent,
                  config.games, config.nodes, *address)
         if not service.wait_for_weights(stop):
