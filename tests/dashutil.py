@@ -167,4 +167,5 @@ def serve_recorded(session, keys: Keys, history: Path | None, episode: Episode |
         if evals.count(keys.run) >= 4 and len(monitor.components("actor")) >= 2 and monitor.components("replay"):
             break
         time.sleep(0.05)
+    data.refresh()  # what arrived after the last refresh of the loop
     return Recorded(server, data, summary, monitor, evals, keys)

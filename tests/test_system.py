@@ -108,8 +108,13 @@ class System:
         path = self.c.root / "replay" / FILENAME
         if not path.exists():
             return []
-        with sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=10) as db:
-            return db.execute(query, params).fetchall()
+        try:
+            with sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=10) as db:
+                return db.execute(query, params).fetchall()
+        except sqlite3.OperationalError as exc:
+            if "no such table" in str(exc):  # the replay has created the file, not its schema yet
+                return []
+            raise
 
     def stored(self) -> int:
         rows = self.sql("SELECT COUNT(*) FROM episodes")
