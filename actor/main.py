@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from tat.bus import add_session_args
+    from tat.bus import add_session_args, name_type
 
     from .service import AGENTS, ActorConfig
 
@@ -18,7 +18,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--agent", choices=AGENTS, default=d.agent, help="default %(default)s")
     p.add_argument("--games", type=int, default=d.games, help="K, games played at once (default %(default)s)")
     p.add_argument("--nodes", type=int, default=d.nodes, help="M, decision nodes per move (default %(default)s)")
-    p.add_argument("--id", dest="actor_id", default=None,
+    p.add_argument("--id", dest="actor_id", default=None, type=name_type("actor id"),
                    help="actor id (default: hostname-pid, unique per container)")
     p.add_argument("--sim", metavar="HOST:PORT", help="a running tat-server (default: start a private one)")
     p.add_argument("--spool", type=Path, default=d.spool_dir, help="spool directory (default %(default)s)")

@@ -5,6 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..bus import name_type
 from .config import EvalConfig
 
 
@@ -29,16 +30,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-time", type=float, default=None, metavar="S",
                    help="tat-server --max-time episode cut (default: the server's)")
     p.add_argument("--seed", type=int, default=None, help="tat-server --seed")
-    p.add_argument("--id", default=d.id, type=_name, help=f"evaluator id in the metrics key (default {d.id})")
+    p.add_argument("--id", default=d.id, type=name_type("evaluator id"), help=f"evaluator id in the metrics key (default {d.id})")
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     p.set_defaults(func=run)
 
-
-def _name(text: str) -> str:
-    from ..bus import check_name
-
-    return check_name(text, "evaluator id")
 
 
 def report(store: Path, run: str) -> int:

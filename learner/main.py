@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..bus import name_type
 from .config import AGENTS, NETWORKS, SCHEDULES, LearnerConfig
 
 DEFAULT_DASHBOARD = "127.0.0.1:8080"
@@ -44,17 +45,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dashboard", default=DEFAULT_DASHBOARD, metavar="HOST:PORT",
                    help="where the dashboard's web page and JSON API listen, or 'off' (default "
                         f"{DEFAULT_DASHBOARD}: this machine only; e.g. 0.0.0.0:8080 serves every interface)")
-    p.add_argument("--id", default=d.id, type=_name, help=f"learner id in the metrics key (default {d.id})")
+    p.add_argument("--id", default=d.id, type=name_type("learner id"), help=f"learner id in the metrics key (default {d.id})")
     p.add_argument("--seed", type=int, default=None, help="seed of the initial weights and the shuffles")
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     p.set_defaults(func=run)
 
-
-def _name(text: str) -> str:
-    from ..bus import check_name
-
-    return check_name(text, "learner id")
 
 
 def config_from_args(args: argparse.Namespace) -> LearnerConfig:

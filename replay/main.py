@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..bus import name_type
 from .config import ReplayConfig
 
 
@@ -20,7 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"sample positions from the most recent N (default {d.window})")
     p.add_argument("--transitions", type=int, default=d.transitions, metavar="N",
                    help=f"DQN transition buffer size (default {d.transitions})")
-    p.add_argument("--id", default=d.id, type=replay_id, help=f"replay id in acks and the metrics key (default {d.id})")
+    p.add_argument("--id", default=d.id, type=name_type("replay id"), help=f"replay id in acks and the metrics key (default {d.id})")
     p.add_argument("--max-payload", type=int, default=d.max_payload, metavar="BYTES",
                    help=f"reject bigger episode messages (default {d.max_payload})")
     p.add_argument("--metrics-interval", type=float, default=d.metrics_interval, metavar="S",
@@ -30,11 +31,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     add_session_args(p)
     p.set_defaults(func=run)
 
-
-def replay_id(text: str) -> str:
-    from ..bus import check_name
-
-    return check_name(text, "replay id")
 
 
 def run(args: argparse.Namespace) -> int:

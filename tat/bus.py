@@ -156,9 +156,16 @@ def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "clien
                    help=f"run name: all keys live under tat/<run>/ (default {DEFAULT_RUN})")
 
 
-def run_name(text: str) -> str:
-    """argparse type of --run."""
-    return check_name(text, "run name")
+def name_type(what: str) -> Callable[[str], str]:
+    """An argparse `type` accepting one safe key-expression chunk (`check_name`)."""
+    def parse(text: str) -> str:
+        return check_name(text, what)
+    parse.__name__ = what.replace(" ", "_")  # argparse names the type in its error message
+    return parse
+
+
+run_name = name_type("run name")
+"""argparse type of --run."""
 
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
