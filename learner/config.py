@@ -43,10 +43,12 @@ class LearnerConfig:
 
     agent: str = "expire"
     """expi or expire (policy/value network, AlphaZero losses) or dqn (Q network)."""
-    schedule: str = "thesis"
-    """thesis: train after every `episodes_per_update` new episodes (Algorithm 4.2) or, for
-    DQN, one training step per new episode (§4.1.3); continuous: train all the time on
-    uniform samples of the replay, as fast as `replay_ratio` allows."""
+    schedule: str = "continuous"
+    """continuous: train all the time on uniform samples of the replay's window, as fast as
+    `replay_ratio` allows; thesis: train after every `episodes_per_update` new episodes
+    (Algorithm 4.2) or, for DQN, one training step per new episode (§4.1.3). Continuous is
+    the default because the thesis's schedule fits each update to the last 50 games only
+    (one pass, ~40 steps), then idles: measured in docs/results.md."""
     network: str = "default"
     """A key of NETWORKS: default (ResNet-20) or tiny (tests)."""
     checkpoint_dir: Path | None = None
@@ -57,9 +59,10 @@ class LearnerConfig:
     """Seconds between checkpoints (also one on SIGTERM); 0: after every published update."""
     episodes_per_update: int = 50
     """N of Algorithm 4.2 (§8.2.2): new episodes per update (thesis schedule, EXPI/EXPIRE)."""
-    replay_ratio: float = 1.0
+    replay_ratio: float = 8.0
     """Continuous schedule: most samples trained per position stored (a DQN sample counts
-    once per epoch). 1.0 uses each position about once, as the thesis schedule does."""
+    once per epoch). 1.0 uses each position about once, as the thesis schedule does; at 8 one
+    actor's ~10 positions/s keep the learner ~7% busy, on the core the actor leaves free."""
     batch_size: int = 32
     """Positions (or transitions) per gradient step (§8.1: 32)."""
     learning_rate: float = 1e-3

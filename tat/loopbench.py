@@ -124,7 +124,7 @@ class Bench:
         from .bus import BusError, query
         child = self.sup.start(f"learner-{episodes_per_update}", "learner", "--agent", self.cfg.agent,
                                "--network", "default", "--seed",
-                               str(self.cfg.seed), "--episodes-per-update", str(episodes_per_update),
+                               str(self.cfg.seed), "--schedule", "thesis", "--episodes-per-update", str(episodes_per_update),
                                "--dashboard", "off", *self.bus)
 
         def ready() -> bool:

@@ -13,10 +13,16 @@ Heads:
     after masking (`masked_softmax`), so invalid actions get probability exactly 0.
   * "q" (DQN): `q` [B, A]; invalid actions are set to -inf before the argmax.
 
+Input scaling: the model takes the thesis's tensor as it is (raw health, counts and gold, so
+every encoder and the Gymnasium env keep §8.1's layout) and its first layer divides each
+channel by `input_divisors`, bringing all of them to about [0, 1].
+
 Value scaling: the network's `value` and `q` outputs are in units of `value_scale` seconds
-(default 100 s, about three times the best survival of Table 8.1), so regression targets stay
-near 1 and the MSE is commensurate with the cross-entropy (§8.1 weighs both losses equally).
-Train on `seconds / value_scale` (`value_target`); `Inference` returns seconds.
+(default 10 s), so the value MSE is commensurate with the cross-entropy (§8.1 weighs both
+losses equally). Train on `seconds / value_scale` (`value_target`); `Inference` returns seconds.
+
+Initialisation: the policy logits' and the value's dense layers start with zero kernels, so
+version 0 has a uniform prior and the constant value `initial_value` everywhere.
 
 Weights travel as `Weights` (version + architecture fingerprint + list of numpy arrays); a
 receiver with another architecture raises `WeightsMismatch` instead of loading garbage.
@@ -39,37 +45,40 @@ from .architecture import HEADS, PRESETS, NetworkConfig, preset  # noqa: F401 (r
 
 # === The model ======================================================================
 
-def _conv_bn(x, filters: int, kernel: int, stride: int, name: str):
+def _conv_bn(x, filters: int, kernel: int, stride: int, name: str, momentum: float):
     x = layers.Conv2D(filters, kernel, strides=stride, padding="same", use_bias=False,
                       kernel_initializer="he_normal", name=f"{name}_conv")(x)
-    return layers.BatchNormalization(name=f"{name}_bn")(x)
+    return layers.BatchNormalization(momentum=momentum, name=f"{name}_bn")(x)
 
 
-def _basic_block(x, filters: int, stride: int, name: str):
+def _basic_block(x, filters: int, stride: int, name: str, momentum: float):
     """conv-bn-relu-conv-bn, plus the skip (projected when the shape changes), then relu."""
     shortcut = x
     if stride != 1 or x.shape[-1] != filters:
-        shortcut = _conv_bn(x, filters, 1, stride, f"{name}_proj")
-    y = layers.Activation("relu", name=f"{name}_relu1")(_conv_bn(x, filters, 3, stride, f"{name}_a"))
-    y = _conv_bn(y, filters, 3, 1, f"{name}_b")
+        shortcut = _conv_bn(x, filters, 1, stride, f"{name}_proj", momentum)
+    y = layers.Activation("relu", name=f"{name}_relu1")(_conv_bn(x, filters, 3, stride, f"{name}_a", momentum))
+    y = _conv_bn(y, filters, 3, 1, f"{name}_b", momentum)
     return layers.Activation("relu", name=f"{name}_out")(layers.Add(name=f"{name}_add")([y, shortcut]))
 
 
 def build_model(config: NetworkConfig) -> keras.Model:
     """The Keras model: observation [B, board, board, planes] -> dict of head outputs (scaled)."""
     obs = keras.Input(config.input_shape, name="observation")
-    x = layers.Activation("relu", name="stem_relu")(_conv_bn(obs, config.filters[0], 3, 1, "stem"))
+    m = config.batch_norm_momentum
+    x = layers.Rescaling(1.0 / np.asarray(config.input_divisors, np.float32), name="input_scale")(obs)
+    x = layers.Activation("relu", name="stem_relu")(_conv_bn(x, config.filters[0], 3, 1, "stem", m))
     for stage, filters in enumerate(config.filters):
         for block in range(config.blocks_per_stage):
             stride = 2 if stage > 0 and block == 0 else 1
-            x = _basic_block(x, filters, stride, f"s{stage}b{block}")
+            x = _basic_block(x, filters, stride, f"s{stage}b{block}", m)
     x = layers.GlobalAveragePooling2D(name="pool")(x)
     if config.head == "q":
         outputs = {"q": layers.Dense(config.actions, name="q")(x)}
     else:
-        value = layers.Dense(1, name="value_dense")(x)
+        start = keras.initializers.Constant(config.initial_value / config.value_scale)
+        value = layers.Dense(1, kernel_initializer="zeros", bias_initializer=start, name="value_dense")(x)
         outputs = {
-            "policy_logits": layers.Dense(config.actions, name="policy_logits")(x),
+            "policy_logits": layers.Dense(config.actions, kernel_initializer="zeros", name="policy_logits")(x),
             "value": layers.Reshape((), name="value")(value),
         }
     return keras.Model(obs, outputs, name=f"resnet{config.depth}_{config.head}")

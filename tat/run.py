@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from .learner.config import SCHEDULES, LearnerConfig
 from .supervise import Supervisor, wait_until
 
 log = logging.getLogger(__name__)
@@ -44,7 +45,13 @@ class RunConfig:
     """Store, checkpoints, logs and spools (default runs/<run>)."""
     port: int = 7447
     """The router listens on 127.0.0.1:<port>."""
-    episodes_per_update: int = 50
+    schedule: str = LearnerConfig.schedule
+    """The learner's schedule: continuous (replay samples within `replay_ratio`) or thesis."""
+    replay_ratio: float = LearnerConfig.replay_ratio
+    """Continuous schedule: samples trained per position stored, at most."""
+    publish_every: int = LearnerConfig.publish_every
+    """Continuous schedule: gradient steps between weights versions."""
+    episodes_per_update: int = LearnerConfig.episodes_per_update
     """N of the thesis schedule (§8.2.2)."""
     eval_episodes: int = 50
     eval_every: int = 1
@@ -86,7 +93,8 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
     bus = ["--connect", c.endpoint, "--run", c.run]
     seed = [] if c.seed is None else ["--seed", str(c.seed)]
     sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus)
-    sup.start("learner", "learner", "--agent", c.agent, "--network", c.network,
+    sup.start("learner", "learner", "--agent", c.agent, "--network", c.network, "--schedule", c.schedule,
+              "--replay-ratio", str(c.replay_ratio), "--publish-every", str(c.publish_every),
               "--episodes-per-update", str(c.episodes_per_update), "--checkpoint-dir", str(c.root / "learner"),
               "--log-dir", str(c.root / "tensorboard"), "--dashboard", c.dashboard or "off", *seed, *bus)
     sup.start("eval", "eval", "--store", str(c.root / "eval"), "--episodes", str(c.eval_episodes),
@@ -124,7 +132,8 @@ def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
     with Supervisor(c.root / "logs") as sup:
         start_system(sup, c)
         session, monitor = open_monitor(c)
-        print(f"run {c.run!r}: {c.actors} actors x {c.games} games, {c.agent}, M = {c.nodes}, "
+        print(f"run {c.run!r}: {c.actors} actors x {c.games} games, {c.agent}, M = {c.nodes}, {c.schedule} schedule"
+              + (f" (replay ratio {c.replay_ratio:g})" if c.schedule == "continuous" else "") + ", "
               f"{c.network} network; logs in {c.root / 'logs'}; Ctrl-C stops and checkpoints", flush=True)
         if c.dashboard:
             print(f"dashboard: {dashboard_url(c.dashboard)} (once the learner is up)", flush=True)
@@ -146,7 +155,7 @@ def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
 # === tat smoke ========================================================================
 
 SMOKE = RunConfig(agent="expire", actors=2, games=2, nodes=8, network="tiny", run="smoke",
-                  episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1)
+                  publish_every=5, episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1)
 
 
 @dataclass
@@ -246,6 +255,13 @@ def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
     p.add_argument("--run", default=d.run, help="run name (default %(default)s)")
     p.add_argument("--dir", dest="directory", type=Path, default=d.directory,
                    help="store, checkpoints and logs (default runs/<run>)")
+    p.add_argument("--schedule", choices=SCHEDULES, default=d.schedule,
+                   help="the learner's: continuous = train on replay samples all along, within "
+                        "--replay-ratio; thesis = one pass over every N new episodes (default %(default)s)")
+    p.add_argument("--replay-ratio", type=float, default=d.replay_ratio, metavar="R",
+                   help="continuous schedule: samples trained per position stored (default %(default)s)")
+    p.add_argument("--publish-every", type=int, default=d.publish_every, metavar="STEPS",
+                   help="continuous schedule: gradient steps per weights version (default %(default)s)")
     p.add_argument("--episodes-per-update", type=int, default=d.episodes_per_update, metavar="N",
                    help="the thesis schedule's N (default %(default)s)")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="default %(default)s")
@@ -255,7 +271,8 @@ def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
 
 def config_from(args: argparse.Namespace, base: RunConfig) -> RunConfig:
     return replace(base, agent=args.agent, actors=args.actors, games=args.games, nodes=args.nodes,
-                   network=args.network, run=args.run, directory=args.directory,
+                   network=args.network, run=args.run, directory=args.directory, schedule=args.schedule,
+                   replay_ratio=args.replay_ratio, publish_every=args.publish_every,
                    episodes_per_update=args.episodes_per_update, eval_episodes=args.eval_episodes,
                    max_time=args.max_time, seed=args.seed, port=getattr(args, "port", base.port),
                    dashboard=_dashboard(getattr(args, "dashboard", base.dashboard)))

@@ -58,7 +58,8 @@ def test_moves_count_the_unfinished_games_too():
 def test_batched_through_the_compiled_network():
     from tat.network import Inference, NetworkConfig, build_model
 
-    config = NetworkConfig(board=3, planes=2, actions=3, filters=(4,), blocks_per_stage=1)
+    config = NetworkConfig(board=3, planes=2, actions=3, filters=(4,), blocks_per_stage=1,
+                           input_divisors=(1.0, 1.0))
     inference = Inference(build_model(config), config, buckets=(1, 2, 4, 8))
     evaluator = NetworkEvaluator(inference)
     mdp = RandomMDP(seed=1, horizon=3, actions=3)

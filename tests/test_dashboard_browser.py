@@ -63,7 +63,7 @@ def _ready(run: LiveRun) -> bool:
 def live_run(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> Iterator[LiveRun]:
     root = tmp_path_factory.mktemp("dashboard-run")
     c = RunConfig(agent="expire", actors=1, games=2, nodes=8, network="tiny", run="dash", directory=root,
-                  port=free_port(), episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1,
+                  port=free_port(), schedule="thesis", episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1,
                   dashboard=f"127.0.0.1:{free_port()}")
     with Supervisor(root / "logs", grace_s=20) as sup:
         start_system(sup, c)

@@ -72,7 +72,7 @@ def test_a_few_train_steps_reduce_the_loss_on_a_fixed_batch() -> None:
     batch = _positions(32)
     before = trainer.losses(batch)
     assert before["losses/total"] == pytest.approx(before["losses/value"] + before["losses/policy"])
-    for _ in range(40):
+    for _ in range(100):  # the heads start at zero (a uniform prior), so the policy moves slowly at first
         trainer.train_batch(batch)
     after = trainer.losses(batch)
     assert after["losses/total"] < 0.8 * before["losses/total"], (before, after)
@@ -288,7 +288,7 @@ def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) 
     metrics: list[Metrics] = []
     sub = cluster.session.declare_subscriber(keys.metrics("learner", "0"),
                                              lambda s: metrics.append(decode(payload_of(s), Metrics)))
-    args = ("--episodes-per-update", "2", "--checkpoint-dir", str(ckpt), "--log-dir", str(tb))
+    args = ("--schedule", "thesis", "--episodes-per-update", "2", "--checkpoint-dir", str(ckpt), "--log-dir", str(tb))
     proc = start_learner(cluster.port, "pv", log, *args)
     try:
         assert wait_version(cluster.session, keys, 0, proc, log).version == 0  # random weights at start
@@ -334,7 +334,7 @@ def test_a_dqn_learner_trains_on_transitions_and_syncs_its_target(cluster: Clust
     metrics: list[Metrics] = []
     sub = cluster.session.declare_subscriber(keys.metrics("learner", "0"),
                                              lambda s: metrics.append(decode(payload_of(s), Metrics)))
-    proc = start_learner(cluster.port, "dqn", log, "--agent", "dqn", "--target-sync", "2", "--dqn-epochs", "2")
+    proc = start_learner(cluster.port, "dqn", log, "--agent", "dqn", "--schedule", "thesis", "--target-sync", "2", "--dqn-epochs", "2")
     try:
         v0 = wait_version(cluster.session, keys, 0, proc, log)
         publish_episodes(cluster.session, keys, cluster.episodes("dqn", 3, agent="dqn"))

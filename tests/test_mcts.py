@@ -47,7 +47,8 @@ def test_finds_it_through_a_tiny_keras_network_on_the_compiled_path():
     from tat.network import Inference, NetworkConfig, build_model
 
     keras.utils.set_random_seed(0)  # the found action is robust to the init (seeds 0-9 checked)
-    config = NetworkConfig(board=3, planes=2, actions=3, filters=(4,), blocks_per_stage=1)
+    config = NetworkConfig(board=3, planes=2, actions=3, filters=(4,), blocks_per_stage=1,
+                           input_divisors=(1.0, 1.0))
     model = build_model(config)
     value = model.get_layer("value_dense")  # untrained: keep the random policy, neutral value
     value.set_weights([np.zeros_like(w) for w in value.get_weights()])

@@ -98,6 +98,7 @@ def test_weights_round_trip_with_version():
     NetworkConfig(filters=(4, 16), blocks_per_stage=1),  # other shapes
     TINY_Q,                                               # other head
     dataclasses.replace(TINY, value_scale=1.0),           # same shapes, other meaning
+    dataclasses.replace(TINY, input_divisors=(1.0,) * 8), # same shapes, other input scaling
 ])
 def test_fingerprint_mismatch_is_refused(tiny, config):
     weights = get_weights(build_model(config), config, version=1)
@@ -106,4 +107,42 @@ def test_fingerprint_mismatch_is_refused(tiny, config):
 
 
 def test_value_target_scaling():
-    np.testing.assert_allclose(value_target([0.0, 37.0], NetworkConfig()), [0.0, 0.37])
+    np.testing.assert_allclose(value_target([0.0, 37.0], NetworkConfig()), [0.0, 3.7])
+
+
+def test_version_0_has_a_uniform_prior_and_a_constant_value():
+    """On real encoded states (raw health and gold, as the wire gives them), the untrained
+    network must not steer the first search: prior uniform over the valid actions, one value."""
+    from tat.sim.observation import to_batch
+    from tat.sim.protocol import Building, building_byte, decode_observation, encode_observation
+    rng = np.random.default_rng(3)
+    observations = []
+    for i in range(16):
+        grid = np.zeros((13, 13), np.uint8)
+        for x, y in rng.integers(0, 13, (8, 2)):
+            grid[x, y] = building_byte(Building(int(rng.integers(0, 5))), int(rng.integers(1, 17)))
+        grid[6, 0] = int(rng.integers(0, 128))
+        valid = list(rng.random(10) < 0.6)
+        valid[0] = True
+        observations.append(decode_observation(encode_observation(1.0, float(rng.uniform(0, 400)),
+                                                                  (i % 13, 5), valid, grid)))
+    obs = to_batch(observations)
+    valid = np.stack([o.valid for o in observations])
+    for config in (TINY, NetworkConfig()):
+        probs, value = Inference(build_model(config), config, buckets=(16,))(obs, valid)
+        np.testing.assert_allclose(probs, valid / valid.sum(1, keepdims=True), rtol=1e-6)
+        np.testing.assert_allclose(value, config.initial_value, rtol=1e-6)
+
+
+def test_the_first_layer_divides_each_channel():
+    model = build_model(TINY)
+    obs = np.full((1, *TINY.input_shape), 100.0, np.float32)
+    scaled = model.get_layer("input_scale")(obs).numpy()
+    np.testing.assert_allclose(scaled[0, 0, 0], 100.0 / np.asarray(TINY.input_divisors), rtol=1e-6)
+
+
+@pytest.mark.parametrize("bad", [dict(input_divisors=(1.0,) * 7), dict(input_divisors=(0.0,) * 8),
+                                 dict(batch_norm_momentum=1.0)])
+def test_bad_architecture_fields_are_refused(bad):
+    with pytest.raises(ValueError):
+        NetworkConfig(**bad)

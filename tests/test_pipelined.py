@@ -118,7 +118,8 @@ def test_trace_count_stays_constant_over_a_whole_multi_game_run():
     from tat.network import Inference, NetworkConfig, build_model
     from tat.actor.evaluator import NetworkEvaluator
 
-    config = NetworkConfig(board=3, planes=2, actions=4, filters=(4,), blocks_per_stage=1)
+    config = NetworkConfig(board=3, planes=2, actions=4, filters=(4,), blocks_per_stage=1,
+                           input_divisors=(1.0, 1.0))
     inference = Inference(build_model(config), config, buckets=(1, 2, 4, 8))
     inference.warm_up()
     traced = (inference.trace_count, inference.traces)

@@ -274,7 +274,7 @@ def every_episode_is_stored_once(s: System) -> None:
 
 def test_the_loop_closes_and_survives_crashes_and_bad_input(tmp_path: Path) -> None:
     c = RunConfig(agent="expire", actors=len(ACTORS), games=2, nodes=8, network="tiny", run="system",
-                  directory=tmp_path, port=free_port(), episodes_per_update=2, eval_episodes=4, eval_every=1,
+                  directory=tmp_path, port=free_port(), schedule="thesis", episodes_per_update=2, eval_episodes=4, eval_every=1,
                   max_time=60.0, seed=1, dashboard=f"127.0.0.1:{free_port()}")
     began = time.monotonic()
     with Supervisor(c.root / "logs", grace_s=20) as sup:

@@ -72,8 +72,8 @@ static void run_copy(int infected, const tat_params *p) {
     tat_rng rng;
     tat_rng_seed(&rng, 7);
     tat_world *w = tat_world_new(p), *slot = tat_world_new(p);
-    tat_world_put_building(w, TAT_FIELD(3, 9), TAT_TURRET, 0);
-    tat_world_put_building(w, TAT_FIELD(9, 9), TAT_WALL, 0);
+    tat_world_put_building(w, &rng, TAT_FIELD(3, 9), TAT_TURRET, 0);
+    tat_world_put_building(w, &rng, TAT_FIELD(9, 9), TAT_WALL, 0);
     while (tat_world_infected_total(w) < (uint32_t)infected)
         tat_world_spawn_infected(w, &rng, 13 * tat_rng_uniform(&rng), 6 * tat_rng_uniform(&rng), true);
     double save[ROUNDS], restore[ROUNDS];

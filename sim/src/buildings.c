@@ -29,19 +29,32 @@ void building_add_attacker(tat_world *w, int field, int delta) {
 
 static bool in_map(int x, int y) { return x >= 0 && x < TAT_MAP_SIZE && y >= 0 && y < TAT_MAP_SIZE; }
 
-/* An idle powered turret attacks the first infected of its range. */
-static void turret_acquire(tat_world *w, int field) {
+/* An idle powered turret attacks an infected of its range drawn uniformly from all of
+ * them (tat-rules.md: the thesis's hash set has no spatial order), from the connection's
+ * stream. A single candidate is taken without drawing, so streams only move when there
+ * is a choice; rng may be NULL where no choice can arise. */
+static void turret_acquire(tat_world *w, tat_rng *rng, int field) {
     building *b = &w->s.fields[field];
     if (b->type != TAT_TURRET || !b->powered || b->turret_target >= 0) return;
     const tat_params *p = w->params;
+    int fields[64];
+    int n_fields = 0;
+    uint32_t candidates = 0;
     for (int i = 0; i < p->turret_count; i++) {
         int x = TAT_FIELD_X(field) + p->turret_offsets[i][0];
         int y = TAT_FIELD_Y(field) + p->turret_offsets[i][1];
-        if (!in_map(x, y) || w->s.first_on[TAT_FIELD(x, y)] < 0) continue;
-        b->turret_target = w->s.first_on[TAT_FIELD(x, y)];
-        infected_add_turret(w, b->turret_target, +1);
-        return;
+        if (!in_map(x, y) || w->s.infected_on[TAT_FIELD(x, y)] == 0) continue;
+        fields[n_fields++] = TAT_FIELD(x, y);
+        candidates += w->s.infected_on[TAT_FIELD(x, y)];
     }
+    if (candidates == 0) return;
+    uint32_t k = candidates == 1 ? 0 : tat_rng_below(rng, candidates);
+    int i = 0;
+    while (k >= w->s.infected_on[fields[i]]) k -= w->s.infected_on[fields[i++]];
+    int32_t slot = w->s.first_on[fields[i]];
+    while (k--) slot = w->inf[slot].next;
+    b->turret_target = slot;
+    infected_add_turret(w, slot, +1);
 }
 
 static void turret_release(tat_world *w, int field) {
@@ -52,7 +65,7 @@ static void turret_release(tat_world *w, int field) {
 }
 
 /* An infected moved from old_field (-1: it just appeared) to new_field. */
-void turrets_notice_move(tat_world *w, int32_t slot, int old_field, int new_field) {
+void turrets_notice_move(tat_world *w, tat_rng *rng, int32_t slot, int old_field, int new_field) {
     (void)old_field;
     for (int i = 0; i < w->s.building_count; i++) {
         int f = w->s.building_list[i];
@@ -61,8 +74,9 @@ void turrets_notice_move(tat_world *w, int32_t slot, int old_field, int new_fiel
         bool in_range = dist2_fields(f, new_field) <= TURRET_R2;
         if (b->turret_target == slot && !in_range) {
             turret_release(w, f);
-            turret_acquire(w, f);
+            turret_acquire(w, rng, f);
         } else if (b->turret_target < 0 && b->powered && in_range) {
+            /* An idle powered turret had nothing in range: the mover is the only choice. */
             b->turret_target = slot;
             infected_add_turret(w, slot, +1);
         }
@@ -70,12 +84,12 @@ void turrets_notice_move(tat_world *w, int32_t slot, int old_field, int new_fiel
 }
 
 /* The infected in `slot` is dead: its turrets look for another. */
-void turrets_forget(tat_world *w, int32_t slot) {
+void turrets_forget(tat_world *w, tat_rng *rng, int32_t slot) {
     for (int i = 0; i < w->s.building_count; i++) {
         int f = w->s.building_list[i];
         if (w->s.fields[f].turret_target != slot) continue;
         w->s.fields[f].turret_target = -1;
-        turret_acquire(w, f);
+        turret_acquire(w, rng, f);
     }
 }
 
@@ -83,7 +97,7 @@ void turrets_forget(tat_world *w, int32_t slot) {
 
 /* The component of the main building in the graph of nodes (main building and
  * teslas, joined when within sqrt(29)) powers the union of its nodes' ranges. */
-static void recompute_power(tat_world *w) {
+static void recompute_power(tat_world *w, tat_rng *rng) {
     world_state *s = &w->s;
     uint8_t queue[TAT_FIELDS], visited[TAT_FIELDS] = {0};
     int head = 0, tail = 0;
@@ -109,7 +123,7 @@ static void recompute_power(tat_world *w) {
         building *b = &s->fields[f];
         if (b->type != TAT_TURRET || b->powered == s->powered_field[f]) continue;
         b->powered = s->powered_field[f];
-        if (b->powered) turret_acquire(w, f);
+        if (b->powered) turret_acquire(w, rng, f);
         else turret_release(w, f);
     }
 }
@@ -163,7 +177,7 @@ static void watch(tat_world *w, int field, int delta) {
     }
 }
 
-void building_place(tat_world *w, int field, tat_building_type type, double health) {
+void building_place(tat_world *w, tat_rng *rng, int field, tat_building_type type, double health) {
     infected_settle_quiet(w); /* the infected are about to be looked up by field */
     building *b = &w->s.fields[field];
     *b = (building){.type = (uint8_t)type, .turret_target = -1, .health_t = w->s.time,
@@ -172,16 +186,16 @@ void building_place(tat_world *w, int field, tat_building_type type, double heal
     watch(w, field, +1);
     if (type == TAT_HOUSE) w->s.houses++;
     if (type == TAT_MAIN || type == TAT_TESLA) {
-        recompute_power(w);
+        recompute_power(w, rng);
     } else if (type == TAT_TURRET) {
         b->powered = w->s.powered_field[field];
-        turret_acquire(w, field);
+        turret_acquire(w, rng, field);
     }
     alert_infected(w, field);
     infected_wake_quiet(w);
 }
 
-void building_remove(tat_world *w, int field) {
+void building_remove(tat_world *w, tat_rng *rng, int field) {
     building *b = &w->s.fields[field];
     tat_building_type type = (tat_building_type)b->type;
     if (type == TAT_TURRET) turret_release(w, field);
@@ -191,7 +205,7 @@ void building_remove(tat_world *w, int field) {
     b->type = TAT_NO_BUILDING;
     b->attackers = b->pursuers = 0;
     heap_remove(&w->events, TAG_DESTROY(field));
-    if (type == TAT_TESLA) recompute_power(w);
+    if (type == TAT_TESLA) recompute_power(w, rng);
 }
 
 /* s ~ Geometric on {0, 1, …} with mean c: P(s = k) = (1 − q) q^k, q = c / (1 + c). */
@@ -206,7 +220,7 @@ static int geometric(tat_rng *rng, double mean) {
  * occupants spawn at its centre with a uniform bias. The main building ends it. */
 void building_destroyed(tat_world *w, tat_rng *rng, int field) {
     tat_building_type type = (tat_building_type)w->s.fields[field].type;
-    building_remove(w, field);
+    building_remove(w, rng, field);
     if (type == TAT_MAIN) {
         w->s.terminal = true;
         return;

@@ -264,8 +264,8 @@ void infected_lost_target(tat_world *w, tat_rng *rng, int32_t slot) {
 
 /* Entered a new field: turrets react; without a target it charges the closest of
  * the buildings that just came into view (Algorithm 6.3, line 6). */
-static void field_changed(tat_world *w, int32_t slot, int old_field, int new_field) {
-    turrets_notice_move(w, slot, old_field, new_field);
+static void field_changed(tat_world *w, tat_rng *rng, int32_t slot, int old_field, int new_field) {
+    turrets_notice_move(w, rng, slot, old_field, new_field);
     infected *in = &w->inf[slot];
     if (in->target >= 0) return; /* line 4 */
     double x, y, best_d2 = INFINITY;
@@ -283,26 +283,25 @@ static void field_changed(tat_world *w, int32_t slot, int old_field, int new_fie
     if (best >= 0) infected_charge(w, slot, best);
 }
 
-static void move_to_field(tat_world *w, int32_t slot, int new_field) {
+static void move_to_field(tat_world *w, tat_rng *rng, int32_t slot, int new_field) {
     int old_field = w->inf[slot].field;
     if (new_field == old_field) return;
     field_unlink(w, slot);
     field_link(w, slot, new_field);
-    field_changed(w, slot, old_field, new_field);
+    field_changed(w, rng, slot, old_field, new_field);
 }
 
 /* === Events ================================================================= */
 
 static void on_arrival(tat_world *w, tat_rng *rng, int32_t slot) {
     infected *in = &w->inf[slot];
-    (void)rng;
     set_quiet(w, in, false);
     in->x = in->hx;
     in->y = in->hy;
     in->t0 = w->s.time;
     in->vx = in->vy = 0;
     int target_before = in->target;
-    move_to_field(w, slot, field_of_point(in->hx, in->hy));
+    move_to_field(w, rng, slot, field_of_point(in->hx, in->hy));
     in = &w->inf[slot];
     if (in->target != target_before) return; /* a building came into view */
     if (in->mode == TAT_INF_CHARGING) {
@@ -314,13 +313,13 @@ static void on_arrival(tat_world *w, tat_rng *rng, int32_t slot) {
     }
 }
 
-static void on_crossing(tat_world *w, int32_t slot, int axis) {
+static void on_crossing(tat_world *w, tat_rng *rng, int32_t slot, int axis) {
     infected *in = &w->inf[slot];
     rebase(w, in);
     int fx = TAT_FIELD_X(in->field), fy = TAT_FIELD_Y(in->field);
     if (axis == PENDING_CROSS_X) fx += in->vx > 0 ? 1 : -1;
     else fy += in->vy > 0 ? 1 : -1;
-    move_to_field(w, slot, TAT_FIELD(fx, fy));
+    move_to_field(w, rng, slot, TAT_FIELD(fx, fy));
     if (w->inf[slot].pending == PENDING_NONE) schedule_motion(w, slot); /* walk on */
 }
 
@@ -331,7 +330,7 @@ void infected_on_motion_event(tat_world *w, tat_rng *rng, int32_t slot) {
     switch (pending) {
     case PENDING_WAIT_END: start_roam(w, rng, slot); break;
     case PENDING_CROSS_X:
-    case PENDING_CROSS_Y: on_crossing(w, slot, pending); break;
+    case PENDING_CROSS_Y: on_crossing(w, rng, slot, pending); break;
     case PENDING_ARRIVE: on_arrival(w, rng, slot); break;
     default: break;
     }
@@ -351,14 +350,14 @@ int32_t infected_spawn(tat_world *w, tat_rng *rng, double x, double y, bool bias
                      .target = -1, .mode = TAT_INF_WAITING, .biased = biased, .alive = 1};
     field_link(w, slot, field_of_point(x, y));
     w->s.alive_count++;
-    turrets_notice_move(w, slot, -1, w->inf[slot].field);
+    turrets_notice_move(w, rng, slot, -1, w->inf[slot].field);
     int b = closest_visible_building(w, &w->inf[slot]);
     if (b >= 0) infected_charge(w, slot, b);
     else start_roam(w, rng, slot);
     return slot;
 }
 
-void infected_killed(tat_world *w, int32_t slot) {
+void infected_killed(tat_world *w, tat_rng *rng, int32_t slot) {
     set_quiet(w, &w->inf[slot], false);
     release_target(w, slot);
     field_unlink(w, slot);
@@ -369,7 +368,7 @@ void infected_killed(tat_world *w, int32_t slot) {
     heap_remove(&w->events, TAG_DEATH(slot));
     w->free_slots[w->s.free_count++] = (uint32_t)slot;
     w->s.alive_count--;
-    turrets_forget(w, slot);
+    turrets_forget(w, rng, slot);
 }
 
 /* === Quiet walks ============================================================ */

@@ -27,7 +27,7 @@ static void handle(tat_world *w, tat_rng *rng, uint32_t tag) {
         building_destroyed(w, rng, (int)(tag - TAG_BUILDING0));
     } else {
         int32_t slot = (int32_t)((tag - TAG_INFECTED0) / 2);
-        if ((tag - TAG_INFECTED0) % 2) infected_killed(w, slot);
+        if ((tag - TAG_INFECTED0) % 2) infected_killed(w, rng, slot);
         else infected_on_motion_event(w, rng, slot);
     }
 }
@@ -52,7 +52,7 @@ static void integrate(tat_world *w, tat_rng *rng, double t_end) {
 tat_step_result tat_world_step(tat_world *w, tat_rng *rng, unsigned action) {
     tat_step_result result = {0.0f, true};
     if (!tat_world_action_valid(w, action)) return result;
-    world_apply_action(w, action);
+    world_apply_action(w, rng, action);
     double start = w->s.time;
     double t_end = fmin(start + w->params->dt, w->params->max_time);
     integrate(w, rng, t_end);

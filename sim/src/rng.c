@@ -48,3 +48,15 @@ double tat_rng_uniform(tat_rng *rng) {
 double tat_rng_uniform_open0(tat_rng *rng) {
     return (double)((tat_rng_next(rng) >> 11) + 1) * 0x1.0p-53;
 }
+
+/* Lemire, "Fast random integer generation in an interval" (2019): the high word of
+ * x · n for a 32-bit x is uniform once the low words below 2^32 mod n are rejected. */
+uint32_t tat_rng_below(tat_rng *rng, uint32_t n) {
+    if (n == 0) return 0;
+    uint64_t m = (tat_rng_next(rng) >> 32) * (uint64_t)n;
+    if ((uint32_t)m < n) {
+        uint32_t threshold = (uint32_t)(0u - n) % n; /* 2^32 mod n */
+        while ((uint32_t)m < threshold) m = (tat_rng_next(rng) >> 32) * (uint64_t)n;
+    }
+    return (uint32_t)(m >> 32);
+}

@@ -25,4 +25,9 @@ double tat_rng_uniform(tat_rng *rng);
 /* Uniform in (0, 1]: safe to take the logarithm of. */
 double tat_rng_uniform_open0(tat_rng *rng);
 
+/* Uniform on {0, 1, …, n − 1}, unbiased (Lemire's multiply-and-reject on the high
+ * 32 bits of a draw): one draw, more with probability < n / 2^32. n must be >= 1
+ * (0 gives 0 without drawing). */
+uint32_t tat_rng_below(tat_rng *rng, uint32_t n);
+
 #endif

@@ -43,7 +43,7 @@ void tat_world_reset(tat_world *w) {
     state_init(&w->s);
     heap_clear(&w->events);
     w->out_of_memory = false;
-    building_place(w, TAT_MAIN_FIELD, TAT_MAIN, 0);
+    building_place(w, NULL, TAT_MAIN_FIELD, TAT_MAIN, 0); /* no turret yet: no choice */
     heap_set(&w->events, TAG_WAVE, WAVE_PERIOD);
 }
 
@@ -169,7 +169,7 @@ uint16_t tat_world_valid_actions(const tat_world *w) {
 }
 
 /* Carry out a valid action at the current time. */
-void world_apply_action(tat_world *w, unsigned action) {
+void world_apply_action(tat_world *w, tat_rng *rng, unsigned action) {
     int f = target_field(w);
     switch (action) {
     case TAT_ACT_X_MINUS: w->s.target_x--; break;
@@ -182,21 +182,21 @@ void world_apply_action(tat_world *w, unsigned action) {
     case TAT_ACT_BUILD_WALL: {
         tat_building_type type = (tat_building_type)(TAT_HOUSE + (action - TAT_ACT_BUILD_HOUSE));
         w->s.gold -= TAT_BUILDING_COST[type];
-        building_place(w, f, type, 0);
+        building_place(w, rng, f, type, 0);
         break;
     }
-    case TAT_ACT_REMOVE: building_remove(w, f); break;
+    case TAT_ACT_REMOVE: building_remove(w, rng, f); break;
     default: break;
     }
 }
 
 /* === Fixtures ============================================================== */
 
-bool tat_world_put_building(tat_world *w, int field, tat_building_type type, double health) {
+bool tat_world_put_building(tat_world *w, tat_rng *rng, int field, tat_building_type type, double health) {
     if (field < 0 || field >= TAT_FIELDS || field == TAT_SPAWNER_FIELD) return false;
     if (type >= TAT_BUILDING_TYPES || w->s.fields[field].type != TAT_NO_BUILDING) return false;
     if (type == TAT_MAIN) return false; /* unique, placed by reset */
-    building_place(w, field, type, health);
+    building_place(w, rng, field, type, health);
     return true;
 }
 

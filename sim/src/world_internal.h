@@ -120,7 +120,7 @@ static inline double field_centre_y(int f) { return TAT_FIELD_Y(f) + 0.5; }
 /* === world.c ================================================================ */
 
 bool world_reserve_infected(tat_world *w, uint32_t need);
-void world_apply_action(tat_world *w, unsigned action);
+void world_apply_action(tat_world *w, tat_rng *rng, unsigned action);
 
 /* === infected.c ============================================================= */
 
@@ -128,7 +128,7 @@ int32_t infected_spawn(tat_world *w, tat_rng *rng, double x, double y, bool bias
 void infected_position(const tat_world *w, const infected *in, double *x, double *y);
 double infected_health_now(const tat_world *w, const infected *in);
 void infected_on_motion_event(tat_world *w, tat_rng *rng, int32_t slot);
-void infected_killed(tat_world *w, int32_t slot);
+void infected_killed(tat_world *w, tat_rng *rng, int32_t slot);
 void infected_charge(tat_world *w, int32_t slot, int field);
 void infected_lost_target(tat_world *w, tat_rng *rng, int32_t slot);
 void infected_add_turret(tat_world *w, int32_t slot, int delta);
@@ -140,10 +140,12 @@ void infected_wake_quiet(tat_world *w);
 
 double building_health_now(const tat_world *w, int field);
 void building_add_attacker(tat_world *w, int field, int delta);
-void building_place(tat_world *w, int field, tat_building_type type, double health);
-void building_remove(tat_world *w, int field);
+/* rng: the connection's stream, for a turret's choice of target; NULL only where no
+ * turret can have a choice (the main building at reset). */
+void building_place(tat_world *w, tat_rng *rng, int field, tat_building_type type, double health);
+void building_remove(tat_world *w, tat_rng *rng, int field);
 void building_destroyed(tat_world *w, tat_rng *rng, int field);
-void turrets_notice_move(tat_world *w, int32_t slot, int old_field, int new_field);
-void turrets_forget(tat_world *w, int32_t slot);
+void turrets_notice_move(tat_world *w, tat_rng *rng, int32_t slot, int old_field, int new_field);
+void turrets_forget(tat_world *w, tat_rng *rng, int32_t slot);
 
 #endif

@@ -59,7 +59,7 @@ static inline const char *board_apply(tat_world *w, tat_rng *rng, const char *co
         double hp = health ? health[f] : 0.0;
         if (t == TAT_MAIN) {
             if (hp > 0 && !tat_world_set_health(w, f, hp)) return "cannot set the main building's health";
-        } else if (t != TAT_NO_BUILDING && !tat_world_put_building(w, f, t, hp)) {
+        } else if (t != TAT_NO_BUILDING && !tat_world_put_building(w, rng, f, t, hp)) {
             return "cannot put a building there";
         }
     }

@@ -112,8 +112,10 @@ TEST(initial_state_bytes) {
 /* A world with the first `walls` fields (spawner and main skipped) walled. */
 static tat_world *walled_world(const tat_params *p, int walls) {
     tat_world *w = tat_world_new(p);
+    tat_rng rng;
+    tat_rng_seed(&rng, 1);
     for (int f = 0; w && walls > 0 && f < TAT_FIELDS; f++)
-        if (f != TAT_SPAWNER_FIELD && f != TAT_MAIN_FIELD && tat_world_put_building(w, f, TAT_WALL, 0))
+        if (f != TAT_SPAWNER_FIELD && f != TAT_MAIN_FIELD && tat_world_put_building(w, &rng, f, TAT_WALL, 0))
             walls--;
     return w;
 }

@@ -116,7 +116,7 @@ TEST(charge_headings_on_the_square) {
     for (size_t i = 0; i < sizeof cases / sizeof cases[0]; i++) {
         test_world tw;
         tw_open(&tw, 1.0, 1);
-        ASSERT(tat_world_put_building(tw.world, TAT_FIELD(cases[i].bx, cases[i].by), TAT_WALL, 0));
+        ASSERT(tat_world_put_building(tw.world, &tw.rng, TAT_FIELD(cases[i].bx, cases[i].by), TAT_WALL, 0));
         ASSERT(tw_spawn(&tw, cases[i].x, cases[i].y, true));
         infected *in = tw_last_infected(&tw);
         ASSERT_EQ_INT(in->mode, TAT_INF_CHARGING);
@@ -130,7 +130,7 @@ TEST(charge_headings_on_the_square) {
 TEST(arrival_at_the_square_starts_the_attack) {
     test_world tw;
     tw_open(&tw, 0.5, 1);
-    ASSERT(tat_world_put_building(tw.world, TAT_FIELD(6, 6), TAT_WALL, 0));
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, TAT_FIELD(6, 6), TAT_WALL, 0));
     ASSERT(tw_spawn(&tw, 6.5, 2.5, true)); /* 3.45 units from its heading */
     tw_idle(&tw, 7);                       /* t = 3.5 */
     ASSERT_EQ_INT(tw.world->inf[0].mode, TAT_INF_ATTACKING);
@@ -141,13 +141,13 @@ TEST(arrival_at_the_square_starts_the_attack) {
 TEST(new_building_closer_than_the_target_is_charged) {
     test_world tw;
     tw_open(&tw, 1.0, 1);
-    ASSERT(tat_world_put_building(tw.world, TAT_FIELD(6, 6), TAT_WALL, 0));
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, TAT_FIELD(6, 6), TAT_WALL, 0));
     ASSERT(tw_spawn(&tw, 6.5, 2.5, true));
     infected *in = &tw.world->inf[0];
     ASSERT_EQ_INT(in->target, TAT_FIELD(6, 6));
-    ASSERT(tat_world_put_building(tw.world, TAT_FIELD(2, 2), TAT_WALL, 0)); /* farther */
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, TAT_FIELD(2, 2), TAT_WALL, 0)); /* farther */
     ASSERT_EQ_INT(in->target, TAT_FIELD(6, 6));
-    ASSERT(tat_world_put_building(tw.world, TAT_FIELD(7, 4), TAT_WALL, 0)); /* closer */
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, TAT_FIELD(7, 4), TAT_WALL, 0)); /* closer */
     ASSERT_EQ_INT(in->target, TAT_FIELD(7, 4));
     ASSERT_EQ_INT(tw.world->s.fields[TAT_FIELD(6, 6)].pursuers, 0);
     ASSERT_EQ_INT(tw.world->s.fields[TAT_FIELD(7, 4)].pursuers, 1);
@@ -158,8 +158,8 @@ TEST(target_destroyed_charge_the_closest_else_roam_at_once) {
     test_world tw;
     tw_open(&tw, 0.25, 1);
     int near = TAT_FIELD(2, 2), far = TAT_FIELD(4, 4);
-    ASSERT(tat_world_put_building(tw.world, near, TAT_HOUSE, 0));
-    ASSERT(tat_world_put_building(tw.world, far, TAT_HOUSE, 0));
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, near, TAT_HOUSE, 0));
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, far, TAT_HOUSE, 0));
     ASSERT(tat_world_set_health(tw.world, near, 5));
     ASSERT(tw_spawn(&tw, 2.5, 1.96, true)); /* inside near's square: attacks */
     infected *in = &tw.world->inf[0];
@@ -197,7 +197,7 @@ TEST(quiet_walks_wake_when_a_building_watches) {
     tw_idle(&tw, 1);
     int hx = (int)floor(in->hx), hy = (int)floor(in->hy);
     int wall = TAT_FIELD(hx, hy < 7 ? hy + 5 : hy - 5); /* watches the heading's field */
-    ASSERT(tat_world_put_building(tw.world, wall, TAT_WALL, 0));
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, wall, TAT_WALL, 0));
     ASSERT(!in->quiet || in->target == wall);
     for (int i = 0; i < 200 && in->target < 0; i++) {
         ASSERT(dist2_fields(in->field, wall) > VISION_R2); /* unseen until it charges */

@@ -119,7 +119,7 @@ TEST(validity_of_building_and_removing) {
 TEST(a_charged_building_cannot_be_removed) {
     test_world tw;
     tw_open(&tw, 1.0, 1);
-    ASSERT(tat_world_put_building(tw.world, TAT_FIELD(2, 6), TAT_WALL, 0));
+    ASSERT(tat_world_put_building(tw.world, &tw.rng, TAT_FIELD(2, 6), TAT_WALL, 0));
     ASSERT(tw_spawn(&tw, 2.5, 2.5, true)); /* sees the wall 4 fields away: charges */
     ASSERT_EQ_INT(tw_last_infected(&tw)->target, TAT_FIELD(2, 6));
     ASSERT(tat_world_set_target(tw.world, 2, 6));
