@@ -5,6 +5,10 @@ import math
 from dataclasses import dataclass
 
 
+ROLLOUT_POLICIES = {0: "idle", 1: "random"}
+"""tat-server's rollout policies by id (the ROLLOUT input's low bits, docs/protocol.md)."""
+
+
 @dataclass(frozen=True)
 class SearchConfig:
     """Hyper-parameters of one move's search; defaults are the thesis's (§8.2.2)."""
@@ -28,12 +32,22 @@ class SearchConfig:
     redundant_threshold: float = 0.5
     """A chance node with R >= this counts as redundant; when one is selected anyway, no
     redundancy check is applied below it for the rest of that simulation (§7.2.2)."""
+    rollout_weight: float = 0.0
+    """lambda of AlphaGo's leaf evaluation V = (1 - lambda) v + lambda z, z the return of a
+    rollout played by tat-server from the new leaf (docs/protocol.md, ROLLOUT); 0: the
+    network's value alone (the thesis), 1: the rollout alone (§4.2's standalone MCTS)."""
+    rollout_policy: int = 0
+    """The rollout's default policy: 0 idle (the no-op every step), 1 uniformly random."""
 
     def __post_init__(self) -> None:
         if self.nodes_per_move < 1:
             raise ValueError("nodes_per_move must be >= 1")
         if not 0.0 <= self.dirichlet_epsilon <= 1.0:
             raise ValueError("dirichlet_epsilon must be in [0, 1]")
+        if not 0.0 <= self.rollout_weight <= 1.0:
+            raise ValueError("rollout_weight must be in [0, 1]")
+        if self.rollout_policy not in ROLLOUT_POLICIES:
+            raise ValueError(f"rollout_policy must be one of {sorted(ROLLOUT_POLICIES)}")
         if self.dirichlet_alpha <= 0 or self.exploration < 0 or self.temperature < 0:
             raise ValueError("dirichlet_alpha must be > 0, exploration and temperature >= 0")
 

@@ -70,6 +70,15 @@ class Environment(Protocol):
     def restore(self) -> Outcome: ...
 
 
+@runtime_checkable
+class RolloutEnvironment(Environment, Protocol):
+    """An environment that can play a default policy to the end from its current state."""
+
+    def rollout(self, policy: int) -> Outcome:
+        """The current state, unchanged, whose `reward` is the return of a rollout of
+        `policy` from it to the episode's end (tat-server's ROLLOUT input)."""
+
+
 # === Calls ==========================================================================
 
 Call = bytes
@@ -79,10 +88,15 @@ outcome is wanted. Action ids are their own byte, so an environment has < 32 act
 RESET = 0x20
 SAVE = 0x40
 RESTORE = 0x60
-"""Control bytes, equal to TAT's input bytes (tat-rules.md, control id << 5)."""
+ROLLOUT = 0xA0
+"""Control bytes, equal to TAT's input bytes (tat-rules.md, control id << 5); a ROLLOUT
+byte carries its policy id in the low five bits."""
+CONTROL_MASK = 0xE0
 
 ACTION_CALLS: tuple[Call, ...] = tuple(bytes((a,)) for a in range(RESET))
 """The one-byte call of each action id, prebuilt: the descent issues one per level."""
+ROLLOUT_CALLS: tuple[Call, ...] = tuple(bytes((ROLLOUT | p,)) for p in range(RESET))
+"""The one-byte ROLLOUT call of each policy id."""
 
 
 def run_call(env: Environment, call: Call) -> Outcome:
@@ -97,6 +111,8 @@ def run_call(env: Environment, call: Call) -> Outcome:
             outcome = env.reset()
         elif byte < RESET:
             outcome = env.step(byte)
+        elif byte & CONTROL_MASK == ROLLOUT and isinstance(env, RolloutEnvironment):
+            outcome = env.rollout(byte & ~CONTROL_MASK)
         else:
             raise ValueError(f"unknown input 0x{byte:02x} in call {call!r}")
     if outcome is None:
@@ -184,6 +200,10 @@ class TatEnvironment:
 
     def restore(self) -> TatOutcome:
         return self._wrap(self.client.restore(), "restore")
+
+    def rollout(self, policy: int) -> TatOutcome:
+        self.client.send(ROLLOUT_CALLS[policy])
+        return self._wrap(self.client.recv(1)[0], f"rollout policy {policy}")
 
     # --- PipelinedEnvironment: a call is one write, its replies are read later ------------
 

@@ -32,7 +32,7 @@ from tat.sim.protocol import (FLAG_REJECTED, FLAG_SPARSE, FLAG_TERMINAL, FLAG_TR
                               decode_first_output, decode_observation, first_output_length,
                               message_length)
 
-from .env import ACTION_CALLS, RESET, RESTORE, SAVE, ActionRejected, Call
+from .env import ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call
 
 BUFFER_SIZE = 1 << 16
 _REWARD = struct.Struct(">f")
@@ -185,6 +185,10 @@ class TatLink:
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"action id must be 0-{N_ACTIONS - 1}, got {action}")
         return self._one(ACTION_CALLS[action])
+
+    def rollout(self, policy: int) -> RawOutcome:
+        """The current state, unchanged, with the return of a `policy` rollout as its reward."""
+        return self._one(ROLLOUT_CALLS[policy])
 
     def _one(self, call: Call) -> RawOutcome:
         self.send_call(call)

@@ -18,6 +18,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--agent", choices=AGENTS, default=d.agent, help="default %(default)s")
     p.add_argument("--games", type=int, default=d.games, help="K, games played at once (default %(default)s)")
     p.add_argument("--nodes", type=int, default=d.nodes, help="M, decision nodes per move (default %(default)s)")
+    p.add_argument("--rollout-weight", type=float, default=d.rollout_weight, metavar="LAMBDA",
+                   help="leaf value = (1 - LAMBDA) x network + LAMBDA x the return of a rollout tat-server plays "
+                        "from the leaf (default %(default)s: the network alone, as the thesis)")
+    p.add_argument("--rollout-policy", type=int, choices=(0, 1), default=d.rollout_policy,
+                   help="the rollouts' default policy: 0 idle, 1 uniformly random (default %(default)s)")
     p.add_argument("--id", dest="actor_id", default=None, type=name_type("actor id"),
                    help="actor id (default: hostname-pid, unique per container)")
     p.add_argument("--sim", metavar="HOST:PORT", help="a running tat-server (default: start a private one)")
@@ -46,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     configure_logging(args.verbose)
     try:
         config = ActorConfig(agent=args.agent, games=args.games, nodes=args.nodes,
+                             rollout_weight=args.rollout_weight, rollout_policy=args.rollout_policy,
                              actor_id=args.actor_id or default_actor_id(), run=args.run, sim=args.sim,
                              spool_dir=args.spool, dt=args.dt, max_time=args.max_time, seed=args.seed,
                              heartbeat_s=args.heartbeat, tf_threads=args.tf_threads)

@@ -29,7 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from .config import SearchConfig
-from .env import ACTION_CALLS, RESTORE, SAVE, Call, Environment, Outcome, run_call
+from .env import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
 from .evaluator import Request
 from .redundancy import ChanceRef, RedundancyIndex
 from .tree import (DecisionNode, add_dirichlet_noise, backup, choose_action, uct_action,
@@ -80,6 +80,10 @@ class _Simulation:
     """The chance nodes selected on the way, root first."""
     touched: set[ChanceRef] = field(default_factory=set)
     """Chance nodes whose domain class changed (EXPIRE)."""
+    leaf_outcome: Outcome | None = None
+    """The new leaf's state while its rollout is pending (rollout_weight > 0)."""
+    rollout_return: float = 0.0
+    """z: the return of the rollout from the new leaf, seconds."""
 
 
 class Search:
@@ -131,10 +135,17 @@ class Search:
         return self._begin_simulation()
 
     def feed(self, outcome: Outcome) -> None:
-        """The outcome of the pending call: descend one level, or end at a leaf."""
+        """The outcome of the pending call: descend one level, end at a leaf, or (a rollout's
+        reply) ask for the new leaf's evaluation."""
         if self._call is None:
             raise RuntimeError("no environment call is pending")
         self._call = None
+        sim = self._sim
+        if sim.leaf_outcome is not None:
+            sim.rollout_return = float(outcome.reward)
+            self._request = Request(sim.leaf_outcome, sim.leaf.valid)
+            sim.leaf_outcome = None
+            return
         self._descend(outcome)
 
     def incorporate(self, prior: np.ndarray, value: float) -> None:
@@ -148,6 +159,9 @@ class Search:
         if sim.leaf is self.root:
             add_dirichlet_noise(self.root, self.config.dirichlet_epsilon,
                                 self.config.dirichlet_alpha, self.rng)
+        else:  # the root has no rollout: its value is never backed up into a choice
+            lam = self.config.rollout_weight
+            value = (1.0 - lam) * float(value) + lam * sim.rollout_return if lam else value
         self._finish(sim, float(value))
 
     def next_request(self) -> Request | None:
@@ -180,6 +194,9 @@ class Search:
             sim.leaf = child
             if child.terminal:
                 self._finish(sim, 0.0)
+            elif self.config.rollout_weight > 0:  # z first, in the leaf's own state
+                sim.leaf_outcome = outcome
+                self._call = ROLLOUT_CALLS[self.config.rollout_policy]
             else:
                 self._request = Request(outcome, child.valid)
             return

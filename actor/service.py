@@ -42,6 +42,10 @@ class ActorConfig:
     """K: games played at once, one network call per round for all of them."""
     nodes: int = 500
     """M: decision nodes per move (§8.2.2)."""
+    rollout_weight: float = 0.0
+    """lambda: leaf value = (1 - lambda) network value + lambda rollout return (0: no rollouts)."""
+    rollout_policy: int = 0
+    """The rollouts' default policy: 0 idle, 1 uniformly random."""
     actor_id: str = field(default_factory=default_actor_id)
     """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
     run: str = "default"
@@ -67,6 +71,10 @@ class ActorConfig:
             raise ValueError(f"--agent must be one of {AGENTS}, not {self.agent!r}")
         if self.games < 1 or self.nodes < 1:
             raise ValueError("--games and --nodes must be at least 1")
+        if not 0.0 <= self.rollout_weight <= 1.0:
+            raise ValueError("--rollout-weight must be in [0, 1]")
+        if self.rollout_policy not in (0, 1):
+            raise ValueError("--rollout-policy must be 0 (idle) or 1 (random)")
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")
 
@@ -235,7 +243,8 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
     from .selfplay import BatchedSearch
 
     config = service.config
-    search_config = (expire if config.agent == "expire" else expi)(nodes_per_move=config.nodes)
+    search_config = (expire if config.agent == "expire" else expi)(
+        nodes_per_move=config.nodes, rollout_weight=config.rollout_weight, rollout_policy=config.rollout_policy)
     links = [TatLink(address) for _ in range(config.games)]
     rng = np.random.default_rng(config.seed)
     try:

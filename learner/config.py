@@ -75,6 +75,9 @@ class LearnerConfig:
     """DQN: epochs over each training step's sampled batch (§8.2.1)."""
     target_sync: int = 100
     """DQN: copy the candidate into the target network every this many episodes (§8.2.1)."""
+    weights_average: float = 0.0
+    """Decay per gradient step of an exponential moving average of the weights that is
+    published instead of the raw weights (0: publish the raw weights, as the thesis)."""
     publish_every: int = 100
     """Continuous schedule: gradient steps (DQN: training steps) between weight publications."""
     run: str = "default"
@@ -111,6 +114,8 @@ class LearnerConfig:
         _check_positive(self, ("episodes_per_update", "replay_ratio", "batch_size", "learning_rate",
                                "dqn_epochs", "target_sync", "publish_every", "poll_interval",
                                "metrics_interval", "page", "sample_chunk", "query_timeout"))
+        if not 0.0 <= self.weights_average < 1.0:
+            raise ValueError(f"weights_average must be in [0, 1), got {self.weights_average}")
         if self.checkpoint_every < 0:
             raise ValueError(f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
         for name in ("beta_1", "beta_2"):

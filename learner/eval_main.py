@@ -19,9 +19,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                           "episodes with the network alone (argmax of P or Q over the valid "
                                           "actions, no search) on a private tat-server; publish the mean return "
                                           "on tat/<run>/eval/<version> and store it under --store.")
-    p.add_argument("--report", action="store_true", help="print the stored results of --run as a table and exit")
-    p.add_argument("--store", type=Path, default=d.store, metavar="DIR",
-                   help=f"directory of the results database (default {d.store})")
+    p.add_argument("--report", action="store_true",
+                   help="print the stored results of --run as a table with a summary and exit; with several "
+                        "--store, one block per store (labelled by the store's parent folder, e.g. runs/A/eval -> A)")
+    p.add_argument("--store", type=Path, nargs="+", default=[d.store], metavar="DIR",
+                   help=f"directory of the results database (default {d.store}); --report takes several")
+    p.add_argument("--plot", type=Path, default=None, metavar="PNG",
+                   help="--report: also draw the learning curve of every store into this PNG")
+    p.add_argument("--selfplay", action="store_true",
+                   help="--report: add the self-play return per version (network plus search) from the run's "
+                        "replay store, <store>/../replay, as `tat run` lays a run out")
+    p.add_argument("--json", action="store_true", help="--report: print JSON (records and summary) instead")
+    p.add_argument("--csv", action="store_true", help="--report: print CSV (one row per version) instead")
     p.add_argument("--episodes", type=int, default=d.episodes, metavar="N",
                    help=f"episodes per version (default {d.episodes})")
     p.add_argument("--every", type=int, default=d.every, metavar="K",
@@ -37,28 +46,85 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 
-def report(store: Path, run: str) -> int:
-    from .results import ResultStore, format_table
+def store_label(store: Path) -> str:
+    """runs/A/eval -> A; a store not named eval is its own label."""
+    store = Path(store)
+    return store.parent.name if store.name == "eval" and store.parent.name else store.name
 
+
+def load_runs(stores: list[Path], run: str) -> dict[str, list]:
+    """label -> records of `run` in each store; SystemExit with one line if one has none."""
+    from .results import ResultStore
+
+    runs: dict[str, list] = {}
+    for store in stores:
+        try:
+            results = ResultStore(store, readonly=True)
+        except FileNotFoundError as exc:
+            raise SystemExit(f"tat eval --report: {exc}") from None
+        try:
+            records = results.records(run)
+        finally:
+            results.close()
+        if not records:
+            raise SystemExit(f"tat eval --report: no evaluations of run {run!r} in {results.path}")
+        label = store_label(store)
+        runs[label if label not in runs else str(store)] = records
+    return runs
+
+
+def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool = False,
+           as_csv: bool = False, selfplay: bool = False) -> int:
+    import csv
+    import dataclasses
+    import json
+
+    from .curve import format_summary, plot as draw, selfplay_returns, summarise
+    from .results import COLUMNS, format_table
+
+    runs = load_runs(stores, run)
+    games: dict[str, dict] = {}
+    if selfplay:
+        try:
+            games = {label: selfplay_returns(Path(store).parent / "replay") for label, store in zip(runs, stores)}
+        except FileNotFoundError as exc:
+            raise SystemExit(f"tat eval --report --selfplay: {exc}") from None
     try:
-        results = ResultStore(store, readonly=True)
-    except FileNotFoundError as exc:
-        print(f"tat eval --report: {exc}", file=sys.stderr)
-        return 1
-    try:
-        records = results.records(run)
-    finally:
-        results.close()
-    if not records:
-        print(f"no evaluations of run {run!r} in {results.path}", file=sys.stderr)
-        return 1
-    print(format_table(records))
+        if as_json:
+            doc = {"run": run, "stores": [{"label": label, "summary": summarise(rs).to_dict(),
+                                           "records": [dataclasses.asdict(r) for r in rs],
+                                           **({"selfplay": [dataclasses.asdict(g) for g in games[label].values()]}
+                                              if label in games else {})}
+                                          for label, rs in runs.items()]}
+            print(json.dumps(doc, indent=1))
+        elif as_csv:
+            writer = csv.writer(sys.stdout)
+            writer.writerow(("store", *COLUMNS))
+            for label, rs in runs.items():
+                writer.writerows((label, *dataclasses.astuple(r)) for r in rs)
+        else:
+            for i, (label, rs) in enumerate(runs.items()):
+                if len(runs) > 1:
+                    print(("\n" if i else "") + f"== {label}")
+                print(format_table(rs, games.get(label)))
+                print()
+                print(format_summary(label, summarise(rs)))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `tat eval --report | head` closed the pipe: not an error
+        sys.stdout = None  # type: ignore[assignment]  # nothing more to flush at exit
+        return 0
+    if plot is not None:
+        print(f"plot: {draw(runs, plot, title=f'run {run!r}: evaluation return per weights version', selfplay=games)}",
+              file=sys.stderr)
     return 0
 
 
 def run(args: argparse.Namespace) -> int:
     if args.report:
-        return report(args.store, args.run)
+        return report(args.store, args.run, args.plot, args.json, args.csv, args.selfplay)
+    if len(args.store) != 1 or args.plot or args.json or args.csv:
+        raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
+    args.store = args.store[0]
     from ..bus import config_from_args
     from ..lifecycle import configure_logging, stop_on_signals
 

@@ -30,6 +30,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"continuous schedule: most samples trained per position stored (default {d.replay_ratio})")
     p.add_argument("--publish-every", type=int, default=d.publish_every, metavar="STEPS",
                    help=f"continuous schedule: training steps between publications (default {d.publish_every})")
+    p.add_argument("--weights-average", type=float, default=d.weights_average, metavar="DECAY",
+                   help="publish an exponential moving average of the weights with this decay per step "
+                        f"(e.g. 0.99; default {d.weights_average:g}: the raw weights)")
     p.add_argument("--network", choices=sorted(NETWORKS), default=d.network,
                    help=f"architecture: default = ResNet-20 of §8.1, tiny = for tests (default {d.network})")
     p.add_argument("--batch-size", type=int, default=d.batch_size, metavar="B", help=f"default {d.batch_size}")
@@ -59,7 +62,8 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         agent=args.agent, schedule=args.schedule, network=args.network, checkpoint_dir=args.checkpoint_dir,
         log_dir=args.log_dir, checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update,
         replay_ratio=args.replay_ratio, batch_size=args.batch_size, dqn_epochs=args.dqn_epochs,
-        target_sync=args.target_sync, publish_every=args.publish_every, run=args.run, id=args.id, seed=args.seed,
+        target_sync=args.target_sync, publish_every=args.publish_every,
+        weights_average=args.weights_average, run=args.run, id=args.id, seed=args.seed,
         dashboard=None if args.dashboard == "off" else args.dashboard)
 
 

@@ -91,12 +91,17 @@ def _hms(seconds: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
 
 
-def format_table(records: list[EvalRecord]) -> str:
-    """The records as an aligned text table, one line per version."""
+def format_table(records: list[EvalRecord], selfplay: dict | None = None) -> str:
+    """The records as an aligned text table, one line per version; with `selfplay` (version ->
+    `tat.learner.curve.SelfPlay`), the mean return and count of that version's self-play games."""
     head = ("run", "version", "train time", "mean return", "std", "min", "max", "episodes", "eval s", "evaluated (UTC)")
     rows = [(r.run, str(r.version), _hms(r.train_time), f"{r.mean_return:.2f}", f"{r.std_return:.2f}",
              f"{r.min_return:.2f}", f"{r.max_return:.2f}", str(r.episodes), f"{r.wall_time:.1f}",
              time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(r.evaluated))) for r in records]
+    if selfplay is not None:
+        head = (*head, "self-play (games)")
+        rows = [(*row, f"{selfplay[r.version].mean_return:.2f} ({selfplay[r.version].episodes})"
+                 if r.version in selfplay else "-") for row, r in zip(rows, records)]
     widths = [max(len(x) for x in col) for col in zip(head, *rows)]
     left = {0, 9}  # text columns; numbers align right
 

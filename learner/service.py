@@ -34,7 +34,7 @@ from .checkpoint import Checkpoint, CheckpointError
 from .config import LearnerConfig
 from .schedule import EpisodeFeed, Item, Progress, Schedule, Trained, epsilon, make_schedule
 from .summary import ScalarWriter, Summary, VersionRecord
-from .training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, make_optimizer
+from .training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +145,8 @@ class LearnerService:
             trainer = PolicyValueTrainer(self.model, self.net, self.optimizer)
         self.trainer = ReplayTrainer(c, self.client, trainer, self.rng, self.totals)
         self._restore()
+        self.average = WeightAverage(self.model, c.weights_average) if c.weights_average else None
+        """Starts at the model's weights, also after a restore (checkpoints keep the raw ones)."""
         feed = EpisodeFeed(self.trainer.fetch, self.progress.cursor, c.page)
         self.schedule: Schedule = make_schedule(
             c.schedule, c.dqn, self.progress, feed, self.trainer, episodes_per_update=c.episodes_per_update,
@@ -243,6 +245,8 @@ class LearnerService:
             if result.trained.samples:
                 self._busy += now - began
                 self._samples += result.trained.samples
+                if self.average is not None:
+                    self.average.update(self.model, result.trained.steps)
             last = now
             if result.publish:
                 self.progress.version += 1
@@ -265,7 +269,8 @@ class LearnerService:
     def _publish(self) -> None:
         p = self.progress
         w = get_weights(self.model, self.net, p.version)
-        payload = encode(Weights(w.version, w.fingerprint, w.arrays, episodes=p.episodes, train_time=p.train_time))
+        arrays = w.arrays if self.average is None else tuple(a.copy() for a in self.average.arrays)
+        payload = encode(Weights(w.version, w.fingerprint, arrays, episodes=p.episodes, train_time=p.train_time))
         self._latest = payload  # first, so a query racing the put already gets this version
         self.publisher.put(payload)
         self.summary.record_version(VersionRecord(p.version, time.time(), p.train_time, p.steps, p.episodes))

@@ -170,6 +170,30 @@ class PolicyValueTrainer:
         return steps
 
 
+# === Averaged weights ===============================================================
+
+class WeightAverage:
+    """An exponential moving average of a model's variables (Polyak averaging), batch-norm
+    statistics included: what is published when it is on, while Adam keeps training the
+    raw weights. One gradient step moves the average by (1 - decay); `update(model, n)`
+    after n steps applies decay**n at once (the steps of one schedule call are not seen
+    one by one, so the newest of them weighs a little more than an exact average would)."""
+
+    def __init__(self, model: keras.Model, decay: float) -> None:
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"decay must be in (0, 1), got {decay}")
+        self.decay = decay
+        self.arrays = [np.array(w, dtype=np.float32, copy=True) for w in model.get_weights()]
+
+    def update(self, model: keras.Model, steps: int = 1) -> None:
+        if steps <= 0:
+            return
+        keep = np.float32(self.decay ** steps)
+        for average, now in zip(self.arrays, model.get_weights()):
+            average *= keep
+            average += (np.float32(1.0) - keep) * now
+
+
 # === DQN ============================================================================
 
 class QTrainer:

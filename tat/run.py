@@ -51,6 +51,12 @@ class RunConfig:
     """Continuous schedule: samples trained per position stored, at most."""
     publish_every: int = LearnerConfig.publish_every
     """Continuous schedule: gradient steps between weights versions."""
+    weights_average: float = LearnerConfig.weights_average
+    """Decay per step of the published moving average of the weights (0: raw weights)."""
+    rollout_weight: float = 0.0
+    """lambda of the actors' leaf value (1 - lambda) v + lambda z (0: no rollouts)."""
+    rollout_policy: int = 0
+    """The rollouts' default policy: 0 idle, 1 uniformly random."""
     episodes_per_update: int = LearnerConfig.episodes_per_update
     """N of the thesis schedule (§8.2.2)."""
     eval_episodes: int = 50
@@ -95,6 +101,7 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
     sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus)
     sup.start("learner", "learner", "--agent", c.agent, "--network", c.network, "--schedule", c.schedule,
               "--replay-ratio", str(c.replay_ratio), "--publish-every", str(c.publish_every),
+              "--weights-average", str(c.weights_average),
               "--episodes-per-update", str(c.episodes_per_update), "--checkpoint-dir", str(c.root / "learner"),
               "--log-dir", str(c.root / "tensorboard"), "--dashboard", c.dashboard or "off", *seed, *bus)
     sup.start("eval", "eval", "--store", str(c.root / "eval"), "--episodes", str(c.eval_episodes),
@@ -102,6 +109,7 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
     for i in range(c.actors):
         actor_seed = [] if c.seed is None else ["--seed", str(c.seed + 1 + i)]
         sup.start(f"actor-{i}", "actor", "--agent", c.agent, "--games", str(c.games), "--nodes", str(c.nodes),
+                  "--rollout-weight", str(c.rollout_weight), "--rollout-policy", str(c.rollout_policy),
                   "--id", f"actor-{i}", "--spool", str(c.root / "spool"), "--max-time", str(c.max_time),
                   *actor_seed, *bus)
 
@@ -262,8 +270,14 @@ def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
                    help="continuous schedule: samples trained per position stored (default %(default)s)")
     p.add_argument("--publish-every", type=int, default=d.publish_every, metavar="STEPS",
                    help="continuous schedule: gradient steps per weights version (default %(default)s)")
+    p.add_argument("--weights-average", type=float, default=d.weights_average, metavar="DECAY",
+                   help="publish a moving average of the weights, DECAY per step (default %(default)s: raw)")
     p.add_argument("--episodes-per-update", type=int, default=d.episodes_per_update, metavar="N",
                    help="the thesis schedule's N (default %(default)s)")
+    p.add_argument("--rollout-weight", type=float, default=d.rollout_weight, metavar="LAMBDA",
+                   help="actors' leaf value = (1 - LAMBDA) network + LAMBDA rollout return (default %(default)s)")
+    p.add_argument("--rollout-policy", type=int, choices=(0, 1), default=d.rollout_policy,
+                   help="the rollouts' default policy: 0 idle, 1 uniformly random (default %(default)s)")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="default %(default)s")
     p.add_argument("--max-time", type=float, default=d.max_time, help="episode cut in seconds (default %(default)s)")
     p.add_argument("--seed", type=int, default=d.seed)
@@ -273,6 +287,8 @@ def config_from(args: argparse.Namespace, base: RunConfig) -> RunConfig:
     return replace(base, agent=args.agent, actors=args.actors, games=args.games, nodes=args.nodes,
                    network=args.network, run=args.run, directory=args.directory, schedule=args.schedule,
                    replay_ratio=args.replay_ratio, publish_every=args.publish_every,
+                   rollout_weight=args.rollout_weight, rollout_policy=args.rollout_policy,
+                   weights_average=args.weights_average,
                    episodes_per_update=args.episodes_per_update, eval_episodes=args.eval_episodes,
                    max_time=args.max_time, seed=args.seed, port=getattr(args, "port", base.port),
                    dashboard=_dashboard(getattr(args, "dashboard", base.dashboard)))

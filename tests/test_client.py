@@ -47,7 +47,7 @@ def test_step_and_clock(server: TatServer) -> None:
 def test_unknown_inputs_are_rejected(server: TatServer) -> None:
     with connect(server) as c:
         first = c.reset()
-        for byte in (10, 31, 0xA0, 0xE0):
+        for byte in (10, 31, 0xA2, 0xBF, 0xC0, 0xE0):
             c.send([byte])
             (o,) = c.recv(1)
             assert o.rejected and o.reward == 0.0

@@ -2,6 +2,9 @@
 evaluates each version published on the bus, and `tat eval --report` printing the table."""
 from __future__ import annotations
 
+import csv
+import io
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +16,7 @@ import zenoh
 from busutil import endpoint, free_port, start_router, stop, tat_process, wait_until
 from tat.bus import Keys, make_config, payload_of, reliable_publisher, serve_latest
 from tat.learner.config import network_config
+from tat.learner.curve import format_summary, half_width, summarise
 from tat.learner.evaluation import greedy_actions, play_greedy
 from tat.weights import Networks
 from tat.learner.results import EvalRecord, ResultStore, format_table
@@ -67,6 +71,48 @@ def test_the_report_table(tmp_path: Path) -> None:
     assert lines[3].split()[:4] == ["r", "3", "1:02:05", "21.50"]
 
 
+def _curve(store: ResultStore, run: str, returns: list[float]) -> None:
+    for v, mean in enumerate(returns):
+        store.add(EvalRecord(run, v, mean, 3.5, mean - 5, mean + 9, 50, 1500, 60.0 * 4 * v, 2.0, 0.0))
+
+
+def test_the_summary_of_a_curve() -> None:
+    records = [EvalRecord("r", v, m, 3.5, 0, 99, 50, 1, 240.0 * v, 1, 0)
+               for v, m in enumerate([25.0, 31.0, 29.0, 38.0, 35.5, 40.0, 39.0])]
+    s = summarise(records[::-1])  # any order
+    assert (s.versions, s.best_version, s.best_return, s.best_minutes) == (7, 5, 40.0, 20.0)
+    assert s.last3_return == pytest.approx((35.5 + 40.0 + 39.0) / 3)
+    assert s.first_at == {"30": 4.0, "37": 12.0} and s.lowest_after_first_37 == 35.5
+    never = summarise(records[:3])
+    assert never.first_at["37"] is None and never.lowest_after_first_37 is None
+    assert "not reached" in format_summary("r", never)
+    assert half_width(records[0]) == pytest.approx(1.96 * 3.5 / np.sqrt(50))
+
+
+def test_the_report_as_json_csv_and_plot(tmp_path: Path) -> None:
+    for name, returns in (("A", [25.0, 30.0, 38.0]), ("B", [26.0, 27.0])):
+        store = ResultStore(tmp_path / name / "eval")
+        _curve(store, "default", returns)
+        store.close()
+    stores = [str(tmp_path / "A" / "eval"), str(tmp_path / "B" / "eval")]
+    cli = [sys.executable, "-m", "tat.cli", "eval", "--report", "--store", *stores]
+    as_json = subprocess.run([*cli, "--json"], capture_output=True, text=True, timeout=60)
+    assert as_json.returncode == 0, as_json.stderr
+    doc = json.loads(as_json.stdout)
+    assert [s["label"] for s in doc["stores"]] == ["A", "B"]
+    assert doc["stores"][0]["summary"]["best_return"] == 38.0 and len(doc["stores"][1]["records"]) == 2
+    as_csv = subprocess.run([*cli, "--csv"], capture_output=True, text=True, timeout=60)
+    rows = list(csv.reader(io.StringIO(as_csv.stdout)))
+    assert rows[0][:3] == ["store", "run", "version"] and [r[0] for r in rows[1:]] == ["A"] * 3 + ["B"] * 2
+    png = tmp_path / "curve.png"
+    drawn = subprocess.run([*cli, "--plot", str(png)], capture_output=True, text=True, timeout=120)
+    assert drawn.returncode == 0, drawn.stderr
+    assert "== A" in drawn.stdout and "== B" in drawn.stdout
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    head = subprocess.run(f"{' '.join(cli)} | head -1", shell=True, capture_output=True, text=True, timeout=60)
+    assert head.returncode == 0 and "Traceback" not in head.stderr and head.stdout.startswith("== A")
+
+
 def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_binary: Path) -> None:
     port = free_port()
     router = start_router(port, tmp_path / "router.log")
@@ -101,7 +147,9 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
     report = subprocess.run([sys.executable, "-m", "tat.cli", "eval", "--report", "--store", str(store), "--run", "ev"],
                             capture_output=True, text=True, timeout=30)
     assert report.returncode == 0, report.stderr
-    rows = [line.split() for line in report.stdout.splitlines()[2:]]
+    table, summary = report.stdout.split("\n\n", 1)
+    rows = [line.split() for line in table.splitlines()[2:]]
+    assert summary.startswith("evals: 2 versions")
     assert [(r[0], r[1], r[2]) for r in rows] == [("ev", "0", "0:00:00"), ("ev", "1", "0:01:05")]
     assert float(rows[1][3]) == pytest.approx(by_version[1].mean_return, abs=0.01)
     missing = subprocess.run([sys.executable, "-m", "tat.cli", "eval", "--report", "--store", str(tmp_path / "none")],

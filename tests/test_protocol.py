@@ -38,6 +38,14 @@ def test_encode_input() -> None:
             encode_input(**bad)
 
 
+def test_rollout_input() -> None:
+    assert p.INPUT_ROLLOUT == 0xA0 and p.Control.ROLLOUT == 5
+    assert p.rollout_input() == 0xA0 and p.rollout_input(p.RolloutPolicy.RANDOM) == 0xA1
+    for bad in (-1, 2, 31):
+        with pytest.raises(ValueError):
+            p.rollout_input(bad)
+
+
 # --- first output ---------------------------------------------------------------------
 
 
@@ -83,10 +91,21 @@ def test_mask_bit_order() -> None:
 
 
 def test_flags() -> None:
-    for bit, name in [(1, "terminal"), (4, "truncated"), (8, "rejected")]:
+    names = ("terminal", "truncated", "rejected", "rollout")
+    for bit, name in [(1, "terminal"), (4, "truncated"), (8, "rejected"), (16, "rollout")]:
         o = decode_observation(sparse([], flags=bit))
         assert getattr(o, name)
-        assert [k for k in ("terminal", "truncated", "rejected") if getattr(o, k)] == [name]
+        assert [k for k in names if getattr(o, k)] == [name]
+
+
+def test_rollout_flag_round_trip() -> None:
+    grid = np.zeros((13, 13), np.uint8)
+    grid[6, 11] = p.building_byte(p.Building.MAIN)
+    raw = p.encode_observation(25.5, 30.0, (6, 6), 0x3F2, grid, rollout=True)
+    assert raw == sparse([(0x8F, 6, 11)], reward=25.5, mask=0x3F2, flags=0x10)
+    o = decode_observation(raw)
+    assert o.rollout and o.reward == 25.5 and not o.rejected
+    assert not decode_observation(p.encode_observation(0, 30.0, (6, 6), 0x3F2, grid)).rollout
 
 
 def test_dense_indexing() -> None:
@@ -131,7 +150,8 @@ MALFORMED = {
     "too short": header()[:12],
     "dense truncated": header() + bytes(168),
     "dense too long": header() + bytes([1] * 169) + b"\0",
-    "unknown flag bit": header(flags=0x10) + bytes([1] * 169),
+    "unknown flag bit": header(flags=0x20) + bytes([1] * 169),
+    "unknown flag bit 7": sparse([], flags=0x80),
     "dense but few fields": header() + bytes(169),
     "sparse count too big": header(flags=2) + struct.pack(">H", 57) + bytes(3 * 57),
     "sparse missing triplet": header(flags=2) + struct.pack(">H", 2) + bytes([1, 0, 0]),

@@ -1,13 +1,19 @@
 /* bench_sim.c — in-process figures of libtat, printed as one JSON object:
  * steps/s under an idle and a uniformly random valid policy (median over whole
  * episodes), the cost of save and restore at 50 and 500 infected, bytes per world,
- * and the survival time of both policies (mean, p10, p90 over the episodes).
+ * the survival time of both policies (mean, p10, p90 over the episodes), and the
+ * cost of one ROLLOUT input of each policy from the initial state and a mid-game one
+ * (t = 12 s of the random policy: the first two waves out, the third due).
  *
  *   bench_sim [episodes=1000] [seed=1] */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
 
+#include "encode.h"
+#include "protocol.h"
+#include "session.h"
 #include "world.h"
 
 static double now_s(void) {
@@ -92,6 +98,46 @@ static void run_copy(int infected, const tat_params *p) {
     tat_world_free(w);
 }
 
+/* One ROLLOUT input as tat-server handles it (copy into the session's scratch world,
+ * play to the end, encode the reply), from the state after `steps` seconds of the
+ * random policy: median and mean µs over REPS rollouts of each policy, their mean
+ * return and steps. Every rollout samples a fresh future (the stream runs on). */
+static void run_rollout(const char *name, int steps, const tat_params *p) {
+    enum { REPS = 2000 };
+    tat_rng rng, policy;
+    tat_rng_seed(&rng, 11);
+    tat_rng_seed(&policy, 12);
+    tat_session *s = tat_session_new(p, &rng);
+    uint8_t out[TAT_MAX_OUTPUT_LEN];
+    bool close = false;
+    for (int i = 0; i < steps; i++)
+        tat_session_input(s, (uint8_t)pick_action(tat_session_world(s), &policy, 1), out, &close);
+    const tat_world *w = tat_session_world(s);
+    uint8_t fields[TAT_FIELDS];
+    printf("  \"rollout_%s\": {\"t\": %.0f, \"infected\": %u, \"buildings\": %d, \"rollouts\": %d", name,
+           tat_world_time(w), tat_world_infected_total(w), tat_world_building_fields(w, fields), REPS);
+    static const char *const policies[] = {"idle", "random"};
+    for (unsigned pol = 0; pol < TAT_ROLLOUT_POLICIES; pol++) {
+        double us[REPS], us_sum = 0, ret_sum = 0, steps_sum = 0;
+        uint8_t in = TAT_INPUT(TAT_CTL_ROLLOUT, pol);
+        tat_session_input(s, in, out, &close); /* the scratch world's arrays are grown once */
+        for (int r = 0; r < REPS; r++) {
+            double t0 = now_s();
+            tat_session_input(s, in, out, &close);
+            us[r] = (now_s() - t0) * 1e6;
+            us_sum += us[r];
+            double ret = tat_get_f32(out + TAT_OFF_REWARD);
+            ret_sum += ret;
+            steps_sum += ceil(ret / p->dt - 1e-6); /* the last step may be partial */
+        }
+        printf(", \"%s_median_us\": %.1f, \"%s_mean_us\": %.1f, \"%s_return_s\": %.2f, \"%s_steps\": %.1f",
+               policies[pol], quantile(us, REPS, 0.5), policies[pol], us_sum / REPS, policies[pol],
+               ret_sum / REPS, policies[pol], steps_sum / REPS);
+    }
+    printf("},\n");
+    tat_session_free(s);
+}
+
 int main(int argc, char **argv) {
     int episodes = argc > 1 ? atoi(argv[1]) : 1000;
     uint64_t seed = argc > 2 ? strtoull(argv[2], NULL, 10) : 1;
@@ -106,6 +152,8 @@ int main(int argc, char **argv) {
     run_policy("random", 1, episodes, seed, &p);
     run_copy(50, &p);
     run_copy(500, &p);
+    run_rollout("initial", 0, &p);
+    run_rollout("mid", 12, &p);
     tat_world *w = tat_world_new(&p);
     printf("  \"world_bytes_initial\": %zu\n}\n", tat_world_memory(w));
     tat_world_free(w);

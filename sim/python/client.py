@@ -4,7 +4,9 @@ Every input byte gets exactly one reply, in order (terminate excepted), so input
 pipelined: `send()` writes many inputs in one syscall and `recv(n)` reads the n replies.
 Searches and actors that evaluate many candidate actions from one saved state
 (restore, a, restore, b, ...) spend most of their time in round trips; pipelining turns
-n round trips into one.
+n round trips into one. `rollout()` evaluates a state by a whole episode's remainder in
+one round trip (the server plays a default policy to the end on a copy of the world), and
+`rollouts(n)` pipelines n of them.
 
 The hot path is one `recv_into` a fixed buffer, one `struct.unpack_from` and one
 `np.frombuffer` per reply; no per-byte Python.
@@ -36,10 +38,12 @@ from .protocol import (
     Header,
     Observation,
     ProtocolError,
+    RolloutPolicy,
     decode_first_output,
     decode_observation,
     first_output_length,
     message_length,
+    rollout_input,
 )
 from .server import ServerConfig, TatServer
 
@@ -53,6 +57,10 @@ _TERMINATE_BYTES = bytes(range(INPUT_TERMINATE, INPUT_TERMINATE + 32))
 
 class ConnectionClosedError(ConnectionError):
     """The server closed the connection while replies were still owed."""
+
+
+class RolloutRejectedError(RuntimeError):
+    """The server rejected a ROLLOUT of a known policy (it could not copy the world)."""
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -138,6 +146,25 @@ class TatClient:
         """Copy the saved world back (rejected if nothing was saved); futures are resampled."""
         return self._one(INPUT_RESTORE)
 
+    def rollout(self, policy: int = RolloutPolicy.IDLE) -> float:
+        """The return of one rollout from the current state: the server plays `policy`
+        (0 idle, 1 uniformly random valid) to the episode's end on a copy of the world and
+        replies with the unchanged state (`last`, its `rollout` flag set). The world, the
+        save slot and the clock stay; the PRNG runs on, so repeated rollouts differ. 0 once
+        the episode is over."""
+        return self._rollout_return(self._one(rollout_input(policy)))
+
+    def rollouts(self, n: int, policy: int = RolloutPolicy.IDLE) -> list[float]:
+        """The returns of n rollouts from the current state, pipelined (one round trip)."""
+        byte = rollout_input(policy)
+        return [self._rollout_return(o) for o in self.pipeline(bytes((byte,)) * n)]
+
+    @staticmethod
+    def _rollout_return(obs: Observation) -> float:
+        if obs.rejected or not obs.rollout:
+            raise RolloutRejectedError("tat-server rejected a rollout (out of memory?)")
+        return obs.reward
+
     def _one(self, byte: int) -> Observation:
         self.send((byte,))
         return self.recv(1)[0]
@@ -148,9 +175,10 @@ class TatClient:
         """Write input bytes in one syscall without waiting; read the replies with `recv`.
 
         Each item is one input byte: action ids 0-9 are their own byte, controls are
-        INPUT_RESET/INPUT_SAVE/INPUT_RESTORE. Unknown bytes are sent as they are (the server
-        answers them as rejected); terminate is refused here because it gets no reply — use
-        `close()`.
+        INPUT_RESET/INPUT_SAVE/INPUT_RESTORE and `rollout_input(policy)` (its reply is the
+        unchanged state with `rollout` set and the return as `reward`). Unknown bytes are
+        sent as they are (the server answers them as rejected); terminate is refused here
+        because it gets no reply — use `close()`.
         """
         data = bytes(inputs)
         if len(data.translate(None, _TERMINATE_BYTES)) != len(data):
@@ -218,7 +246,9 @@ class TatClient:
             steps, partial = self._clock
             self._clock = (steps + 1, partial) if obs.reward == self._dt32 else (steps, partial + obs.reward)
             return
-        control = byte >> CONTROL_SHIFT  # the server ignores a control's low bits
+        # The server ignores the low bits of reset/save/restore; a rollout changes
+        # neither the world nor the clock.
+        control = byte >> CONTROL_SHIFT
         if control == Control.RESET:
             self._clock = (0, 0.0)
         elif control == Control.SAVE:

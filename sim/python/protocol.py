@@ -8,17 +8,18 @@ The byte layouts, all multi-byte numbers big-endian::
       | u8 13| u8 10   | u8 5    | 500, 100, 500, 100, 500                     |
       +------+---------+---------+---------------------------------------------+
 
-    input (1 byte)            bit 7..5 control id (1 reset 2 save 3 restore 4 terminate)
-      +-----+-------+         bit 4..0 action id 0-9 when the control id is 0
-      | ccc | aaaaa |
-      +-----+-------+
+    input (1 byte)            bit 7..5 control id (1 reset 2 save 3 restore 4 terminate
+      +-----+-------+                  5 rollout)
+      | ccc | aaaaa |         bit 4..0 action id 0-9 when the control id is 0,
+      +-----+-------+                  rollout policy 0 idle / 1 random when it is 5
 
     regular output            offset 0   reward f32
       header (13 bytes)              4   gold f32
                                      8   target x u8, 9 target y u8
                                     10   valid mask u16: action a valid <=> bit 9-a set
                                     12   flags u8: bit0 terminal, bit1 sparse,
-                                                   bit2 truncated, bit3 rejected
+                                                   bit2 truncated, bit3 rejected,
+                                                   bit4 rollout (reward = its return)
       dense map (flags bit1 = 0)    13   169 field bytes, [x, y] at x + 13*y   -> 182 bytes
       sparse map (flags bit1 = 1)   13   count n u16, then n x (field, x, y)   -> 15 + 3n bytes
                                          in increasing x + 13*y, used iff n <= 56
@@ -67,6 +68,16 @@ class Control(IntEnum):
     SAVE = 2
     RESTORE = 3
     TERMINATE = 4
+    ROLLOUT = 5
+    """Play a default policy (the low 5 bits) to the episode's end on a copy of the world;
+    the reply is the unchanged state whose reward is the return (docs/protocol.md)."""
+
+
+class RolloutPolicy(IntEnum):
+    """The ROLLOUT input's default policies (its low 5 bits); other ids are rejected."""
+
+    IDLE = 0  # action 0, the no-op, every step
+    RANDOM = 1  # uniformly among the valid actions, drawn from the connection's stream
 
 
 class Action(IntEnum):
@@ -100,6 +111,8 @@ INPUT_RESET = Control.RESET << CONTROL_SHIFT  # 0x20
 INPUT_SAVE = Control.SAVE << CONTROL_SHIFT  # 0x40
 INPUT_RESTORE = Control.RESTORE << CONTROL_SHIFT  # 0x60
 INPUT_TERMINATE = Control.TERMINATE << CONTROL_SHIFT  # 0x80
+INPUT_ROLLOUT = Control.ROLLOUT << CONTROL_SHIFT  # 0xA0: ROLLOUT with policy 0 (idle)
+N_ROLLOUT_POLICIES = len(RolloutPolicy)
 
 # === Flags and field bytes ==========================================================
 
@@ -107,7 +120,9 @@ FLAG_TERMINAL = 1 << 0
 FLAG_SPARSE = 1 << 1
 FLAG_TRUNCATED = 1 << 2
 FLAG_REJECTED = 1 << 3
-FLAGS_KNOWN = FLAG_TERMINAL | FLAG_SPARSE | FLAG_TRUNCATED | FLAG_REJECTED
+FLAG_ROLLOUT = 1 << 4
+"""The reply to an accepted ROLLOUT: the current state, its reward the rollout's return."""
+FLAGS_KNOWN = FLAG_TERMINAL | FLAG_SPARSE | FLAG_TRUNCATED | FLAG_REJECTED | FLAG_ROLLOUT
 
 FIELD_BUILDING = 0x80
 FIELD_TYPE_SHIFT = 4
@@ -144,6 +159,13 @@ def encode_input(action: int | None = None, control: int | None = None) -> bytes
     if not 0 <= int(action) < N_ACTIONS:
         raise ValueError(f"action id must be 0-{N_ACTIONS - 1}, got {action}")
     return bytes((int(action),))
+
+
+def rollout_input(policy: int = RolloutPolicy.IDLE) -> int:
+    """The ROLLOUT input byte of a default policy: 0xA0 idle, 0xA1 uniformly random valid."""
+    if not 0 <= int(policy) < N_ROLLOUT_POLICIES:
+        raise ValueError(f"rollout policy must be 0-{N_ROLLOUT_POLICIES - 1} (idle, random), got {policy}")
+    return INPUT_ROLLOUT | int(policy)
 
 
 # === First output ===================================================================
@@ -197,7 +219,8 @@ class Observation:
     """
 
     reward: float
-    """Simulated seconds the main building stood during the step (0 for controls/rejects)."""
+    """Simulated seconds the main building stood during the step (0 for controls/rejects);
+    for a rollout reply the rollout's return: the seconds it stood from now to the end."""
     gold: float
     target: tuple[int, int]
     """Target location (x, y)."""
@@ -210,6 +233,8 @@ class Observation:
     map: np.ndarray = field(repr=False)
     """uint8[13, 13] field bytes indexed [x, y]."""
     raw: bytes = field(repr=False)
+    rollout: bool = False
+    """The reply to a ROLLOUT: the state is the current one, unchanged; `reward` is the return."""
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Observation) and self.raw == other.raw
@@ -335,6 +360,7 @@ def decode_observation(data: bytes | bytearray | memoryview) -> Observation:
         rejected=bool(flags & FLAG_REJECTED),
         map=grid,
         raw=raw,
+        rollout=bool(flags & FLAG_ROLLOUT),
     )
 
 
@@ -390,6 +416,7 @@ def encode_observation(
     terminal: bool = False,
     truncated: bool = False,
     rejected: bool = False,
+    rollout: bool = False,
 ) -> bytes:
     """Build a regular output the way the server must (dense/sparse choice included).
 
@@ -405,6 +432,7 @@ def encode_observation(
     flat = grid.T.reshape(-1)  # grid[x, y] -> flat[x + 13y]
     index = np.flatnonzero(flat)
     flags = (terminal and FLAG_TERMINAL) | (truncated and FLAG_TRUNCATED) | (rejected and FLAG_REJECTED)
+    flags |= rollout and FLAG_ROLLOUT
     sparse = len(index) <= SPARSE_MAX_FIELDS
     flags |= FLAG_SPARSE if sparse else 0
     head = _HEADER.pack(reward, gold, target[0], target[1], mask, flags)

@@ -127,7 +127,8 @@ static void encode_header(const tat_world *w, float reward, uint8_t flags, uint8
 size_t tat_encode_state(const tat_world *w, float reward, uint8_t extra_flags, uint8_t *out) {
     uint8_t dense[TAT_WIRE_FIELDS], triplets[TAT_WIRE_FIELDS * TAT_SPARSE_ENTRY_LEN];
     int nonempty = encode_fields(w, dense, triplets);
-    uint8_t flags = extra_flags & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED | TAT_FLAG_REJECTED);
+    uint8_t flags =
+        extra_flags & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED | TAT_FLAG_REJECTED | TAT_FLAG_ROLLOUT);
     if (tat_world_terminal(w)) flags |= TAT_FLAG_TERMINAL;
     if (tat_world_truncated(w)) flags |= TAT_FLAG_TRUNCATED;
     if (nonempty <= TAT_SPARSE_MAX) flags |= TAT_FLAG_SPARSE;

@@ -31,9 +31,9 @@ uint8_t tat_encode_field(tat_building_type type, double health, uint32_t infecte
 uint16_t tat_encode_valid(uint16_t world_mask);
 
 /* The regular output of `w` into `out` (at least TAT_MAX_OUTPUT_LEN bytes);
- * returns its length. `extra_flags` may carry TAT_FLAG_REJECTED (or terminal /
- * truncated, which are also read from the world); the sparse bit is decided here
- * and unknown bits are dropped. */
+ * returns its length. `extra_flags` may carry TAT_FLAG_REJECTED or TAT_FLAG_ROLLOUT
+ * (or terminal / truncated, which are also read from the world); the sparse bit is
+ * decided here and unknown bits are dropped. */
 size_t tat_encode_state(const tat_world *w, float reward, uint8_t extra_flags, uint8_t *out);
 
 #endif

@@ -19,7 +19,9 @@
  *     |  ctl  |  action   |   ctl 0: action id = low 5 bits (0-9; 10-31 are rejected)
  *     +-------+-----------+   ctl 1 reset, 2 save, 3 restore: low 5 bits ignored
  *                             ctl 4 terminate (no reply, connection closed)
- *                             ctl 5, 6, 7 are rejected
+ *                             ctl 5 rollout: low 5 bits = policy (0 idle, 1 random;
+ *                                   2-31 are rejected)
+ *                             ctl 6, 7 are rejected
  *
  * REGULAR OUTPUT (server -> client, one per input except terminate)
  *
@@ -34,11 +36,12 @@
  *                | 0  unused  | 0 | 1 | 2 | 3 | 4 | 5 | 6 | 7 | 8 | 9 |  action a <=> bit 9-a
  *                +------------+---+---+---+---+---+---+---+---+---+---+
  *
- *   flags (u8):    7        4   3   2   1   0
- *                +------------+---+---+---+---+
- *                | 0  unused  | R | C | S | T |  T terminal (main building destroyed)
- *                +------------+---+---+---+---+  S sparse map      C truncated (max time)
+ *   flags (u8):    7    5   4   3   2   1   0
+ *                +--------+---+---+---+---+---+
+ *                | unused | O | R | C | S | T |  T terminal (main building destroyed)
+ *                +--------+---+---+---+---+---+  S sparse map      C truncated (max time)
  *                                                R rejected (world unchanged, reward 0)
+ *                                                O rollout reply (reward = its return)
  *
  *   dense map (S = 0), the message is 182 bytes:
  *
@@ -94,6 +97,12 @@
 #define TAT_CTL_SAVE 2
 #define TAT_CTL_RESTORE 3
 #define TAT_CTL_TERMINATE 4
+#define TAT_CTL_ROLLOUT 5
+
+/* ROLLOUT policies (the low 5 bits of a ctl-5 input): play this every step. */
+#define TAT_ROLLOUT_IDLE 0   /* action 0, the no-op */
+#define TAT_ROLLOUT_RANDOM 1 /* uniformly among the valid actions, from the connection's stream */
+#define TAT_ROLLOUT_POLICIES 2 /* ids 2-31 are rejected */
 
 /* === Regular output: the 13-byte header =================================== */
 
@@ -114,7 +123,8 @@
 #define TAT_FLAG_SPARSE 0x02
 #define TAT_FLAG_TRUNCATED 0x04
 #define TAT_FLAG_REJECTED 0x08
-#define TAT_FLAGS_KNOWN 0x0F
+#define TAT_FLAG_ROLLOUT 0x10 /* the reply to an accepted ROLLOUT; never with R */
+#define TAT_FLAGS_KNOWN 0x1F
 
 /* === Regular output: the map ============================================== */
 

@@ -4,12 +4,14 @@
 #include <stdlib.h>
 
 #include "encode.h"
+#include "rollout.h"
 
 struct tat_session {
     const tat_params *params; /* shared, read-only */
     tat_world *world;         /* the live episode */
     tat_world *saved;         /* save slot; NULL until the first save */
     bool has_save;            /* the slot holds a state */
+    tat_world *scratch;       /* rollouts play on this copy; NULL until the first one */
     tat_rng rng;              /* this connection's stream, never saved or restored */
 };
 
@@ -34,6 +36,7 @@ void tat_session_free(tat_session *s) {
     if (!s) return;
     tat_world_free(s->world);
     tat_world_free(s->saved);
+    tat_world_free(s->scratch);
     free(s);
 }
 
@@ -43,6 +46,11 @@ const tat_world *tat_session_world(const tat_session *s) { return s->world; }
 bool tat_session_has_save(const tat_session *s) { return s->has_save; }
 
 /* === Control actions ======================================================= */
+
+/* The regular output of the current state. */
+static size_t reply(const tat_session *s, float reward, bool rejected, uint8_t *out) {
+    return tat_encode_state(s->world, reward, rejected ? TAT_FLAG_REJECTED : 0, out);
+}
 
 /* Copy the world into the slot (allocated on first use); false when out of memory,
  * the slot then keeps what it held. */
@@ -62,12 +70,22 @@ static bool session_restore(tat_session *s) {
     return s->has_save && tat_world_copy(s->world, s->saved);
 }
 
-/* === Input ================================================================= */
-
-/* The regular output of the current state. */
-static size_t reply(const tat_session *s, float reward, bool rejected, uint8_t *out) {
-    return tat_encode_state(s->world, reward, rejected ? TAT_FLAG_REJECTED : 0, out);
+/* Play `policy` to the end on the scratch copy (allocated on first use, then reused:
+ * its arrays keep their capacity) and answer with the unchanged current state whose
+ * reward is the return and whose O flag is set. The world and the save slot are not
+ * touched; the PRNG runs on. An ended episode answers 0 without playing; an unknown
+ * policy or a failed copy (out of memory) is rejected. */
+static size_t session_rollout(tat_session *s, unsigned policy, uint8_t *out) {
+    if (policy >= TAT_ROLLOUT_POLICIES) return reply(s, 0.0f, true, out);
+    if (tat_world_terminal(s->world) || tat_world_truncated(s->world))
+        return tat_encode_state(s->world, 0.0f, TAT_FLAG_ROLLOUT, out);
+    if (!s->scratch && !(s->scratch = tat_world_new(s->params))) return reply(s, 0.0f, true, out);
+    if (!tat_world_copy(s->scratch, s->world)) return reply(s, 0.0f, true, out);
+    tat_rollout_result r = tat_rollout_play(s->scratch, &s->rng, policy);
+    return tat_encode_state(s->world, (float)r.ret, TAT_FLAG_ROLLOUT, out);
 }
+
+/* === Input ================================================================= */
 
 /* Action ids 0-9 go to the world, which rejects what is invalid now; 10-31 are
  * rejected here. */
@@ -93,7 +111,9 @@ size_t tat_session_input(tat_session *s, uint8_t input, uint8_t *out, bool *clos
     case TAT_CTL_TERMINATE:
         *close = true;
         return 0;
-    default: /* control ids 5-7 are unknown */
+    case TAT_CTL_ROLLOUT:
+        return session_rollout(s, TAT_INPUT_ACTION(input), out);
+    default: /* control ids 6 and 7 are unknown */
         return reply(s, 0.0f, true, out);
     }
 }

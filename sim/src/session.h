@@ -1,8 +1,9 @@
 /* session.h — one connection's state machine: input byte in, reply bytes out.
  *
  * A session owns one world, one save slot (a second world, empty until the first
- * save) and its own PRNG stream. It implements the input rules of protocol.h
- * exactly and never does I/O; tat-server (or a test) moves the bytes.
+ * save), a scratch world that rollouts play on (allocated by the first rollout) and
+ * its own PRNG stream. It implements the input rules of protocol.h exactly and
+ * never does I/O; tat-server (or a test) moves the bytes.
  *
  *   tat_session *s = tat_session_new(&params, &stream);
  *   len = tat_session_input(s, byte, out, &close);   // out: TAT_MAX_OUTPUT_LEN

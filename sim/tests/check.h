@@ -6,8 +6,9 @@
  * (dense 182, sparse 15 + 3n with n <= 56), flags and mask use only known bits,
  * targets and sparse coordinates lie on the map, sparse entries are non-empty and
  * strictly increasing, building types are 0-4, a dense map has more than 56
- * non-empty fields, rejected replies carry reward 0, an ended episode has no
- * valid action, and the main building stands unless the state is terminal. */
+ * non-empty fields, rejected replies carry reward 0 and no rollout flag, a rollout
+ * of an ended episode returns 0, an ended episode has no valid action, and the
+ * main building stands unless the state is terminal. */
 #ifndef TAT_TEST_CHECK_H
 #define TAT_TEST_CHECK_H
 
@@ -71,6 +72,9 @@ static inline const char *check_output(const uint8_t *msg, size_t len) {
     if (!isfinite(reward) || reward < 0) return "reward not finite and >= 0";
     if (!isfinite(gold) || gold < 0) return "gold not finite and >= 0";
     if ((flags & TAT_FLAG_REJECTED) && reward != 0) return "rejected with a non-zero reward";
+    if ((flags & TAT_FLAG_REJECTED) && (flags & TAT_FLAG_ROLLOUT)) return "rejected and rollout both set";
+    if ((flags & TAT_FLAG_ROLLOUT) && (flags & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED)) && reward != 0)
+        return "rollout of an ended episode with a non-zero return";
     if ((flags & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED)) && valid != 0)
         return "valid actions after the episode ended";
     if (!(flags & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED)) && !(valid & TAT_VALID_BIT(0)))

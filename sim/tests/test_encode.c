@@ -141,7 +141,7 @@ TEST(sparse_iff_at_most_56_nonempty) {
     }
 }
 
-TEST(extra_flags_rejected_kept_sparse_dropped) {
+TEST(extra_flags_rejected_and_rollout_kept_sparse_dropped) {
     tat_params p = params_1s();
     tat_world *w = walled_world(&p, 60);
     ASSERT(w);
@@ -149,8 +149,9 @@ TEST(extra_flags_rejected_kept_sparse_dropped) {
     tat_encode_state(w, 0.0f, 0xff, out);
     tat_world_free(w);
     /* Unknown bits and the sparse bit are the encoder's to decide; terminal,
-     * truncated and rejected from the caller are kept. 61 fields: dense. */
-    ASSERT_EQ_INT(out[TAT_OFF_FLAGS], TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED | TAT_FLAG_REJECTED);
+     * truncated, rejected and rollout from the caller are kept. 61 fields: dense. */
+    ASSERT_EQ_INT(out[TAT_OFF_FLAGS],
+                  TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED | TAT_FLAG_REJECTED | TAT_FLAG_ROLLOUT);
 }
 
 /* === Board fixture ========================================================= */

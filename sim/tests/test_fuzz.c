@@ -1,6 +1,7 @@
 /* test_fuzz.c — random input streams through many sessions (a few seconds, under
  * ASan/UBSan): every reply must be well-formed (check.h), rejections must repeat
- * the previous state, restores must repeat the save, resets the initial state. */
+ * the previous state, restores must repeat the save, resets the initial state,
+ * rollouts must repeat the state with a return no longer than the time left. */
 #include "test.h"
 
 #include <time.h>
@@ -23,8 +24,9 @@ typedef struct {
 /* Milliseconds of process CPU time. */
 static long cpu_ms(void) { return (long)(clock() / (CLOCKS_PER_SEC / 1000)); }
 
-/* A random input byte: mostly actions 0-9, some controls, some anything; about
- * one in 300 terminates, so sessions get deep into their episodes. */
+/* A random input byte: mostly actions 0-9, some controls (rollouts mostly with a
+ * known policy), some anything; about one in 300 terminates, so sessions get deep
+ * into their episodes. */
 static uint8_t random_input(tat_rng *rng) {
     uint64_t r = tat_rng_next(rng);
     unsigned kind = (unsigned)(r % 1000);
@@ -34,22 +36,25 @@ static uint8_t random_input(tat_rng *rng) {
     if (kind < 790) return TAT_INPUT(TAT_CTL_SAVE, kind < 750 ? 0 : low);
     if (kind < 850) return TAT_INPUT(TAT_CTL_RESTORE, kind < 810 ? 0 : low);
     if (kind < 852) return TAT_INPUT(TAT_CTL_TERMINATE, low);
+    if (kind < 872) return TAT_INPUT(TAT_CTL_ROLLOUT, kind < 867 ? low % TAT_ROLLOUT_POLICIES : low);
     uint8_t any = (uint8_t)(r >> 24);
-    return TAT_INPUT_CTL(any) == TAT_CTL_TERMINATE ? (uint8_t)(any | 0x20) : any; /* ctl 5 */
+    return TAT_INPUT_CTL(any) == TAT_CTL_TERMINATE ? (uint8_t)(any | 0x20) : any; /* ctl 5: a rollout */
 }
 
-/* prev with reward 0 and the rejected flag: what a rejected input must answer. */
+/* prev with reward 0, the rejected flag and no rollout flag: what a rejected input
+ * must answer. */
 static msg rejected_of(const msg *prev) {
     msg m = *prev;
     memset(m.bytes + TAT_OFF_REWARD, 0, 4);
+    m.bytes[TAT_OFF_FLAGS] &= (uint8_t)~TAT_FLAG_ROLLOUT;
     m.bytes[TAT_OFF_FLAGS] |= TAT_FLAG_REJECTED;
     return m;
 }
 
-/* The state bytes of a reply, rejected flag cleared, for comparing states. */
+/* The state bytes of a reply, rejected and rollout flags cleared, for comparing states. */
 static msg state_of(const msg *m) {
     msg s = *m;
-    s.bytes[TAT_OFF_FLAGS] &= (uint8_t)~TAT_FLAG_REJECTED;
+    s.bytes[TAT_OFF_FLAGS] &= (uint8_t)~(TAT_FLAG_REJECTED | TAT_FLAG_ROLLOUT);
     return s;
 }
 
@@ -57,18 +62,22 @@ static bool msg_eq(const msg *a, const msg *b) {
     return a->len == b->len && memcmp(a->bytes, b->bytes, a->len) == 0;
 }
 
-/* Check one reply against what the input and history imply; NULL when fine. */
+/* Check one reply against what the input and history imply; NULL when fine. `left`
+ * is the time the episode had left before the input. */
 static const char *check_reply(uint8_t in, const msg *r, const msg *prev, const msg *initial,
-                               const msg *saved, bool has_save) {
+                               const msg *saved, bool has_save, double left) {
     const char *why = check_output(r->bytes, r->len);
     if (why) return why;
     bool rejected = (r->bytes[TAT_OFF_FLAGS] & TAT_FLAG_REJECTED) != 0;
+    bool rollout = (r->bytes[TAT_OFF_FLAGS] & TAT_FLAG_ROLLOUT) != 0;
     unsigned ctl = TAT_INPUT_CTL(in);
     if (rejected) {
         msg want = rejected_of(prev);
         return msg_eq(r, &want) ? NULL : "a rejection changed the state";
     }
-    bool must_reject = ctl >= 5 || (ctl == TAT_CTL_ACTION && TAT_INPUT_ACTION(in) >= TAT_ACTIONS) ||
+    if (rollout != (ctl == TAT_CTL_ROLLOUT)) return "the rollout flag on a non-rollout reply, or missing";
+    bool must_reject = ctl >= 6 || (ctl == TAT_CTL_ROLLOUT && TAT_INPUT_ACTION(in) >= TAT_ROLLOUT_POLICIES) ||
+                       (ctl == TAT_CTL_ACTION && TAT_INPUT_ACTION(in) >= TAT_ACTIONS) ||
                        (ctl == TAT_CTL_RESTORE && !has_save) ||
                        (ctl == TAT_CTL_ACTION && !(tat_get_u16(prev->bytes + TAT_OFF_VALID) &
                                                    TAT_VALID_BIT(TAT_INPUT_ACTION(in))));
@@ -76,10 +85,17 @@ static const char *check_reply(uint8_t in, const msg *r, const msg *prev, const 
     msg st = state_of(r);
     if (ctl == TAT_CTL_RESET && !msg_eq(&st, initial)) return "reset is not the initial state";
     if (ctl == TAT_CTL_RESTORE && !msg_eq(&st, saved)) return "restore is not the saved state";
-    if (ctl == TAT_CTL_SAVE) {
+    if (ctl == TAT_CTL_SAVE || ctl == TAT_CTL_ROLLOUT) {
         msg want = state_of(prev);
         memset(want.bytes + TAT_OFF_REWARD, 0, 4);
-        if (!msg_eq(&st, &want)) return "save changed the state";
+        memset(st.bytes + TAT_OFF_REWARD, 0, 4);
+        if (!msg_eq(&st, &want)) return ctl == TAT_CTL_SAVE ? "save changed the state" : "rollout changed the state";
+    }
+    if (ctl == TAT_CTL_ROLLOUT) {
+        float ret = tat_get_f32(r->bytes + TAT_OFF_REWARD);
+        bool ended = (prev->bytes[TAT_OFF_FLAGS] & (TAT_FLAG_TERMINAL | TAT_FLAG_TRUNCATED)) != 0;
+        if (ended ? ret != 0 : !(ret > 0)) return "rollout return is not 0 exactly when the episode is over";
+        if (ret > left * (1 + 1e-6)) return "rollout return longer than the time left";
     }
     return NULL;
 }
@@ -95,6 +111,7 @@ static const char *fuzz_session(const tat_params *p, tat_rng *stream, tat_rng *i
     const char *why = NULL;
     for (int i = 0; i < MAX_INPUTS && !why; i++) {
         uint8_t in = random_input(inputs);
+        double left = p->max_time - tat_world_time(tat_session_world(s));
         bool close = false;
         r.len = tat_session_input(s, in, r.bytes, &close);
         if (close) {
@@ -102,7 +119,7 @@ static const char *fuzz_session(const tat_params *p, tat_rng *stream, tat_rng *i
             break;
         }
         if (TAT_INPUT_CTL(in) == TAT_CTL_TERMINATE) why = "terminate did not close";
-        else why = check_reply(in, &r, &prev, &initial, &saved, has_save);
+        else why = check_reply(in, &r, &prev, &initial, &saved, has_save, left);
         if (!why && TAT_INPUT_CTL(in) == TAT_CTL_SAVE && !(r.bytes[TAT_OFF_FLAGS] & TAT_FLAG_REJECTED)) {
             saved = state_of(&r);
             has_save = true;
@@ -155,10 +172,13 @@ TEST(every_single_byte_from_the_initial_state) {
         ASSERT(check_output(r.bytes, r.len) == NULL);
         bool rejected = (r.bytes[TAT_OFF_FLAGS] & TAT_FLAG_REJECTED) != 0;
         /* From s0 exactly these are accepted: idle, the 4 moves, house, wall,
-         * reset and save; restore has no slot, tesla/turret lack gold. */
+         * reset, save and the rollouts of policies 0 and 1; restore has no slot,
+         * tesla/turret lack gold. */
         unsigned ctl = TAT_INPUT_CTL(b), a = TAT_INPUT_ACTION(b);
-        bool accepted = (ctl == 0 && (a <= 5 || a == 8)) || ctl == TAT_CTL_RESET || ctl == TAT_CTL_SAVE;
+        bool accepted = (ctl == 0 && (a <= 5 || a == 8)) || ctl == TAT_CTL_RESET || ctl == TAT_CTL_SAVE ||
+                        (ctl == TAT_CTL_ROLLOUT && a < TAT_ROLLOUT_POLICIES);
         ASSERT_EQ_INT(rejected, !accepted);
+        ASSERT_EQ_INT((r.bytes[TAT_OFF_FLAGS] & TAT_FLAG_ROLLOUT) != 0, ctl == TAT_CTL_ROLLOUT && accepted);
     }
 }
 

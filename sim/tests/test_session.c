@@ -55,7 +55,7 @@ TEST(rejections_leave_the_world_unchanged) {
     tat_rng_seed(&pick, 4);
     tat_session *s = tat_session_new(&p, &rng);
     ASSERT(s);
-    static const uint8_t bad[] = {0x0a, 0x10, 0x1f, 0xa0, 0xb3, 0xc0, 0xe0, 0xff};
+    static const uint8_t bad[] = {0x0a, 0x10, 0x1f, 0xa2, 0xb3, 0xbf, 0xc0, 0xe0, 0xff};
     int checked = 0, failed = 0;
     msg m = snapshot(s);
     for (int step = 0; step < 40 && !failed; step++) {

@@ -1,0 +1,147 @@
+"""The learning curve of a run: the evaluator's results as figures, a summary and a PNG.
+
+`summarise` condenses one run's evaluations into the numbers issue-sized questions ask
+(best version, mean of the last three, first training time at or above a mark); `plot`
+draws one line per run against training minutes, each with its 95% band over the episodes,
+beside the thesis's final results and the baselines (Figure 8.3's axes). matplotlib is
+imported only when a plot is asked for.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from .dashboard_evals import BASELINES, THESIS_RESULTS
+from .results import EvalRecord
+
+MARKS = (30.0, 37.0)
+"""Returns whose first crossing the summary reports: the thesis's EXPI and EXPIRE."""
+
+
+def half_width(record: EvalRecord) -> float:
+    """Half-width of the 95% confidence interval of the mean return (normal approximation)."""
+    return 1.96 * record.std_return / math.sqrt(max(record.episodes, 1))
+
+
+@dataclass(frozen=True)
+class Summary:
+    """One run's curve in a few numbers (returns in seconds, times in training minutes)."""
+
+    versions: int
+    minutes: float
+    """Training minutes at the last evaluated version."""
+    best_version: int
+    best_return: float
+    best_minutes: float
+    last3_return: float
+    """Mean of the last three evaluations (fewer if there are fewer)."""
+    first_at: dict[str, float | None]
+    """Training minutes of the first evaluation at or above each mark; None if never."""
+    lowest_after_first_37: float | None
+    """The lowest evaluation after the first one at or above 37 s (None if never reached)."""
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def summarise(records: Sequence[EvalRecord]) -> Summary:
+    """The summary of one run's evaluations (in any order; at least one)."""
+    if not records:
+        raise ValueError("no evaluations to summarise")
+    rs = sorted(records, key=lambda r: r.version)
+    best = max(rs, key=lambda r: r.mean_return)
+    first_at: dict[str, float | None] = {}
+    for mark in MARKS:
+        hit = next((r for r in rs if r.mean_return >= mark), None)
+        first_at[f"{mark:g}"] = None if hit is None else hit.train_time / 60
+    first37 = next((i for i, r in enumerate(rs) if r.mean_return >= 37.0), None)
+    after = rs[first37 + 1:] if first37 is not None else []
+    return Summary(versions=len(rs), minutes=rs[-1].train_time / 60, best_version=best.version,
+                   best_return=best.mean_return, best_minutes=best.train_time / 60,
+                   last3_return=sum(r.mean_return for r in rs[-3:]) / len(rs[-3:]),
+                   first_at=first_at,
+                   lowest_after_first_37=min((r.mean_return for r in after), default=None))
+
+
+def format_summary(label: str, s: Summary) -> str:
+    """Two lines a reader takes in at a glance."""
+    def when(m: float | None) -> str:
+        return "not reached" if m is None else f"first at {m:.0f} min"
+    marks = ", ".join(f">= {k} s: {when(v)}" for k, v in s.first_at.items())
+    low = "" if s.lowest_after_first_37 is None else f"; lowest after the first >= 37 s: {s.lowest_after_first_37:.1f} s"
+    return (f"{label}: {s.versions} versions over {s.minutes:.0f} training minutes; best {s.best_return:.1f} s "
+            f"(v{s.best_version} at {s.best_minutes:.0f} min); mean of the last three {s.last3_return:.1f} s\n"
+            f"{' ' * len(label)}  {marks}{low}")
+
+
+@dataclass(frozen=True)
+class SelfPlay:
+    """The self-play games (network plus search) an actor played with one weights version."""
+
+    version: int
+    episodes: int
+    mean_return: float
+    std_return: float
+
+
+def selfplay_returns(replay_dir: Path) -> dict[int, SelfPlay]:
+    """Per weights version, the returns of the episodes stored in a replay's store (read-only)."""
+    import sqlite3
+
+    from ..replay.store import FILENAME as REPLAY_FILE
+
+    path = Path(replay_dir) / REPLAY_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no replay store at {path}")
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        rows = db.execute("SELECT weights_version, COUNT(*), AVG(total_return), "
+                          "AVG(total_return * total_return) FROM episodes GROUP BY weights_version").fetchall()
+    finally:
+        db.close()
+    return {int(v): SelfPlay(int(v), int(n), float(m), math.sqrt(max(0.0, float(m2) - float(m) ** 2)))
+            for v, n, m, m2 in rows}
+
+
+def plot(runs: dict[str, Sequence[EvalRecord]], path: Path, title: str = "",
+         selfplay: dict[str, dict[int, SelfPlay]] | None = None) -> Path:
+    """A PNG of evaluation return against training minutes, one line (and 95% band) per run;
+    with `selfplay`, each run's self-play return per version (search included) dashed beside it."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
+    for label, records in runs.items():
+        rs = sorted(records, key=lambda r: r.version)
+        x = [r.train_time / 60 for r in rs]
+        y = [r.mean_return for r in rs]
+        h = [half_width(r) for r in rs]
+        (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.4, label=f"{label}: network alone")
+        ax.fill_between(x, [a - b for a, b in zip(y, h)], [a + b for a, b in zip(y, h)],
+                        color=line.get_color(), alpha=0.18, linewidth=0)
+        games = (selfplay or {}).get(label)
+        if games:
+            at = [(t, games[r.version]) for t, r in zip(x, rs) if r.version in games]
+            ax.plot([t for t, _ in at], [g.mean_return for _, g in at], linestyle="--", linewidth=1.0,
+                    color=line.get_color(), alpha=0.8, label=f"{label}: self-play with search")
+    for agent, value in THESIS_RESULTS:
+        ax.axhline(value, color="0.35", linestyle="--", linewidth=0.9)
+        ax.annotate(f"thesis {agent.upper()} {value:g} s (~96 h)", (0, value), xytext=(2, 2),
+                    textcoords="offset points", fontsize=7, color="0.3", xycoords=("axes fraction", "data"))
+    for name, value in BASELINES:
+        ax.axhline(value, color="0.65", linestyle=":", linewidth=0.9)
+        ax.annotate(f"{name} {value:g} s", (1, value), xytext=(-2, -9), textcoords="offset points",
+                    fontsize=7, color="0.45", ha="right", xycoords=("axes fraction", "data"))
+    ax.set_xlabel("training time (minutes)")
+    ax.set_ylabel("mean survival, 50 network-only episodes (s)")
+    ax.set_title(title or "Evaluation return per weights version (95% band over the episodes)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(0.0, 0.93))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
