@@ -43,12 +43,13 @@ def run(args: argparse.Namespace) -> int:
 
     import zenoh
 
-    from tat.bus import config_from_args
-    from tat.lifecycle import configure_logging, stop_on_signals
+    from tat.bus import config_from_args, open_session
+    from tat.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     from .service import ActorConfig, default_actor_id, run_actor
 
     configure_logging(args.verbose)
+    import_tensorflow(args.verbose)
     try:
         config = ActorConfig(agent=args.agent, games=args.games, nodes=args.nodes,
                              rollout_weight=args.rollout_weight, rollout_policy=args.rollout_policy,
@@ -59,5 +60,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"tat actor: {exc}", file=sys.stderr)
         return 2
     stop = stop_on_signals()
-    with zenoh.open(config_from_args(args)) as session:
+    with open_session(config_from_args(args), "actor") as session:
         return run_actor(config, session, stop)

@@ -125,10 +125,11 @@ def run(args: argparse.Namespace) -> int:
     if len(args.store) != 1 or args.plot or args.json or args.csv:
         raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
     args.store = args.store[0]
-    from ..bus import config_from_args
-    from ..lifecycle import configure_logging, stop_on_signals
+    from ..bus import config_from_args, open_session
+    from ..lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
+    import_tensorflow(args.verbose)
     try:
         config = EvalConfig(store=args.store, run=args.run, id=args.id, episodes=args.episodes, every=args.every,
                             dt=args.dt, max_time=args.max_time, seed=args.seed)
@@ -142,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
 
     store = ResultStore(config.store)
     try:
-        with zenoh.open(config_from_args(args)) as session:
+        with open_session(config_from_args(args), "eval") as session:
             EvalService(config, session, store).run(stop)
     finally:
         store.close()

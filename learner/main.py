@@ -68,10 +68,11 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..bus import config_from_args as session_config
-    from ..lifecycle import configure_logging, stop_on_signals
+    from ..bus import config_from_args as session_config, open_session
+    from ..lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
+    import_tensorflow(args.verbose)
     try:
         config = config_from_args(args)
     except ValueError as exc:
@@ -81,6 +82,6 @@ def run(args: argparse.Namespace) -> int:
 
     from .service import LearnerService
 
-    with zenoh.open(session_config(args)) as session:
+    with open_session(session_config(args), "learner") as session:
         LearnerService(config, session).run(stop)
     return 0

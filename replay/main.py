@@ -36,7 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from ..bus import config_from_args
+    from ..bus import config_from_args, open_session
     from ..lifecycle import configure_logging, stop_on_signals
     from .service import ReplayService
 
@@ -45,6 +45,6 @@ def run(args: argparse.Namespace) -> int:
                           window=args.window, transitions=args.transitions, max_payload=args.max_payload,
                           metrics_interval=args.metrics_interval, seed=args.seed)
     stop = stop_on_signals()
-    with zenoh.open(config_from_args(args)) as session:
+    with open_session(config_from_args(args), "replay") as session:
         ReplayService(config, session).run(stop)
     return 0

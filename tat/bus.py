@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -166,6 +167,22 @@ def name_type(what: str) -> Callable[[str], str]:
 
 run_name = name_type("run name")
 """argparse type of --run."""
+
+
+def open_session(config: zenoh.Config, command: str) -> zenoh.Session:
+    """zenoh.open, or SystemExit with one line saying what failed and what to do (a router
+    that does not answer, an endpoint that cannot be listened on) instead of zenoh's trace."""
+    import zenoh
+
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        reason = re.sub(r"\s*at /\S+\.rs:\d+\.?", "", str(exc)).strip()  # zenoh's source locations
+        if "connect" in reason.lower():
+            hint = "is the router running? start one with `tat router`, or point --connect at one"
+        else:
+            hint = "is the port taken by another process? choose another with --listen"
+        raise SystemExit(f"tat {command}: {reason} ({hint})") from None
 
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:

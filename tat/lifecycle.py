@@ -8,7 +8,11 @@ files in its own `finally` blocks.
 from __future__ import annotations
 
 import logging
+import os
+import re
 import signal
+import sys
+import tempfile
 import threading
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s"
@@ -30,3 +34,35 @@ def stop_on_signals(signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)) 
     for s in signals:
         signal.signal(s, handler)
     return stop
+
+
+TENSORFLOW_NOISE = re.compile(
+    r"All log messages before absl::InitializeLog|oneDNN custom operations are on|cpu_feature_guard|"
+    r"This TensorFlow binary is optimized to use|rebuild TensorFlow with the appropriate compiler flags|"
+    r"Unable to register cu(DNN|FFT|BLAS) factory|TF-TRT Warning|computation placer already registered")
+"""TensorFlow's start-up lines, written by its C++ libraries to file descriptor 2 while they load;
+TF_CPP_MIN_LOG_LEVEL does not reach the ones absl prints before its logging is initialised."""
+
+
+def import_tensorflow(verbose: int = 0) -> None:
+    """Import TensorFlow now, its start-up lines dropped unless `verbose` (other lines it
+    writes while loading, such as real errors, still reach stderr)."""
+    if "tensorflow" in sys.modules:
+        return
+    if verbose:
+        import tensorflow  # noqa: F401
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            import tensorflow  # noqa: F401
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            caught.seek(0)
+            lines = caught.read().decode(errors="replace").splitlines()
+    rest = [line for line in lines if line.strip() and not TENSORFLOW_NOISE.search(line)]
+    if rest:
+        print("\n".join(rest), file=sys.stderr, flush=True)

@@ -31,12 +31,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from .bus import make_config
+    from .bus import make_config, open_session
 
     configure_logging(args.verbose)
     stop = stop_on_signals()
     listen = args.listen or [DEFAULT_LISTEN]
-    with zenoh.open(make_config(list(args.connect), listen, mode="router")) as session:
+    with open_session(make_config(list(args.connect), listen, mode="router"), "router") as session:
         log.info("router %s listening on %s", session.zid(), ", ".join(listen))
         while not stop.wait(POLL_S):
             pass

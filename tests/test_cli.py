@@ -39,3 +39,28 @@ def test_bad_environment_value_is_a_clear_error() -> None:
                          timeout=60, env={"TAT_EPISODES": "many", "PATH": ""})
     assert out.returncode == 2
     assert "invalid int value: 'many'" in out.stderr
+
+
+def test_no_router_is_one_clear_line_without_tensorflow_noise(tmp_path) -> None:
+    """A service that cannot reach its router says so in one line (no zenoh trace, no
+    TensorFlow start-up lines) and exits non-zero; a taken port likewise for the router."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nobody listens there
+    nowhere = ["--connect", f"tcp/127.0.0.1:{port}"]
+    for command in (["actor", "--spool", str(tmp_path / "spool")], ["learner", "--dashboard", "off"],
+                    ["eval", "--store", str(tmp_path / "evals")], ["replay", "--store", str(tmp_path / "replay")]):
+        done = subprocess.run([sys.executable, "-m", "tat.cli", *command, *nowhere], capture_output=True,
+                              text=True, timeout=120)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode != 0 and len(lines) == 1, done.stderr
+        assert lines[0].startswith(f"tat {command[0]}: ") and "tat router" in lines[0], lines
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        done = subprocess.run([sys.executable, "-m", "tat.cli", "router", "--listen", f"tcp/127.0.0.1:{busy}"],
+                              capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0 and done.stderr.count("\n") == 1 and "--listen" in done.stderr, done.stderr

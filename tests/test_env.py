@@ -99,3 +99,16 @@ def test_render_ansi(server_binary) -> None:
         assert text.splitlines()[11] == "......M......" and "gold=30" in text
     finally:
         env.close()
+
+
+def test_exiting_without_close_is_clean(server_binary) -> None:
+    """Reset, step, and leave: the interpreter's exit stops the server (it used to abort with
+    "Fatal Python error: _enter_buffered_busy", exit 134, three times out of three)."""
+    import os
+    import subprocess
+    import sys
+    script = "from tat.sim.env import TatEnv\nenv = TatEnv()\nenv.reset(seed=1)\nenv.step(0)\n"
+    for _ in range(3):
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
+                              env={**os.environ, "TAT_SERVER": str(server_binary)})
+        assert done.returncode == 0 and "Fatal" not in done.stderr, done.stderr[-2000:]

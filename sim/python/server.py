@@ -8,12 +8,14 @@ messages.
 """
 from __future__ import annotations
 
+import atexit
 import os
 import selectors
 import shutil
 import subprocess
 import threading
 import time
+import weakref
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -132,6 +134,7 @@ class TatServer:
             raise ServerError(f"{' '.join(cmd)} did not report a port: {self.output()}") from None
         self._drainer = threading.Thread(target=self._drain, args=(self._proc.stdout,), daemon=True)
         self._drainer.start()
+        _RUNNING.add(self)
         return self
 
     def _read_first_line(self, stream: IO[bytes]) -> str:
@@ -164,6 +167,7 @@ class TatServer:
     def stop(self, timeout: float = 5.0) -> int | None:
         """SIGTERM, then SIGKILL after `timeout`; returns the exit code (None if never started)."""
         proc, self._proc = self._proc, None
+        _RUNNING.discard(self)
         if proc is None:
             return None
         if proc.poll() is None:
@@ -173,10 +177,12 @@ class TatServer:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout)
-        if self._drainer is not None:
-            self._drainer.join(timeout)  # the pipe reaches EOF once the process is gone
-            self._drainer = None
-        if proc.stdout:
+        drainer, self._drainer = self._drainer, None
+        if drainer is not None:
+            drainer.join(timeout)  # the pipe reaches EOF once the process is gone
+        # Closing the pipe while the drainer still reads it is fatal at interpreter exit
+        # (_enter_buffered_busy): only a finished drainer's pipe is closed here.
+        if proc.stdout and (drainer is None or not drainer.is_alive()):
             proc.stdout.close()
         return proc.returncode
 
@@ -220,3 +226,14 @@ class TatServer:
     def __del__(self) -> None:
         if getattr(self, "_proc", None) is not None:
             self.stop(timeout=1.0)
+
+
+_RUNNING: weakref.WeakSet[TatServer] = weakref.WeakSet()
+"""Servers started and not stopped yet: stopped at interpreter exit, while threads still run
+(a finaliser during shutdown would close the drainer's pipe under it and abort Python)."""
+
+
+@atexit.register
+def _stop_running() -> None:
+    for server in list(_RUNNING):
+        server.stop(timeout=1.0)
