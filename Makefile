@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv sim deps-system test test-c test-py smoke bench run clean
+.PHONY: all venv sim deps-system test test-c test-py lint smoke bench run clean
 
 all: sim venv
 
@@ -33,7 +33,11 @@ deps-system:
 	    || echo "note: could not install$$missing; the tests that need them will skip"; \
 	else echo "note:$$missing not installed (as root: apt-get install$$missing); the tests that need them will skip"; fi
 
-test: deps-system test-c smoke test-py
+test: deps-system lint test-c smoke test-py
+
+# Pyflakes and the import rule of pyproject.toml (absolute imports only).
+lint: venv
+	$(BIN)/ruff check tat actor learner replay sim/python tests
 
 test-c:
 	$(MAKE) -C sim test

@@ -17,7 +17,7 @@ from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 from tat.sim.protocol import INPUT_RESET
 
-from .episodes import state_arrays
+from tat.actor.episodes import state_arrays
 
 
 def epsilon(episode: int) -> float:

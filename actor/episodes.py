@@ -9,7 +9,7 @@ import numpy as np
 
 from tat.schemas import Episode
 
-from .game import Trajectory
+from tat.actor.game import Trajectory
 
 
 def state_arrays(observations: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .env import Outcome
+from tat.actor.env import Outcome
 
 if TYPE_CHECKING:  # TensorFlow is imported only by those who build a network
     from tat.network import Inference

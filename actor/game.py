@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import SearchConfig
-from .env import RESET, Environment, Outcome
-from .evaluator import Request
-from .mcts import Need, Search, drive
+from tat.actor.config import SearchConfig
+from tat.actor.env import RESET, Environment, Outcome
+from tat.actor.evaluator import Request
+from tat.actor.mcts import Need, Search, drive
 
 _RESET_CALL = bytes((RESET,))
 

@@ -8,7 +8,7 @@ from pathlib import Path
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from tat.bus import add_session_args, name_type
 
-    from .service import AGENTS, ActorConfig
+    from tat.actor.service import AGENTS, ActorConfig
 
     d = ActorConfig(actor_id="-")
     p = subparsers.add_parser(
@@ -41,12 +41,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    import zenoh
 
     from tat.bus import config_from_args, open_session
     from tat.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
-    from .service import ActorConfig, default_actor_id, run_actor
+    from tat.actor.service import ActorConfig, default_actor_id, run_actor
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)

@@ -28,11 +28,11 @@ from typing import Protocol
 
 import numpy as np
 
-from .config import SearchConfig
-from .env import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
-from .evaluator import Request
-from .redundancy import ChanceRef, RedundancyIndex
-from .tree import (DecisionNode, add_dirichlet_noise, backup, choose_action, uct_action,
+from tat.actor.config import SearchConfig
+from tat.actor.env import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
+from tat.actor.evaluator import Request
+from tat.actor.redundancy import ChanceRef, RedundancyIndex
+from tat.actor.tree import (DecisionNode, add_dirichlet_noise, backup, choose_action, uct_action,
                    visit_policy)
 
 Need = Call | Request | None

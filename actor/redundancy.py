@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .tree import DecisionNode, Key, subtree
+from tat.actor.tree import DecisionNode, Key, subtree
 
 ChanceRef = tuple[DecisionNode, int]
 Domain = frozenset[Key]

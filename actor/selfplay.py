@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import SearchConfig
-from .env import Call, Environment, Outcome, PipelinedEnvironment, run_call
-from .evaluator import Evaluator, Request, stack_requests
-from .game import Game, Sample, Trajectory
+from tat.actor.config import SearchConfig
+from tat.actor.env import Call, Environment, Outcome, PipelinedEnvironment, run_call
+from tat.actor.evaluator import Evaluator, Request, stack_requests
+from tat.actor.game import Game, Sample, Trajectory
 
 __all__ = ["BatchStats", "BatchedSearch", "Game", "Sample", "Trajectory",
            "run_pipelined", "run_sequential"]

@@ -112,7 +112,7 @@ class ActorService:
     """Everything an actor process holds: bus, weights, sender, stats."""
 
     def __init__(self, config: ActorConfig, session: object) -> None:
-        from .spool import BusSender, Spool
+        from tat.actor.spool import BusSender, Spool
         self.config = config
         self.session = session
         self.keys = Keys(config.run)
@@ -214,14 +214,14 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> in
         else:
             server = TatServer(ServerConfig(dt=config.dt, seed=config.seed, max_time=config.max_time)).start()
             address = server.address
-            from .link import serve_in_batches
+            from tat.actor.link import serve_in_batches
             serve_in_batches(server.pid)  # it shares our core: let it serve whole stages
         log.info("actor %s: %s, %d games, M = %d, simulator at %s:%d", config.actor_id, config.agent,
                  config.games, config.nodes, *address)
         if not service.wait_for_weights(stop):
             return 0
         if config.agent == "dqn":
-            from .dqn_play import play_dqn
+            from tat.actor.dqn_play import play_dqn
             play_dqn(service, address, stop)
         else:
             play_search(service, address, stop)
@@ -236,11 +236,11 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> in
 
 def play_search(service: ActorService, address: tuple[str, int], stop: threading.Event) -> None:
     """EXPI/EXPIRE self-play: K searches, one network call per round."""
-    from .config import expi, expire
-    from .episodes import to_episode
-    from .evaluator import NetworkEvaluator
-    from .link import TatLink
-    from .selfplay import BatchedSearch
+    from tat.actor.config import expi, expire
+    from tat.actor.episodes import to_episode
+    from tat.actor.evaluator import NetworkEvaluator
+    from tat.actor.link import TatLink
+    from tat.actor.selfplay import BatchedSearch
 
     config = service.config
     search_config = (expire if config.agent == "expire" else expi)(

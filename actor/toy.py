@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .env import Call, run_call
+from tat.actor.env import Call, run_call
 
 State = Hashable
 

@@ -26,7 +26,7 @@ POOL = 8192
 def random_positions(n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
     from tat.schemas import MAX_FIELD_BYTE
 
-    from .training import PositionBatch
+    from tat.learner.training import PositionBatch
 
     valid = rng.random((n, 10)) < 0.5
     valid[:, 0] = True  # idle is always valid
@@ -44,8 +44,8 @@ def samples_per_s(batch_size: int, seconds: float, network: str, seed: int) -> d
 
     from tat.network import build_model
 
-    from .config import network_config
-    from .training import PolicyValueTrainer, make_optimizer
+    from tat.learner.config import network_config
+    from tat.learner.training import PolicyValueTrainer, make_optimizer
 
     keras.utils.set_random_seed(seed)
     net = network_config(network, "expire")

@@ -4,8 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..architecture import PRESETS, NetworkConfig, preset
-from ..wire import NAME
+from tat.architecture import PRESETS, NetworkConfig, preset
+from tat.wire import NAME
 
 AGENTS = ("expi", "expire", "dqn")
 SCHEDULES = ("thesis", "continuous")

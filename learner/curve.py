@@ -13,8 +13,8 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from .dashboard_evals import BASELINES, THESIS_RESULTS
-from .results import EvalRecord
+from tat.learner.dashboard_evals import BASELINES, THESIS_RESULTS
+from tat.learner.results import EvalRecord
 
 MARKS = (30.0, 37.0)
 """Returns whose first crossing the summary reports: the thesis's EXPI and EXPIRE."""
@@ -90,7 +90,7 @@ def selfplay_returns(replay_dir: Path) -> dict[int, SelfPlay]:
     """Per weights version, the returns of the episodes stored in a replay's store (read-only)."""
     import sqlite3
 
-    from ..replay.store import FILENAME as REPLAY_FILE
+    from tat.replay.store import FILENAME as REPLAY_FILE
 
     path = Path(replay_dir) / REPLAY_FILE
     if not path.is_file():

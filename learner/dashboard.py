@@ -23,17 +23,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs, urlsplit
 
-from ..wire import EPISODE_ID
-from .dashboard_board import EpisodeShelf, EpisodeSource, NoSuchEpisode
-from .dashboard_data import Collector, DashboardData
-from .dashboard_evals import EvalBoard
-from .dashboard_series import CAPACITY
+from tat.wire import EPISODE_ID
+from tat.learner.dashboard_board import EpisodeShelf, EpisodeSource, NoSuchEpisode
+from tat.learner.dashboard_data import Collector, DashboardData
+from tat.learner.dashboard_evals import EvalBoard
+from tat.learner.dashboard_series import CAPACITY
 
 if TYPE_CHECKING:
     import zenoh
 
-    from ..bus import Keys
-    from .summary import Summary
+    from tat.bus import Keys
+    from tat.learner.summary import Summary
 
 log = logging.getLogger(__name__)
 
@@ -267,8 +267,8 @@ class Dashboard:
 def open_dashboard(address: str, session: zenoh.Session, keys: Keys, agent: str, summary: Summary,
                    learner_id: str = "0", history_dir: Path | None = None, interval: float = 1.0) -> Dashboard:
     """Listen on `address` (OSError if it cannot) and serve the run of `keys` from now on."""
-    from ..monitor import RunMonitor
-    from ..replay.client import ReplayClient
+    from tat.monitor import RunMonitor
+    from tat.replay.client import ReplayClient
 
     files = load_static()
     monitor = RunMonitor(session, keys)

@@ -24,14 +24,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..schemas import Episode
-from ..sim.board import board_lines, buildings
-from ..sim.protocol import FIELD_BUILDING, Action, Building
-from ..schemas import MAX_VERSION
-from .dashboard_series import finite
+from tat.schemas import Episode
+from tat.sim.board import board_lines, buildings
+from tat.sim.protocol import FIELD_BUILDING, Action, Building
+from tat.schemas import MAX_VERSION
+from tat.learner.dashboard_series import finite
 
 if TYPE_CHECKING:
-    from ..replay.client import ReplayClient
+    from tat.replay.client import ReplayClient
 
 log = logging.getLogger(__name__)
 

@@ -20,12 +20,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from ..monitor import STALE_S, RunMonitor, Seen
-from ..schemas import AGENTS
-from .dashboard_board import EpisodeShelf, EpisodeSource
-from .dashboard_evals import EvalBoard
-from .dashboard_series import Series, downsample, finite
-from .summary import Summary
+from tat.monitor import STALE_S, RunMonitor, Seen
+from tat.schemas import AGENTS
+from tat.learner.dashboard_board import EpisodeShelf, EpisodeSource
+from tat.learner.dashboard_evals import EvalBoard
+from tat.learner.dashboard_series import Series, downsample, finite
+from tat.learner.summary import Summary
 
 log = logging.getLogger(__name__)
 

@@ -20,9 +20,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..bus import payload_of
-from ..schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
-from .dashboard_series import finite
+from tat.bus import payload_of
+from tat.schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
+from tat.learner.dashboard_series import finite
 
 if TYPE_CHECKING:
     import zenoh

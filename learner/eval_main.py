@@ -5,13 +5,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..bus import name_type
-from .config import EvalConfig
+from tat.bus import name_type
+from tat.learner.config import EvalConfig
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat eval`."""
-    from ..bus import add_session_args
+    from tat.bus import add_session_args
 
     d = EvalConfig()
     p = subparsers.add_parser("eval", help="evaluate each weights version greedily; --report prints the results",
@@ -54,7 +54,7 @@ def store_label(store: Path) -> str:
 
 def load_runs(stores: list[Path], run: str) -> dict[str, list]:
     """label -> records of `run` in each store; SystemExit with one line if one has none."""
-    from .results import ResultStore
+    from tat.learner.results import ResultStore
 
     runs: dict[str, list] = {}
     for store in stores:
@@ -79,8 +79,8 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
     import dataclasses
     import json
 
-    from .curve import format_summary, plot as draw, selfplay_returns, summarise
-    from .results import COLUMNS, format_table
+    from tat.learner.curve import format_summary, plot as draw, selfplay_returns, summarise
+    from tat.learner.results import COLUMNS, format_table
 
     runs = load_runs(stores, run)
     games: dict[str, dict] = {}
@@ -125,8 +125,8 @@ def run(args: argparse.Namespace) -> int:
     if len(args.store) != 1 or args.plot or args.json or args.csv:
         raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
     args.store = args.store[0]
-    from ..bus import config_from_args, open_session
-    from ..lifecycle import configure_logging, import_tensorflow, stop_on_signals
+    from tat.bus import config_from_args, open_session
+    from tat.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
@@ -136,10 +136,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise SystemExit(f"tat eval: {exc}") from None
     stop = stop_on_signals()
-    import zenoh
 
-    from .evaluation import EvalService
-    from .results import ResultStore
+    from tat.learner.evaluation import EvalService
+    from tat.learner.results import ResultStore
 
     store = ResultStore(config.store)
     try:

@@ -20,16 +20,16 @@ import time
 import numpy as np
 import zenoh
 
-from ..bus import Keys, put_lossy, put_reliable
-from ..network import Inference, WeightsMismatch
-from ..schemas import EvalResult, Metrics, Weights, encode
-from ..sim.client import TatClient
-from ..sim.observation import to_batch
-from ..sim.protocol import INPUT_RESET
-from ..sim.server import ServerConfig, TatServer
-from ..weights import Networks, WeightsFeed
-from .config import EvalConfig
-from .results import EvalRecord, ResultStore
+from tat.bus import Keys, put_lossy, put_reliable
+from tat.network import Inference, WeightsMismatch
+from tat.schemas import EvalResult, Metrics, Weights, encode
+from tat.sim.client import TatClient
+from tat.sim.observation import to_batch
+from tat.sim.protocol import INPUT_RESET
+from tat.sim.server import ServerConfig, TatServer
+from tat.weights import Networks, WeightsFeed
+from tat.learner.config import EvalConfig
+from tat.learner.results import EvalRecord, ResultStore
 
 log = logging.getLogger(__name__)
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..bus import name_type
-from .config import AGENTS, NETWORKS, SCHEDULES, LearnerConfig
+from tat.bus import name_type
+from tat.learner.config import AGENTS, NETWORKS, SCHEDULES, LearnerConfig
 
 DEFAULT_DASHBOARD = "127.0.0.1:8080"
 """Loopback only: serving other machines takes an explicit --dashboard."""
@@ -13,7 +13,7 @@ DEFAULT_DASHBOARD = "127.0.0.1:8080"
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat learner`."""
-    from ..bus import add_session_args
+    from tat.bus import add_session_args
 
     d = LearnerConfig()
     p = subparsers.add_parser("learner", help="train the network on the replay and publish weights",
@@ -68,8 +68,8 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..bus import config_from_args as session_config, open_session
-    from ..lifecycle import configure_logging, import_tensorflow, stop_on_signals
+    from tat.bus import config_from_args as session_config, open_session
+    from tat.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
@@ -78,9 +78,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise SystemExit(f"tat learner: {exc}") from None
     stop = stop_on_signals()
-    import zenoh
 
-    from .service import LearnerService
+    from tat.learner.service import LearnerService
 
     with open_session(session_config(args), "learner") as session:
         LearnerService(config, session).run(stop)

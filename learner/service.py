@@ -24,17 +24,17 @@ import keras
 import numpy as np
 import zenoh
 
-from ..bus import Keys, put_lossy, reliable_publisher, serve_latest
-from ..network import build_model, get_weights, model_fingerprint
-from ..replay.client import ReplayClient, ReplayError
-from ..replay.messages import Transitions
-from ..schemas import Episode, Metrics, SchemaError, Weights, encode
-from . import checkpoint
-from .checkpoint import Checkpoint, CheckpointError
-from .config import LearnerConfig
-from .schedule import EpisodeFeed, Item, Progress, Schedule, Trained, epsilon, make_schedule
-from .summary import ScalarWriter, Summary, VersionRecord
-from .training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
+from tat.bus import Keys, put_lossy, reliable_publisher, serve_latest
+from tat.network import build_model, get_weights, model_fingerprint
+from tat.replay.client import ReplayClient, ReplayError
+from tat.replay.messages import Transitions
+from tat.schemas import Episode, Metrics, SchemaError, Weights, encode
+from tat.learner import checkpoint
+from tat.learner.checkpoint import Checkpoint, CheckpointError
+from tat.learner.config import LearnerConfig
+from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, epsilon, make_schedule
+from tat.learner.summary import ScalarWriter, Summary, VersionRecord
+from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +221,7 @@ class LearnerService:
         c = self.config
         if not c.dashboard:
             return None
-        from .dashboard import open_dashboard
+        from tat.learner.dashboard import open_dashboard
         try:
             dashboard = open_dashboard(c.dashboard, self.session, self.keys, c.agent, self.summary, c.id,
                                        history_dir=c.checkpoint_dir)

@@ -22,9 +22,9 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from ..network import NetworkConfig
-from ..schemas import Episode, features
-from ..replay.messages import Positions, Transitions
+from tat.network import NetworkConfig
+from tat.schemas import Episode, features
+from tat.replay.messages import Positions, Transitions
 
 MASKED = -1e9
 """Logit of an invalid action: finite, so no inf - inf and no NaN gradient anywhere."""

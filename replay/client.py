@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ..bus import QUERY_TIMEOUT, BusError, Keys, query
-from ..schemas import Message, decode, encode
-from ..wire import MAX_PAYLOAD
-from .messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions, TransitionsRequest
+from tat.bus import QUERY_TIMEOUT, BusError, Keys, query
+from tat.schemas import Message, decode, encode
+from tat.wire import MAX_PAYLOAD
+from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions, TransitionsRequest
 
 if TYPE_CHECKING:
     import zenoh

@@ -4,13 +4,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..bus import name_type
-from .config import ReplayConfig
+from tat.bus import name_type
+from tat.replay.config import ReplayConfig
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat replay`."""
-    from ..bus import add_session_args
+    from tat.bus import add_session_args
 
     d = ReplayConfig(store=Path("."))
     p = subparsers.add_parser("replay", help="store episodes durably and serve them to the learner",
@@ -34,11 +34,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import zenoh
 
-    from ..bus import config_from_args, open_session
-    from ..lifecycle import configure_logging, stop_on_signals
-    from .service import ReplayService
+    from tat.bus import config_from_args, open_session
+    from tat.lifecycle import configure_logging, stop_on_signals
+    from tat.replay.service import ReplayService
 
     configure_logging(args.verbose)
     config = ReplayConfig(store=args.store, run=args.run, id=args.id,

@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..schemas import (
+from tat.schemas import (
     BOOL,
     F32,
     MAX_MOVES,
@@ -34,8 +34,8 @@ from ..schemas import (
     read_states,
     state_fields,
 )
-from ..sim.protocol import N_ACTIONS
-from ..wire import Fields, pack, pack_array
+from tat.sim.protocol import N_ACTIONS
+from tat.wire import Fields, pack, pack_array
 
 MAX_BATCH = 1 << 16
 """Rows of one sample reply."""

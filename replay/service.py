@@ -22,13 +22,13 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from ..bus import Keys, payload_of, put_lossy
-from ..schemas import Ack, Episode, Metrics, SchemaError, decode, encode
-from .config import ReplayConfig
-from .messages import EpisodeBatch, EpisodesRequest, SampleRequest, TransitionsRequest
-from .stats import Stats
-from .store import Store
-from .window import MoveWindow
+from tat.bus import Keys, payload_of, put_lossy
+from tat.schemas import Ack, Episode, Metrics, SchemaError, decode, encode
+from tat.replay.config import ReplayConfig
+from tat.replay.messages import EpisodeBatch, EpisodesRequest, SampleRequest, TransitionsRequest
+from tat.replay.stats import Stats
+from tat.replay.store import Store
+from tat.replay.window import MoveWindow
 
 log = logging.getLogger(__name__)
 

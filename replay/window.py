@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..schemas import Episode
-from ..sim.protocol import MAP_SIZE, N_ACTIONS
-from .messages import Positions, Transitions
+from tat.schemas import Episode
+from tat.sim.protocol import MAP_SIZE, N_ACTIONS
+from tat.replay.messages import Positions, Transitions
 
 
 @dataclass(frozen=True)

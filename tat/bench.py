@@ -279,7 +279,7 @@ def _bound_lines(r: dict) -> list[str]:
 
 def loop_markdown(config: BenchConfig) -> str:
     """The distributed system's rates (`tat.loopbench`: processes over the bus, ~7 min)."""
-    from .loopbench import loop_markdown as section
+    from tat.loopbench import loop_markdown as section
     return section()
 
 

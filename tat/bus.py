@@ -35,7 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from .wire import NAME
+from tat.wire import NAME
 
 if TYPE_CHECKING:  # zenoh is imported where it is used, so `tat --help` does not load it
     import zenoh

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from .watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
+from tat.watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
 
 TITLE = "## The distributed training loop (issue: The distributed training loop)"
 
@@ -88,7 +88,7 @@ class Bench:
     """One run's processes and observations."""
 
     def __init__(self, sup: Any, root: Path, port: int, cfg: LoopBenchConfig) -> None:
-        from .bus import Keys
+        from tat.bus import Keys
         self.sup, self.root, self.cfg, self.port = sup, root, cfg, port
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.keys = Keys("bench")
@@ -110,8 +110,8 @@ class Bench:
         """The router, our session on it, the replay and the idle learner."""
         import zenoh
 
-        from .bus import make_config
-        from .run import port_open
+        from tat.bus import make_config
+        from tat.run import port_open
         self.sup.start("router", "router", "--listen", self.endpoint)
         wait_for(lambda: port_open(self.port), 30, "the router")
         self.session = zenoh.open(make_config([self.endpoint], [], mode="client"))
@@ -121,7 +121,7 @@ class Bench:
         self.learner = self.start_learner(10**9)  # never trains: publishes v0 only
 
     def start_learner(self, episodes_per_update: int) -> Any:
-        from .bus import BusError, query
+        from tat.bus import BusError, query
         child = self.sup.start(f"learner-{episodes_per_update}", "learner", "--agent", self.cfg.agent,
                                "--network", "default", "--seed",
                                str(self.cfg.seed), "--schedule", "thesis", "--episodes-per-update", str(episodes_per_update),
@@ -189,7 +189,7 @@ def store_figures(store: Path, rows: list[dict]) -> dict:
     """Moves per episode of each M's actors, and the store's received - created latency."""
     with sqlite3.connect(f"file:{store}?mode=ro", uri=True) as db:
         stored = db.execute("SELECT actor, moves, total_return, received, payload FROM episodes").fetchall()
-    from .schemas import Episode, decode
+    from tat.schemas import Episode, decode
     nodes = {a: row["nodes"] for row in rows for a in row["ids"]}
     by_m: dict[int, list[tuple[int, float]]] = {}
     lags = []
@@ -238,8 +238,8 @@ def learner_figures(cfg: LoopBenchConfig) -> dict:
 
 
 def measure(cfg: LoopBenchConfig) -> dict:
-    from .run import free_port
-    from .supervise import Supervisor
+    from tat.run import free_port
+    from tat.supervise import Supervisor
     began = time.monotonic()
     print("loop: learner training speed …", file=sys.stderr)
     wait_quiet(cfg.quiet_cores, cfg.quiet_wait_s)
@@ -263,7 +263,7 @@ def measure(cfg: LoopBenchConfig) -> dict:
 
 def loop_markdown(cfg: LoopBenchConfig | None = None) -> str:
     """Run the measurements and return the section of docs/benchmarks.md."""
-    from .bench import machine_description
+    from tat.bench import machine_description
     cfg = cfg or LoopBenchConfig()
     r = measure(cfg)
     windows = ", ".join(f"{cfg.window(m):.0f} s at M = {m}" for m in sorted({p[0] for p in cfg.phases}, reverse=True))

@@ -18,8 +18,8 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .learner.config import SCHEDULES, LearnerConfig
-from .supervise import Supervisor, wait_until
+from tat.learner.config import SCHEDULES, LearnerConfig
+from tat.supervise import Supervisor, wait_until
 
 log = logging.getLogger(__name__)
 
@@ -117,8 +117,8 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
 def open_monitor(c: RunConfig):  # type: ignore[no-untyped-def]
     import zenoh
 
-    from .bus import Keys, make_config
-    from .monitor import RunMonitor
+    from tat.bus import Keys, make_config
+    from tat.monitor import RunMonitor
     session = zenoh.open(make_config([c.endpoint], [], mode="client"))
     return session, RunMonitor(session, Keys(c.run))
 
@@ -134,7 +134,7 @@ def report_dead(sup: Supervisor) -> str | None:
 # === tat run ==========================================================================
 
 def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
-    from .lifecycle import stop_on_signals
+    from tat.lifecycle import stop_on_signals
     stop = stop_on_signals()
     c.root.mkdir(parents=True, exist_ok=True)
     with Supervisor(c.root / "logs") as sup:
@@ -315,7 +315,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .lifecycle import configure_logging
+    from tat.lifecycle import configure_logging
     configure_logging()
     try:
         return run_system(config_from(args, RunConfig()))

@@ -23,9 +23,9 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from .sim.observation import CH_GOLD, CH_TARGET, field_table
-from .sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES
-from .wire import (
+from tat.sim.observation import CH_GOLD, CH_TARGET, field_table
+from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES
+from tat.wire import (
     EPISODE_ID,
     MAX_PAYLOAD,
     NAME,

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .client import TatClient, parse_address
+from tat.sim.client import TatClient, parse_address
 
 POLICIES = ("idle", "random")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .protocol import (
+from tat.sim.protocol import (
     FIELD_BUILDING,
     FIELD_HEALTH_BITS,
     FIELD_INFECTED_BITS,

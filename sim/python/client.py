@@ -26,7 +26,7 @@ from collections import deque
 from collections.abc import Sequence
 from types import TracebackType
 
-from .protocol import (
+from tat.sim.protocol import (
     CONTROL_SHIFT,
     INPUT_RESET,
     INPUT_RESTORE,
@@ -45,7 +45,7 @@ from .protocol import (
     message_length,
     rollout_input,
 )
-from .server import ServerConfig, TatServer
+from tat.sim.server import ServerConfig, TatServer
 
 BUFFER_SIZE = 1 << 16
 MAX_PENDING = 4096

@@ -34,10 +34,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .board import render_board
-from .client import TatClient, parse_address
-from .observation import CH_GOLD, CH_INFECTED, CH_TARGET, SHAPE, to_tensor
-from .protocol import MAX_HEALTH, MAX_INFECTED, N_ACTIONS, N_BUILDING_TYPES, Observation
+from tat.sim.board import render_board
+from tat.sim.client import TatClient, parse_address
+from tat.sim.observation import CH_GOLD, CH_INFECTED, CH_TARGET, SHAPE, to_tensor
+from tat.sim.protocol import MAX_HEALTH, MAX_INFECTED, N_ACTIONS, N_BUILDING_TYPES, Observation
 
 ENV_ID = "tat/TAT-v0"
 GOLD_HIGH = float(np.finfo(np.float32).max)

@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .protocol import (
+from tat.sim.protocol import (
     FIELD_BUILDING,
     FIELD_HEALTH_BITS,
     FIELD_INFECTED_BITS,

@@ -14,10 +14,10 @@ import curses
 import sys
 from dataclasses import dataclass, field
 
-from .board import BUILDING_CHARS, board_lines, buildings
-from .client import TatClient, parse_address
-from .protocol import MAP_SIZE, Action, Observation
-from .server import ServerError
+from tat.sim.board import BUILDING_CHARS, board_lines, buildings
+from tat.sim.client import TatClient, parse_address
+from tat.sim.protocol import MAP_SIZE, Action, Observation
+from tat.sim.server import ServerError
 
 ACTION_NAMES = ("idle", "left", "right", "up", "down", "house", "turret", "tesla", "wall", "remove")
 KEYS: dict[int, Action] = {
