@@ -57,3 +57,23 @@ def test_the_mixed_value_on_the_client_adapter(start_server) -> None:
         assert z.key[:8] == out.key[:8] and z.reward > 0  # same gold, target, mask; a return
         half = _root_values(env, rollout_weight=0.5, nodes=60)
     assert half[Action.HOUSE] < half[Action.IDLE]
+
+
+def test_batched_self_play_with_rollouts_over_pipelined_links(start_server) -> None:
+    from tat.actor.link import open_links
+    from tat.actor.selfplay import BatchedSearch, run_pipelined
+
+    server = start_server(seed=9, max_time=12)
+    links = open_links(("127.0.0.1", server.port), 3)
+    try:
+        config = expi(nodes_per_move=12, rollout_weight=0.5)
+        driver = BatchedSearch(links, UniformEvaluator(13.0), config, np.random.default_rng(1))
+        assert driver.executor is run_pipelined
+        trajectories = driver.play(episodes=3)
+    finally:
+        for link in links:
+            link.close()
+    assert len(trajectories) == 3
+    for t in trajectories:  # max_time 12 s at dt 1 s: whole episodes, one second per move
+        assert 1 <= len(t.samples) <= 12 and t.total_return == pytest.approx(len(t.samples), abs=1.0)
+    assert driver.stats.leaves > 0
