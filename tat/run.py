@@ -19,9 +19,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tat.learner.config import SCHEDULES, LearnerConfig
-from tat.supervise import Supervisor, wait_until
+from tat.supervise import GiveUp, Keeper, Supervisor, wait_until
 
 log = logging.getLogger(__name__)
+
+
+KEEPER_POLL_S = 1.0
+"""Seconds between looks for children that exited (restarted with back-off, tat.supervise)."""
 
 
 def default_actors() -> int:
@@ -145,13 +149,21 @@ def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
               f"{c.network} network; logs in {c.root / 'logs'}; Ctrl-C stops and checkpoints", flush=True)
         if c.dashboard:
             print(f"dashboard: {dashboard_url(c.dashboard)} (once the learner is up)", flush=True)
+        keeper = Keeper(sup)
+        next_status = time.monotonic() + status_every_s
         try:
-            while not stop.wait(status_every_s):
-                problem = report_dead(sup)
-                if problem:
-                    print(f"stopping: {problem}", file=sys.stderr)
+            while not stop.wait(KEEPER_POLL_S):
+                try:
+                    for event in keeper.check():
+                        print(time.strftime("%H:%M:%S ") + event, file=sys.stderr, flush=True)
+                except GiveUp as exc:
+                    print(f"stopping: {exc}", file=sys.stderr)
                     return 1
-                print(time.strftime("%H:%M:%S ") + monitor.status_line(), flush=True)
+                if time.monotonic() >= next_status:
+                    next_status += status_every_s
+                    restarts = keeper.restarts
+                    extra = (" | restarts " + ", ".join(f"{k} x{v}" for k, v in restarts.items())) if restarts else ""
+                    print(time.strftime("%H:%M:%S ") + monitor.status_line() + extra, flush=True)
         finally:
             monitor.close()
             session.close()

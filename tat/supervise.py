@@ -4,7 +4,11 @@ Each child is `python -m tat.cli <command> ...` with its output in a log file of
 Stopping sends SIGTERM in the reverse order of starting (actors before the learner, the
 learner before the replay, the router last), so every service can still reach the bus
 while it flushes, checkpoints or acknowledges; what has not exited after a grace period is
-killed. Nothing is left running, even when the caller fails."""
+killed. Nothing is left running, even when the caller fails.
+
+`Keeper` restarts a child that exits unexpectedly, with a doubling back-off, the policy of
+compose's `restart: unless-stopped`, and gives up only after repeated fast failures (a child
+that dies again and again within a minute of starting cannot fix itself)."""
 from __future__ import annotations
 
 import logging
@@ -13,7 +17,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
@@ -26,6 +30,11 @@ class Child:
     argv: list[str]
     proc: subprocess.Popen
     log_path: Path
+    started: float = field(default_factory=time.monotonic)
+    """Monotonic time of the latest start."""
+    restarts: int = 0
+    fast_failures: int = 0
+    """Exits in a row that came within `RestartPolicy.fast_s` of a start."""
 
     @property
     def alive(self) -> bool:
@@ -52,15 +61,28 @@ class Supervisor:
         """Start `tat <args>` as child `name`."""
         argv = [sys.executable, "-m", "tat.cli", *args]
         log_path = self.log_dir / f"{name}.log"
+        child = Child(name, argv, self._spawn(argv, log_path), log_path)
+        self.children.append(child)
+        log.info("started %s (pid %d), log %s", name, child.proc.pid, log_path)
+        return child
+
+    def restart(self, child: Child) -> None:
+        """Start an exited child again, same command, same log (appended), same stop order."""
+        if child.alive:
+            raise RuntimeError(f"{child.name} is still running")
+        child.proc = self._spawn(child.argv, child.log_path)
+        child.started = time.monotonic()
+        child.restarts += 1
+        log.info("restarted %s (pid %d, restart %d)", child.name, child.proc.pid, child.restarts)
+
+    @staticmethod
+    def _spawn(argv: list[str], log_path: Path) -> subprocess.Popen:
         with open(log_path, "ab") as out:
             # Own process group: a Ctrl-C on the terminal reaches only us, and we stop the
             # children in order instead of all at once.
-            proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env={"TF_CPP_MIN_LOG_LEVEL": "2", **os.environ, "PYTHONUNBUFFERED": "1"})
-        child = Child(name, argv, proc, log_path)
-        self.children.append(child)
-        log.info("started %s (pid %d), log %s", name, proc.pid, log_path)
-        return child
+            return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True,
+                                    env={"TF_CPP_MIN_LOG_LEVEL": "2", **os.environ, "PYTHONUNBUFFERED": "1"})
 
     def dead(self) -> list[Child]:
         """Children that have exited."""
@@ -89,6 +111,65 @@ class Supervisor:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.stop_all()
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """When `Keeper` restarts a child that exited, and when it gives up."""
+
+    first_backoff_s: float = 1.0
+    """Wait before the first restart; doubled for every further fast failure in a row."""
+    max_backoff_s: float = 30.0
+    fast_s: float = 60.0
+    """An exit within this long of a start is a fast failure; a longer life resets the count."""
+    max_fast_failures: int = 5
+    """Give up when a child fails fast this many times in a row."""
+
+    def backoff(self, fast_failures: int) -> float:
+        return min(self.max_backoff_s, self.first_backoff_s * 2 ** max(0, fast_failures - 1))
+
+
+class GiveUp(RuntimeError):
+    """A child keeps failing right after it starts: the run cannot go on by itself."""
+
+
+class Keeper:
+    """Restarts the children of a `Supervisor` that exit while the run goes on."""
+
+    def __init__(self, sup: Supervisor, policy: RestartPolicy = RestartPolicy()) -> None:
+        self.sup, self.policy = sup, policy
+        self.due: dict[str, float] = {}
+        """Child name -> monotonic time of its scheduled restart."""
+
+    @property
+    def restarts(self) -> dict[str, int]:
+        """Restarts so far, by child (those restarted at least once)."""
+        return {c.name: c.restarts for c in self.sup.children if c.restarts}
+
+    def check(self, now: float | None = None) -> list[str]:
+        """Schedule restarts of newly exited children and run the due ones; the lines to show.
+        Raises GiveUp when one has failed fast `max_fast_failures` times in a row."""
+        now = time.monotonic() if now is None else now
+        events = []
+        for child in self.sup.children:
+            if child.alive or child.name in self.due:
+                continue
+            lived = now - child.started
+            child.fast_failures = child.fast_failures + 1 if lived < self.policy.fast_s else 1
+            if child.fast_failures >= self.policy.max_fast_failures:
+                raise GiveUp(f"{child.name} exited with {child.proc.returncode} {child.fast_failures} times in a "
+                             f"row, each within {self.policy.fast_s:.0f} s of starting; last lines of "
+                             f"{child.log_path}:\n{child.tail()}")
+            wait = self.policy.backoff(child.fast_failures)
+            self.due[child.name] = now + wait
+            events.append(f"{child.name} exited with {child.proc.returncode} after {lived:.0f} s; restarting it in "
+                          f"{wait:.0f} s (see {child.log_path})")
+        for child in self.sup.children:
+            if child.name in self.due and now >= self.due[child.name]:
+                del self.due[child.name]
+                self.sup.restart(child)
+                events.append(f"restarted {child.name} (pid {child.proc.pid}, restart {child.restarts})")
+        return events
 
 
 def wait_until(predicate, timeout_s: float, poll_s: float = 0.2) -> bool:  # type: ignore[no-untyped-def]

@@ -1,0 +1,54 @@
+"""`tat run`'s supervision: children stopped in order, restarted with back-off when they exit,
+given up on only after repeated fast failures. Real `tat` child processes."""
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from busutil import free_port
+from tat.run import port_open
+from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, wait_until
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def test_the_back_off_doubles_up_to_its_cap() -> None:
+    policy = RestartPolicy(first_backoff_s=1.0, max_backoff_s=5.0)
+    assert [policy.backoff(n) for n in (1, 2, 3, 4, 5)] == [1.0, 2.0, 4.0, 5.0, 5.0]
+
+
+def test_a_killed_child_is_restarted_and_serves_again(tmp_path: Path) -> None:
+    port = free_port()
+    with Supervisor(tmp_path / "logs", grace_s=10) as sup:
+        router = sup.start("router", "router", "--listen", f"tcp/127.0.0.1:{port}")
+        assert wait_until(lambda: port_open(port), 30)
+        keeper = Keeper(sup, RestartPolicy(first_backoff_s=0.2))
+        assert keeper.check() == []
+        first = router.proc.pid
+        os.kill(first, signal.SIGKILL)
+        events: list[str] = []
+        deadline = time.monotonic() + 30
+        while router.restarts == 0 and time.monotonic() < deadline:
+            events += keeper.check()
+            time.sleep(0.1)
+        assert router.restarts == 1 and router.proc.pid != first, events
+        assert any("router exited with -9" in e for e in events) and any("restarted router" in e for e in events)
+        assert wait_until(lambda: port_open(port), 30)
+        assert keeper.restarts == {"router": 1}
+    assert not router.alive
+
+
+def test_repeated_fast_failures_give_up(tmp_path: Path) -> None:
+    with Supervisor(tmp_path / "logs", grace_s=5) as sup:
+        failing = sup.start("failing", "eval", "--report", "--store", str(tmp_path / "nothing-here"))
+        keeper = Keeper(sup, RestartPolicy(first_backoff_s=0.05, max_fast_failures=3))
+        deadline = time.monotonic() + 90
+        with pytest.raises(GiveUp, match="failing exited with 1 3 times in a row") as gave_up:
+            while time.monotonic() < deadline:
+                keeper.check()
+                time.sleep(0.05)
+        assert failing.restarts == 2 and "no evaluation results" in str(gave_up.value)
