@@ -156,13 +156,17 @@ class EvalConfig:
     """Seconds between "waiting for weights" log lines."""
     query_timeout: float = 10.0
     """Seconds to wait for the learner's weights/latest answer."""
+    keep_every: int = 10
+    """Keep the weights of every this-many-th version under <store>/weights/ (the best
+    evaluated version is always kept there too: `tat.learner.kept`)."""
     networks: tuple[str, ...] = field(default=tuple(NETWORKS))
     """Architectures the evaluator recognises by fingerprint."""
 
     def __post_init__(self) -> None:
         _check_name(self.run, "run")
         _check_name(self.id, "id")
-        _check_positive(self, ("episodes", "every", "poll_interval", "wait_log_interval", "query_timeout"))
+        _check_positive(self, ("episodes", "every", "keep_every", "poll_interval", "wait_log_interval",
+                               "query_timeout"))
         for name in ("dt", "max_time"):
             value = getattr(self, name)
             if value is not None and value <= 0:

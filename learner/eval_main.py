@@ -35,6 +35,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"episodes per version (default {d.episodes})")
     p.add_argument("--every", type=int, default=d.every, metavar="K",
                    help=f"evaluate versions that are multiples of K (default {d.every})")
+    p.add_argument("--keep-every", type=int, default=d.keep_every, metavar="K",
+                   help=f"keep the weights of every K-th version in <store>/weights/, beside the best one "
+                        f"(default {d.keep_every}; `tat export` turns them into models)")
     p.add_argument("--dt", type=float, default=None, help="tat-server --dt (match the actors'; default: the server's)")
     p.add_argument("--max-time", type=float, default=None, metavar="S",
                    help="tat-server --max-time episode cut (default: the server's)")
@@ -132,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     import_tensorflow(args.verbose)
     try:
         config = EvalConfig(store=args.store, run=args.run, id=args.id, episodes=args.episodes, every=args.every,
-                            dt=args.dt, max_time=args.max_time, seed=args.seed)
+                            keep_every=args.keep_every, dt=args.dt, max_time=args.max_time, seed=args.seed)
     except ValueError as exc:
         raise SystemExit(f"tat eval: {exc}") from None
     stop = stop_on_signals()

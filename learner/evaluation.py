@@ -29,6 +29,7 @@ from tat.sim.protocol import INPUT_RESET
 from tat.sim.server import ServerConfig, TatServer
 from tat.weights import Networks, WeightsFeed
 from tat.learner.config import EvalConfig
+from tat.learner.kept import KeptWeights
 from tat.learner.results import EvalRecord, ResultStore
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,7 @@ class EvalService:
         self.keys = Keys(config.run)
         self.networks = Networks(config.networks)
         self._done = -1  # newest version evaluated (or found in the store) by this process
+        self.kept = KeptWeights(store.path.parent, config.keep_every)
         self.feed = WeightsFeed(session, self.keys, accept=self._eligible, query_timeout=config.query_timeout)
 
     def _eligible(self, weights: Weights) -> bool:
@@ -139,6 +141,12 @@ class EvalService:
                             time.monotonic() - t0, time.time())
         self.store.add(record)
         self._done = max(self._done, weights.version)
+        try:
+            for path in self.kept.consider(weights, record.mean_return, {"train_time": record.train_time,
+                                                                          "architecture": name}):
+                log.info("kept version %d in %s", weights.version, path)
+        except OSError as exc:  # a full disk must not stop the evaluations
+            log.error("could not keep the weights of version %d: %s", weights.version, exc)
         result = EvalResult(record.version, record.mean_return, record.episodes, record.wall_time, record.train_time)
         put_reliable(self.session, self.keys.eval(record.version), encode(result))
         metrics = {"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,

@@ -24,6 +24,7 @@ COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
     "tat.actor.main",
     "tat.learner.eval_main",
+    "tat.learner.export",
     "tat.learner.main",
     "tat.replay.main",
     "tat.router",

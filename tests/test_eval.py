@@ -17,6 +17,7 @@ from busutil import endpoint, free_port, start_router, stop, tat_process, wait_u
 from tat.bus import Keys, make_config, payload_of, reliable_publisher, serve_latest
 from tat.learner.config import network_config
 from tat.learner.curve import format_summary, half_width, summarise
+from tat.learner.kept import KeptWeights
 from tat.learner.evaluation import greedy_actions, play_greedy
 from tat.weights import Networks
 from tat.learner.results import EvalRecord, ResultStore, format_table
@@ -136,6 +137,10 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
                            f"the evaluation of version {version}")
                 assert proc.poll() is None, log.read_text()
             by_version = {r.version: r for r in results}
+            kept = KeptWeights(store)
+            best = max(sorted(results, key=lambda r: r.version), key=lambda r: r.mean_return)
+            assert kept.best()["version"] == best.version and kept.load("best").version == best.version
+            assert kept.load(0).version == 0  # every 10th version is kept too
             assert by_version[1].train_time == 65.0 and by_version[1].episodes == 4
             assert all(0 < r.mean_return <= 60.0 + 1e-6 for r in results)
             pub.undeclare()

@@ -1,0 +1,79 @@
+"""The weights the evaluator keeps: the best evaluated version, and every N-th.
+
+The policy a run produces swings from one version to the next, and the learner's checkpoints
+keep only the newest, so the evaluator, which holds every version it scores, keeps them:
+
+    <store>/weights/best.weights        the best mean return so far (its record: best.json)
+    <store>/weights/v000000120.weights  every `keep_every`-th version
+
+Each file is the Weights message exactly as it came over the bus (msgpack, checked against
+its schema when loaded); every write goes to a temporary file that is renamed into place, so a crash
+never leaves a half-written file where a good one was. `tat export` turns a kept version
+into a model that loads without this project.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from tat.schemas import Weights, decode, encode
+
+FOLDER = "weights"
+BEST = "best"
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as out:
+        out.write(data)
+        out.flush()
+        os.fsync(out.fileno())
+    os.replace(tmp, path)
+
+
+class KeptWeights:
+    """The kept versions under one evaluator store."""
+
+    def __init__(self, store: Path, keep_every: int = 10) -> None:
+        if keep_every < 1:
+            raise ValueError(f"keep_every must be >= 1, got {keep_every}")
+        self.folder = Path(store) / FOLDER
+        self.keep_every = keep_every
+
+    def path(self, version: int | str) -> Path:
+        """The file of a version number, or of "best"."""
+        return self.folder / (f"{BEST}.weights" if version == BEST else f"v{int(version):09d}.weights")
+
+    def best(self) -> dict | None:
+        """{"version", "mean_return", ...} of the kept best, or None."""
+        try:
+            return json.loads((self.folder / f"{BEST}.json").read_text())
+        except (OSError, ValueError):
+            return None
+
+    def consider(self, weights: Weights, mean_return: float, record: dict | None = None) -> list[Path]:
+        """Keep `weights` if it is the best so far or an N-th version; the files written."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        written = []
+        payload = None
+        if weights.version % self.keep_every == 0:
+            payload = encode(weights)
+            _write_atomically(self.path(weights.version), payload)
+            written.append(self.path(weights.version))
+        best = self.best()
+        if best is None or mean_return > best["mean_return"]:
+            _write_atomically(self.path(BEST), payload or encode(weights))
+            meta = {"version": weights.version, "mean_return": mean_return, **(record or {})}
+            _write_atomically(self.folder / f"{BEST}.json", json.dumps(meta, indent=1).encode())
+            written.append(self.path(BEST))
+        return written
+
+    def load(self, version: int | str) -> Weights:
+        """The kept weights of a version number or "best"; FileNotFoundError naming what is kept."""
+        path = self.path(version)
+        if not path.is_file():
+            kept = sorted(p.stem for p in self.folder.glob("*.weights")) if self.folder.is_dir() else []
+            raise FileNotFoundError(f"no kept weights {path.name} in {self.folder} (kept: {', '.join(kept) or 'none'})")
+        payload = path.read_bytes()
+        return decode(payload, Weights, max_size=len(payload))
