@@ -15,7 +15,7 @@ import os
 import socket
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from tat.learner.config import SCHEDULES, LearnerConfig
@@ -69,6 +69,34 @@ class RunConfig:
     seed: int | None = None
     dashboard: str | None = "127.0.0.1:8080"
     """Where the learner's dashboard listens (host:port); None: no dashboard."""
+
+    def __post_init__(self) -> None:
+        """Every setting checked before anything starts: one line naming the option."""
+        from tat.wire import NAME
+        problems = []
+        for name in ("actors", "games", "nodes", "publish_every", "episodes_per_update", "eval_episodes",
+                     "eval_every"):
+            if getattr(self, name) < 1:
+                problems.append(f"--{name.replace('_', '-')} must be at least 1, not {getattr(self, name)}")
+        for name in ("replay_ratio", "max_time"):
+            if not getattr(self, name) > 0:
+                problems.append(f"--{name.replace('_', '-')} must be > 0, not {getattr(self, name)}")
+        if not 0.0 <= self.weights_average < 1.0:
+            problems.append(f"--weights-average must be in [0, 1), not {self.weights_average}")
+        if not 0.0 <= self.rollout_weight <= 1.0:
+            problems.append(f"--rollout-weight must be in [0, 1], not {self.rollout_weight}")
+        if self.schedule not in SCHEDULES:
+            problems.append(f"--schedule must be one of {', '.join(SCHEDULES)}, not {self.schedule!r}")
+        if not NAME.fullmatch(self.run):
+            problems.append(f"--run {self.run!r} must match {NAME.pattern}")
+        if not 0 < self.port < 65536:
+            problems.append(f"--port must be in 1-65535, not {self.port}")
+        if self.dashboard is not None:
+            host, sep, port = self.dashboard.rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+                problems.append(f"--dashboard {self.dashboard!r} is not HOST:PORT (or off)")
+        if problems:
+            raise RunSettingsError("; ".join(problems))
 
     @property
     def root(self) -> Path:
@@ -266,44 +294,113 @@ def smoke(c: RunConfig, timeout_s: float) -> int:
 
 # === CLI ==============================================================================
 
+OPTIONS: tuple[tuple[str, str, dict], ...] = (
+    # (flag, RunConfig field, argparse keywords); every default is RunConfig's, shown in --help
+    ("--agent", "agent", dict(choices=("expi", "expire", "dqn"))),
+    ("--actors", "actors", dict(type=int, help="actor processes")),
+    ("--games", "games", dict(type=int, help="games per actor, K")),
+    ("--nodes", "nodes", dict(type=int, help="MCTS decision nodes per move, M")),
+    ("--network", "network", dict(choices=("default", "tiny"))),
+    ("--run", "run", dict(help="run name")),
+    ("--dir", "directory", dict(type=Path, help="store, checkpoints, logs and run.json (default runs/<run>)")),
+    ("--schedule", "schedule", dict(choices=SCHEDULES, help="the learner's: continuous = train on replay samples "
+                                    "all along, within --replay-ratio; thesis = one pass over every N new episodes")),
+    ("--replay-ratio", "replay_ratio", dict(type=float, metavar="R",
+                                            help="continuous schedule: samples trained per position stored")),
+    ("--publish-every", "publish_every", dict(type=int, metavar="STEPS",
+                                              help="continuous schedule: gradient steps per weights version")),
+    ("--weights-average", "weights_average", dict(type=float, metavar="DECAY",
+                                                  help="publish a moving average of the weights, DECAY per step "
+                                                       "(0: the raw weights)")),
+    ("--episodes-per-update", "episodes_per_update", dict(type=int, metavar="N", help="the thesis schedule's N")),
+    ("--rollout-weight", "rollout_weight", dict(type=float, metavar="LAMBDA",
+                                                help="actors' leaf value = (1 - LAMBDA) network + LAMBDA rollout return")),
+    ("--rollout-policy", "rollout_policy", dict(type=int, choices=(0, 1),
+                                                help="the rollouts' default policy: 0 idle, 1 uniformly random")),
+    ("--eval-episodes", "eval_episodes", dict(type=int, help="episodes per evaluated version")),
+    ("--max-time", "max_time", dict(type=float, help="episode cut in seconds")),
+    ("--seed", "seed", dict(type=int, help="seeds every process (default: fresh entropy)")),
+)
+SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard"})
+"""Settings a resumed run may change; every other one is the run's, kept in run.json."""
+RUN_FILE = "run.json"
+
+
 def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
-    p.add_argument("--agent", choices=("expi", "expire", "dqn"), default=d.agent, help="default %(default)s")
-    p.add_argument("--actors", type=int, default=d.actors, help="actor processes (default %(default)s)")
-    p.add_argument("--games", type=int, default=d.games, help="games per actor, K (default %(default)s)")
-    p.add_argument("--nodes", type=int, default=d.nodes, help="MCTS decision nodes per move, M (default %(default)s)")
-    p.add_argument("--network", choices=("default", "tiny"), default=d.network, help="default %(default)s")
-    p.add_argument("--run", default=d.run, help="run name (default %(default)s)")
-    p.add_argument("--dir", dest="directory", type=Path, default=d.directory,
-                   help="store, checkpoints and logs (default runs/<run>)")
-    p.add_argument("--schedule", choices=SCHEDULES, default=d.schedule,
-                   help="the learner's: continuous = train on replay samples all along, within "
-                        "--replay-ratio; thesis = one pass over every N new episodes (default %(default)s)")
-    p.add_argument("--replay-ratio", type=float, default=d.replay_ratio, metavar="R",
-                   help="continuous schedule: samples trained per position stored (default %(default)s)")
-    p.add_argument("--publish-every", type=int, default=d.publish_every, metavar="STEPS",
-                   help="continuous schedule: gradient steps per weights version (default %(default)s)")
-    p.add_argument("--weights-average", type=float, default=d.weights_average, metavar="DECAY",
-                   help="publish a moving average of the weights, DECAY per step (default %(default)s: raw)")
-    p.add_argument("--episodes-per-update", type=int, default=d.episodes_per_update, metavar="N",
-                   help="the thesis schedule's N (default %(default)s)")
-    p.add_argument("--rollout-weight", type=float, default=d.rollout_weight, metavar="LAMBDA",
-                   help="actors' leaf value = (1 - LAMBDA) network + LAMBDA rollout return (default %(default)s)")
-    p.add_argument("--rollout-policy", type=int, choices=(0, 1), default=d.rollout_policy,
-                   help="the rollouts' default policy: 0 idle, 1 uniformly random (default %(default)s)")
-    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="default %(default)s")
-    p.add_argument("--max-time", type=float, default=d.max_time, help="episode cut in seconds (default %(default)s)")
-    p.add_argument("--seed", type=int, default=d.seed)
+    """The run's options, all defaulting to None ("not given"), so that a resume can tell a
+    setting asked for from a default (`resolve`)."""
+    for flag, name, kwargs in OPTIONS:
+        kwargs = dict(kwargs)
+        shown = getattr(d, name)
+        text = kwargs.pop("help", "")
+        default = f"default {shown}" if shown is not None and name != "directory" else ""
+        kwargs["help"] = f"{text} ({default})" if text and default else (text or default or None)
+        p.add_argument(flag, dest=name, default=None, **kwargs)
+
+
+def given(args: argparse.Namespace) -> dict[str, object]:
+    """The run settings the command line (or a TAT_* variable) asked for."""
+    out = {name: getattr(args, name) for _, name, _ in OPTIONS if getattr(args, name, None) is not None}
+    for name in ("port", "dashboard"):
+        if getattr(args, name, None) is not None:
+            out[name] = _dashboard(args.dashboard) if name == "dashboard" else args.port
+    return out
 
 
 def config_from(args: argparse.Namespace, base: RunConfig) -> RunConfig:
-    return replace(base, agent=args.agent, actors=args.actors, games=args.games, nodes=args.nodes,
-                   network=args.network, run=args.run, directory=args.directory, schedule=args.schedule,
-                   replay_ratio=args.replay_ratio, publish_every=args.publish_every,
-                   rollout_weight=args.rollout_weight, rollout_policy=args.rollout_policy,
-                   weights_average=args.weights_average,
-                   episodes_per_update=args.episodes_per_update, eval_episodes=args.eval_episodes,
-                   max_time=args.max_time, seed=args.seed, port=getattr(args, "port", base.port),
-                   dashboard=_dashboard(getattr(args, "dashboard", base.dashboard)))
+    return replace(base, **given(args))
+
+
+class RunSettingsError(ValueError):
+    """A resume that contradicts the run's saved settings, or a setting that cannot work."""
+
+
+def load_saved(root: Path) -> RunConfig | None:
+    """The settings a run was started with (its run.json), or None for a new run."""
+    path = root / RUN_FILE
+    if not path.is_file():
+        return None
+    import json
+    doc = json.loads(path.read_text())
+    known = {f.name for f in fields(RunConfig)}
+    doc = {k: v for k, v in doc.items() if k in known}
+    if doc.get("directory") is not None:
+        doc["directory"] = Path(doc["directory"])
+    return RunConfig(**doc)
+
+
+def save_settings(c: RunConfig) -> Path:
+    import json
+    doc = {f.name: getattr(c, f.name) for f in fields(RunConfig)}
+    doc["directory"] = str(c.root)
+    path = c.root / RUN_FILE
+    c.root.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def resolve(args: argparse.Namespace, base: RunConfig) -> tuple[RunConfig, bool]:
+    """(the run's settings, resumed?): a new run takes `base` and what was asked; a run whose
+    directory has run.json resumes with its saved settings, refusing any other change than
+    SAFE_ON_RESUME (RunSettingsError, naming what to do)."""
+    asked = given(args)
+    fresh = replace(base, **asked)
+    saved = load_saved(fresh.root)
+    if saved is None:
+        return fresh, False
+    flags = {name: flag for flag, name, _ in OPTIONS}
+    clash = {k: v for k, v in asked.items()
+             if k not in SAFE_ON_RESUME and k != "directory" and getattr(saved, k) != v}
+    if clash:
+        said = ", ".join(f"{flags.get(k, k)} {v}" for k, v in clash.items())
+        had = ", ".join(f"{flags.get(k, k)} {getattr(saved, k)}" for k in clash)
+        raise RunSettingsError(f"{fresh.root} is a run started with {had}; this command asks for {said}. "
+                               f"Resume it with `tat run --dir {fresh.root}` (its {RUN_FILE} holds its settings; "
+                               f"only {', '.join('--' + s for s in sorted(SAFE_ON_RESUME))} may change), "
+                               "or start another run with another --dir or --run")
+    return replace(saved, directory=fresh.root, **{k: v for k, v in asked.items() if k in SAFE_ON_RESUME}), True
 
 
 def _dashboard(text: str | None) -> str | None:
@@ -323,14 +420,32 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                           "actors as processes on loopback and checks the loop closes.")
     add_run_args(s, SMOKE)
     s.add_argument("--timeout", type=float, default=180.0, help="seconds before failing (default %(default)s)")
-    s.set_defaults(func=lambda a: smoke(config_from(a, SMOKE), a.timeout))
+    s.set_defaults(func=lambda a: _smoke(a))
 
 
 def _run(args: argparse.Namespace) -> int:
     from tat.lifecycle import configure_logging
     configure_logging()
     try:
-        return run_system(config_from(args, RunConfig()))
+        config, resumed = resolve(args, RunConfig())
+    except RunSettingsError as exc:
+        print(f"tat run: {exc}", file=sys.stderr)
+        return 2
+    if resumed:
+        print(f"resuming the run in {config.root} with its settings ({config.root / RUN_FILE})", flush=True)
+    else:
+        save_settings(config)
+    try:
+        return run_system(config)
     except RuntimeError as exc:
         print(f"tat run: {exc}", file=sys.stderr)
         return 1
+
+
+def _smoke(args: argparse.Namespace) -> int:
+    try:
+        config = config_from(args, SMOKE)
+    except RunSettingsError as exc:
+        print(f"tat smoke: {exc}", file=sys.stderr)
+        return 2
+    return smoke(config, args.timeout)

@@ -1,0 +1,46 @@
+"""`tat run`'s settings: checked before anything starts, saved in <dir>/run.json at the first
+start, and the saved ones used on resume, where a contradicting flag is refused in one line."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tat.cli import build_parser
+from tat.run import RUN_FILE, RunConfig, RunSettingsError, resolve, save_settings
+
+
+def _resolve(*argv: str) -> tuple[RunConfig, bool]:
+    return resolve(build_parser({}).parse_args(["run", *argv]), RunConfig())
+
+
+def test_a_run_resumes_with_its_saved_settings(tmp_path: Path) -> None:
+    d = tmp_path / "nc3"
+    first, resumed = _resolve("--run", "nc3", "--network", "tiny", "--nodes", "40", "--dir", str(d))
+    assert not resumed and (first.network, first.nodes, first.run) == ("tiny", 40, "nc3")
+    save_settings(first)
+    assert json.loads((d / RUN_FILE).read_text())["network"] == "tiny"
+    again, resumed = _resolve("--dir", str(d))  # what the resume hint prints
+    assert resumed and again == first
+    more, _ = _resolve("--dir", str(d), "--actors", "3", "--nodes", "40")  # safe, and the same M
+    assert more.actors == 3 and more.nodes == 40 and more.network == "tiny"
+
+
+def test_a_contradicting_flag_is_refused_naming_what_to_do(tmp_path: Path) -> None:
+    d = tmp_path / "nc3"
+    save_settings(_resolve("--run", "nc3", "--network", "tiny", "--dir", str(d))[0])
+    with pytest.raises(RunSettingsError, match=r"started with --network tiny; this command asks for --network "
+                                               r"default\. Resume it with `tat run --dir"):
+        _resolve("--dir", str(d), "--network", "default")
+
+
+def test_bad_settings_are_refused_before_anything_starts(tmp_path: Path) -> None:
+    d = tmp_path / "bad"
+    done = subprocess.run([sys.executable, "-m", "tat.cli", "run", "--dir", str(d), "--games", "0", "--actors", "0",
+                           "--dashboard", "foo"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "--games must be at least 1" in done.stderr and "--actors" in done.stderr and "--dashboard" in done.stderr
+    assert not d.exists()  # nothing started, nothing written
