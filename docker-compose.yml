@@ -68,7 +68,11 @@ services:
     command: ["learner"]
     environment:
       <<: *bus
-      TAT_AGENT: ${TAT_AGENT:-expi}
+      # The defaults of `tat run` (tat/run.py RunConfig), one set everywhere.
+      TAT_AGENT: ${TAT_AGENT:-expire}
+      TAT_NETWORK: ${TAT_NETWORK:-default}
+      TAT_SCHEDULE: ${TAT_SCHEDULE:-continuous}
+      TAT_REPLAY_RATIO: ${TAT_REPLAY_RATIO:-8.0}
       TAT_CHECKPOINT_DIR: /data/checkpoints
       TAT_LOG_DIR: /data/logs
       TAT_DASHBOARD: 0.0.0.0:8080
@@ -100,6 +104,7 @@ services:
     command: ["eval"]
     environment:
       <<: *bus
+      TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
     healthcheck:
       test: ["CMD", "tat-healthcheck"]
       interval: 30s
@@ -121,8 +126,10 @@ services:
     command: ["actor"]
     environment:
       <<: *bus
-      TAT_AGENT: ${TAT_AGENT:-expi}
-      TAT_GAMES: ${TAT_GAMES:-8}
+      TAT_AGENT: ${TAT_AGENT:-expire}
+      TAT_GAMES: ${TAT_GAMES:-16}
+      TAT_NODES: ${TAT_NODES:-500}
+      TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
     healthcheck:
       test: ["CMD", "tat-healthcheck"]
       interval: 30s

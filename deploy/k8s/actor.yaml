@@ -40,8 +40,12 @@ spec:
             - name: TAT_AGENT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_AGENT}}
             - name: TAT_GAMES
-              value: "8"
-          # Requests sized for K=8 games: the search, batched inference and the simulator.
+              value: "16"
+            - name: TAT_NODES
+              value: "500"
+            - name: TAT_MAX_TIME
+              value: "1000.0"
+          # Requests sized for K=16 games (tat run's default): the search, batched inference and the simulator.
           resources:
             requests: {cpu: "1", memory: 2Gi}
             limits: {cpu: "2", memory: 4Gi}

@@ -10,4 +10,4 @@ data:
   # --connect: the router Service of router.yaml.
   TAT_CONNECT: tcp/router:7447
   # --agent: the learner and the actors must train and play the same agent.
-  TAT_AGENT: expi
+  TAT_AGENT: expire

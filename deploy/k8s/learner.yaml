@@ -57,6 +57,12 @@ spec:
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
             - name: TAT_AGENT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_AGENT}}
+            - name: TAT_NETWORK
+              value: default
+            - name: TAT_SCHEDULE
+              value: continuous
+            - name: TAT_REPLAY_RATIO
+              value: "8.0"
             - name: TAT_CHECKPOINT_DIR
               value: /data/checkpoints
             - name: TAT_LOG_DIR
