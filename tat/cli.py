@@ -31,6 +31,7 @@ COMMANDS: tuple[str, ...] = (
     "tat.run",
     "tat.sim.baseline",
     "tat.sim.play",
+    "tat.tensorboard",
 )
 
 
