@@ -179,7 +179,8 @@ class DashboardData:
                      "latest": None if ev is None else {"version": ev.version, "mean_return": finite(ev.mean_return),
                                                         "train_hours": finite(ev.train_time / 3600.0)}},
             "episode": next(iter(self.shelf.ids()[-1:]), None),
-            "health": health(now, learner, actors, replay, self.started),
+            "health": health(now, learner, actors, replay, self.started,
+                             evaluation=eval_health(ev, self.evals.best(self.run), learner["newest_version"])),
             "dashboard": {"refreshes": self.refreshes, "errors": self.errors},
         }
 
@@ -215,9 +216,36 @@ def actor_row(actor_id: str, seen: Seen, newest_version: int, now: float) -> dic
             "last_seen_s": finite(age, 3), "stale": age >= STALE_S}
 
 
-def health(now: float, learner: dict, actors: dict, replay: dict, started: float) -> list[dict[str, str]]:
-    """What a person should look at: [{"level": "ok"|"warn"|"bad", "text": ...}], worst first."""
+EVAL_BEHIND = 10
+"""Versions the newest evaluation may trail the learner's newest before the evaluator counts as silent."""
+FAR_BELOW_BEST = 0.7
+"""The latest evaluation below this fraction of the best (30% or more under it) is worth a warning."""
+
+
+def eval_health(latest, best, newest_version: int) -> list[tuple[int, str]]:  # type: ignore[no-untyped-def]
+    """Warnings about the policy itself, from the newest and the best evaluation (EvalPoints)."""
+    from tat.learner.dashboard_evals import BASELINES
     out: list[tuple[int, str]] = []
+    if latest is None:
+        if newest_version >= EVAL_BEHIND:
+            out.append((1, f"no evaluation yet, the learner is at v{newest_version}: is the evaluator running?"))
+        return out
+    if newest_version - latest.version > EVAL_BEHIND:
+        out.append((1, f"evaluator behind or silent: newest evaluation v{latest.version}, learner at v{newest_version}"))
+    floor = max(value for _, value in BASELINES)
+    if latest.mean_return < floor:
+        out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is below the idle and "
+                       f"random baselines"))
+    if best is not None and best.version != latest.version and latest.mean_return < FAR_BELOW_BEST * best.mean_return:
+        out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is 30% or more below "
+                       f"the best, {best.mean_return:.1f} s at v{best.version} (`tat export --version best` keeps it)"))
+    return out
+
+
+def health(now: float, learner: dict, actors: dict, replay: dict, started: float,
+           evaluation: list[tuple[int, str]] = ()) -> list[dict[str, str]]:  # type: ignore[assignment]
+    """What a person should look at: [{"level": "ok"|"warn"|"bad", "text": ...}], worst first."""
+    out: list[tuple[int, str]] = list(evaluation)
     warm = now - started > 60.0  # right after start, silence is normal
     updated = learner["updated"]
     if updated and now - updated > LEARNER_QUIET_S:

@@ -171,6 +171,13 @@ class EvalBoard:
             versions = self._points.get(run)
             return versions[max(versions)] if versions else None
 
+    def best(self, run: str) -> EvalPoint | None:
+        """The run's best evaluated version (the first of equals)."""
+        with self._lock:
+            versions = self._points.get(run)
+            return max(sorted(versions.values(), key=lambda p: p.version), key=lambda p: p.mean_return) \
+                if versions else None
+
     def snapshot(self, points: int) -> dict:
         """The /api/eval document: one line per run (own run first), references, baselines."""
         with self._lock:

@@ -19,8 +19,8 @@ from learnutil import play_uniform
 from tat.bus import Keys, make_config, put_lossy, put_reliable
 from tat.cli import build_parser
 from tat.learner.dashboard_board import EpisodeShelf, NoSuchEpisode
-from tat.learner.dashboard_data import FORGET_S, DashboardData, actor_row, health
-from tat.learner.dashboard_evals import EvalBoard
+from tat.learner.dashboard_data import FORGET_S, DashboardData, actor_row, eval_health, health
+from tat.learner.dashboard_evals import EvalBoard, EvalPoint
 from tat.learner.dashboard_series import Series, downsample, finite
 from tat.learner.main import config_from_args
 from tat.learner.summary import Summary
@@ -215,6 +215,23 @@ def test_health_says_what_is_wrong() -> None:
     texts = {h["level"] + ": " + h["text"].split(" for")[0] for h in health(time.time(), learner, actors, replay, 0.0)}
     assert texts >= {"bad: learner silent", "bad: a loss is NaN or infinite: losses/value", "bad: no live actor (2 stale)",
                      "bad: no replay metrics in the last 30 s"}
+
+
+def test_health_includes_the_policy_and_the_evaluator() -> None:
+    learner = {"updated": time.time(), "latest": {}}
+    actors = {"total": {"live": 1, "stale": 0}, "actors": []}
+    replay = {"replays": [{"stale": False}], "latest": {"rejected": None}, "rejected": {}}
+
+    def point(version: int, mean: float) -> EvalPoint:
+        return EvalPoint("r", version, mean, 50, 60.0 * version, 1.0)
+    texts = [h["text"] for h in health(time.time(), learner, actors, replay, 0.0,
+                                       eval_health(point(30, 23.1), point(6, 34.3), 31))]
+    assert any("below the idle and random baselines" in t for t in texts)
+    assert any("30% or more below the best, 34.3 s at v6" in t for t in texts)
+    quiet = eval_health(point(3, 30.0), point(3, 30.0), 20)
+    assert quiet and "evaluator behind or silent" in quiet[0][1]
+    assert eval_health(point(30, 33.0), point(20, 34.0), 31) == []
+    assert health(time.time(), learner, actors, replay, 0.0, []) == [{"level": "ok", "text": "healthy"}]
 
 
 def test_eval_history_survives_a_restart_and_other_runs_get_their_agent(tmp_path: Path) -> None:
