@@ -37,7 +37,7 @@ test: deps-system lint test-c smoke test-py
 
 # Pyflakes and the import rule of pyproject.toml (absolute imports only).
 lint: venv
-	$(BIN)/ruff check tat actor learner replay sim/python tests
+	$(BIN)/ruff check tat bus net bench actor learner evaluator dashboard replay sim/python tests
 
 test-c:
 	$(MAKE) -C sim test
@@ -51,7 +51,7 @@ smoke: sim venv
 
 bench: sim venv
 	$(MAKE) -C sim bench
-	$(BIN)/python -m tat.bench
+	$(BIN)/tat bench.main
 
 run: sim venv
 	$(BIN)/tat run

@@ -13,7 +13,7 @@ real episodes (the early, idle-like game) with an untrained network:
               time of the first move (M = 500 fresh), per move, per game's episode;
 * network   - the bare compiled network per batch, the floor of the network share.
 
-Prints one JSON document (tat/bench.py turns it into docs/benchmarks.md).
+Prints one JSON document (bench/main.py turns it into docs/benchmarks.md).
 """
 from __future__ import annotations
 
@@ -72,7 +72,7 @@ def pin_one_core(core: int) -> None:
 def make_inference(net: Net, seed: int):
     import keras
 
-    from tat.network import Inference, NetworkConfig, build_model
+    from tat.net.network import Inference, NetworkConfig, build_model
 
     keras.utils.set_random_seed(seed)
     config = NetworkConfig(filters=net.filters, blocks_per_stage=net.blocks_per_stage)

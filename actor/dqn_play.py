@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from tat.schemas import Episode
+from tat.bus.schemas import Episode
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 from tat.sim.protocol import INPUT_RESET

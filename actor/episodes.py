@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from tat.schemas import Episode
+from tat.bus.schemas import Episode
 
 from tat.actor.game import Trajectory
 

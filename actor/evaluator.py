@@ -14,7 +14,7 @@ import numpy as np
 from tat.actor.env import Outcome
 
 if TYPE_CHECKING:  # TensorFlow is imported only by those who build a network
-    from tat.network import Inference
+    from tat.net.network import Inference
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class UniformEvaluator:
 
 
 class NetworkEvaluator:
-    """The policy/value network through `tat.network.Inference` (compiled, bucketed)."""
+    """The policy/value network through `tat.net.network.Inference` (compiled, bucketed)."""
 
     def __init__(self, inference: Inference) -> None:
         if inference.config.head != "policy_value":

@@ -33,7 +33,7 @@ class Sample:
     """p_t: root visit counts, normalised (0 on invalid actions)."""
     value: float
     """Return-to-go in seconds: sum of the rewards from t to the end (gamma = 1). Train the
-    value head on value / NetworkConfig.value_scale (`tat.network.value_target`)."""
+    value head on value / NetworkConfig.value_scale (`tat.net.network.value_target`)."""
 
 
 @dataclass(frozen=True)

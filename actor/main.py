@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from tat.bus import add_session_args, name_type
+    from tat.bus.session import add_session_args, name_type
 
     from tat.actor.service import AGENTS, ActorConfig
 
@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
 
-    from tat.bus import config_from_args, open_session
-    from tat.lifecycle import configure_logging, import_tensorflow, stop_on_signals
+    from tat.bus.session import config_from_args, open_session
+    from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     from tat.actor.service import ActorConfig, default_actor_id, run_actor
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tat.bus import Keys, put_lossy
-from tat.schemas import Metrics, encode
-from tat.weights import Networks, WeightsFeed
+from tat.bus.session import Keys, put_lossy
+from tat.bus.schemas import Metrics, encode
+from tat.net.weights import Networks, WeightsFeed
 
 log = logging.getLogger(__name__)
 

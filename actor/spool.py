@@ -24,9 +24,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tat.bus import Keys, payload_of, reliable_publisher
-from tat.schemas import Ack, Episode, SchemaError, decode, encode
-from tat.wire import EPISODE_ID
+from tat.bus.session import Keys, payload_of, reliable_publisher
+from tat.bus.schemas import Ack, Episode, SchemaError, decode, encode
+from tat.bus.wire import EPISODE_ID
 
 if TYPE_CHECKING:
     import zenoh

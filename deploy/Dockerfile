@@ -28,9 +28,14 @@ COPY sim/ sim/
 RUN make -C sim
 
 COPY tat/ tat/
+COPY bus/ bus/
+COPY net/ net/
 COPY actor/ actor/
 COPY learner/ learner/
+COPY evaluator/ evaluator/
+COPY dashboard/ dashboard/
 COPY replay/ replay/
+COPY bench/ bench/
 RUN pip install --constraint requirements.lock . \
  && pip check
 

@@ -1,1 +1,1 @@
-"""The learner (losses, schedules, checkpoints, weights broadcast) and the greedy evaluator of §8.3."""
+"""The learner: losses, schedules, checkpoints and the weights broadcast."""

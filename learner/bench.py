@@ -8,7 +8,7 @@ actions, returns-to-go). TensorFlow keeps its default threads (every core), as i
 `tat learner`. Per batch size: the graph is traced and run a few times untimed, then
 timed in chunks of about a second; the median chunk is reported.
 
-Prints one JSON document (tat/loopbench.py puts it in docs/benchmarks.md).
+Prints one JSON document (bench/ puts it in docs/benchmarks.md).
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ POOL = 8192
 
 
 def random_positions(n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
-    from tat.schemas import MAX_FIELD_BYTE
+    from tat.bus.schemas import MAX_FIELD_BYTE
 
     from tat.learner.training import PositionBatch
 
@@ -42,7 +42,7 @@ def samples_per_s(batch_size: int, seconds: float, network: str, seed: int) -> d
     """Median samples/s of `train_batch` over timed chunks of about a second."""
     import keras
 
-    from tat.network import build_model
+    from tat.net.network import build_model
 
     from tat.learner.config import network_config
     from tat.learner.training import PolicyValueTrainer, make_optimizer

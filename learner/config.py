@@ -1,16 +1,16 @@
-"""Configuration of the learner and the evaluator (parsed only in their `main` modules)."""
+"""Configuration of the learner (parsed only in `tat.learner.main`)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from tat.architecture import PRESETS, NetworkConfig, preset
-from tat.wire import NAME
+from tat.bus.session import check_name
+from tat.net.architecture import PRESETS, NetworkConfig, preset
 
 AGENTS = ("expi", "expire", "dqn")
 SCHEDULES = ("thesis", "continuous")
 NETWORKS = PRESETS
-"""The architectures by name: `tat.architecture.PRESETS`, the one table of them."""
+"""The architectures by name: `tat.net.architecture.PRESETS`, the one table of them."""
 
 
 def network_config(network: str, agent: str) -> NetworkConfig:
@@ -20,18 +20,13 @@ def network_config(network: str, agent: str) -> NetworkConfig:
     return preset(network, "q" if agent == "dqn" else "policy_value")
 
 
-def _check_name(value: str, what: str) -> None:
-    if not NAME.fullmatch(value):
-        raise ValueError(f"{what} {value!r} must match {NAME.pattern}")
-
-
-def _check_address(text: str) -> None:
+def check_address(text: str) -> None:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"dashboard address {text!r} is not host:port")
 
 
-def _check_positive(obj: object, names: tuple[str, ...]) -> None:
+def check_positive(obj: object, names: tuple[str, ...]) -> None:
     for name in names:
         if getattr(obj, name) <= 0:
             raise ValueError(f"{name} must be > 0, got {getattr(obj, name)}")
@@ -97,21 +92,21 @@ class LearnerConfig:
     seed: int | None = None
     """Seed of the initial weights and of the shuffles (None: fresh entropy)."""
     dashboard: str | None = None
-    """host:port where the dashboard (`tat.learner.dashboard`) listens; None: no dashboard.
+    """host:port where the dashboard (`tat.dashboard.server`) listens; None: no dashboard.
     `tat learner` defaults to 127.0.0.1:8080; any other address must be asked for."""
 
     def __post_init__(self) -> None:
         if self.dashboard is not None:
-            _check_address(self.dashboard)
+            check_address(self.dashboard)
         if self.agent not in AGENTS:
             raise ValueError(f"agent {self.agent!r} not in {AGENTS}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule {self.schedule!r} not in {SCHEDULES}")
         if self.network not in NETWORKS:
             raise ValueError(f"network {self.network!r} not in {sorted(NETWORKS)}")
-        _check_name(self.run, "run")
-        _check_name(self.id, "id")
-        _check_positive(self, ("episodes_per_update", "replay_ratio", "batch_size", "learning_rate",
+        check_name(self.run, "run")
+        check_name(self.id, "id")
+        check_positive(self, ("episodes_per_update", "replay_ratio", "batch_size", "learning_rate",
                                "dqn_epochs", "target_sync", "publish_every", "poll_interval",
                                "metrics_interval", "page", "sample_chunk", "query_timeout"))
         if not 0.0 <= self.weights_average < 1.0:
@@ -128,49 +123,3 @@ class LearnerConfig:
 
     def network_config(self) -> NetworkConfig:
         return network_config(self.network, self.agent)
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """What `tat eval` needs beyond the bus session (thesis §8.3)."""
-
-    store: Path = Path("evals")
-    """Directory of the results' SQLite file."""
-    run: str = "default"
-    """Run name: weights come from tat/<run>/weights, results go to tat/<run>/eval/<version>."""
-    id: str = "0"
-    """This evaluator's id in its metrics key tat/<run>/metrics/eval/<id>."""
-    episodes: int = 50
-    """Episodes per evaluated version, played in lockstep (§8.3: 50)."""
-    every: int = 1
-    """Evaluate versions that are multiples of this (1: every version)."""
-    dt: float | None = None
-    """The tat-server's --dt (None: its default); must match the actors' for comparable returns."""
-    max_time: float | None = None
-    """The tat-server's --max-time episode cut (None: its default)."""
-    seed: int | None = None
-    """The tat-server's --seed (None: fresh entropy)."""
-    poll_interval: float = 0.5
-    """Seconds between looks for newer weights while idle."""
-    wait_log_interval: float = 30.0
-    """Seconds between "waiting for weights" log lines."""
-    query_timeout: float = 10.0
-    """Seconds to wait for the learner's weights/latest answer."""
-    keep_every: int = 10
-    """Keep the weights of every this-many-th version under <store>/weights/ (the best
-    evaluated version is always kept there too: `tat.learner.kept`)."""
-    networks: tuple[str, ...] = field(default=tuple(NETWORKS))
-    """Architectures the evaluator recognises by fingerprint."""
-
-    def __post_init__(self) -> None:
-        _check_name(self.run, "run")
-        _check_name(self.id, "id")
-        _check_positive(self, ("episodes", "every", "keep_every", "poll_interval", "wait_log_interval",
-                               "query_timeout"))
-        for name in ("dt", "max_time"):
-            value = getattr(self, name)
-            if value is not None and value <= 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
-        unknown = set(self.networks) - set(NETWORKS)
-        if unknown:
-            raise ValueError(f"unknown networks {sorted(unknown)}; known: {sorted(NETWORKS)}")

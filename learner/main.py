@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tat.bus import name_type
+from tat.bus.session import name_type
 from tat.learner.config import AGENTS, NETWORKS, SCHEDULES, LearnerConfig
 
 DEFAULT_DASHBOARD = "127.0.0.1:8080"
@@ -13,7 +13,7 @@ DEFAULT_DASHBOARD = "127.0.0.1:8080"
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat learner`."""
-    from tat.bus import add_session_args
+    from tat.bus.session import add_session_args
 
     d = LearnerConfig()
     p = subparsers.add_parser("learner", help="train the network on the replay and publish weights",
@@ -68,8 +68,8 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tat.bus import config_from_args as session_config, open_session
-    from tat.lifecycle import configure_logging, import_tensorflow, stop_on_signals
+    from tat.bus.session import config_from_args as session_config, open_session
+    from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)

@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from tat.schemas import Episode
+from tat.bus.schemas import Episode
 
 Item = tuple[int, Episode]
 """(replay sequence number, episode)."""

@@ -6,7 +6,7 @@ keeps the newest payload for the `weights/latest` queryable, which zenoh answers
 own thread. Version 0 (the random initialisation) or, after a restart, the checkpoint's
 version is published at start, so actors can begin at once.
 
-With `config.dashboard`, the dashboard (`tat.learner.dashboard`) serves the run's web page
+With `config.dashboard`, the dashboard (`tat.dashboard.server`) serves the run's web page
 and JSON API from threads of its own, reading `summary`; it never blocks the loop.
 
 Checkpoints are written every `checkpoint_every` seconds (or after every update when it is
@@ -24,16 +24,17 @@ import keras
 import numpy as np
 import zenoh
 
-from tat.bus import Keys, put_lossy, reliable_publisher, serve_latest
-from tat.network import build_model, get_weights, model_fingerprint
+from tat.bus.session import Keys, put_lossy, reliable_publisher, serve_latest
+from tat.net.network import build_model, get_weights, model_fingerprint
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.messages import Transitions
-from tat.schemas import Episode, Metrics, SchemaError, Weights, encode
+from tat.bus.schemas import Episode, Metrics, SchemaError, Weights, encode
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError
 from tat.learner.config import LearnerConfig
 from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, epsilon, make_schedule
-from tat.learner.summary import ScalarWriter, Summary, VersionRecord
+from tat.dashboard.summary import Summary, VersionRecord
+from tat.learner.summary import ScalarWriter
 from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
 
 log = logging.getLogger(__name__)
@@ -221,7 +222,7 @@ class LearnerService:
         c = self.config
         if not c.dashboard:
             return None
-        from tat.learner.dashboard import open_dashboard
+        from tat.dashboard.server import open_dashboard
         try:
             dashboard = open_dashboard(c.dashboard, self.session, self.keys, c.agent, self.summary, c.id,
                                        history_dir=c.checkpoint_dir)

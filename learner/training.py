@@ -22,8 +22,8 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from tat.network import NetworkConfig
-from tat.schemas import Episode, features
+from tat.net.network import NetworkConfig
+from tat.bus.schemas import Episode, features
 from tat.replay.messages import Positions, Transitions
 
 MASKED = -1e9

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from tat.bus import QUERY_TIMEOUT, BusError, Keys, query
-from tat.schemas import Message, decode, encode
-from tat.wire import MAX_PAYLOAD
+from tat.bus.session import QUERY_TIMEOUT, BusError, Keys, query
+from tat.bus.schemas import Message, decode, encode
+from tat.bus.wire import MAX_PAYLOAD
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions, TransitionsRequest
 
 if TYPE_CHECKING:

@@ -4,8 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from tat.schemas import MAX_ACK_IDS
-from tat.wire import MAX_PAYLOAD, NAME
+from tat.bus.schemas import MAX_ACK_IDS
+from tat.bus.wire import MAX_PAYLOAD, NAME
 
 
 @dataclass(frozen=True)

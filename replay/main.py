@@ -4,13 +4,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tat.bus import name_type
+from tat.bus.session import name_type
 from tat.replay.config import ReplayConfig
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat replay`."""
-    from tat.bus import add_session_args
+    from tat.bus.session import add_session_args
 
     d = ReplayConfig(store=Path("."))
     p = subparsers.add_parser("replay", help="store episodes durably and serve them to the learner",
@@ -35,8 +35,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
-    from tat.bus import config_from_args, open_session
-    from tat.lifecycle import configure_logging, stop_on_signals
+    from tat.bus.session import config_from_args, open_session
+    from tat.bus.lifecycle import configure_logging, stop_on_signals
     from tat.replay.service import ReplayService
 
     configure_logging(args.verbose)

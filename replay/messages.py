@@ -1,6 +1,6 @@
 """What the learner asks the replay and what it gets back (the replay's queryables).
 
-    key (tat.bus.Keys)        request              reply
+    key (tat.bus.session.Keys)        request              reply
     replay/sample             SampleRequest(n)     Positions     uniform over the last `window` positions
     replay/transitions        TransitionsRequest   Transitions   uniform over the last 5000 moves (DQN)
     replay/episodes           EpisodesRequest      EpisodeBatch  whole episodes after a sequence number
@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from tat.schemas import (
+from tat.bus.schemas import (
     BOOL,
     F32,
     MAX_MOVES,
@@ -35,7 +35,7 @@ from tat.schemas import (
     state_fields,
 )
 from tat.sim.protocol import N_ACTIONS
-from tat.wire import Fields, pack, pack_array
+from tat.bus.wire import Fields, pack, pack_array
 
 MAX_BATCH = 1 << 16
 """Rows of one sample reply."""
@@ -100,7 +100,7 @@ class Positions(Message):
     valid: np.ndarray
     policies: np.ndarray
     values: np.ndarray
-    """float32[n]: return-to-go in seconds (scale with `tat.network.value_target`)."""
+    """float32[n]: return-to-go in seconds (scale with `tat.net.network.value_target`)."""
     actions: np.ndarray
     window: int
     """Positions the sample was drawn from."""

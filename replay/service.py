@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from tat.bus import Keys, payload_of, put_lossy
-from tat.schemas import Ack, Episode, Metrics, SchemaError, decode, encode
+from tat.bus.session import Keys, payload_of, put_lossy
+from tat.bus.schemas import Ack, Episode, Metrics, SchemaError, decode, encode
 from tat.replay.config import ReplayConfig
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, SampleRequest, TransitionsRequest
 from tat.replay.stats import Stats

@@ -16,7 +16,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from tat.schemas import Episode
+from tat.bus.schemas import Episode
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tat.schemas import Episode
+from tat.bus.schemas import Episode
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS
 from tat.replay.messages import Positions, Transitions
 

@@ -23,8 +23,9 @@ from collections.abc import Mapping
 COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
     "tat.actor.main",
-    "tat.learner.eval_main",
-    "tat.learner.export",
+    "tat.bench.main",
+    "tat.evaluator.main",
+    "tat.evaluator.export",
     "tat.learner.main",
     "tat.replay.main",
     "tat.router",

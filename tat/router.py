@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from tat.lifecycle import configure_logging, stop_on_signals
+from tat.bus.lifecycle import configure_logging, stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
-    from tat.bus import make_config, open_session
+    from tat.bus.session import make_config, open_session
 
     configure_logging(args.verbose)
     stop = stop_on_signals()

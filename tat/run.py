@@ -72,7 +72,7 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         """Every setting checked before anything starts: one line naming the option."""
-        from tat.wire import NAME
+        from tat.bus.wire import NAME
         problems = []
         for name in ("actors", "games", "nodes", "publish_every", "episodes_per_update", "eval_episodes",
                      "eval_every"):
@@ -149,8 +149,8 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
 def open_monitor(c: RunConfig):  # type: ignore[no-untyped-def]
     import zenoh
 
-    from tat.bus import Keys, make_config
-    from tat.monitor import RunMonitor
+    from tat.bus.session import Keys, make_config
+    from tat.bus.monitor import RunMonitor
     session = zenoh.open(make_config([c.endpoint], [], mode="client"))
     return session, RunMonitor(session, Keys(c.run))
 
@@ -166,7 +166,7 @@ def report_dead(sup: Supervisor) -> str | None:
 # === tat run ==========================================================================
 
 def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
-    from tat.lifecycle import stop_on_signals
+    from tat.bus.lifecycle import stop_on_signals
     stop = stop_on_signals()
     c.root.mkdir(parents=True, exist_ok=True)
     with Supervisor(c.root / "logs") as sup:
@@ -424,7 +424,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from tat.lifecycle import configure_logging
+    from tat.bus.lifecycle import configure_logging
     configure_logging()
     try:
         config, resumed = resolve(args, RunConfig())

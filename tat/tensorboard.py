@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tat.bus import run_name
+from tat.bus.session import run_name
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from tat.schemas import Episode
+from tat.bus.schemas import Episode
 
 PYTHON = sys.executable
 START_TIMEOUT = 15.0
@@ -106,7 +106,7 @@ def publish_main(argv: list[str]) -> int:
     import zenoh
 
     from tat.actor.spool import BusSender, Spool
-    from tat.bus import Keys, make_config
+    from tat.bus.session import Keys, make_config
 
     p = argparse.ArgumentParser()
     p.add_argument("--connect", required=True)

@@ -14,7 +14,7 @@ from tat.actor.episodes import to_episode
 from tat.actor.evaluator import UniformEvaluator
 from tat.actor.link import open_links
 from tat.actor.selfplay import BatchedSearch
-from tat.schemas import Episode, decode, encode
+from tat.bus.schemas import Episode, decode, encode
 
 
 @pytest.mark.parametrize(("episode", "eps"), [(0, 1.0), (2000, 1.0), (2500, 0.75), (3000, 0.5), (3900, 0.05), (10**6, 0.05)])

@@ -56,7 +56,7 @@ def test_moves_count_the_unfinished_games_too():
 
 
 def test_batched_through_the_compiled_network():
-    from tat.network import Inference, NetworkConfig, build_model
+    from tat.net.network import Inference, NetworkConfig, build_model
 
     config = NetworkConfig(board=3, planes=2, actions=3, filters=(4,), blocks_per_stage=1,
                            input_divisors=(1.0, 1.0))

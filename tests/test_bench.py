@@ -1,7 +1,7 @@
-"""`python -m tat.bench --only SECTION` replaces one section of docs/benchmarks.md, keeps the rest."""
+"""`tat bench --only SECTION` replaces one section of docs/benchmarks.md, keeps the rest."""
 from __future__ import annotations
 
-from tat.bench import replace_sections
+from tat.bench.main import replace_sections
 
 OLD = """# Benchmarks
 

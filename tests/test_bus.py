@@ -16,9 +16,9 @@ import pytest
 import zenoh
 
 from busutil import endpoint, free_port, make_episode, start_router, stop, wait_until
-from tat.bus import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
+from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
-from tat.schemas import Ack, Episode, EvalResult, Metrics, SchemaError, Weights, decode, encode
+from tat.bus.schemas import Ack, Episode, EvalResult, Metrics, SchemaError, Weights, decode, encode
 from tat.sim.observation import to_tensor
 from tat.sim.protocol import decode_observation, encode_observation
 

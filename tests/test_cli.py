@@ -1,6 +1,7 @@
 """The `tat` command line: every command listed, options from TAT_* variables."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -13,8 +14,8 @@ def test_help_lists_every_command() -> None:
     subparsers = build_parser()._subparsers._group_actions[0]  # type: ignore[union-attr]
     assert len(subparsers.choices) >= len(COMMANDS)  # a module may register several
     assert {"actor", "baseline", "eval", "learner", "play", "replay", "router", "run", "smoke"} <= set(subparsers.choices)
-    for name in subparsers.choices:
-        assert f"    {name} " in out, name
+    for name in subparsers.choices:  # a long name has its help on the next line
+        assert re.search(rf"^    {name}(\s|$)", out, re.M), name
 
 
 def test_environment_supplies_defaults_and_the_command_line_wins() -> None:

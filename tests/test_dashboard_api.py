@@ -16,18 +16,18 @@ import zenoh
 
 from dashutil import actor_values, get_json, request, serve_recorded
 from learnutil import play_uniform
-from tat.bus import Keys, make_config, put_lossy, put_reliable
+from tat.bus.session import Keys, make_config, put_lossy, put_reliable
 from tat.cli import build_parser
-from tat.learner.dashboard_board import EpisodeShelf, NoSuchEpisode
-from tat.learner.dashboard_data import FORGET_S, DashboardData, actor_row, eval_health, health
-from tat.learner.dashboard_evals import EvalBoard, EvalPoint
-from tat.learner.dashboard_series import Series, downsample, finite
+from tat.dashboard.board import EpisodeShelf, NoSuchEpisode
+from tat.dashboard.data import FORGET_S, DashboardData, actor_row, eval_health, health
+from tat.dashboard.evals import EvalBoard, EvalPoint
+from tat.dashboard.series import Series, downsample, finite
 from tat.learner.main import config_from_args
-from tat.learner.summary import Summary
-from tat.monitor import Seen
-from tat.schemas import EvalResult, Metrics, encode
+from tat.dashboard.summary import Summary
+from tat.bus.monitor import Seen
+from tat.bus.schemas import EvalResult, Metrics, encode
 
-STATIC = Path(__file__).resolve().parent.parent / "learner" / "static"
+STATIC = Path(__file__).resolve().parent.parent / "dashboard" / "static"
 
 
 @pytest.fixture(scope="module")
@@ -285,7 +285,7 @@ def test_the_learner_serves_loopback_by_default_and_off_turns_it_off() -> None:
 def test_open_dashboard_serves_then_frees_its_port_and_a_taken_port_is_an_oserror(tmp_path: Path) -> None:
     import socket
 
-    from tat.learner.dashboard import open_dashboard
+    from tat.dashboard.server import open_dashboard
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -319,5 +319,5 @@ def test_a_non_editable_install_ships_the_page(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     (wheel,) = tmp_path.glob("tat-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    wanted = {"tat/learner/static/" + p.relative_to(STATIC).as_posix() for p in STATIC.rglob("*") if p.is_file()}
+    wanted = {"tat/dashboard/static/" + p.relative_to(STATIC).as_posix() for p in STATIC.rglob("*") if p.is_file()}
     assert wanted and wanted <= names, sorted(wanted - names)

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from dashutil import ARTIFACTS, dump_dom, find_chromium, get_json
-from tat.monitor import STALE_S
+from tat.bus.monitor import STALE_S
 from tat.run import RunConfig, dashboard_url, free_port, report_dead, start_system
 from tat.supervise import Child, Supervisor
 

@@ -14,15 +14,15 @@ import pytest
 import zenoh
 
 from busutil import endpoint, free_port, start_router, stop, tat_process, wait_until
-from tat.bus import Keys, make_config, payload_of, reliable_publisher, serve_latest
+from tat.bus.session import Keys, make_config, payload_of, reliable_publisher, serve_latest
 from tat.learner.config import network_config
-from tat.learner.curve import format_summary, half_width, summarise
-from tat.learner.kept import KeptWeights
-from tat.learner.evaluation import greedy_actions, play_greedy
-from tat.weights import Networks
-from tat.learner.results import EvalRecord, ResultStore, format_table
-from tat.network import WeightsMismatch, build_model, get_weights
-from tat.schemas import EvalResult, Weights, decode, encode
+from tat.evaluator.curve import format_summary, half_width, summarise
+from tat.evaluator.kept import KeptWeights
+from tat.evaluator.service import greedy_actions, play_greedy
+from tat.net.weights import Networks
+from tat.evaluator.results import EvalRecord, ResultStore, format_table
+from tat.net.network import WeightsMismatch, build_model, get_weights
+from tat.bus.schemas import EvalResult, Weights, decode, encode
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 

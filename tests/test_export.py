@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from tat.learner.config import network_config
-from tat.learner.kept import KeptWeights
-from tat.network import Inference, build_model, get_weights
-from tat.schemas import Weights
+from tat.evaluator.kept import KeptWeights
+from tat.net.network import Inference, build_model, get_weights
+from tat.bus.schemas import Weights
 
 pytestmark = pytest.mark.timeout(180)
 

@@ -20,7 +20,7 @@ import zenoh
 
 from busutil import endpoint, free_port, make_episode, start_router, stop, wait_until
 from learnutil import play_uniform, publish_episodes, start_learner, start_replay, wait_version
-from tat.bus import Keys, make_config, payload_of
+from tat.bus.session import Keys, make_config, payload_of
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint
 from tat.learner.config import LearnerConfig, network_config
@@ -30,9 +30,9 @@ from tat.learner.service import ReplayTrainer
 from tat.learner.summary import read_scalars
 from tat.learner.training import (LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, make_optimizer,
                                   policy_loss, value_loss)
-from tat.network import build_model
+from tat.net.network import build_model
 from tat.replay.window import MoveWindow
-from tat.schemas import Episode, Metrics, decode
+from tat.bus.schemas import Episode, Metrics, decode
 from tat.sim.server import TatServer
 
 pytestmark = pytest.mark.timeout(60)
@@ -107,7 +107,7 @@ def test_dqn_targets_bootstrap_from_the_target_network_over_valid_actions() -> N
 
 
 def _features(t, prefix: str = "") -> np.ndarray:
-    from tat.schemas import features
+    from tat.bus.schemas import features
 
     return features(getattr(t, prefix + "maps"), getattr(t, prefix + "gold"), getattr(t, prefix + "target"))
 

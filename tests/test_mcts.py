@@ -44,7 +44,7 @@ def test_finds_the_optimal_first_action_with_a_uniform_evaluator(config, seed):
 def test_finds_it_through_a_tiny_keras_network_on_the_compiled_path():
     import keras
 
-    from tat.network import Inference, NetworkConfig, build_model
+    from tat.net.network import Inference, NetworkConfig, build_model
 
     keras.utils.set_random_seed(0)  # the found action is robust to the init (seeds 0-9 checked)
     config = NetworkConfig(board=3, planes=2, actions=3, filters=(4,), blocks_per_stage=1,

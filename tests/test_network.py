@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tat.network import (Inference, NetworkConfig, Weights, WeightsMismatch, build_model,
+from tat.net.network import (Inference, NetworkConfig, Weights, WeightsMismatch, build_model,
                          get_weights, set_weights, value_target)
 
 TINY = NetworkConfig(filters=(4, 8), blocks_per_stage=1)

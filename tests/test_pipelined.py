@@ -115,7 +115,7 @@ def test_every_game_progresses_and_calls_have_the_promised_shape():
 
 
 def test_trace_count_stays_constant_over_a_whole_multi_game_run():
-    from tat.network import Inference, NetworkConfig, build_model
+    from tat.net.network import Inference, NetworkConfig, build_model
     from tat.actor.evaluator import NetworkEvaluator
 
     config = NetworkConfig(board=3, planes=2, actions=4, filters=(4,), blocks_per_stage=1,
@@ -179,7 +179,7 @@ def test_four_games_on_the_real_server_pipelined_equal_sequential(seeded):
 def test_four_games_through_the_compiled_network_on_the_server(seeded):
     from tat.actor.evaluator import NetworkEvaluator
     from tat.actor.link import open_links
-    from tat.network import Inference, NetworkConfig, build_model
+    from tat.net.network import Inference, NetworkConfig, build_model
 
     config = NetworkConfig(filters=(4,), blocks_per_stage=1)  # real 13x13x8 input, tiny body
     inference = Inference(build_model(config), config, buckets=(1, 2, 4))

@@ -16,13 +16,13 @@ import pytest
 import zenoh
 
 from busutil import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
-from tat.bus import BusError, Keys, make_config, payload_of, query, reliable_publisher
+from tat.bus.session import BusError, Keys, make_config, payload_of, query, reliable_publisher
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.config import ReplayConfig
 from tat.replay.service import ReplayService
 from tat.replay.store import FILENAME, Store
 from tat.replay.window import MoveWindow
-from tat.schemas import Ack, Episode, Metrics, decode, encode
+from tat.bus.schemas import Ack, Episode, Metrics, decode, encode
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -24,7 +24,7 @@ def client():
 
 
 def test_expire_self_play_episode_on_the_server(client):
-    from tat.network import Inference, NetworkConfig, build_model
+    from tat.net.network import Inference, NetworkConfig, build_model
 
     config = NetworkConfig(filters=(4,), blocks_per_stage=1)  # real 13x13x8 input, tiny body
     env = TatEnvironment(client)

@@ -14,7 +14,7 @@ import pytest
 from busutil import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
 from tat.actor.spool import SUFFIX, TMP_PREFIX, Spool, SpooledSender
 from tat.replay.store import FILENAME
-from tat.schemas import Ack, Episode, SchemaError, decode
+from tat.bus.schemas import Ack, Episode, SchemaError, decode
 
 pytestmark = pytest.mark.timeout(60)
 

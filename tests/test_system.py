@@ -29,14 +29,14 @@ from typing import Any
 import pytest
 import zenoh
 
-from tat.bus import Keys, payload_of, reliable_publisher
+from tat.bus.session import Keys, payload_of, reliable_publisher
 from tat.learner import checkpoint
-from tat.learner.results import ResultStore
+from tat.evaluator.results import ResultStore
 from tat.replay.store import FILENAME
 from tat.run import RunConfig, free_port, open_monitor, start_system
-from tat.schemas import Weights, decode
+from tat.bus.schemas import Weights, decode
 from tat.supervise import Child, Supervisor
-from tat.wire import MAX_PAYLOAD
+from tat.bus.wire import MAX_PAYLOAD
 
 pytestmark = pytest.mark.timeout(300)
 

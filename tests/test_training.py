@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from learnutil import play_uniform
-from tat.architecture import preset
+from tat.net.architecture import preset
 from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, WeightAverage, make_optimizer
-from tat.network import Inference, build_model
+from tat.net.network import Inference, build_model
 from tat.sim.server import TatServer
 
 pytestmark = pytest.mark.timeout(240)

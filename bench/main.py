@@ -8,12 +8,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from tat.bench.machine import machine_description
 
 REPO = Path(__file__).resolve().parent.parent
 SIM_BUILD = REPO / "sim" / "build"
@@ -32,19 +32,6 @@ class BenchConfig:
     episode_games: int = 64
     """K of the search section's whole-episode run (the longest part, ~2-3 min)."""
     output: Path = REPO / "docs" / "benchmarks.md"
-
-
-def machine_description() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return f"{cpu}, {os.cpu_count()} cores, {mem_gib:.0f} GiB, {platform.system()} {platform.release()}"
 
 
 def run_json(cmd: list[str]) -> dict:
@@ -173,7 +160,7 @@ def search_markdown(config: BenchConfig) -> str:
     rows = [
         SEARCH_TITLE, "",
         f"Command: `make bench` (runs `python -m tat.actor.bench --seconds {config.search_seconds:g} "
-        f"--episode-games {config.episode_games}`; `python -m tat.bench --only search` reruns this "
+        f"--episode-games {config.episode_games}`; `tat bench --only search` reruns this "
         "section alone). One actor process and the tat-server it starts are pinned to one core "
         f"(CPU {cfg['core']}), TensorFlow runs one intra- and one inter-op thread: everything below "
         f"costs one core. EXPI with M = {cfg['nodes_per_move']}, untrained networks (Keras seed "
@@ -278,8 +265,8 @@ def _bound_lines(r: dict) -> list[str]:
 
 
 def loop_markdown(config: BenchConfig) -> str:
-    """The distributed system's rates (`tat.loopbench`: processes over the bus, ~7 min)."""
-    from tat.loopbench import loop_markdown as section
+    """The distributed system's rates (`tat.bench.loop`: processes over the bus, ~7 min)."""
+    from tat.bench.loop import loop_markdown as section
     return section()
 
 
@@ -306,15 +293,30 @@ def replace_sections(old: str, new: dict[str, str]) -> str:
     return "\n".join(part.strip("\n") + "\n" for part in out)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tat.bench", description=__doc__)
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register `tat bench` (what `make bench` runs)."""
+    parser = subparsers.add_parser("bench", help="run the benchmarks and write docs/benchmarks.md",
+                                   description=__doc__.split("\n\n")[0])
+    add_bench_args(parser)
+    parser.set_defaults(func=run)
+
+
+def add_bench_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=BenchConfig.episodes)
     parser.add_argument("--output", type=Path, default=BenchConfig.output)
     parser.add_argument("--only", choices=sorted(SECTIONS), action="append",
                         help="run only this section (repeatable); the file's other sections are kept")
     parser.add_argument("--search-seconds", type=float, default=BenchConfig.search_seconds)
     parser.add_argument("--episode-games", type=int, default=BenchConfig.episode_games)
-    args = parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tat bench", description=__doc__)
+    add_bench_args(parser)
+    return run(parser.parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> int:
     config = BenchConfig(episodes=args.episodes, output=args.output, search_seconds=args.search_seconds,
                          episode_games=args.episode_games)
     for binary in ("bench_sim", "bench_tcp", "echo_server", "tat-server"):
@@ -334,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     header = (
         "# Benchmarks\n\n"
         f"Written by `make bench`; each section gives the date it was measured "
-        f"(`python -m tat.bench --only SECTION` reruns one).\n\n"
+        f"(`tat bench --only SECTION` reruns one).\n\n"
         f"Machine: {machine_description()}. Every figure of a section comes from one run.\n\n"
     )
     config.output.write_text(header + replace_sections(old, new))

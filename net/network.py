@@ -40,7 +40,7 @@ import tensorflow as tf
 import keras
 from keras import layers
 
-from tat.architecture import HEADS, PRESETS, NetworkConfig, preset  # noqa: F401 (re-exported)
+from tat.net.architecture import HEADS, PRESETS, NetworkConfig, preset  # noqa: F401 (re-exported)
 
 
 # === The model ======================================================================

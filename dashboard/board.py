@@ -24,11 +24,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tat.schemas import Episode
+from tat.bus.schemas import Episode
 from tat.sim.board import board_lines, buildings
 from tat.sim.protocol import FIELD_BUILDING, Action, Building
-from tat.schemas import MAX_VERSION
-from tat.learner.dashboard_series import finite
+from tat.bus.schemas import MAX_VERSION
+from tat.dashboard.series import finite
 
 if TYPE_CHECKING:
     from tat.replay.client import ReplayClient

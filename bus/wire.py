@@ -1,4 +1,4 @@
-"""The msgpack envelope and field checks under every bus message (`tat.schemas`).
+"""The msgpack envelope and field checks under every bus message (`tat.bus.schemas`).
 
 A message on the wire is one msgpack map::
 

@@ -3,7 +3,7 @@
     encode(message) -> bytes                      any message below
     decode(payload, Episode, max_size) -> Episode  raises SchemaError(reason, message)
 
-The envelope and field checks are `tat.wire`'s; this module says what each message holds.
+The envelope and field checks are `tat.bus.wire`'s; this module says what each message holds.
 The learner <-> replay queries and replies are in `tat.replay.messages`. Decoded arrays are
 read-only views of the payload (no copies).
 
@@ -25,7 +25,7 @@ import numpy as np
 
 from tat.sim.observation import CH_GOLD, CH_TARGET, field_table
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES
-from tat.wire import (
+from tat.bus.wire import (
     EPISODE_ID,
     MAX_PAYLOAD,
     NAME,
@@ -271,13 +271,13 @@ class Ack(Message):
 
 @dataclass(frozen=True, eq=False)
 class Weights(Message):
-    """A snapshot of the network: `tat.network.Weights`' fields (convert field-wise) plus
+    """A snapshot of the network: `tat.net.network.Weights`' fields (convert field-wise) plus
     the learner's progress at the snapshot."""
 
     TAG: ClassVar[str] = "weights"
     version: int
     fingerprint: str
-    """Architecture hash (`tat.network.fingerprint`); receivers check it before loading."""
+    """Architecture hash (`tat.net.network.fingerprint`); receivers check it before loading."""
     arrays: tuple[np.ndarray, ...]
     episodes: int = 0
     """Episodes the learner had counted when it took the snapshot (DQN's epsilon of §8.2.1

@@ -17,7 +17,7 @@ import json
 import os
 from pathlib import Path
 
-from tat.schemas import Weights, decode, encode
+from tat.bus.schemas import Weights, decode, encode
 
 FOLDER = "weights"
 BEST = "best"

@@ -1,6 +1,6 @@
-"""The architecture of the networks of §8.1 as data: what `tat.network` builds, and the named
+"""The architecture of the networks of §8.1 as data: what `tat.net.network` builds, and the named
 presets every component agrees on. No TensorFlow here, so configs and command lines can use
-it without loading TensorFlow; `tat.network` builds models from it."""
+it without loading TensorFlow; `tat.net.network` builds models from it."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace

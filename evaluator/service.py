@@ -20,17 +20,17 @@ import time
 import numpy as np
 import zenoh
 
-from tat.bus import Keys, put_lossy, put_reliable
-from tat.network import Inference, WeightsMismatch
-from tat.schemas import EvalResult, Metrics, Weights, encode
+from tat.bus.session import Keys, put_lossy, put_reliable
+from tat.net.network import Inference, WeightsMismatch
+from tat.bus.schemas import EvalResult, Metrics, Weights, encode
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 from tat.sim.protocol import INPUT_RESET
 from tat.sim.server import ServerConfig, TatServer
-from tat.weights import Networks, WeightsFeed
-from tat.learner.config import EvalConfig
-from tat.learner.kept import KeptWeights
-from tat.learner.results import EvalRecord, ResultStore
+from tat.net.weights import Networks, WeightsFeed
+from tat.evaluator.config import EvalConfig
+from tat.evaluator.kept import KeptWeights
+from tat.evaluator.results import EvalRecord, ResultStore
 
 log = logging.getLogger(__name__)
 

@@ -70,8 +70,8 @@ class Heartbeats:
         self._sub = session.declare_subscriber(f"{keys.root}/metrics/actor/*", self._on)
 
     def _on(self, sample: Any) -> None:
-        from tat.bus import payload_of
-        from tat.schemas import Metrics, decode
+        from tat.bus.session import payload_of
+        from tat.bus.schemas import Metrics, decode
         m = decode(payload_of(sample), Metrics)
         with self._lock:
             self.beats.append((m.timestamp, m.id, dict(m.values)))
@@ -100,8 +100,8 @@ class Arrivals:
         self._sub = session.declare_subscriber(keys.weights, self._on)
 
     def _on(self, sample: Any) -> None:
-        from tat.bus import payload_of
-        from tat.schemas import Weights, decode
+        from tat.bus.session import payload_of
+        from tat.bus.schemas import Weights, decode
         at = time.time()
         self.times.setdefault(decode(payload_of(sample), Weights).version, at)
 

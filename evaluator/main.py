@@ -5,13 +5,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from tat.bus import name_type
-from tat.learner.config import EvalConfig
+from tat.bus.session import name_type
+from tat.evaluator.config import EvalConfig
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat eval`."""
-    from tat.bus import add_session_args
+    from tat.bus.session import add_session_args
 
     d = EvalConfig()
     p = subparsers.add_parser("eval", help="evaluate each weights version greedily; --report prints the results",
@@ -57,7 +57,7 @@ def store_label(store: Path) -> str:
 
 def load_runs(stores: list[Path], run: str) -> dict[str, list]:
     """label -> records of `run` in each store; SystemExit with one line if one has none."""
-    from tat.learner.results import ResultStore
+    from tat.evaluator.results import ResultStore
 
     runs: dict[str, list] = {}
     for store in stores:
@@ -82,8 +82,8 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
     import dataclasses
     import json
 
-    from tat.learner.curve import format_summary, plot as draw, selfplay_returns, summarise
-    from tat.learner.results import COLUMNS, format_table
+    from tat.evaluator.curve import format_summary, plot as draw, selfplay_returns, summarise
+    from tat.evaluator.results import COLUMNS, format_table
 
     runs = load_runs(stores, run)
     games: dict[str, dict] = {}
@@ -128,8 +128,8 @@ def run(args: argparse.Namespace) -> int:
     if len(args.store) != 1 or args.plot or args.json or args.csv:
         raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
     args.store = args.store[0]
-    from tat.bus import config_from_args, open_session
-    from tat.lifecycle import configure_logging, import_tensorflow, stop_on_signals
+    from tat.bus.session import config_from_args, open_session
+    from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
@@ -140,8 +140,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"tat eval: {exc}") from None
     stop = stop_on_signals()
 
-    from tat.learner.evaluation import EvalService
-    from tat.learner.results import ResultStore
+    from tat.evaluator.service import EvalService
+    from tat.evaluator.results import ResultStore
 
     store = ResultStore(config.store)
     try:

@@ -7,8 +7,8 @@
 
 Sources: the learner's `Summary` (its metrics and published versions; two short lock holds
 per refresh), a `RunMonitor` (actor, replay and evaluator metrics of this run from the bus),
-an `EvalBoard` (`tat.learner.dashboard_evals`) and the newest finished episode
-(`tat.learner.dashboard_board`). A refresh appends to `Series` only when a source has news,
+an `EvalBoard` (`tat.dashboard.evals`) and the newest finished episode
+(`tat.dashboard.board`). A refresh appends to `Series` only when a source has news,
 so memory is bounded by the series' capacity however long the run goes; HTTP threads only
 read what the last refresh built (and downsample series to the points they are asked for).
 """
@@ -20,12 +20,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from tat.monitor import STALE_S, RunMonitor, Seen
-from tat.schemas import AGENTS
-from tat.learner.dashboard_board import EpisodeShelf, EpisodeSource
-from tat.learner.dashboard_evals import EvalBoard
-from tat.learner.dashboard_series import Series, downsample, finite
-from tat.learner.summary import Summary
+from tat.bus.monitor import STALE_S, RunMonitor, Seen
+from tat.bus.schemas import AGENTS
+from tat.dashboard.board import EpisodeShelf, EpisodeSource
+from tat.dashboard.evals import EvalBoard
+from tat.dashboard.series import Series, downsample, finite
+from tat.dashboard.summary import Summary
 
 log = logging.getLogger(__name__)
 
@@ -224,7 +224,7 @@ FAR_BELOW_BEST = 0.7
 
 def eval_health(latest, best, newest_version: int) -> list[tuple[int, str]]:  # type: ignore[no-untyped-def]
     """Warnings about the policy itself, from the newest and the best evaluation (EvalPoints)."""
-    from tat.learner.dashboard_evals import BASELINES
+    from tat.dashboard.evals import BASELINES
     out: list[tuple[int, str]] = []
     if latest is None:
         if newest_version >= EVAL_BEHIND:

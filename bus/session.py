@@ -12,7 +12,7 @@ Every key lives under `tat/<run>/` so several runs can share one router::
     tat/<run>/replay/transitions          queryable      TransitionsRequest -> Transitions
     tat/<run>/replay/episodes             queryable      EpisodesRequest -> EpisodeBatch
 
-Messages are in `tat.schemas` (and `tat.replay.messages`). Measured with zenoh 1.10.2:
+Messages are in `tat.bus.schemas` (and `tat.replay.messages`). Measured with zenoh 1.10.2:
 
 * Congestion control DROP (the default) lost most messages of a fast publisher (131 of 2000
   50 kB puts arrived through a router); BLOCK delivered all 2000 — so episodes and weights
@@ -35,7 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from tat.wire import NAME
+from tat.bus.wire import NAME
 
 if TYPE_CHECKING:  # zenoh is imported where it is used, so `tat --help` does not load it
     import zenoh

@@ -4,7 +4,7 @@ Actors and the evaluator both start by asking `weights/latest` (the learner answ
 its newest snapshot) and then listen on `weights` for every new version. `WeightsFeed`
 keeps only the newest version not yet taken, so a slow consumer skips versions instead
 of queueing them. `Networks` finds the architecture of received weights by their
-fingerprint among the known presets (`tat.network.PRESETS`), so receivers need no flag
+fingerprint among the known presets (`tat.net.network.PRESETS`), so receivers need no flag
 that could disagree with the learner's."""
 from __future__ import annotations
 
@@ -13,13 +13,13 @@ import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from tat.bus import BusError, Keys, payload_of, query
-from tat.schemas import SchemaError, Weights, decode
+from tat.bus.session import BusError, Keys, payload_of, query
+from tat.bus.schemas import SchemaError, Weights, decode
 
 if TYPE_CHECKING:
     import zenoh
 
-    from tat.network import Inference
+    from tat.net.network import Inference
 
 log = logging.getLogger(__name__)
 
@@ -77,13 +77,13 @@ class Networks:
     """One model per known architecture (preset × head), found by the weights' fingerprint."""
 
     def __init__(self, presets: tuple[str, ...] | None = None, heads: tuple[str, ...] = ("policy_value", "q")) -> None:
-        from tat.network import PRESETS
+        from tat.net.network import PRESETS
         self.presets = tuple(PRESETS) if presets is None else presets
         self.heads = heads
         self._known: dict[str, tuple[str, Inference]] | None = None
 
     def _build(self) -> dict[str, tuple[str, Inference]]:
-        from tat.network import Inference, build_model, model_fingerprint, preset
+        from tat.net.network import Inference, build_model, model_fingerprint, preset
         known = {}
         for name in self.presets:
             for head in self.heads:
@@ -94,8 +94,8 @@ class Networks:
 
     def load(self, weights: Weights) -> tuple[str, Inference]:
         """(architecture name, an Inference holding `weights`); WeightsMismatch if unknown."""
-        from tat.network import Weights as NetWeights
-        from tat.network import WeightsMismatch, set_weights
+        from tat.net.network import Weights as NetWeights
+        from tat.net.network import WeightsMismatch, set_weights
         if self._known is None:
             self._known = self._build()
         found = self._known.get(weights.fingerprint)

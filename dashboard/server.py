@@ -6,8 +6,8 @@
 
 The HTTP server (standard library `ThreadingHTTPServer`, a thread per connection, at most
 `MAX_CONNECTIONS`) answers GET and HEAD only: the page and its static files (read once at
-start from learner/static/), and the API sections, which the `Collector` thread
-(`tat.learner.dashboard_data`) prepares every second. Nothing here runs on the training
+start from dashboard/static/), and the API sections, which the `Collector` thread
+(`tat.dashboard.data`) prepares every second. Nothing here runs on the training
 thread, and no request can change the run.
 """
 from __future__ import annotations
@@ -23,17 +23,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs, urlsplit
 
-from tat.wire import EPISODE_ID
-from tat.learner.dashboard_board import EpisodeShelf, EpisodeSource, NoSuchEpisode
-from tat.learner.dashboard_data import Collector, DashboardData
-from tat.learner.dashboard_evals import EvalBoard
-from tat.learner.dashboard_series import CAPACITY
+from tat.bus.wire import EPISODE_ID
+from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
+from tat.dashboard.data import Collector, DashboardData
+from tat.dashboard.evals import EvalBoard
+from tat.dashboard.series import CAPACITY
 
 if TYPE_CHECKING:
     import zenoh
 
-    from tat.bus import Keys
-    from tat.learner.summary import Summary
+    from tat.bus.session import Keys
+    from tat.dashboard.summary import Summary
 
 log = logging.getLogger(__name__)
 
@@ -267,7 +267,7 @@ class Dashboard:
 def open_dashboard(address: str, session: zenoh.Session, keys: Keys, agent: str, summary: Summary,
                    learner_id: str = "0", history_dir: Path | None = None, interval: float = 1.0) -> Dashboard:
     """Listen on `address` (OSError if it cannot) and serve the run of `keys` from now on."""
-    from tat.monitor import RunMonitor
+    from tat.bus.monitor import RunMonitor
     from tat.replay.client import ReplayClient
 
     files = load_static()

@@ -20,9 +20,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tat.bus import payload_of
-from tat.schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
-from tat.learner.dashboard_series import finite
+from tat.bus.session import payload_of
+from tat.bus.schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
+from tat.dashboard.series import finite
 
 if TYPE_CHECKING:
     import zenoh

@@ -5,7 +5,7 @@
               EXPIRE) for each M, and once with TensorFlow's own thread default. Positions/s
               from the actors' heartbeats (actor/moves_played counts every move, unfinished
               games included) over a fixed window after a warm-up, held until other
-              processes are idle (`tat.watch`); episodes/hour = positions/s x 3600 / mean
+              processes are idle (`tat.bench.watch`); episodes/hour = positions/s x 3600 / mean
               moves per episode.
     learner   `python -m tat.learner.bench`: samples/s of the thesis's training step, alone.
     bus       publish -> ack (the actors' actor/ack_latency_s: spool written, episode
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from tat.watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
+from tat.bench.watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
 
 TITLE = "## The distributed training loop (issue: The distributed training loop)"
 
@@ -88,7 +88,7 @@ class Bench:
     """One run's processes and observations."""
 
     def __init__(self, sup: Any, root: Path, port: int, cfg: LoopBenchConfig) -> None:
-        from tat.bus import Keys
+        from tat.bus.session import Keys
         self.sup, self.root, self.cfg, self.port = sup, root, cfg, port
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.keys = Keys("bench")
@@ -110,7 +110,7 @@ class Bench:
         """The router, our session on it, the replay and the idle learner."""
         import zenoh
 
-        from tat.bus import make_config
+        from tat.bus.session import make_config
         from tat.run import port_open
         self.sup.start("router", "router", "--listen", self.endpoint)
         wait_for(lambda: port_open(self.port), 30, "the router")
@@ -121,7 +121,7 @@ class Bench:
         self.learner = self.start_learner(10**9)  # never trains: publishes v0 only
 
     def start_learner(self, episodes_per_update: int) -> Any:
-        from tat.bus import BusError, query
+        from tat.bus.session import BusError, query
         child = self.sup.start(f"learner-{episodes_per_update}", "learner", "--agent", self.cfg.agent,
                                "--network", "default", "--seed",
                                str(self.cfg.seed), "--schedule", "thesis", "--episodes-per-update", str(episodes_per_update),
@@ -189,7 +189,7 @@ def store_figures(store: Path, rows: list[dict]) -> dict:
     """Moves per episode of each M's actors, and the store's received - created latency."""
     with sqlite3.connect(f"file:{store}?mode=ro", uri=True) as db:
         stored = db.execute("SELECT actor, moves, total_return, received, payload FROM episodes").fetchall()
-    from tat.schemas import Episode, decode
+    from tat.bus.schemas import Episode, decode
     nodes = {a: row["nodes"] for row in rows for a in row["ids"]}
     by_m: dict[int, list[tuple[int, float]]] = {}
     lags = []
@@ -263,13 +263,13 @@ def measure(cfg: LoopBenchConfig) -> dict:
 
 def loop_markdown(cfg: LoopBenchConfig | None = None) -> str:
     """Run the measurements and return the section of docs/benchmarks.md."""
-    from tat.bench import machine_description
+    from tat.bench.machine import machine_description
     cfg = cfg or LoopBenchConfig()
     r = measure(cfg)
     windows = ", ".join(f"{cfg.window(m):.0f} s at M = {m}" for m in sorted({p[0] for p in cfg.phases}, reverse=True))
     return "\n".join([
         TITLE, "",
-        f"Command: `python -m tat.bench --only loop` (part of `make bench`; {r['seconds'] / 60:.1f} min). "
+        f"Command: `tat bench --only loop` (part of `make bench`; {r['seconds'] / 60:.1f} min). "
         f"Machine: {machine_description()}. Every component is a `tat` process on loopback through one zenoh "
         "router, as `tat run` starts them: the replay (SQLite, fsync per transaction), a learner, and the "
         f"actors, each with its own tat-server. Actors: {cfg.agent.upper()}, ResNet-20, K = {cfg.games} games each, the "

@@ -13,8 +13,8 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from tat.learner.dashboard_evals import BASELINES, THESIS_RESULTS
-from tat.learner.results import EvalRecord
+from tat.dashboard.evals import BASELINES, THESIS_RESULTS
+from tat.evaluator.results import EvalRecord
 
 MARKS = (30.0, 37.0)
 """Returns whose first crossing the summary reports: the thesis's EXPI and EXPIRE."""

@@ -1,0 +1,54 @@
+"""Configuration of the evaluator (parsed only in `tat.evaluator.main`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tat.bus.session import check_name
+from tat.learner.config import NETWORKS, check_positive
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What `tat eval` needs beyond the bus session (thesis §8.3)."""
+
+    store: Path = Path("evals")
+    """Directory of the results' SQLite file."""
+    run: str = "default"
+    """Run name: weights come from tat/<run>/weights, results go to tat/<run>/eval/<version>."""
+    id: str = "0"
+    """This evaluator's id in its metrics key tat/<run>/metrics/eval/<id>."""
+    episodes: int = 50
+    """Episodes per evaluated version, played in lockstep (§8.3: 50)."""
+    every: int = 1
+    """Evaluate versions that are multiples of this (1: every version)."""
+    dt: float | None = None
+    """The tat-server's --dt (None: its default); must match the actors' for comparable returns."""
+    max_time: float | None = None
+    """The tat-server's --max-time episode cut (None: its default)."""
+    seed: int | None = None
+    """The tat-server's --seed (None: fresh entropy)."""
+    poll_interval: float = 0.5
+    """Seconds between looks for newer weights while idle."""
+    wait_log_interval: float = 30.0
+    """Seconds between "waiting for weights" log lines."""
+    query_timeout: float = 10.0
+    """Seconds to wait for the learner's weights/latest answer."""
+    keep_every: int = 10
+    """Keep the weights of every this-many-th version under <store>/weights/ (the best
+    evaluated version is always kept there too: `tat.evaluator.kept`)."""
+    networks: tuple[str, ...] = field(default=tuple(NETWORKS))
+    """Architectures the evaluator recognises by fingerprint."""
+
+    def __post_init__(self) -> None:
+        check_name(self.run, "run")
+        check_name(self.id, "id")
+        check_positive(self, ("episodes", "every", "keep_every", "poll_interval", "wait_log_interval",
+                               "query_timeout"))
+        for name in ("dt", "max_time"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        unknown = set(self.networks) - set(NETWORKS)
+        if unknown:
+            raise ValueError(f"unknown networks {sorted(unknown)}; known: {sorted(NETWORKS)}")

@@ -1,0 +1,82 @@
+"""The folders are the architecture: every import goes down the layers of the README's
+"What is where", and no module imports itself back through others (no cycles).
+
+Read from the source with `ast` (imports inside functions included), so the check needs
+nothing installed and sees what a structure tool sees."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+FOLDERS = {"sim/python": "tat.sim", "bus": "tat.bus", "net": "tat.net", "actor": "tat.actor", "replay": "tat.replay",
+           "dashboard": "tat.dashboard", "learner": "tat.learner", "evaluator": "tat.evaluator", "tat": "tat",
+           "bench": "tat.bench"}
+"""Folder -> package: the one mapping rule of pyproject.toml."""
+LAYERS = [["tat.sim"], ["tat.bus"], ["tat.net"], ["tat.actor", "tat.replay"], ["tat.dashboard"], ["tat.learner"],
+          ["tat.evaluator"], ["tat"], ["tat.bench"]]
+"""Bottom up; a package may import its own layer's packages only if it is itself (services
+do not import each other sideways) and any package of a lower layer."""
+LEVEL = {pkg: i for i, layer in enumerate(LAYERS) for pkg in layer}
+
+
+def modules() -> dict[str, Path]:
+    out = {}
+    for folder, pkg in FOLDERS.items():
+        for path in sorted((ROOT / folder).glob("*.py")):
+            out[pkg if path.stem == "__init__" else f"{pkg}.{path.stem}"] = path
+    return out
+
+
+def package_of(module: str) -> str:
+    parts = module.split(".")
+    return ".".join(parts[:2]) if len(parts) > 1 and ".".join(parts[:2]) in LEVEL else "tat"
+
+
+def imports(path: Path, known: dict[str, Path]) -> set[str]:
+    """The project's modules `path` imports (a `from pkg import module` counts as the module)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("tat"):
+            for alias in node.names:
+                sub = f"{node.module}.{alias.name}"
+                found.add(sub if sub in known else node.module)
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name.startswith("tat")}
+    return {m for m in found if m in known}
+
+
+@pytest.fixture(scope="module")
+def graph() -> dict[str, set[str]]:
+    known = modules()
+    return {m: imports(p, known) - {m} for m, p in known.items()}
+
+
+def test_every_folder_is_a_layer(graph) -> None:
+    assert {package_of(m) for m in graph} == set(LEVEL)
+
+
+def test_imports_only_go_down_the_layers(graph) -> None:
+    backward = sorted(f"{a} -> {b}" for a, targets in graph.items() for b in targets
+                      if package_of(a) != package_of(b) and LEVEL[package_of(b)] >= LEVEL[package_of(a)])
+    assert backward == []
+
+
+def test_no_module_imports_itself_back(graph) -> None:
+    state: dict[str, int] = {}
+    cycles = []
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                cycles.append(" -> ".join(path[path.index(n):] + [n]))
+            elif n not in state:
+                visit(n, path + [n])
+        state[m] = 2
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert cycles == []
