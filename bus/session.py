@@ -147,14 +147,22 @@ def make_config(connect: list[str], listen: list[str], mode: str = "peer") -> ze
 def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
     """--connect, --listen, --mode and --run, as zenoh's examples/common.py does."""
     g = parser.add_argument_group("bus")
-    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help=f"zenoh endpoint to connect to, repeatable (default {DEFAULT_ROUTER} in client mode)")
-    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help="zenoh endpoint to listen on, repeatable (e.g. tcp/127.0.0.1:7450)")
     g.add_argument("--mode", "-m", choices=MODES[:2], default=default_mode,
                    help=f"zenoh session mode (default {default_mode}: everything through the router)")
     g.add_argument("--run", default=DEFAULT_RUN, type=run_name,
                    help=f"run name: all keys live under tat/<run>/ (default {DEFAULT_RUN})")
+
+
+def endpoint(text: str) -> str:
+    """argparse type of --connect/--listen: tcp/<host>:<port>, the only endpoints used."""
+    host, sep, port = text.removeprefix("tcp/").rpartition(":")
+    if not text.startswith("tcp/") or not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r} is not tcp/<host>:<port> (e.g. tcp/127.0.0.1:7447)")
+    return text
 
 
 def name_type(what: str) -> Callable[[str], str]:

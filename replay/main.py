@@ -43,6 +43,14 @@ def run(args: argparse.Namespace) -> int:
     config = ReplayConfig(store=args.store, run=args.run, id=args.id,
                           window=args.window, transitions=args.transitions, max_payload=args.max_payload,
                           metrics_interval=args.metrics_interval, seed=args.seed)
+    try:
+        config.store.mkdir(parents=True, exist_ok=True)
+        probe = config.store / ".writable"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise SystemExit(f"tat replay: cannot write the store {config.store}: {exc.strerror or exc} "
+                         "(choose another --store)") from None
     stop = stop_on_signals()
     with open_session(config_from_args(args), "replay") as session:
         ReplayService(config, session).run(stop)

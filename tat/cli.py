@@ -78,7 +78,11 @@ def apply_environment(parser: argparse.ArgumentParser, environ: Mapping[str, str
             action.default = truthy if isinstance(action, argparse._StoreTrueAction) else not truthy
         elif action.nargs in ("*", "+") or isinstance(action, argparse._AppendAction):
             convert = action.type or str
-            action.default = [convert(v) for v in re.split(r"[,\s]+", value.strip()) if v]
+            try:
+                action.default = [convert(v) for v in re.split(r"[,\s]+", value.strip()) if v]
+            except (argparse.ArgumentTypeError, ValueError) as exc:
+                print(f"tat: {name}={value!r}: {exc}", file=sys.stderr)
+                raise SystemExit(2) from None
         else:
             action.default = value  # argparse applies `type` to string defaults
         action.required = False

@@ -9,6 +9,7 @@ import argparse
 import logging
 
 from tat.bus.lifecycle import configure_logging, stop_on_signals
+from tat.bus.session import endpoint
 
 log = logging.getLogger(__name__)
 
@@ -20,9 +21,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat router`."""
     p = subparsers.add_parser("router", help="run a zenoh router for the bus",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+    p.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help=f"endpoint to listen on, repeatable (default {DEFAULT_LISTEN})")
-    p.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+    p.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help="another router to connect to, repeatable")
     p.add_argument("-v", "--verbose", action="count", default=0)
     p.set_defaults(func=run)

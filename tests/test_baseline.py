@@ -24,4 +24,4 @@ def test_baseline_rejects_bad_input() -> None:
     out = subprocess.run([sys.executable, "-m", "tat.cli", "baseline", "--episodes", "0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
-    assert "--episodes must be at least 1" in out.stderr
+    assert "argument --episodes: must be at least 1, not 0" in out.stderr

@@ -39,7 +39,22 @@ def test_bad_environment_value_is_a_clear_error() -> None:
     out = subprocess.run([sys.executable, "-m", "tat.cli", "baseline"], capture_output=True, text=True,
                          timeout=60, env={"TAT_EPISODES": "many", "PATH": ""})
     assert out.returncode == 2
-    assert "invalid int value: 'many'" in out.stderr
+    assert "argument --episodes: 'many' is not a whole number" in out.stderr
+    listed = subprocess.run([sys.executable, "-m", "tat.cli", "actor"], capture_output=True, text=True, timeout=60,
+                            env={"TAT_CONNECT": "garbage", "PATH": ""})
+    assert listed.returncode == 2 and listed.stderr.strip().splitlines() == [
+        "tat: TAT_CONNECT='garbage': 'garbage' is not tcp/<host>:<port> (e.g. tcp/127.0.0.1:7447)"]
+
+
+def test_user_errors_are_one_line_without_a_traceback(tmp_path) -> None:
+    for argv, expected in ((["baseline", "--dt", "0"], "argument --dt: must be > 0, not 0"),
+                           (["actor", "--connect", "garbage"], "'garbage' is not tcp/<host>:<port>"),
+                           (["replay", "--store", "/proc/forbidden"], "tat replay: cannot write the store /proc/forbidden"),
+                           (["play"], "tat play: needs a terminal"),
+                           (["run", "--nodes", "-5", "--dir", str(tmp_path / "r")], "--nodes must be at least 1")):
+        done = subprocess.run([sys.executable, "-m", "tat.cli", *argv], capture_output=True, text=True, timeout=60,
+                              stdin=subprocess.DEVNULL)
+        assert done.returncode != 0 and expected in done.stderr and "Traceback" not in done.stderr, (argv, done.stderr)
 
 
 def test_no_router_is_one_clear_line_without_tensorflow_noise(tmp_path) -> None:

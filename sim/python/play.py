@@ -18,6 +18,7 @@ from tat.sim.board import BUILDING_CHARS, board_lines, buildings
 from tat.sim.client import TatClient, parse_address
 from tat.sim.protocol import MAP_SIZE, Action, Observation
 from tat.sim.server import ServerError
+from tat.sim.arguments import positive_float
 
 ACTION_NAMES = ("idle", "left", "right", "up", "down", "house", "turret", "tesla", "wall", "remove")
 KEYS: dict[int, Action] = {
@@ -171,6 +172,10 @@ def play(config: PlayConfig) -> list[float]:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of `tat play`."""
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        print("tat play: needs a terminal (it draws the board with curses): run it in one, not through a pipe",
+              file=sys.stderr)
+        return 2
     config = PlayConfig(dt=args.dt, seed=args.seed, realtime=args.realtime, sim=args.sim)
     try:
         episodes = play(config)
@@ -190,7 +195,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n")[0] + "\n\nKeys: " + HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--dt", type=float, default=1.0, help="simulated seconds per key press (default 1)")
+    p.add_argument("--dt", type=positive_float, default=1.0, help="simulated seconds per key press (default 1)")
     p.add_argument("--seed", type=int, default=None, help="server seed for a reproducible game")
     p.add_argument(
         "--realtime",
