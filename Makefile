@@ -4,17 +4,27 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv sim deps-system test test-c test-py lint smoke bench run clean
+.PHONY: all venv sim deps-system test test-c test-py lint lock smoke bench run clean
 
 all: sim venv
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml requirements.lock
+# The locked tree, every file checked against its hash, then the project itself on top.
+$(STAMP): pyproject.toml requirements-test.lock
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet --constraint requirements.lock --editable '.[test]'
+	$(BIN)/pip install --quiet --require-hashes -r requirements-test.lock
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation --editable .
 	touch $(STAMP)
+
+# Regenerate both locks from pyproject.toml, keeping every version the old lock has (delete a
+# line, or the file, to let uv pick anew).
+lock: venv
+	$(BIN)/uv pip compile pyproject.toml --python-version 3.11 --generate-hashes --no-header --quiet \
+	  -c requirements-test.lock -o requirements.lock
+	$(BIN)/uv pip compile pyproject.toml --extra test --python-version 3.11 --generate-hashes --no-header \
+	  --quiet -c requirements-test.lock -o requirements-test.lock
 
 sim:
 	$(MAKE) -C sim

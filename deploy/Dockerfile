@@ -18,11 +18,10 @@ WORKDIR /src
 RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
-# Dependencies before the sources: editing code must not reinstall TensorFlow. The direct
-# dependencies come from pyproject.toml, their versions (and the whole tree's) from the lock.
+# Dependencies before the sources: editing code must not reinstall TensorFlow. The run lock
+# holds the whole tree, each file checked against its hash.
 COPY pyproject.toml requirements.lock ./
-RUN pip install --constraint requirements.lock \
-    $(python -c 'import tomllib; print(*tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"])')
+RUN pip install --require-hashes -r requirements.lock
 
 COPY sim/ sim/
 RUN make -C sim
@@ -36,7 +35,7 @@ COPY evaluator/ evaluator/
 COPY dashboard/ dashboard/
 COPY replay/ replay/
 COPY bench/ bench/
-RUN pip install --constraint requirements.lock . \
+RUN pip install --no-deps . \
  && pip check
 
 # Inside the venv so the runtime stage gets it with one COPY; stdlib only (see the script).

@@ -163,7 +163,7 @@ def test_dockerfile_is_multistage_on_pinned_bookworm(stages):
 def test_build_stage_compiles_sim_and_installs_the_locked_package(stages):
     build = " ".join(rest for ins, rest in stages[0] if ins == "RUN")
     assert "gcc" in build and "make -C sim" in build
-    assert "pip install --constraint requirements.lock ." in build
+    assert "pip install --require-hashes -r requirements.lock" in build and "pip install --no-deps ." in build
     copied = {rest.split()[0].rstrip("/") for ins, rest in stages[0] if ins == "COPY"}
     package_dirs = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
     for src in package_dirs.values():  # a new subpackage must reach the image too
