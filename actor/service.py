@@ -207,6 +207,7 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> in
 
     limit_threads(config.tf_threads)
     service = ActorService(config, session)
+    service.sender.stop = stop  # a send waiting for room in the spool gives up when the actor stops
     server = None
     try:
         if config.sim:

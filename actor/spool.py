@@ -10,11 +10,16 @@ replay or of the router (it is resent until acked), and a lost ack costs one res
 replay deduplicates by episode id, which is why ids must be unique over the run
 (`new_id()`: actor, a boot token, a sequence number).
 
+The spool is bounded: with `max_pending` episodes unacknowledged (the replay away for long)
+or a disk that is full or read-only, `send` waits - resending what is due, so that acks can
+come - and self-play pauses with it; nothing is ever dropped. Each pause is logged once.
+
 Publishing never happens under the lock that the ack callback takes: the ack arrives on a
 zenoh thread, and a publish blocked by back-pressure must not keep it waiting.
 """
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import secrets
@@ -35,6 +40,10 @@ log = logging.getLogger(__name__)
 
 SUFFIX = ".episode"
 TMP_PREFIX = ".tmp-"
+MAX_PENDING = 2000
+"""Unacknowledged episodes after which the actor pauses (~30 kB each: ~60 MB of spool)."""
+NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
+"""A write that fails with one of these waits for room; any other error is raised."""
 
 
 class Spool:
@@ -99,7 +108,15 @@ class SpooledSender:
     """Spool, publish, and resend episodes until acknowledged."""
 
     def __init__(self, spool: Spool, actor: str, publish: Callable[[bytes], None],
-                 retry_after: float = 10.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 retry_after: float = 10.0, clock: Callable[[], float] = time.monotonic,
+                 max_pending: int = MAX_PENDING, wait_s: float = 1.0) -> None:
+        if max_pending < 1:
+            raise ValueError(f"max_pending must be >= 1, got {max_pending}")
+        self.max_pending, self.wait_s = max_pending, wait_s
+        self.stop = threading.Event()
+        """Set when the actor stops: a waiting `send` then gives up waiting."""
+        self.paused_s = 0.0
+        """Seconds `send` has waited for room so far."""
         self.spool = spool
         self.actor = actor
         self.publish = publish
@@ -135,10 +152,45 @@ class SpooledSender:
             raise ValueError(f"episode of actor {episode.actor!r} sent by {self.actor!r}")
         payload = encode(episode)
         decode(payload, Episode)
-        self.spool.write(episode.id, payload)
+        self._wait_for_room()
+        self._write(episode.id, payload)
         with self._lock:
             self._sent[episode.id] = self.clock()
         self._publish(episode.id, payload)
+
+    def _pause(self) -> None:
+        self.resend_due()  # the replay may be back: acks make room
+        self.stop.wait(self.wait_s)
+        self.paused_s += self.wait_s
+
+    def _wait_for_room(self) -> None:
+        if self.pending < self.max_pending:
+            return
+        began = time.monotonic()
+        log.warning("spool %s is full: %d episodes wait for the replay's acknowledgement; self-play pauses until "
+                    "it acknowledges some (nothing is dropped)", self.spool.directory, self.pending)
+        while self.pending >= self.max_pending and not self.stop.is_set():
+            self._pause()
+        if not self.stop.is_set():
+            log.info("spool has room again after %.0f s: self-play goes on", time.monotonic() - began)
+
+    def _write(self, episode_id: str, payload: bytes) -> None:
+        warned = False
+        while True:
+            try:
+                self.spool.write(episode_id, payload)
+            except OSError as exc:
+                if exc.errno not in NO_ROOM or self.stop.is_set():
+                    raise
+                if not warned:
+                    log.error("cannot spool episode %s in %s (%s): self-play pauses until there is room (nothing is "
+                              "dropped)", episode_id, self.spool.directory, exc.strerror or exc)
+                    warned = True
+                self._pause()
+                continue
+            if warned:
+                log.info("the spool can be written again: self-play goes on")
+            return
 
     def on_ack(self, ack: Ack) -> int:
         """Forget the acknowledged episodes; how many were pending."""

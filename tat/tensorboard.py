@@ -3,7 +3,7 @@ lays a run out), on this machine only unless asked otherwise."""
 from __future__ import annotations
 
 import argparse
-import subprocess
+import os
 import sys
 from pathlib import Path
 
@@ -29,8 +29,7 @@ def run(args: argparse.Namespace) -> int:
               "them there)", file=sys.stderr)
         return 1
     print(f"TensorBoard on {logdir}: http://{args.host}:{args.port}/ (Ctrl-C stops it)", flush=True)
-    try:
-        return subprocess.call([sys.executable, "-m", "tensorboard.main", "--logdir", str(logdir),
-                                "--host", args.host, "--port", str(args.port)])
-    except KeyboardInterrupt:
-        return 0
+    # Become TensorBoard (no child left behind when this process is signalled).
+    os.execv(sys.executable, [sys.executable, "-m", "tensorboard.main", "--logdir", str(logdir),
+                              "--host", args.host, "--port", str(args.port)])
+    return 0  # not reached

@@ -141,3 +141,49 @@ def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> No
         ids = [r[0] for r in db.execute("SELECT id FROM episodes ORDER BY seq")]
     assert len(ids) == count == len(set(ids))
     assert set(ids) == {f"spooler.{report['boot']}.{i}" for i in range(1, count + 1)}
+
+
+def test_a_full_spool_pauses_the_sender_until_acks_make_room(tmp_path: Path) -> None:
+    import threading
+
+    from tat.bus.schemas import Ack
+
+    published: list[bytes] = []
+    sender = SpooledSender(Spool(tmp_path), "a", published.append, retry_after=0.05, max_pending=2, wait_s=0.02)
+    first, second, third = (make_episode("a", i, episode_id=sender.new_id()) for i in range(3))
+    sender.send(first)
+    sender.send(second)
+    done = threading.Event()
+    worker = threading.Thread(target=lambda: (sender.send(third), done.set()), daemon=True)
+    worker.start()
+    try:
+        time.sleep(0.3)
+        assert not done.is_set() and sender.pending == 2 and len(list(tmp_path.glob("*" + SUFFIX))) == 2
+        assert len(published) > 2  # resent while waiting, so that the acks can come
+        sender.on_ack(Ack("a", (first.id,), "r"))
+        worker.join(5)
+    finally:
+        sender.stop.set()  # never leave the waiting thread behind
+    assert done.is_set() and sender.pending == 2 and sender.paused_s > 0
+    assert {p.stem for p in tmp_path.glob("*" + SUFFIX)} == {second.id, third.id}
+
+
+def test_a_full_disk_pauses_the_sender_and_drops_nothing(tmp_path: Path, monkeypatch) -> None:
+    import errno
+
+    spool = Spool(tmp_path)
+    real_write, failures = spool.write, [3]
+
+    def write(episode_id: str, payload: bytes) -> None:
+        if failures[0]:
+            failures[0] -= 1
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_write(episode_id, payload)
+    monkeypatch.setattr(spool, "write", write)
+    sender = SpooledSender(spool, "a", lambda payload: None, wait_s=0.01)
+    episode = make_episode("a", 0, episode_id=sender.new_id())
+    sender.send(episode)
+    assert failures[0] == 0 and sender.pending == 1 and spool.ids() == [episode.id]
+    monkeypatch.setattr(spool, "write", lambda *_: (_ for _ in ()).throw(OSError(errno.EACCES, "denied")))
+    with pytest.raises(PermissionError):  # not a lack of room: raised, not waited on
+        sender.send(make_episode("a", 1, episode_id=sender.new_id()))
