@@ -24,6 +24,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "--store, one block per store (labelled by the store's parent folder, e.g. runs/A/eval -> A)")
     p.add_argument("--store", type=Path, nargs="+", default=[d.store], metavar="DIR",
                    help=f"directory of the results database (default {d.store}); --report takes several")
+    p.add_argument("--weights", default=None, metavar="best|VERSION|FILE",
+                   help="evaluate one kept version of --store (best, or its number) or a weights file once, "
+                        "print the result and exit (no bus needed)")
     p.add_argument("--plot", type=Path, default=None, metavar="PNG",
                    help="--report: also draw the learning curve of every store into this PNG")
     p.add_argument("--selfplay", action="store_true",
@@ -122,9 +125,45 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
     return 0
 
 
+def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_time: float | None,
+                  seed: int | None) -> int:
+    """`tat eval --weights`: one kept version (or a weights file), played greedily on a private server."""
+    import math
+
+    from tat.bus.lifecycle import import_tensorflow
+    from tat.bus.schemas import SchemaError, Weights, decode
+    from tat.evaluator.kept import KeptWeights
+
+    try:
+        if which == "best" or which.isdigit():
+            weights = KeptWeights(store).load(which if which == "best" else int(which))
+        else:
+            payload = Path(which).read_bytes()
+            weights = decode(payload, Weights, max_size=len(payload))
+    except (OSError, SchemaError) as exc:
+        print(f"tat eval --weights: {exc}", file=sys.stderr)
+        return 1
+    import_tensorflow()
+    from tat.evaluator.service import play_greedy
+    from tat.net.weights import Networks
+    from tat.sim.server import ServerConfig, TatServer
+
+    name, inference = Networks().load(weights)
+    with TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time)) as server:
+        returns, moves = play_greedy(inference, server.address, episodes)
+    half = 1.96 * float(returns.std()) / math.sqrt(len(returns))
+    print(f"version {weights.version} ({name}, {weights.train_time / 60:.0f} training minutes): mean return "
+          f"{returns.mean():.2f} s ± {half:.2f} (95%) over {len(returns)} network-only episodes, {moves} moves")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     if args.report:
         return report(args.store, args.run, args.plot, args.json, args.csv, args.selfplay)
+    if args.weights is not None:
+        if len(args.store) != 1:
+            raise SystemExit("tat eval --weights: one --store")
+        return evaluate_once(args.store[0], args.weights, args.episodes, args.dt, args.max_time, args.seed)
     if len(args.store) != 1 or args.plot or args.json or args.csv:
         raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
     args.store = args.store[0]

@@ -84,3 +84,16 @@ def test_export_of_a_version_not_kept_is_one_line(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "tat.cli", "export", "--store", str(tmp_path), "--version", "3",
                            "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=60)
     assert done.returncode == 1 and done.stderr.startswith("tat export: no kept weights v000000003.weights")
+
+
+def test_eval_plays_a_kept_version_once(tmp_path: Path) -> None:
+    store = tmp_path / "eval"
+    KeptWeights(store).consider(_weights(2, 7), 30.0)
+    cli = [sys.executable, "-m", "tat.cli", "eval", "--store", str(store), "--episodes", "4", "--max-time", "30",
+           "--seed", "3", "--weights"]
+    done = subprocess.run([*cli, "best"], capture_output=True, text=True, timeout=150)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("version 2 (tiny/policy_value, 2 training minutes): mean return")
+    assert "over 4 network-only episodes" in done.stdout
+    missing = subprocess.run([*cli, "9"], capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 1 and missing.stderr.startswith("tat eval --weights: no kept weights")
