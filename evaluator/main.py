@@ -91,10 +91,13 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
     runs = load_runs(stores, run)
     games: dict[str, dict] = {}
     if selfplay:
-        try:
-            games = {label: selfplay_returns(Path(store).parent / "replay") for label, store in zip(runs, stores)}
-        except FileNotFoundError as exc:
-            raise SystemExit(f"tat eval --report --selfplay: {exc}") from None
+        for label, store in zip(runs, stores):
+            try:
+                games[label] = selfplay_returns(Path(store).parent / "replay")
+            except FileNotFoundError as exc:
+                print(f"tat eval --report --selfplay: {label}: {exc}; its self-play is left out", file=sys.stderr)
+        if not games:
+            raise SystemExit("tat eval --report --selfplay: no store has a replay beside it (<store>/../replay)")
     try:
         if as_json:
             doc = {"run": run, "stores": [{"label": label, "summary": summarise(rs).to_dict(),
