@@ -1,5 +1,11 @@
 # The two commands of the README: `make run` and `make test`. Both set up everything.
-PYTHON ?= python3
+# The newest supported Python (3.11-3.13, pyproject.toml's requires-python) on PATH or among
+# pyenv's versions, unless PYTHON=... is given; the venv rule says which and refuses others.
+PY_FOUND := $(shell for p in python3.13 python3.12 python3.11 python3 \
+              $(wildcard $(or $(PYENV_ROOT),$(HOME)/.pyenv)/versions/3.1[1-3]*/bin/python3); do \
+              v=$$($$p -c 'import sys; print("%d%02d" % sys.version_info[:2])' 2>/dev/null) || continue; \
+              [ $$v -ge 311 ] && [ $$v -le 313 ] && echo "$$v $$p"; done | sort -rn | head -1 | cut -d' ' -f2)
+PYTHON ?= $(or $(PY_FOUND),python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
@@ -12,6 +18,9 @@ venv: $(STAMP)
 
 # The locked tree, every file checked against its hash, then the project itself on top.
 $(STAMP): pyproject.toml requirements-test.lock
+	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; ok = (3, 11) <= v <= (3, 13); \
+	  print(f"python: {sys.executable} is {v[0]}.{v[1]}", "- using it" if ok else \
+	        "- refused: this project supports 3.11-3.13 (make PYTHON=/path/to/python3.X)"); sys.exit(not ok)'
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet --require-hashes -r requirements-test.lock
