@@ -10,22 +10,27 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv sim deps-system test test-c test-py lint lock smoke bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py lint lock smoke bench run clean
 
 all: sim venv
 
 venv: $(STAMP)
 
-# The locked tree, every file checked against its hash, then the project itself on top.
+# The locked tree, every file checked against its hash, then the project itself on top. An
+# existing venv keeps its Python (`make clean` first to change it).
 $(STAMP): pyproject.toml requirements-test.lock
-	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; ok = (3, 11) <= v <= (3, 13); \
-	  print(f"python: {sys.executable} is {v[0]}.{v[1]}", "- using it" if ok else \
-	        "- refused: this project supports 3.11-3.13 (make PYTHON=/path/to/python3.X)"); sys.exit(not ok)'
-	$(PYTHON) -m venv $(VENV)
+	@if [ -x $(BIN)/python ]; then echo "python: reusing $(VENV) ($$($(BIN)/python --version))"; else \
+	  $(MAKE) --no-print-directory new-venv; fi
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet --require-hashes -r requirements-test.lock
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation --editable .
 	touch $(STAMP)
+
+new-venv:
+	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; ok = (3, 11) <= v <= (3, 13); \
+	  print(f"python: {sys.executable} is {v[0]}.{v[1]}", "- using it" if ok else \
+	        "- refused: this project supports 3.11-3.13 (make PYTHON=/path/to/python3.X)"); sys.exit(not ok)'
+	$(PYTHON) -m venv $(VENV)
 
 # Regenerate both locks from pyproject.toml, keeping every version the old lock has (delete a
 # line, or the file, to let uv pick anew).
