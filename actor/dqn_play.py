@@ -20,9 +20,9 @@ from tat.sim.protocol import INPUT_RESET
 from tat.actor.episodes import state_arrays
 
 
-def epsilon(episode: int) -> float:
-    """§8.2.1: 2 − 0.0005 · episode, clipped to [0.05, 1]."""
-    return float(np.clip(2.0 - 0.0005 * episode, 0.05, 1.0))
+def epsilon(episode: int, start: float = 2.0, slope: float = 0.0005, low: float = 0.05, high: float = 1.0) -> float:
+    """DQN's exploration rate at global episode `episode` (§8.2.1: 2 − 0.0005 · episode, in [0.05, 1])."""
+    return min(high, max(low, start - slope * episode))
 
 
 def epsilon_greedy(greedy: np.ndarray, valid: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:

@@ -25,7 +25,7 @@ from types import TracebackType
 
 import numpy as np
 
-from tat.sim.observation import CH_GOLD, CH_TARGET, field_table, to_tensor
+from tat.sim.observation import encode_states, to_tensor
 from tat.sim.protocol import (FLAG_REJECTED, FLAG_SPARSE, FLAG_TERMINAL, FLAG_TRUNCATED,
                               HEADER_LEN, INPUT_TERMINATE, MAP_SIZE, MAX_MESSAGE_LEN, N_ACTIONS,
                               N_FIELDS, SPARSE_PREFIX_LEN, Observation, ProtocolError,
@@ -107,10 +107,7 @@ def encode_raw(raws: Sequence[bytes]) -> np.ndarray:
         dense = b"".join([raws[i][HEADER_LEN:] for i in rows])
         flat[rows] = np.frombuffer(dense, np.uint8).reshape(-1, N_FIELDS)
     grid = flat.reshape(b, MAP_SIZE, MAP_SIZE).transpose(0, 2, 1)  # flat[x + 13y] -> [x, y]
-    out = field_table()[grid]
-    out[np.arange(b), heads["tx"], heads["ty"], CH_TARGET] = 1.0
-    out[:, :, :, CH_GOLD] = np.floor(heads["gold"])[:, None, None]
-    return out
+    return encode_states(grid, heads["gold"], np.stack([heads["tx"], heads["ty"]], axis=1))
 
 
 class TatLink:

@@ -22,10 +22,10 @@ import numpy as np
 from tat.bus.session import Keys, put_lossy
 from tat.bus.schemas import Metrics, encode
 from tat.net.weights import Networks, WeightsFeed
+from tat.bus.schemas import AGENTS
 
 log = logging.getLogger(__name__)
 
-AGENTS = ("expi", "expire", "dqn")
 
 
 def default_actor_id() -> str:

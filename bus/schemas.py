@@ -23,7 +23,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from tat.sim.observation import CH_GOLD, CH_TARGET, field_table
+from tat.sim.observation import encode_states
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES
 from tat.bus.wire import (
     EPISODE_ID,
@@ -96,12 +96,8 @@ def decode(payload: bytes | bytearray | memoryview, kind: type[M], max_size: int
 
 
 def features(maps: np.ndarray, gold: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """float32[B, 13, 13, 8] network input of B states (as `tat.sim.observation.to_batch`)."""
-    b = len(maps)
-    out = field_table()[maps]
-    out[np.arange(b), target[:, 0], target[:, 1], CH_TARGET] = 1.0
-    out[:, :, :, CH_GOLD] = np.floor(gold.astype(np.float64))[:, None, None]
-    return out
+    """float32[B, 13, 13, 8] network input of B stored states (`tat.sim.observation.encode_states`)."""
+    return encode_states(maps, gold, target)
 
 
 # === Field groups ===================================================================

@@ -28,6 +28,7 @@ from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
 from tat.dashboard.data import Collector, DashboardData
 from tat.dashboard.evals import EvalBoard
 from tat.dashboard.series import CAPACITY
+from tat.sim.client import parse_address
 
 if TYPE_CHECKING:
     import zenoh
@@ -236,12 +237,6 @@ class DashboardServer(ThreadingHTTPServer):
     def url(self) -> str:
         host, port = self.server_address[:2]
         return f"http://{f'[{host}]' if ':' in host else host}:{port}/"
-
-
-def parse_address(text: str) -> tuple[str, int]:
-    """("host", port) of "host:port" or "[v6]:port"."""
-    host, _, port = text.rpartition(":")
-    return host.strip("[]"), int(port)
 
 
 class Dashboard:

@@ -4,10 +4,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from tat.bus.schemas import AGENTS
 from tat.bus.session import check_name
 from tat.net.architecture import PRESETS, NetworkConfig, preset
+from tat.sim.client import parse_address
 
-AGENTS = ("expi", "expire", "dqn")
 SCHEDULES = ("thesis", "continuous")
 NETWORKS = PRESETS
 """The architectures by name: `tat.net.architecture.PRESETS`, the one table of them."""
@@ -21,9 +22,10 @@ def network_config(network: str, agent: str) -> NetworkConfig:
 
 
 def check_address(text: str) -> None:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+    """ValueError unless `text` is host:port (`tat.sim.client.parse_address`, with a host)."""
+    if ":" not in text or not text.rpartition(":")[0]:
         raise ValueError(f"dashboard address {text!r} is not host:port")
+    parse_address(text)
 
 
 def check_positive(obj: object, names: tuple[str, ...]) -> None:

@@ -31,11 +31,6 @@ Fetch = Callable[[int, int], Sequence[Item]]
 """fetch(after, limit): up to `limit` stored episodes with sequence number > after, ascending."""
 
 
-def epsilon(episode: int, start: float = 2.0, slope: float = 0.0005, low: float = 0.05, high: float = 1.0) -> float:
-    """DQN's exploration rate at global episode `episode` (§8.2.1: 2 - 0.0005 e, in [0.05, 1])."""
-    return min(high, max(low, start - slope * episode))
-
-
 @dataclass
 class Progress:
     """The learner's counters; all of it goes into a checkpoint."""

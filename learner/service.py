@@ -32,7 +32,8 @@ from tat.bus.schemas import Episode, Metrics, SchemaError, Weights, encode
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError
 from tat.learner.config import LearnerConfig
-from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, epsilon, make_schedule
+from tat.actor.dqn_play import epsilon
+from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, make_schedule
 from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner.summary import ScalarWriter
 from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer

@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
+from tat.bus.schemas import AGENTS
 from tat.learner.config import SCHEDULES, LearnerConfig
 from tat.supervise import GiveUp, Keeper, Supervisor, wait_until
 
@@ -92,8 +93,10 @@ class RunConfig:
         if not 0 < self.port < 65536:
             problems.append(f"--port must be in 1-65535, not {self.port}")
         if self.dashboard is not None:
-            host, sep, port = self.dashboard.rpartition(":")
-            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            from tat.learner.config import check_address
+            try:
+                check_address(self.dashboard)
+            except ValueError:
                 problems.append(f"--dashboard {self.dashboard!r} is not HOST:PORT (or off)")
         if problems:
             raise RunSettingsError("; ".join(problems))
@@ -296,7 +299,7 @@ def smoke(c: RunConfig, timeout_s: float) -> int:
 
 OPTIONS: tuple[tuple[str, str, dict], ...] = (
     # (flag, RunConfig field, argparse keywords); every default is RunConfig's, shown in --help
-    ("--agent", "agent", dict(choices=("expi", "expire", "dqn"))),
+    ("--agent", "agent", dict(choices=AGENTS)),
     ("--actors", "actors", dict(type=int, help="actor processes")),
     ("--games", "games", dict(type=int, help="games per actor, K")),
     ("--nodes", "nodes", dict(type=int, help="MCTS decision nodes per move, M")),

@@ -24,8 +24,9 @@ from tat.bus.session import Keys, make_config, payload_of
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint
 from tat.learner.config import LearnerConfig, network_config
+from tat.actor.dqn_play import epsilon
 from tat.learner.schedule import (ContinuousSchedule, EpisodeFeed, Progress, ThesisDQNSchedule, ThesisSchedule,
-                                  Trained, epsilon)
+                                  Trained)
 from tat.learner.service import ReplayTrainer
 from tat.learner.summary import read_scalars
 from tat.learner.training import (LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, make_optimizer,

@@ -64,8 +64,10 @@ class RolloutRejectedError(RuntimeError):
 
 
 def parse_address(text: str) -> tuple[str, int]:
-    """'host:port' -> (host, port); a bare ':port' or 'port' means 127.0.0.1."""
+    """'host:port' or '[v6]:port' -> (host, port); a bare ':port' or 'port' means 127.0.0.1.
+    ValueError saying what is wrong otherwise."""
     host, sep, port = text.rpartition(":")
+    host = host.strip("[]")
     if not sep:
         host, port = "", text
     try:

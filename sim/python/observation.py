@@ -10,7 +10,9 @@ Axes are x, y, channel. Channels:
 
 Channels 0-5 are a pure function of the field byte, so they come from one 256-row lookup
 table and a whole batch is a single fancy-indexing gather; channels 6 and 7 are one
-scatter and one broadcast. No per-field Python.
+scatter and one broadcast. No per-field Python. `encode_states` is the one definition;
+every other encoder (one observation, a list of them, stored episodes, raw wire replies)
+brings its states to (maps, gold, target) arrays and calls it.
 """
 from __future__ import annotations
 
@@ -58,23 +60,26 @@ def field_table(max_health: tuple[float, ...] = MAX_HEALTH) -> np.ndarray:
     return table
 
 
+def encode_states(maps: np.ndarray, gold: np.ndarray, target: np.ndarray,
+                  max_health: tuple[float, ...] = MAX_HEALTH) -> np.ndarray:
+    """float32[B, 13, 13, 8] of B states: field bytes uint8[B, 13, 13] indexed [x, y], gold [B]
+    (floored here, in float64 as the wire's float32 converts exactly) and target [B, 2]."""
+    b = len(maps)
+    out = field_table(tuple(max_health))[maps]
+    target = np.asarray(target, dtype=np.intp).reshape(b, 2)
+    out[np.arange(b), target[:, 0], target[:, 1], CH_TARGET] = 1.0
+    out[:, :, :, CH_GOLD] = np.floor(np.asarray(gold, dtype=np.float64))[:, None, None]
+    return out
+
+
 def to_tensor(obs: Observation, max_health: tuple[float, ...] = MAX_HEALTH) -> np.ndarray:
     """float32[13, 13, 8] for one observation (a fresh array the caller may modify)."""
-    out = field_table(tuple(max_health))[obs.map]
-    out[obs.target[0], obs.target[1], CH_TARGET] = 1.0
-    out[:, :, CH_GOLD] = np.floor(obs.gold)
-    return out
+    return encode_states(obs.map[None], [obs.gold], [obs.target], max_health)[0]
 
 
 def to_batch(observations: Sequence[Observation], max_health: tuple[float, ...] = MAX_HEALTH) -> np.ndarray:
     """float32[B, 13, 13, 8] for a list of observations, as the network's batch input."""
-    b = len(observations)
-    if b == 0:
+    if not observations:
         return np.zeros((0, *SHAPE), dtype=np.float32)
-    maps = np.stack([o.map for o in observations])
-    targets = np.array([o.target for o in observations], dtype=np.intp)
-    gold = np.floor(np.array([o.gold for o in observations], dtype=np.float64))
-    out = field_table(tuple(max_health))[maps]
-    out[np.arange(b), targets[:, 0], targets[:, 1], CH_TARGET] = 1.0
-    out[:, :, :, CH_GOLD] = gold[:, None, None]
-    return out
+    return encode_states(np.stack([o.map for o in observations]), [o.gold for o in observations],
+                         [o.target for o in observations], max_health)
