@@ -70,16 +70,9 @@ class LoopBenchConfig:
 
 
 def wait_for(condition, timeout: float, what: str, bench: Bench | None = None) -> Any:  # type: ignore[no-untyped-def]
-    """Poll `condition` until truthy; RuntimeError on timeout or when a process died."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if bench is not None:
-            bench.check_alive()
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.25)
-    raise RuntimeError(f"timed out after {timeout:.0f} s waiting for {what}")
+    """`tat.supervise.wait_for`, checking that the bench's processes are alive between polls."""
+    from tat.supervise import wait_for as poll
+    return poll(condition, timeout, what, poll_s=0.25, check=None if bench is None else bench.check_alive)
 
 
 # === The runs ===========================================================================
@@ -111,7 +104,7 @@ class Bench:
         import zenoh
 
         from tat.bus.session import make_config
-        from tat.run import port_open
+        from tat.supervise import port_open
         self.sup.start("router", "router", "--listen", self.endpoint)
         wait_for(lambda: port_open(self.port), 30, "the router")
         self.session = zenoh.open(make_config([self.endpoint], [], mode="client"))
@@ -238,7 +231,7 @@ def learner_figures(cfg: LoopBenchConfig) -> dict:
 
 
 def measure(cfg: LoopBenchConfig) -> dict:
-    from tat.run import free_port
+    from tat.supervise import free_port
     from tat.supervise import Supervisor
     began = time.monotonic()
     print("loop: learner training speed …", file=sys.stderr)

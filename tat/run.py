@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import socket
 import sys
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -20,7 +19,7 @@ from pathlib import Path
 
 from tat.bus.schemas import AGENTS
 from tat.learner.config import SCHEDULES, LearnerConfig
-from tat.supervise import GiveUp, Keeper, Supervisor, wait_until
+from tat.supervise import GiveUp, Keeper, Supervisor, free_port, port_open, wait_for
 
 log = logging.getLogger(__name__)
 
@@ -110,27 +109,12 @@ class RunConfig:
         return f"tcp/127.0.0.1:{self.port}"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def port_open(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-            return True
-    except OSError:
-        return False
-
-
 def start_system(sup: Supervisor, c: RunConfig) -> None:
     """Router first (everyone connects to it), then the services, then the actors."""
     if port_open(c.port):
         raise RuntimeError(f"127.0.0.1:{c.port} is taken: is another run going? (choose --port)")
     sup.start("router", "router", "--listen", c.endpoint)
-    if not wait_until(lambda: port_open(c.port), 30):
-        raise RuntimeError("the router did not start listening")
+    wait_for(lambda: port_open(c.port), 30, "the router to listen", poll_s=0.2)
     bus = ["--connect", c.endpoint, "--run", c.run]
     seed = [] if c.seed is None else ["--seed", str(c.seed)]
     sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus)

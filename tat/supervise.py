@@ -14,12 +14,15 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -172,11 +175,38 @@ class Keeper:
         return events
 
 
-def wait_until(predicate, timeout_s: float, poll_s: float = 0.2) -> bool:  # type: ignore[no-untyped-def]
-    """Poll `predicate()` until it is true or `timeout_s` passes."""
+class WaitTimeout(RuntimeError):
+    """What `wait_for` waited for did not happen in time."""
+
+
+def wait_for(condition: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.05,
+             check: Callable[[], None] | None = None) -> Any:
+    """Poll `condition()` until it returns something truthy and return that; `check()`, if
+    given, runs before each poll (to raise when a process it depends on died). WaitTimeout
+    naming `what` after `timeout_s`. The one polling loop of the project and its tests."""
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
+    while True:
+        if check is not None:
+            check()
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise WaitTimeout(f"timed out after {timeout_s:g} s waiting for {what}")
         time.sleep(poll_s)
-    return bool(predicate())
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on right now (the OS picks it)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def port_open(port: int, host: str = "127.0.0.1", timeout_s: float = 0.5) -> bool:
+    """Something accepts TCP connections on host:port."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False

@@ -9,27 +9,19 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from tat.bus.schemas import Episode
+from tat.supervise import free_port, port_open  # noqa: F401 (the tests' helpers)
+from tat.supervise import wait_for as wait_until  # noqa: F401
 
 PYTHON = sys.executable
 START_TIMEOUT = 15.0
-
-
-def free_port() -> int:
-    """A TCP port nobody listens on right now (the OS picks it)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def endpoint(port: int) -> str:
@@ -54,24 +46,6 @@ def make_episode(actor: str, seq: int, moves: int = 20, rng: np.random.Generator
         target=rng.integers(0, 13, (n, 2), dtype=np.uint8), valid=valid, actions=actions,
         policies=policies.astype(np.float32), rewards=rewards, total_return=float(rewards.sum()),
         terminal=terminal, created=time.time(), wall_time=0.25, timing={"search_s": 0.2})
-
-
-def wait_until(condition: Callable[[], Any], timeout: float, what: str, interval: float = 0.05) -> Any:
-    """Poll `condition` until it returns something truthy; AssertionError after `timeout` s."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(interval)
-
-
-def port_open(port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def tat_process(args: list[str], log: Path) -> subprocess.Popen:

@@ -71,7 +71,7 @@ def wait_version(session: zenoh.Session, keys: Keys, version: int, proc: subproc
         assert proc.poll() is None, log.read_text()
         w = latest_weights(session, keys)
         return w if w is not None and w.version >= version else None
-    return wait_until(ready, timeout, f"weights version {version}", interval=0.2)
+    return wait_until(ready, timeout, f"weights version {version}", poll_s=0.2)
 
 
 def start_replay(store: Path, router_port: int, run: str, log: Path) -> subprocess.Popen:

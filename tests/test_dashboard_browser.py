@@ -21,7 +21,8 @@ import pytest
 
 from dashutil import ARTIFACTS, dump_dom, find_chromium, get_json
 from tat.bus.monitor import STALE_S
-from tat.run import RunConfig, dashboard_url, free_port, report_dead, start_system
+from tat.run import RunConfig, dashboard_url, report_dead, start_system
+from tat.supervise import free_port
 from tat.supervise import Child, Supervisor
 
 CHROMIUM = find_chromium()

@@ -10,8 +10,7 @@ from pathlib import Path
 import pytest
 
 from busutil import free_port
-from tat.run import port_open
-from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, wait_until
+from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, port_open, wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -25,7 +24,7 @@ def test_a_killed_child_is_restarted_and_serves_again(tmp_path: Path) -> None:
     port = free_port()
     with Supervisor(tmp_path / "logs", grace_s=10) as sup:
         router = sup.start("router", "router", "--listen", f"tcp/127.0.0.1:{port}")
-        assert wait_until(lambda: port_open(port), 30)
+        wait_for(lambda: port_open(port), 30, "the router")
         keeper = Keeper(sup, RestartPolicy(first_backoff_s=0.2))
         assert keeper.check() == []
         first = router.proc.pid
@@ -37,7 +36,7 @@ def test_a_killed_child_is_restarted_and_serves_again(tmp_path: Path) -> None:
             time.sleep(0.1)
         assert router.restarts == 1 and router.proc.pid != first, events
         assert any("router exited with -9" in e for e in events) and any("restarted router" in e for e in events)
-        assert wait_until(lambda: port_open(port), 30)
+        wait_for(lambda: port_open(port), 30, "the router")
         assert keeper.restarts == {"router": 1}
     assert not router.alive
 

@@ -33,7 +33,8 @@ from tat.bus.session import Keys, payload_of, reliable_publisher
 from tat.learner import checkpoint
 from tat.evaluator.results import ResultStore
 from tat.replay.store import FILENAME
-from tat.run import RunConfig, free_port, open_monitor, start_system
+from tat.run import RunConfig, open_monitor, start_system
+from tat.supervise import free_port
 from tat.bus.schemas import Weights, decode
 from tat.supervise import Child, Supervisor
 from tat.bus.wire import MAX_PAYLOAD
