@@ -29,6 +29,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "print the result and exit (no bus needed)")
     p.add_argument("--plot", type=Path, default=None, metavar="PNG",
                    help="--report: also draw the learning curve of every store into this PNG")
+    p.add_argument("--until", type=float, default=None, metavar="MINUTES",
+                   help="--report: only the versions evaluated within this many training minutes (to compare "
+                        "runs on the same budget)")
     p.add_argument("--selfplay", action="store_true",
                    help="--report: add the self-play return per version (network plus search) from the run's "
                         "replay store, <store>/../replay, as `tat run` lays a run out")
@@ -58,7 +61,7 @@ def store_label(store: Path) -> str:
     return store.parent.name if store.name == "eval" and store.parent.name else store.name
 
 
-def load_runs(stores: list[Path], run: str) -> dict[str, list]:
+def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) -> dict[str, list]:
     """label -> records of `run` in each store; SystemExit with one line if one has none."""
     from tat.evaluator.results import ResultStore
 
@@ -72,6 +75,8 @@ def load_runs(stores: list[Path], run: str) -> dict[str, list]:
             records = results.records(run)
         finally:
             results.close()
+        if until_minutes is not None:
+            records = [r for r in records if r.train_time <= until_minutes * 60.0]
         if not records:
             raise SystemExit(f"tat eval --report: no evaluations of run {run!r} in {results.path}")
         label = store_label(store)
@@ -80,7 +85,7 @@ def load_runs(stores: list[Path], run: str) -> dict[str, list]:
 
 
 def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool = False,
-           as_csv: bool = False, selfplay: bool = False) -> int:
+           as_csv: bool = False, selfplay: bool = False, until_minutes: float | None = None) -> int:
     import csv
     import dataclasses
     import json
@@ -88,7 +93,7 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
     from tat.evaluator.curve import format_summary, plot as draw, selfplay_returns, summarise
     from tat.evaluator.results import COLUMNS, format_table
 
-    runs = load_runs(stores, run)
+    runs = load_runs(stores, run, until_minutes)
     games: dict[str, dict] = {}
     if selfplay:
         for label, store in zip(runs, stores):
@@ -162,7 +167,7 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
 
 def run(args: argparse.Namespace) -> int:
     if args.report:
-        return report(args.store, args.run, args.plot, args.json, args.csv, args.selfplay)
+        return report(args.store, args.run, args.plot, args.json, args.csv, args.selfplay, args.until)
     if args.weights is not None:
         if len(args.store) != 1:
             raise SystemExit("tat eval --weights: one --store")

@@ -110,6 +110,8 @@ def test_the_report_as_json_csv_and_plot(tmp_path: Path) -> None:
     assert drawn.returncode == 0, drawn.stderr
     assert "== A" in drawn.stdout and "== B" in drawn.stdout
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    early = subprocess.run([*cli, "--json", "--until", "4"], capture_output=True, text=True, timeout=60)
+    assert [len(s["records"]) for s in json.loads(early.stdout)["stores"]] == [2, 2]  # versions at 0 and 4 min
     head = subprocess.run(f"{' '.join(cli)} | head -1", shell=True, capture_output=True, text=True, timeout=60)
     assert head.returncode == 0 and "Traceback" not in head.stderr and head.stdout.startswith("== A")
 
