@@ -50,10 +50,11 @@ services:
     environment:
       <<: *bus
       TAT_STORE: /data/replay
+      TAT_ALIVE_FILE: /tmp/tat-alive
     volumes:
       - replay:/data/replay
     healthcheck:
-      test: ["CMD", "tat-healthcheck"]
+      test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
       timeout: 5s
       retries: 3
@@ -105,8 +106,9 @@ services:
     environment:
       <<: *bus
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
+      TAT_ALIVE_FILE: /tmp/tat-alive
     healthcheck:
-      test: ["CMD", "tat-healthcheck"]
+      test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
       timeout: 5s
       retries: 3
@@ -130,8 +132,9 @@ services:
       TAT_GAMES: ${TAT_GAMES:-16}
       TAT_NODES: ${TAT_NODES:-500}
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
+      TAT_ALIVE_FILE: /tmp/tat-alive
     healthcheck:
-      test: ["CMD", "tat-healthcheck"]
+      test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
       timeout: 5s
       retries: 3

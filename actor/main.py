@@ -60,4 +60,4 @@ def run(args: argparse.Namespace) -> int:
         return 2
     stop = stop_on_signals()
     with open_session(config_from_args(args), "actor") as session:
-        return run_actor(config, session, stop)
+        return run_actor(config, session, stop, args.alive_file)

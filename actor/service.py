@@ -23,6 +23,7 @@ from tat.bus.session import Keys, put_lossy
 from tat.bus.schemas import Metrics, encode
 from tat.net.weights import Networks, WeightsFeed
 from tat.bus.schemas import AGENTS
+from tat.bus.lifecycle import AliveFile
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +113,8 @@ class ActorService:
     """Everything an actor process holds: bus, weights, sender, stats."""
 
     def __init__(self, config: ActorConfig, session: object) -> None:
+        self.alive = AliveFile(None)
+        """Set by `tat actor --alive-file`; touched by every tick and while waiting."""
         from tat.actor.spool import BusSender, Spool
         self.config = config
         self.session = session
@@ -133,6 +136,7 @@ class ActorService:
         """Block until weights arrive (True) or `stop` is set (False), saying so in the log."""
         said = 0.0
         while not stop.is_set():
+            self.alive.beat()
             self.feed.ask_latest()
             if self.swap_weights():
                 return True
@@ -163,6 +167,7 @@ class ActorService:
 
     def tick(self, simulations: int | None = None, moves_played: int | None = None, force: bool = False) -> None:
         """Resend what is due; send a heartbeat every heartbeat_s (None: the counts as last given)."""
+        self.alive.beat()
         self.sender.resend_due()
         if simulations is not None:
             self.stats.simulations = simulations
@@ -200,7 +205,7 @@ def limit_threads(threads: int) -> None:
         tf.config.threading.set_inter_op_parallelism_threads(threads)
 
 
-def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> int:
+def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive_file: Path | None = None) -> int:
     """Play until `stop`; the exit code."""
     from tat.sim.client import parse_address
     from tat.sim.server import ServerConfig, TatServer
@@ -208,6 +213,8 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event) -> in
     limit_threads(config.tf_threads)
     service = ActorService(config, session)
     service.sender.stop = stop  # a send waiting for room in the spool gives up when the actor stops
+    service.alive = AliveFile(alive_file)
+    service.sender.while_waiting = service.alive.beat
     server = None
     try:
         if config.sim:

@@ -117,6 +117,8 @@ class SpooledSender:
         """Set when the actor stops: a waiting `send` then gives up waiting."""
         self.paused_s = 0.0
         """Seconds `send` has waited for room so far."""
+        self.while_waiting: Callable[[], None] = lambda: None
+        """Called on every turn of a wait (the actor's alive file: waiting is not hanging)."""
         self.spool = spool
         self.actor = actor
         self.publish = publish
@@ -159,6 +161,7 @@ class SpooledSender:
         self._publish(episode.id, payload)
 
     def _pause(self) -> None:
+        self.while_waiting()
         self.resend_due()  # the replay may be back: acks make room
         self.stop.wait(self.wait_s)
         self.paused_s += self.wait_s

@@ -14,6 +14,8 @@ import signal
 import sys
 import tempfile
 import threading
+import time
+from pathlib import Path
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s"
 
@@ -66,3 +68,28 @@ def import_tensorflow(verbose: int = 0) -> None:
     rest = [line for line in lines if line.strip() and not TENSORFLOW_NOISE.search(line)]
     if rest:
         print("\n".join(rest), file=sys.stderr, flush=True)
+
+
+class AliveFile:
+    """A file a service touches while its loop turns, at most every `every_s`: what the
+    container health check reads (`tat-healthcheck alive PATH MAX_AGE`), so a service that
+    hangs is unhealthy and one whose router is away, but which goes on, is not."""
+
+    def __init__(self, path: Path | None, every_s: float = 5.0) -> None:
+        self.path, self.every_s = path, every_s
+        self._last = float("-inf")
+        self._warned = False
+
+    def beat(self) -> None:
+        if self.path is None:
+            return
+        now = time.monotonic()
+        if now - self._last < self.every_s:
+            return
+        self._last = now
+        try:
+            self.path.touch()
+        except OSError as exc:  # the health check will say so; the service goes on
+            if not self._warned:
+                logging.getLogger(__name__).warning("cannot touch the alive file %s: %s", self.path, exc)
+                self._warned = True

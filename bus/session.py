@@ -33,6 +33,7 @@ import logging
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tat.bus.wire import NAME
@@ -155,6 +156,8 @@ def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "clien
                    help=f"zenoh session mode (default {default_mode}: everything through the router)")
     g.add_argument("--run", default=DEFAULT_RUN, type=run_name,
                    help=f"run name: all keys live under tat/<run>/ (default {DEFAULT_RUN})")
+    g.add_argument("--alive-file", type=Path, default=None, metavar="PATH",
+                   help="touch this file every few seconds while the service works (container health checks)")
 
 
 def endpoint(text: str) -> str:

@@ -5,6 +5,8 @@
                                      TAT_LISTEN (the router's own port) or TAT_CONNECT
     tat-healthcheck tcp HOST:PORT    a TCP connection is accepted
     tat-healthcheck http URL         an HTTP answer below 500 (the learner's dashboard)
+    tat-healthcheck alive PATH SECS  the service touched PATH (its --alive-file) within SECS:
+                                     its own loop turns, whatever the router does
 
 Exit 0 healthy, 1 unhealthy: the contract of Docker's HEALTHCHECK and of Kubernetes' exec
 probes. Standard library only and no `tat` import: it runs every few seconds, so it must start
@@ -15,6 +17,7 @@ from __future__ import annotations
 import os
 import socket
 import sys
+import time
 import urllib.error
 import urllib.request
 
@@ -58,6 +61,15 @@ def check_http(url: str) -> str:
     return f"{url} answered {status}"
 
 
+def check_alive(path: str, max_age: str) -> str:
+    """The file was touched within `max_age` seconds; raise OSError/ValueError otherwise."""
+    limit = float(max_age)
+    age = time.time() - os.stat(path).st_mtime
+    if age > limit:
+        raise OSError(f"{path} last touched {age:.0f} s ago (more than {limit:g} s): the service is stuck")
+    return f"{path} touched {age:.0f} s ago"
+
+
 def from_environment() -> str:
     """The router probes its own listener; every other service probes the router it uses."""
     for var in ("TAT_LISTEN", "TAT_CONNECT"):
@@ -82,6 +94,8 @@ def main(argv: list[str]) -> int:
             print(check_tcp(argv[1]))
         elif len(argv) == 2 and argv[0] == "http":
             print(check_http(argv[1]))
+        elif len(argv) == 3 and argv[0] == "alive":
+            print(check_alive(argv[1], argv[2]))
         else:
             print(__doc__.strip(), file=sys.stderr)
             return 1  # not 2: Docker reserves exit code 2

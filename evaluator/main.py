@@ -176,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
     args.store = args.store[0]
     from tat.bus.session import config_from_args, open_session
-    from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
+    from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
@@ -193,7 +193,9 @@ def run(args: argparse.Namespace) -> int:
     store = ResultStore(config.store)
     try:
         with open_session(config_from_args(args), "eval") as session:
-            EvalService(config, session, store).run(stop)
+            service = EvalService(config, session, store)
+            service.alive = AliveFile(args.alive_file)
+            service.run(stop)
     finally:
         store.close()
     return 0

@@ -31,6 +31,7 @@ from tat.net.weights import Networks, WeightsFeed
 from tat.evaluator.config import EvalConfig
 from tat.evaluator.kept import KeptWeights
 from tat.evaluator.results import EvalRecord, ResultStore
+from tat.bus.lifecycle import AliveFile
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +86,8 @@ class EvalService:
     """Evaluates weights as the learner publishes them, until `stop` is set."""
 
     def __init__(self, config: EvalConfig, session: zenoh.Session, store: ResultStore) -> None:
+        self.alive = AliveFile(None)
+        """Set by `tat eval --alive-file`; touched every turn of the loop."""
         self.config, self.session, self.store = config, session, store
         self.keys = Keys(config.run)
         self.networks = Networks(config.networks)
@@ -112,6 +115,7 @@ class EvalService:
             self.feed.ask_latest()
             waited = None
             while not stop.is_set():
+                self.alive.beat()
                 weights = self._take()
                 if weights is not None:
                     try:

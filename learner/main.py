@@ -69,7 +69,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
 
 def run(args: argparse.Namespace) -> int:
     from tat.bus.session import config_from_args as session_config, open_session
-    from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
+    from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
@@ -82,5 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from tat.learner.service import LearnerService
 
     with open_session(session_config(args), "learner") as session:
-        LearnerService(config, session).run(stop)
+        service = LearnerService(config, session)
+        service.alive = AliveFile(args.alive_file)
+        service.run(stop)
     return 0

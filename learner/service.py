@@ -37,6 +37,7 @@ from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained,
 from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner.summary import ScalarWriter
 from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
+from tat.bus.lifecycle import AliveFile
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +116,8 @@ class LearnerService:
     """One learner on one zenoh session; `run(stop)` trains until `stop` is set."""
 
     def __init__(self, config: LearnerConfig, session: zenoh.Session) -> None:
+        self.alive = AliveFile(None)
+        """Set by `tat learner --alive-file`; touched every turn of the loop."""
         self.config, self.session = config, session
         self.keys = Keys(config.run)
         self.net = config.network_config()
@@ -240,6 +243,7 @@ class LearnerService:
         next_checkpoint = last + c.checkpoint_every
         next_metrics = last
         while not stop.is_set():
+            self.alive.beat()
             began = time.monotonic()
             result = self.schedule.step()
             now = time.monotonic()

@@ -36,7 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
 
     from tat.bus.session import config_from_args, open_session
-    from tat.bus.lifecycle import configure_logging, stop_on_signals
+    from tat.bus.lifecycle import AliveFile, configure_logging, stop_on_signals
     from tat.replay.service import ReplayService
 
     configure_logging(args.verbose)
@@ -53,5 +53,7 @@ def run(args: argparse.Namespace) -> int:
                          "(choose another --store)") from None
     stop = stop_on_signals()
     with open_session(config_from_args(args), "replay") as session:
-        ReplayService(config, session).run(stop)
+        service = ReplayService(config, session)
+        service.alive = AliveFile(args.alive_file)
+        service.run(stop)
     return 0

@@ -29,6 +29,7 @@ from tat.replay.messages import EpisodeBatch, EpisodesRequest, SampleRequest, Tr
 from tat.replay.stats import Stats
 from tat.replay.store import Store
 from tat.replay.window import MoveWindow
+from tat.bus.lifecycle import AliveFile
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,8 @@ class ReplayService:
     """One replay on one zenoh session; `run(stop)` serves until `stop` is set."""
 
     def __init__(self, config: ReplayConfig, session: zenoh.Session) -> None:
+        self.alive = AliveFile(None)
+        """Set by `tat replay --alive-file`; touched every turn of the loop."""
         self.config = config
         self.session = session
         self.keys = Keys(config.run)
@@ -131,6 +134,7 @@ class ReplayService:
     def _loop(self, stop: threading.Event) -> None:
         next_metrics = time.monotonic()
         while not stop.is_set():
+            self.alive.beat()
             items = self._take(timeout=max(0.0, min(POLL_S, next_metrics - time.monotonic())))
             self._ingest([i for i in items if i[0] in ("episode", "oversized")])
             for item in items:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import http.server
 import os
+import time
 import re
 import shutil
 import socket
@@ -236,3 +237,33 @@ def test_healthcheck_http(status, code):
             assert healthcheck("http", f"http://127.0.0.1:{server.server_port}/") == code
         finally:
             server.shutdown()
+
+
+def test_healthcheck_alive_reads_the_services_own_proof_of_life(tmp_path):
+    marker = tmp_path / "alive"
+    assert healthcheck("alive", str(marker), "60") == 1  # never touched: unhealthy
+    marker.touch()
+    assert healthcheck("alive", str(marker), "60") == 0
+    old = time.time() - 300
+    os.utime(marker, (old, old))
+    assert healthcheck("alive", str(marker), "60") == 1  # a service that stopped turning
+
+
+def test_a_service_touches_its_alive_file_without_a_router(tmp_path):
+    """The replay's loop turns (and says so) even while its router is away, so a router outage
+    does not make it unhealthy; the check tests the service, not the router."""
+    import subprocess
+    import sys
+    marker = tmp_path / "alive"
+    proc = subprocess.Popen([sys.executable, "-m", "tat.cli", "replay", "--store", str(tmp_path / "store"),
+                             "--mode", "peer", "--alive-file", str(marker)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not marker.exists() and time.monotonic() < deadline:
+            assert proc.poll() is None
+            time.sleep(0.2)
+        assert healthcheck("alive", str(marker), "30") == 0
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)

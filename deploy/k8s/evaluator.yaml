@@ -35,6 +35,8 @@ spec:
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
             - name: TAT_RUN
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
+            - name: TAT_ALIVE_FILE
+              value: /tmp/tat-alive
             - name: TAT_MAX_TIME
               value: "1000.0"
           resources:
@@ -42,11 +44,11 @@ spec:
             limits: {cpu: "2", memory: 4Gi}
           # No port of its own: see replay.yaml.
           readinessProbe:
-            exec: {command: ["tat-healthcheck"]}
+            exec: {command: ["tat-healthcheck", "alive", "/tmp/tat-alive", "120"]}
             periodSeconds: 10
             timeoutSeconds: 5
           livenessProbe:
-            exec: {command: ["tat-healthcheck"]}
+            exec: {command: ["tat-healthcheck", "alive", "/tmp/tat-alive", "120"]}
             initialDelaySeconds: 30
             periodSeconds: 30
             timeoutSeconds: 5

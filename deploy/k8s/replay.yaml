@@ -38,6 +38,8 @@ spec:
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
             - name: TAT_RUN
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
+            - name: TAT_ALIVE_FILE
+              value: /tmp/tat-alive
             - name: TAT_STORE
               value: /data/replay
           volumeMounts:
@@ -49,11 +51,11 @@ spec:
           # No port of its own: ready when the router answers. Liveness allows 5 minutes
           # without it, so a router restart does not restart the replay too.
           readinessProbe:
-            exec: {command: ["tat-healthcheck"]}
+            exec: {command: ["tat-healthcheck", "alive", "/tmp/tat-alive", "120"]}
             periodSeconds: 10
             timeoutSeconds: 5
           livenessProbe:
-            exec: {command: ["tat-healthcheck"]}
+            exec: {command: ["tat-healthcheck", "alive", "/tmp/tat-alive", "120"]}
             initialDelaySeconds: 30
             periodSeconds: 30
             timeoutSeconds: 5
