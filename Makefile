@@ -75,7 +75,7 @@ smoke: sim venv
 
 bench: sim venv
 	$(MAKE) -C sim bench
-	$(BIN)/tat bench.main
+	$(BIN)/tat bench
 
 run: sim venv
 	$(BIN)/tat run

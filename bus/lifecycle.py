@@ -39,7 +39,7 @@ def stop_on_signals(signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)) 
 
 
 TENSORFLOW_NOISE = re.compile(
-    r"All log messages before absl::InitializeLog|oneDNN custom operations are on|cpu_feature_guard|"
+    r"All log messages before absl::InitializeLog|oneDNN custom operations are on|"
     r"This TensorFlow binary is optimized to use|rebuild TensorFlow with the appropriate compiler flags|"
     r"Unable to register cu(DNN|FFT|BLAS) factory|TF-TRT Warning|computation placer already registered")
 """TensorFlow's start-up lines, written by its C++ libraries to file descriptor 2 while they load;
@@ -60,14 +60,14 @@ def import_tensorflow(verbose: int = 0) -> None:
         os.dup2(caught.fileno(), 2)
         try:
             import tensorflow  # noqa: F401
-        finally:
+        finally:  # also when the import fails: its own words are the diagnosis
             os.dup2(saved, 2)
             os.close(saved)
             caught.seek(0)
-            lines = caught.read().decode(errors="replace").splitlines()
-    rest = [line for line in lines if line.strip() and not TENSORFLOW_NOISE.search(line)]
-    if rest:
-        print("\n".join(rest), file=sys.stderr, flush=True)
+            rest = [line for line in caught.read().decode(errors="replace").splitlines()
+                    if line.strip() and not TENSORFLOW_NOISE.search(line)]
+            if rest:
+                print("\n".join(rest), file=sys.stderr, flush=True)
 
 
 class AliveFile:

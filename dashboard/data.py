@@ -232,10 +232,9 @@ def eval_health(latest, best, newest_version: int) -> list[tuple[int, str]]:  # 
         return out
     if newest_version - latest.version > EVAL_BEHIND:
         out.append((1, f"evaluator behind or silent: newest evaluation v{latest.version}, learner at v{newest_version}"))
-    floor = max(value for _, value in BASELINES)
-    if latest.mean_return < floor:
-        out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is below the idle and "
-                       f"random baselines"))
+    if all(latest.mean_return < value for _, value in BASELINES):
+        out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is below the "
+                       + " and the ".join(f"{name} ({value:g} s)" for name, value in BASELINES) + " baselines"))
     if best is not None and best.version != latest.version and latest.mean_return < FAR_BELOW_BEST * best.mean_return:
         out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is 30% or more below "
                        f"the best, {best.mean_return:.1f} s at v{best.version} (`tat export --version best` keeps it)"))

@@ -75,10 +75,13 @@ def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) 
             records = results.records(run)
         finally:
             results.close()
-        if until_minutes is not None:
-            records = [r for r in records if r.train_time <= until_minutes * 60.0]
         if not records:
             raise SystemExit(f"tat eval --report: no evaluations of run {run!r} in {results.path}")
+        if until_minutes is not None:
+            records = [r for r in records if r.train_time <= until_minutes * 60.0]
+            if not records:
+                raise SystemExit(f"tat eval --report: no evaluation of run {run!r} in {results.path} within "
+                                 f"{until_minutes:g} training minutes")
         label = store_label(store)
         runs[label if label not in runs else str(store)] = records
     return runs
@@ -151,12 +154,20 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
     except (OSError, SchemaError) as exc:
         print(f"tat eval --weights: {exc}", file=sys.stderr)
         return 1
+    if episodes < 1:
+        print("tat eval --weights: --episodes must be at least 1", file=sys.stderr)
+        return 2
     import_tensorflow()
     from tat.evaluator.service import play_greedy
+    from tat.net.network import WeightsMismatch
     from tat.net.weights import Networks
     from tat.sim.server import ServerConfig, TatServer
 
-    name, inference = Networks().load(weights)
+    try:
+        name, inference = Networks().load(weights)
+    except WeightsMismatch as exc:
+        print(f"tat eval --weights: {exc}", file=sys.stderr)
+        return 1
     with TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time)) as server:
         returns, moves = play_greedy(inference, server.address, episodes)
     half = 1.96 * float(returns.std()) / math.sqrt(len(returns))

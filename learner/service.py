@@ -15,10 +15,12 @@ Checkpoints are written every `checkpoint_every` seconds (or after every update 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import fields
+from pathlib import Path
 
 import keras
 import numpy as np
@@ -162,6 +164,22 @@ class LearnerService:
         if self.config.checkpoint_dir is None:
             log.warning("no --checkpoint-dir: this learner's training is lost when it stops")
             return
+        try:
+            self._restore_checkpoint()
+        finally:
+            self._continue_numbering()
+
+    def _continue_numbering(self) -> None:
+        """A learner that crashed after its last checkpoint had published newer versions than
+        the checkpoint holds; receivers take only versions above the highest they took, so the
+        numbering goes on from there (the weights are the checkpoint's, a step back)."""
+        published = published_version(self.config.checkpoint_dir)
+        if published > self.progress.version:
+            log.info("versions up to %d were published before this start: going on from there (the checkpoint "
+                     "holds version %d)", published, self.progress.version)
+            self.progress.version = published
+
+    def _restore_checkpoint(self) -> None:
         found = checkpoint.load_latest(self.config.checkpoint_dir)
         if found is None:
             log.info("no checkpoint in %s: starting from random weights", self.config.checkpoint_dir)
@@ -279,6 +297,11 @@ class LearnerService:
         payload = encode(Weights(w.version, w.fingerprint, arrays, episodes=p.episodes, train_time=p.train_time))
         self._latest = payload  # first, so a query racing the put already gets this version
         self.publisher.put(payload)
+        if self.config.checkpoint_dir is not None:
+            try:
+                record_published(self.config.checkpoint_dir, p.version)
+            except OSError as exc:  # training goes on; a restart may then repeat numbers
+                log.warning("could not record the published version %d: %s", p.version, exc)
         self.summary.record_version(VersionRecord(p.version, time.time(), p.train_time, p.steps, p.episodes))
         log.info("published weights v%d (%d steps, %d episodes, %.0f s of training)",
                  p.version, p.steps, p.episodes, p.train_time)
@@ -326,3 +349,22 @@ def _assign(variables: Sequence, arrays: Sequence[np.ndarray], what: str) -> Non
         if tuple(v.shape) != a.shape:
             raise CheckpointError(f"{what}: array {i} has shape {a.shape}, the variable {tuple(v.shape)}")
         v.assign(a)
+
+
+PUBLISHED_FILE = "published-version"
+"""In the checkpoint directory: the highest version this learner ever published."""
+
+
+def published_version(directory: Path) -> int:
+    try:
+        return int((Path(directory) / PUBLISHED_FILE).read_text().strip())
+    except (OSError, ValueError):
+        return 0
+
+
+def record_published(directory: Path, version: int) -> None:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    tmp = directory / (PUBLISHED_FILE + ".tmp")
+    tmp.write_text(f"{version}\n")
+    os.replace(tmp, directory / PUBLISHED_FILE)

@@ -85,6 +85,13 @@ class RunConfig:
             problems.append(f"--weights-average must be in [0, 1), not {self.weights_average}")
         if not 0.0 <= self.rollout_weight <= 1.0:
             problems.append(f"--rollout-weight must be in [0, 1], not {self.rollout_weight}")
+        if self.agent not in AGENTS:
+            problems.append(f"--agent must be one of {', '.join(AGENTS)}, not {self.agent!r}")
+        from tat.learner.config import NETWORKS
+        if self.network not in NETWORKS:
+            problems.append(f"--network must be one of {', '.join(NETWORKS)}, not {self.network!r}")
+        if self.rollout_policy not in (0, 1):
+            problems.append(f"--rollout-policy must be 0 (idle) or 1 (random), not {self.rollout_policy!r}")
         if self.schedule not in SCHEDULES:
             problems.append(f"--schedule must be one of {', '.join(SCHEDULES)}, not {self.schedule!r}")
         if not NAME.fullmatch(self.run):
@@ -328,9 +335,10 @@ def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
 def given(args: argparse.Namespace) -> dict[str, object]:
     """The run settings the command line (or a TAT_* variable) asked for."""
     out = {name: getattr(args, name) for _, name, _ in OPTIONS if getattr(args, name, None) is not None}
-    for name in ("port", "dashboard"):
-        if getattr(args, name, None) is not None:
-            out[name] = _dashboard(args.dashboard) if name == "dashboard" else args.port
+    if getattr(args, "port", None) is not None:
+        out["port"] = args.port
+    if getattr(args, "dashboard", None) is not None:
+        out["dashboard"] = _dashboard(args.dashboard)
     return out
 
 
@@ -348,12 +356,15 @@ def load_saved(root: Path) -> RunConfig | None:
     if not path.is_file():
         return None
     import json
-    doc = json.loads(path.read_text())
-    known = {f.name for f in fields(RunConfig)}
-    doc = {k: v for k, v in doc.items() if k in known}
-    if doc.get("directory") is not None:
-        doc["directory"] = Path(doc["directory"])
-    return RunConfig(**doc)
+    try:
+        doc = json.loads(path.read_text())
+        known = {f.name for f in fields(RunConfig)}
+        doc = {k: v for k, v in doc.items() if k in known}
+        if doc.get("directory") is not None:
+            doc["directory"] = Path(doc["directory"])
+        return RunConfig(**doc)
+    except (OSError, ValueError, TypeError, AttributeError) as exc:
+        raise RunSettingsError(f"{path} cannot be used ({exc}); fix or delete it to start the run afresh") from None
 
 
 def save_settings(c: RunConfig) -> Path:
@@ -398,9 +409,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("run", help="train: the whole system on this machine",
                               description=__doc__.split("\n\n")[0])
     add_run_args(p, RunConfig())
-    p.add_argument("--port", type=int, default=RunConfig.port, help="router port on 127.0.0.1 (default %(default)s)")
-    p.add_argument("--dashboard", default=RunConfig.dashboard, metavar="HOST:PORT",
-                   help="the learner's dashboard, or 'off' (default %(default)s)")
+    # None = not given, so that a resume keeps the run's own (run.json)
+    p.add_argument("--port", type=int, default=None, help=f"router port on 127.0.0.1 (default {RunConfig.port})")
+    p.add_argument("--dashboard", default=None, metavar="HOST:PORT",
+                   help=f"the learner's dashboard, or 'off' (default {RunConfig.dashboard})")
     p.set_defaults(func=lambda a: _run(a))
     s = subparsers.add_parser("smoke", help="a tiny whole-system run that must close the loop",
                               description="Starts router, replay, learner (tiny network), evaluator and two "

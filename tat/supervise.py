@@ -51,6 +51,14 @@ class Child:
             return ""
 
 
+def kill_group(child: Child) -> None:
+    """SIGKILL what is left of an exited child's process group (each child leads its own)."""
+    try:
+        os.killpg(child.proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
 class Supervisor:
     """The children of one run, stopped together."""
 
@@ -73,6 +81,7 @@ class Supervisor:
         """Start an exited child again, same command, same log (appended), same stop order."""
         if child.alive:
             raise RuntimeError(f"{child.name} is still running")
+        kill_group(child)  # what the dead one started (its tat-server) goes with it
         child.proc = self._spawn(child.argv, child.log_path)
         child.started = time.monotonic()
         child.restarts += 1
@@ -92,7 +101,8 @@ class Supervisor:
         return [c for c in self.children if not c.alive]
 
     def stop(self, child: Child, sig: int = signal.SIGTERM) -> int | None:
-        """Signal one child and wait up to the grace period; kill it if it is still there."""
+        """Signal one child and wait up to the grace period; kill it if it is still there, and
+        then whatever it left in its process group (an actor's or evaluator's tat-server)."""
         if child.alive:
             child.proc.send_signal(sig)
             try:
@@ -101,6 +111,7 @@ class Supervisor:
                 log.warning("%s did not stop within %.0f s; killing it", child.name, self.grace_s)
                 child.proc.kill()
                 child.proc.wait(timeout=10)
+        kill_group(child)
         return child.proc.returncode
 
     def stop_all(self) -> None:
@@ -158,12 +169,12 @@ class Keeper:
             if child.alive or child.name in self.due:
                 continue
             lived = now - child.started
-            child.fast_failures = child.fast_failures + 1 if lived < self.policy.fast_s else 1
+            child.fast_failures = child.fast_failures + 1 if lived < self.policy.fast_s else 0
             if child.fast_failures >= self.policy.max_fast_failures:
                 raise GiveUp(f"{child.name} exited with {child.proc.returncode} {child.fast_failures} times in a "
                              f"row, each within {self.policy.fast_s:.0f} s of starting; last lines of "
                              f"{child.log_path}:\n{child.tail()}")
-            wait = self.policy.backoff(child.fast_failures)
+            wait = self.policy.backoff(max(1, child.fast_failures))
             self.due[child.name] = now + wait
             events.append(f"{child.name} exited with {child.proc.returncode} after {lived:.0f} s; restarting it in "
                           f"{wait:.0f} s (see {child.log_path})")

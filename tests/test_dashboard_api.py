@@ -226,7 +226,8 @@ def test_health_includes_the_policy_and_the_evaluator() -> None:
         return EvalPoint("r", version, mean, 50, 60.0 * version, 1.0)
     texts = [h["text"] for h in health(time.time(), learner, actors, replay, 0.0,
                                        eval_health(point(30, 23.1), point(6, 34.3), 31))]
-    assert any("below the idle and random baselines" in t for t in texts)
+    assert any("is below the idle (25.72 s) and the uniformly random (26.4 s) baselines" in t for t in texts)
+    assert not eval_health(point(30, 26.0), point(30, 26.0), 31)  # above idle: not below both
     assert any("30% or more below the best, 34.3 s at v6" in t for t in texts)
     quiet = eval_health(point(3, 30.0), point(3, 30.0), 20)
     assert quiet and "evaluator behind or silent" in quiet[0][1]

@@ -247,6 +247,24 @@ def test_a_checkpoint_restores_weights_optimizer_target_and_counters(tmp_path: P
             LearnerService(LearnerConfig(agent="expire", network="tiny", checkpoint_dir=tmp_path), session)
 
 
+def test_a_restart_never_publishes_a_version_it_published_before(tmp_path: Path) -> None:
+    """Checkpoints come every few minutes, versions every few seconds: a learner killed in
+    between restarts from an older checkpoint, and numbers on from the highest it published."""
+    from tat.learner.service import LearnerService, published_version, record_published
+
+    config = LearnerConfig(network="tiny", checkpoint_dir=tmp_path, seed=4)
+    with zenoh.open(make_config([], [], "peer")) as session:
+        first = LearnerService(config, session)
+        first.progress.version = 7
+        first._checkpoint()
+        record_published(tmp_path, 12)  # v8..v12 went out after the checkpoint, then a kill -9
+        assert published_version(tmp_path) == 12
+        second = LearnerService(config, session)
+        assert second.progress.version == 12 and second.progress.steps == first.progress.steps
+        (tmp_path / "published-version").write_text("garbage")
+        assert LearnerService(config, session).progress.version == 7  # an unreadable record: the checkpoint's
+
+
 # === The learner as a process =======================================================
 
 @dataclass

@@ -29,6 +29,15 @@ def test_a_run_resumes_with_its_saved_settings(tmp_path: Path) -> None:
     assert more.actors == 3 and more.nodes == 40 and more.network == "tiny"
 
 
+def test_a_resume_keeps_the_runs_own_port_and_dashboard(tmp_path: Path) -> None:
+    d = tmp_path / "elsewhere"
+    save_settings(_resolve("--dir", str(d), "--port", "7500", "--dashboard", "127.0.0.1:8090")[0])
+    again, _ = _resolve("--dir", str(d))
+    assert (again.port, again.dashboard) == (7500, "127.0.0.1:8090")
+    off, _ = _resolve("--dir", str(d), "--dashboard", "off")
+    assert off.dashboard is None and off.port == 7500
+
+
 def test_a_contradicting_flag_is_refused_naming_what_to_do(tmp_path: Path) -> None:
     d = tmp_path / "nc3"
     save_settings(_resolve("--run", "nc3", "--network", "tiny", "--dir", str(d))[0])

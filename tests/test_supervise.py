@@ -15,6 +15,15 @@ from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, port_open, 
 pytestmark = pytest.mark.timeout(120)
 
 
+def test_only_exits_in_a_row_soon_after_a_start_count_as_fast_failures(tmp_path: Path) -> None:
+    with Supervisor(tmp_path / "logs", grace_s=5) as sup:
+        child = sup.start("failing", "eval", "--report", "--store", str(tmp_path / "nothing-here"))
+        keeper = Keeper(sup, RestartPolicy(first_backoff_s=60.0, fast_s=10.0, max_fast_failures=2))
+        child.proc.wait(timeout=60)
+        child.started -= 3600  # it had run for an hour: a slow exit, no fast failure
+        assert keeper.check() and child.fast_failures == 0 and "failing" in keeper.due
+
+
 def test_the_back_off_doubles_up_to_its_cap() -> None:
     policy = RestartPolicy(first_backoff_s=1.0, max_backoff_s=5.0)
     assert [policy.backoff(n) for n in (1, 2, 3, 4, 5)] == [1.0, 2.0, 4.0, 5.0, 5.0]
