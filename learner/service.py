@@ -172,12 +172,13 @@ class LearnerService:
     def _continue_numbering(self) -> None:
         """A learner that crashed after its last checkpoint had published newer versions than
         the checkpoint holds; receivers take only versions above the highest they took, so the
-        numbering goes on from there (the weights are the checkpoint's, a step back)."""
+        checkpoint's weights go out as the next new number (a step back in training, never in
+        numbering). After a clean stop the checkpoint holds the last version: nothing to do."""
         published = published_version(self.config.checkpoint_dir)
         if published > self.progress.version:
-            log.info("versions up to %d were published before this start: going on from there (the checkpoint "
-                     "holds version %d)", published, self.progress.version)
-            self.progress.version = published
+            log.info("versions up to %d were published before this start, the checkpoint holds %d: its weights "
+                     "go out as version %d", published, self.progress.version, published + 1)
+            self.progress.version = published + 1
 
     def _restore_checkpoint(self) -> None:
         found = checkpoint.load_latest(self.config.checkpoint_dir)
@@ -295,13 +296,13 @@ class LearnerService:
         w = get_weights(self.model, self.net, p.version)
         arrays = w.arrays if self.average is None else tuple(a.copy() for a in self.average.arrays)
         payload = encode(Weights(w.version, w.fingerprint, arrays, episodes=p.episodes, train_time=p.train_time))
-        self._latest = payload  # first, so a query racing the put already gets this version
-        self.publisher.put(payload)
-        if self.config.checkpoint_dir is not None:
+        if self.config.checkpoint_dir is not None:  # before the put: the record is never behind the bus
             try:
                 record_published(self.config.checkpoint_dir, p.version)
             except OSError as exc:  # training goes on; a restart may then repeat numbers
                 log.warning("could not record the published version %d: %s", p.version, exc)
+        self._latest = payload  # first, so a query racing the put already gets this version
+        self.publisher.put(payload)
         self.summary.record_version(VersionRecord(p.version, time.time(), p.train_time, p.steps, p.episodes))
         log.info("published weights v%d (%d steps, %d episodes, %.0f s of training)",
                  p.version, p.steps, p.episodes, p.train_time)

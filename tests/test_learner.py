@@ -260,7 +260,7 @@ def test_a_restart_never_publishes_a_version_it_published_before(tmp_path: Path)
         record_published(tmp_path, 12)  # v8..v12 went out after the checkpoint, then a kill -9
         assert published_version(tmp_path) == 12
         second = LearnerService(config, session)
-        assert second.progress.version == 12 and second.progress.steps == first.progress.steps
+        assert second.progress.version == 13 and second.progress.steps == first.progress.steps
         (tmp_path / "published-version").write_text("garbage")
         assert LearnerService(config, session).progress.version == 7  # an unreadable record: the checkpoint's
 

@@ -244,11 +244,13 @@ def the_learner_resumes(s: System) -> None:
     offset, t1 = s.log_size("learner"), time.time()
     s.restart("learner")
     logged, on_bus = first_published_after(s, offset, t1)
-    assert version < saved == logged == on_bus, (version, saved, logged, on_bus)
+    # Versions up to `reached` went out after that checkpoint: the restart numbers on above them.
+    assert version < saved and logged == on_bus and (on_bus == saved if reached <= saved else on_bus > reached), \
+        (version, saved, reached, logged, on_bus)
     s.wait(lambda: max(s.versions_since(t1)) > saved, "training to go on after the restart")
     say(f"learner kill -9 after publishing v{reached}; newest checkpoint {path.name} holds v{saved}; restarted, "
         f"it published v{on_bus} first, then up to v{max(s.versions_since(t1))} "
-        f"({reached - saved} published versions were lost with the kill)")
+        f"({max(0, reached - saved)} versions of training were lost with the kill, not their numbers)")
 
 
 STOPPED = re.compile(r"actor (\S+) stopped: boot (\w+) finished (\d+) episodes")
