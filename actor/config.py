@@ -52,6 +52,15 @@ class SearchConfig:
             raise ValueError("dirichlet_alpha must be > 0, exploration and temperature >= 0")
 
 
+def check_rollout_flags(rollout_weight: float, rollout_policy: int) -> None:
+    """SearchConfig's checks of --rollout-weight/--rollout-policy, with the flags' names."""
+    try:
+        SearchConfig(rollout_weight=rollout_weight, rollout_policy=rollout_policy)
+    except ValueError as exc:  # "rollout_weight must be ..." -> "--rollout-weight must be ..."
+        name, _, rest = str(exc).partition(" ")
+        raise ValueError(f"--{name.replace('_', '-')} {rest}") from None
+
+
 def expi(**overrides) -> SearchConfig:
     """The EXPI agent's search (§7.1)."""
     return SearchConfig(redundancy=False, **overrides)

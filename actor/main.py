@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from tat.actor.config import ROLLOUT_POLICIES
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -21,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rollout-weight", type=float, default=d.rollout_weight, metavar="LAMBDA",
                    help="leaf value = (1 - LAMBDA) x network + LAMBDA x the return of a rollout tat-server plays "
                         "from the leaf (default %(default)s: the network alone, as the thesis)")
-    p.add_argument("--rollout-policy", type=int, choices=(0, 1), default=d.rollout_policy,
+    p.add_argument("--rollout-policy", type=int, choices=sorted(ROLLOUT_POLICIES), default=d.rollout_policy,
                    help="the rollouts' default policy: 0 idle, 1 uniformly random (default %(default)s)")
     p.add_argument("--id", dest="actor_id", default=None, type=name_type("actor id"),
                    help="actor id (default: hostname-pid, unique per container)")

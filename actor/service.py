@@ -24,6 +24,7 @@ from tat.bus.schemas import Metrics, encode
 from tat.net.weights import Networks, WeightsFeed
 from tat.bus.schemas import AGENTS
 from tat.bus.lifecycle import AliveFile
+from tat.actor.config import check_rollout_flags
 
 log = logging.getLogger(__name__)
 
@@ -72,10 +73,7 @@ class ActorConfig:
             raise ValueError(f"--agent must be one of {AGENTS}, not {self.agent!r}")
         if self.games < 1 or self.nodes < 1:
             raise ValueError("--games and --nodes must be at least 1")
-        if not 0.0 <= self.rollout_weight <= 1.0:
-            raise ValueError("--rollout-weight must be in [0, 1]")
-        if self.rollout_policy not in (0, 1):
-            raise ValueError("--rollout-policy must be 0 (idle) or 1 (random)")
+        check_rollout_flags(self.rollout_weight, self.rollout_policy)
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")
 

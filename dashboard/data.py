@@ -23,7 +23,7 @@ from typing import Any
 from tat.bus.monitor import STALE_S, RunMonitor, Seen
 from tat.bus.schemas import AGENTS
 from tat.dashboard.board import EpisodeShelf, EpisodeSource
-from tat.dashboard.evals import EvalBoard
+from tat.dashboard.evals import BASELINES, EvalBoard
 from tat.dashboard.series import Series, downsample, finite
 from tat.dashboard.summary import Summary
 
@@ -224,7 +224,6 @@ FAR_BELOW_BEST = 0.7
 
 def eval_health(latest, best, newest_version: int) -> list[tuple[int, str]]:  # type: ignore[no-untyped-def]
     """Warnings about the policy itself, from the newest and the best evaluation (EvalPoints)."""
-    from tat.dashboard.evals import BASELINES
     out: list[tuple[int, str]] = []
     if latest is None:
         if newest_version >= EVAL_BEHIND:

@@ -22,7 +22,12 @@ MARKS = (30.0, 37.0)
 
 def half_width(record: EvalRecord) -> float:
     """Half-width of the 95% confidence interval of the mean return (normal approximation)."""
-    return 1.96 * record.std_return / math.sqrt(max(record.episodes, 1))
+    return ci95(record.std_return, record.episodes)
+
+
+def ci95(std: float, n: int) -> float:
+    """Half-width of the 95% interval of a mean of n samples with this standard deviation."""
+    return 1.96 * std / math.sqrt(max(n, 1))
 
 
 @dataclass(frozen=True)

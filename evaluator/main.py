@@ -139,10 +139,10 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
 def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_time: float | None,
                   seed: int | None) -> int:
     """`tat eval --weights`: one kept version (or a weights file), played greedily on a private server."""
-    import math
 
     from tat.bus.lifecycle import import_tensorflow
     from tat.bus.schemas import SchemaError, Weights, decode
+    from tat.evaluator.curve import ci95
     from tat.evaluator.kept import KeptWeights
 
     try:
@@ -170,7 +170,7 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
         return 1
     with TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time)) as server:
         returns, moves = play_greedy(inference, server.address, episodes)
-    half = 1.96 * float(returns.std()) / math.sqrt(len(returns))
+    half = ci95(float(returns.std()), len(returns))
     print(f"version {weights.version} ({name}, {weights.train_time / 60:.0f} training minutes): mean return "
           f"{returns.mean():.2f} s ± {half:.2f} (95%) over {len(returns)} network-only episodes, {moves} moves")
     return 0

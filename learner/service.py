@@ -164,10 +164,8 @@ class LearnerService:
         if self.config.checkpoint_dir is None:
             log.warning("no --checkpoint-dir: this learner's training is lost when it stops")
             return
-        try:
-            self._restore_checkpoint()
-        finally:
-            self._continue_numbering()
+        self._restore_checkpoint()
+        self._continue_numbering()
 
     def _continue_numbering(self) -> None:
         """A learner that crashed after its last checkpoint had published newer versions than

@@ -17,8 +17,10 @@ import time
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
+from tat.actor.config import ROLLOUT_POLICIES, check_rollout_flags
 from tat.bus.schemas import AGENTS
-from tat.learner.config import SCHEDULES, LearnerConfig
+from tat.bus.wire import NAME
+from tat.learner.config import NETWORKS, SCHEDULES, LearnerConfig, check_address
 from tat.supervise import GiveUp, Keeper, Supervisor, free_port, port_open, wait_for
 
 log = logging.getLogger(__name__)
@@ -72,7 +74,6 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         """Every setting checked before anything starts: one line naming the option."""
-        from tat.bus.wire import NAME
         problems = []
         for name in ("actors", "games", "nodes", "publish_every", "episodes_per_update", "eval_episodes",
                      "eval_every"):
@@ -83,15 +84,14 @@ class RunConfig:
                 problems.append(f"--{name.replace('_', '-')} must be > 0, not {getattr(self, name)}")
         if not 0.0 <= self.weights_average < 1.0:
             problems.append(f"--weights-average must be in [0, 1), not {self.weights_average}")
-        if not 0.0 <= self.rollout_weight <= 1.0:
-            problems.append(f"--rollout-weight must be in [0, 1], not {self.rollout_weight}")
+        try:
+            check_rollout_flags(self.rollout_weight, self.rollout_policy)
+        except ValueError as exc:
+            problems.append(str(exc))
         if self.agent not in AGENTS:
             problems.append(f"--agent must be one of {', '.join(AGENTS)}, not {self.agent!r}")
-        from tat.learner.config import NETWORKS
         if self.network not in NETWORKS:
             problems.append(f"--network must be one of {', '.join(NETWORKS)}, not {self.network!r}")
-        if self.rollout_policy not in (0, 1):
-            problems.append(f"--rollout-policy must be 0 (idle) or 1 (random), not {self.rollout_policy!r}")
         if self.schedule not in SCHEDULES:
             problems.append(f"--schedule must be one of {', '.join(SCHEDULES)}, not {self.schedule!r}")
         if not NAME.fullmatch(self.run):
@@ -99,7 +99,6 @@ class RunConfig:
         if not 0 < self.port < 65536:
             problems.append(f"--port must be in 1-65535, not {self.port}")
         if self.dashboard is not None:
-            from tat.learner.config import check_address
             try:
                 check_address(self.dashboard)
             except ValueError:
@@ -309,7 +308,7 @@ OPTIONS: tuple[tuple[str, str, dict], ...] = (
     ("--episodes-per-update", "episodes_per_update", dict(type=int, metavar="N", help="the thesis schedule's N")),
     ("--rollout-weight", "rollout_weight", dict(type=float, metavar="LAMBDA",
                                                 help="actors' leaf value = (1 - LAMBDA) network + LAMBDA rollout return")),
-    ("--rollout-policy", "rollout_policy", dict(type=int, choices=(0, 1),
+    ("--rollout-policy", "rollout_policy", dict(type=int, choices=sorted(ROLLOUT_POLICIES),
                                                 help="the rollouts' default policy: 0 idle, 1 uniformly random")),
     ("--eval-episodes", "eval_episodes", dict(type=int, help="episodes per evaluated version")),
     ("--max-time", "max_time", dict(type=float, help="episode cut in seconds")),
