@@ -16,6 +16,7 @@ network tensor is derived, not sent: `features(maps, gold, target)`.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -268,7 +269,8 @@ class Ack(Message):
 @dataclass(frozen=True, eq=False)
 class Weights(Message):
     """A snapshot of the network: `tat.net.network.Weights`' fields (convert field-wise) plus
-    the learner's progress at the snapshot."""
+    the learner's progress at the snapshot, who published it, and a checksum of the arrays
+    that every decode verifies (a corrupted snapshot is refused, never loaded)."""
 
     TAG: ClassVar[str] = "weights"
     version: int
@@ -280,11 +282,18 @@ class Weights(Message):
     is a function of this global episode number)."""
     train_time: float = 0.0
     """The learner's training wall time at the snapshot, in seconds (summed over restarts)."""
+    learner: str = "unknown"
+    """The learner's identity: one per run, kept in its checkpoint directory, so a restart
+    that resumes continues it. Versions are numbered within an identity; receivers follow
+    the first identity they see and refuse another's (`tat.net.weights.WeightsFeed`)."""
+    boot: int = 0
+    """How many times that learner has started (1 at the first start)."""
 
     def fields(self) -> dict[str, Any]:
         return {"version": int(self.version), "fingerprint": self.fingerprint,
                 "arrays": [pack_array(a) for a in self.arrays], "episodes": int(self.episodes),
-                "train_time": float(self.train_time)}
+                "train_time": float(self.train_time), "learner": self.learner, "boot": int(self.boot),
+                "checksum": arrays_checksum(self.arrays)}
 
     @classmethod
     def read(cls, f: Fields) -> Weights:
@@ -296,7 +305,26 @@ class Weights(Message):
             if a.dtype.kind == "f" and not np.isfinite(a).all():
                 raise f.fail("range", "arrays", f"array {i} has NaN or infinite values")
             arrays.append(a)
-        return cls(version, fingerprint, tuple(arrays), f.int("episodes", 0, MAX_VERSION), f.float("train_time", 0.0))
+        weights = cls(version, fingerprint, tuple(arrays), f.int("episodes", 0, MAX_VERSION),
+                      f.float("train_time", 0.0), f.str("learner", NAME), f.int("boot", 0, MAX_VERSION))
+        if f.str("checksum", CHECKSUM) != arrays_checksum(weights.arrays):
+            raise f.fail("checksum", "checksum", "the arrays do not match the checksum (corrupted in transit or on disk)")
+        return weights
+
+
+CHECKSUM = re.compile(r"[0-9a-f]{32}")
+
+
+def arrays_checksum(arrays: tuple[np.ndarray, ...] | list[np.ndarray]) -> str:
+    """BLAKE2b-128 over every array's dtype, shape and little-endian bytes, in order."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        if a.dtype.byteorder == ">":
+            a = a.astype(a.dtype.newbyteorder("<"))
+        h.update(f"{a.dtype.str}{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 @dataclass(frozen=True, eq=False)

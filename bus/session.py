@@ -85,6 +85,11 @@ class Keys:
         return f"{self.root}/ack/{check_name(actor, 'actor id')}"
 
     @property
+    def acks(self) -> str:
+        """Every actor's ack key (what the replay publishes on)."""
+        return f"{self.root}/ack/*"
+
+    @property
     def weights(self) -> str:
         return f"{self.root}/weights"
 
@@ -101,6 +106,10 @@ class Keys:
 
     def metrics(self, component: str, id: str) -> str:
         return f"{self.root}/metrics/{check_name(component, 'component')}/{check_name(id, 'id')}"
+
+    def component_metrics(self, component: str) -> str:
+        """Every instance's metrics key of one component."""
+        return f"{self.root}/metrics/{check_name(component, 'component')}/*"
 
     @property
     def all_metrics(self) -> str:
@@ -145,6 +154,25 @@ def make_config(connect: list[str], listen: list[str], mode: str = "peer") -> ze
     return conf
 
 
+def read_secret(path: Path) -> tuple[str, str]:
+    """(user, password) from a `user:password` file (`tat access init` writes them), or
+    ValueError saying what is wrong without quoting the password."""
+    try:
+        text = Path(path).read_text().strip()
+    except OSError as exc:
+        raise ValueError(f"cannot read the credentials file {path}: {exc.strerror}") from None
+    user, sep, password = text.partition(":")
+    if not sep or not user or not password or "\n" in text:
+        raise ValueError(f"{path} is not one `user:password` line (write it with `tat access init`)")
+    return user, password
+
+
+def authenticate(config: zenoh.Config, credentials: Path) -> None:
+    """Make a client config log in with the user and password of the file `credentials`."""
+    user, password = read_secret(credentials)
+    config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+
+
 def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
     """--connect, --listen, --mode and --run, as zenoh's examples/common.py does."""
     g = parser.add_argument_group("bus")
@@ -156,6 +184,9 @@ def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "clien
                    help=f"zenoh session mode (default {default_mode}: everything through the router)")
     g.add_argument("--run", default=DEFAULT_RUN, type=run_name,
                    help=f"run name: all keys live under tat/<run>/ (default {DEFAULT_RUN})")
+    g.add_argument("--credentials", type=Path, default=None, metavar="FILE",
+                   help="log in to a router that has access control with this `user:password` file "
+                        "(written by `tat access init`)")
     g.add_argument("--alive-file", type=Path, default=None, metavar="PATH",
                    help="touch this file every few seconds while the service works (container health checks)")
 
@@ -190,7 +221,8 @@ def open_session(config: zenoh.Config, command: str) -> zenoh.Session:
     except zenoh.ZError as exc:
         reason = re.sub(r"\s*at /\S+\.rs:\d+\.?", "", str(exc)).strip()  # zenoh's source locations
         if "connect" in reason.lower():
-            hint = "is the router running? start one with `tat router`, or point --connect at one"
+            hint = ("is the router running? start one with `tat router`, or point --connect at one; "
+                    "a router with access control also needs --credentials")
         else:
             hint = "is the port taken by another process? choose another with --listen"
         raise SystemExit(f"tat {command}: {reason} ({hint})") from None
@@ -201,7 +233,13 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     connect = list(args.connect)
     if not connect and (args.mode == "client" or not args.listen):  # a client needs a router
         connect = [DEFAULT_ROUTER]
-    return make_config(connect, list(args.listen), args.mode)
+    config = make_config(connect, list(args.listen), args.mode)
+    if args.credentials is not None:
+        try:
+            authenticate(config, args.credentials)
+        except ValueError as exc:
+            raise SystemExit(f"tat: {exc}") from None
+    return config
 
 
 # === Publishing and querying ========================================================

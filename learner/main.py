@@ -79,10 +79,14 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"tat learner: {exc}") from None
     stop = stop_on_signals()
 
+    from tat.learner.checkpoint import CheckpointError
     from tat.learner.service import LearnerService
 
     with open_session(session_config(args), "learner") as session:
-        service = LearnerService(config, session)
+        try:
+            service = LearnerService(config, session)
+        except CheckpointError as exc:  # a checkpoint of another learner, an unreadable identity
+            raise SystemExit(f"tat learner: {exc}") from None
         service.alive = AliveFile(args.alive_file)
         service.run(stop)
     return 0

@@ -14,8 +14,10 @@ Checkpoints are written every `checkpoint_every` seconds (or after every update 
 """
 from __future__ import annotations
 
+import json
 import logging
 import os
+import secrets
 import threading
 import time
 from collections.abc import Sequence
@@ -40,6 +42,7 @@ from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner.summary import ScalarWriter
 from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
 from tat.bus.lifecycle import AliveFile
+from tat.bus.wire import NAME
 
 log = logging.getLogger(__name__)
 
@@ -122,6 +125,8 @@ class LearnerService:
         """Set by `tat learner --alive-file`; touched every turn of the loop."""
         self.config, self.session = config, session
         self.keys = Keys(config.run)
+        self.identity, self.boot = start_identity(config.checkpoint_dir, config.id)
+        """Who publishes this run's versions (in every Weights), and how many starts it has had."""
         self.net = config.network_config()
         self.summary = Summary()
         """Latest metrics and version history for a dashboard (thread-safe)."""
@@ -220,8 +225,9 @@ class LearnerService:
         queryable = serve_latest(self.session, self.keys.weights_latest, lambda: self._latest)
         dashboard = None
         try:
-            log.info("learner %s (%s, %s schedule, %s network) on %s/", self.config.id, self.config.agent,
-                     self.config.schedule, self.config.network, self.keys.root)
+            log.info("learner %s (%s, %s schedule, %s network) on %s/, identity %s, start %d", self.config.id,
+                     self.config.agent, self.config.schedule, self.config.network, self.keys.root, self.identity,
+                     self.boot)
             dashboard = self._open_dashboard()
             self._publish()
             self._loop(stop, writer)
@@ -293,7 +299,8 @@ class LearnerService:
         p = self.progress
         w = get_weights(self.model, self.net, p.version)
         arrays = w.arrays if self.average is None else tuple(a.copy() for a in self.average.arrays)
-        payload = encode(Weights(w.version, w.fingerprint, arrays, episodes=p.episodes, train_time=p.train_time))
+        payload = encode(Weights(w.version, w.fingerprint, arrays, episodes=p.episodes, train_time=p.train_time,
+                                 learner=self.identity, boot=self.boot))
         if self.config.checkpoint_dir is not None:  # before the put: the record is never behind the bus
             try:
                 record_published(self.config.checkpoint_dir, p.version)
@@ -348,6 +355,35 @@ def _assign(variables: Sequence, arrays: Sequence[np.ndarray], what: str) -> Non
         if tuple(v.shape) != a.shape:
             raise CheckpointError(f"{what}: array {i} has shape {a.shape}, the variable {tuple(v.shape)}")
         v.assign(a)
+
+
+IDENTITY_FILE = "learner-identity"
+"""In the checkpoint directory: the learner's identity and how many times it started (JSON)."""
+
+
+def start_identity(directory: Path | None, learner_id: str) -> tuple[str, int]:
+    """(identity, start count) for a learner starting now: the checkpoint directory's identity
+    with its count raised by one (saved before anything is published), or a new identity
+    (`<id>.<random hex>`) for a new directory or none."""
+    fresh = f"{learner_id[:40]}.{secrets.token_hex(6)}"
+    if directory is None:
+        return fresh, 1
+    path = Path(directory) / IDENTITY_FILE
+    try:
+        doc = json.loads(path.read_text())
+        identity, boots = doc["identity"], doc["boots"]
+        if not isinstance(identity, str) or not NAME.fullmatch(identity) or not isinstance(boots, int):
+            raise ValueError("identity or boots of the wrong type")
+    except FileNotFoundError:
+        identity, boots = fresh, 0
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path} cannot be read ({exc}): receivers follow the identity it held; "
+                              "restore it, or delete it together with the checkpoints to start a new run") from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"identity": identity, "boots": boots + 1}) + "\n")
+    os.replace(tmp, path)
+    return identity, boots + 1
 
 
 PUBLISHED_FILE = "published-version"

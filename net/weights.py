@@ -32,14 +32,29 @@ class WeightsFeed:
         self.session, self.keys, self.accept = session, keys, accept
         self.query_timeout = query_timeout
         self.newest_seen = -1
+        self.learner: str | None = None
+        """The learner identity this feed follows: the first one it saw."""
+        self.refused: dict[str, int] = {}
+        """Snapshots refused per other learner identity."""
         self._lock = threading.Lock()
         self._pending: Weights | None = None
         self._taken = -1
         self._subscriber = session.declare_subscriber(keys.weights, self._on_sample)
 
     def offer(self, weights: Weights) -> None:
-        """Keep `weights` if acceptable and newer than anything kept or taken."""
+        """Keep `weights` if it comes from the learner this feed follows, is acceptable and
+        is newer than anything kept or taken. Versions only count within one learner identity:
+        another learner's (a second learner started on the run by mistake, a forgery) are
+        refused rather than let one large number capture the feed for good."""
         with self._lock:
+            if self.learner is None:
+                self.learner = weights.learner
+            elif weights.learner != self.learner:
+                self.refused[weights.learner] = self.refused.get(weights.learner, 0) + 1
+                if self.refused[weights.learner] == 1:
+                    log.warning("refused weights v%d from learner %s: this process follows learner %s "
+                                "(restart it to follow another)", weights.version, weights.learner, self.learner)
+                return
             self.newest_seen = max(self.newest_seen, weights.version)
             if weights.version <= self._taken or not self.accept(weights):
                 return

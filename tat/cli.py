@@ -22,6 +22,7 @@ from collections.abc import Mapping
 
 COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
+    "tat.access",
     "tat.actor.main",
     "tat.bench.main",
     "tat.evaluator.main",

@@ -2,14 +2,18 @@
 
 A Python session opened in router mode routes for every client connected to it; it runs
 until SIGTERM or SIGINT. Actors, the replay and the learner connect to it in client mode.
+With --access DIR (written by `tat access init`) it lets in only clients with a password of
+DIR/users and allows each only its role's messages (`tat.bus.access`).
 """
 from __future__ import annotations
 
 import argparse
 import logging
+from pathlib import Path
 
+from tat.bus.access import AccessFiles, protect
 from tat.bus.lifecycle import configure_logging, stop_on_signals
-from tat.bus.session import endpoint
+from tat.bus.session import endpoint, make_config, open_session
 
 log = logging.getLogger(__name__)
 
@@ -25,19 +29,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"endpoint to listen on, repeatable (default {DEFAULT_LISTEN})")
     p.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help="another router to connect to, repeatable")
+    p.add_argument("--access", type=Path, default=None, metavar="DIR",
+                   help="authenticate clients and apply the access control of DIR (`tat access init DIR`)")
     p.add_argument("-v", "--verbose", action="count", default=0)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-
-    from tat.bus.session import make_config, open_session
-
     configure_logging(args.verbose)
-    stop = stop_on_signals()
     listen = args.listen or [DEFAULT_LISTEN]
-    with open_session(make_config(list(args.connect), listen, mode="router"), "router") as session:
-        log.info("router %s listening on %s", session.zid(), ", ".join(listen))
+    config = make_config(list(args.connect), listen, mode="router")
+    if args.access is not None:
+        try:
+            protect(config, AccessFiles(args.access))
+        except ValueError as exc:
+            raise SystemExit(f"tat router: {exc}") from None
+    stop = stop_on_signals()
+    with open_session(config, "router") as session:
+        log.info("router %s listening on %s%s", session.zid(), ", ".join(listen),
+                 f" with the access control of {args.access}" if args.access else " (no access control)")
         while not stop.wait(POLL_S):
             pass
     log.info("router stopped")

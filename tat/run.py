@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from tat.actor.config import ROLLOUT_POLICIES, check_rollout_flags
+from tat.bus.access import AccessFiles, write_access
 from tat.bus.schemas import AGENTS
 from tat.bus.wire import NAME
 from tat.learner.config import NETWORKS, SCHEDULES, LearnerConfig, check_address
@@ -71,6 +72,8 @@ class RunConfig:
     seed: int | None = None
     dashboard: str | None = "127.0.0.1:8080"
     """Where the learner's dashboard listens (host:port); None: no dashboard."""
+    secure: bool = False
+    """Passwords and access control on the bus (`tat.bus.access`), kept in <dir>/access."""
 
     def __post_init__(self) -> None:
         """Every setting checked before anything starts: one line naming the option."""
@@ -114,37 +117,54 @@ class RunConfig:
     def endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.port}"
 
+    @property
+    def access(self) -> AccessFiles:
+        return AccessFiles(self.root / "access")
+
+    def credentials(self, role: str) -> list[str]:
+        """The --credentials arguments of a service of `role` (none without --secure)."""
+        return ["--credentials", str(self.access.secret(role))] if self.secure else []
+
 
 def start_system(sup: Supervisor, c: RunConfig) -> None:
     """Router first (everyone connects to it), then the services, then the actors."""
     if port_open(c.port):
         raise RuntimeError(f"127.0.0.1:{c.port} is taken: is another run going? (choose --port)")
-    sup.start("router", "router", "--listen", c.endpoint)
+    protect = []
+    if c.secure:
+        if not c.access.exists():  # a resumed run keeps its passwords
+            write_access(c.access.directory, c.run)
+        protect = ["--access", str(c.access.directory)]
+    sup.start("router", "router", "--listen", c.endpoint, *protect)
     wait_for(lambda: port_open(c.port), 30, "the router to listen", poll_s=0.2)
     bus = ["--connect", c.endpoint, "--run", c.run]
     seed = [] if c.seed is None else ["--seed", str(c.seed)]
-    sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus)
+    sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus, *c.credentials("replay"))
     sup.start("learner", "learner", "--agent", c.agent, "--network", c.network, "--schedule", c.schedule,
               "--replay-ratio", str(c.replay_ratio), "--publish-every", str(c.publish_every),
               "--weights-average", str(c.weights_average),
               "--episodes-per-update", str(c.episodes_per_update), "--checkpoint-dir", str(c.root / "learner"),
-              "--log-dir", str(c.root / "tensorboard"), "--dashboard", c.dashboard or "off", *seed, *bus)
+              "--log-dir", str(c.root / "tensorboard"), "--dashboard", c.dashboard or "off", *seed, *bus,
+              *c.credentials("learner"))
     sup.start("eval", "eval", "--store", str(c.root / "eval"), "--episodes", str(c.eval_episodes),
-              "--every", str(c.eval_every), "--max-time", str(c.max_time), *bus)
+              "--every", str(c.eval_every), "--max-time", str(c.max_time), *bus, *c.credentials("evaluator"))
     for i in range(c.actors):
         actor_seed = [] if c.seed is None else ["--seed", str(c.seed + 1 + i)]
         sup.start(f"actor-{i}", "actor", "--agent", c.agent, "--games", str(c.games), "--nodes", str(c.nodes),
                   "--rollout-weight", str(c.rollout_weight), "--rollout-policy", str(c.rollout_policy),
                   "--id", f"actor-{i}", "--spool", str(c.root / "spool"), "--max-time", str(c.max_time),
-                  *actor_seed, *bus)
+                  *actor_seed, *bus, *c.credentials("actor"))
 
 
 def open_monitor(c: RunConfig):  # type: ignore[no-untyped-def]
     import zenoh
 
-    from tat.bus.session import Keys, make_config
+    from tat.bus.session import Keys, authenticate, make_config
     from tat.bus.monitor import RunMonitor
-    session = zenoh.open(make_config([c.endpoint], [], mode="client"))
+    config = make_config([c.endpoint], [], mode="client")
+    if c.secure:
+        authenticate(config, c.access.secret("observer"))
+    session = zenoh.open(config)
     return session, RunMonitor(session, Keys(c.run))
 
 
@@ -196,7 +216,8 @@ def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
 # === tat smoke ========================================================================
 
 SMOKE = RunConfig(agent="expire", actors=2, games=2, nodes=8, network="tiny", run="smoke",
-                  publish_every=5, episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1)
+                  publish_every=5, episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1,
+                  secure=True)
 
 
 @dataclass
@@ -313,8 +334,10 @@ OPTIONS: tuple[tuple[str, str, dict], ...] = (
     ("--eval-episodes", "eval_episodes", dict(type=int, help="episodes per evaluated version")),
     ("--max-time", "max_time", dict(type=float, help="episode cut in seconds")),
     ("--seed", "seed", dict(type=int, help="seeds every process (default: fresh entropy)")),
+    ("--secure", "secure", dict(action=argparse.BooleanOptionalAction, help="passwords and access control on the bus: each process "
+                                "may only do its role's part (passwords in <dir>/access)")),
 )
-SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard"})
+SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})
 """Settings a resumed run may change; every other one is the run's, kept in run.json."""
 RUN_FILE = "run.json"
 

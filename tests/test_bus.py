@@ -18,6 +18,7 @@ import zenoh
 from busutil import endpoint, free_port, make_episode, start_router, stop, wait_until
 from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
+from tat.net.weights import WeightsFeed
 from tat.bus.schemas import Ack, Episode, EvalResult, Metrics, SchemaError, Weights, decode, encode
 from tat.sim.observation import to_tensor
 from tat.sim.protocol import decode_observation, encode_observation
@@ -226,6 +227,27 @@ def test_other_messages_validate_their_fields() -> None:
         assert info.value.reason == reason, str(info.value)
 
 
+def test_weights_carry_a_checksum_that_every_decode_verifies() -> None:
+    weights = Weights(3, "fp", (np.arange(6, dtype=np.float32).reshape(2, 3), np.ones(4, np.float32)),
+                      learner="learner-0.abc", boot=2)
+    assert decode(encode(weights), Weights) == weights
+
+    def flip_a_byte(d: dict[str, Any]) -> None:
+        data = bytearray(d["arrays"][1]["data"])
+        data[5] ^= 0x01
+        d["arrays"][1]["data"] = bytes(data)
+
+    for mutate, reason in ((flip_a_byte, "checksum"),
+                           (lambda d: d["arrays"].reverse(), "checksum"),
+                           (lambda d: d["arrays"][0].update(shape=[3, 2]), "checksum"),
+                           (lambda d: d.update(checksum="0" * 32), "checksum"),
+                           (lambda d: d.pop("checksum"), "missing_field"),
+                           (lambda d: d.update(learner="no/slash"), "range")):
+        with pytest.raises(SchemaError) as info:
+            decode(_mutated(mutate, weights), Weights)
+        assert info.value.reason == reason, str(info.value)
+
+
 def test_decoded_arrays_are_read_only() -> None:
     ep = decode(encode(make_episode("a", 1)), Episode)
     with pytest.raises(ValueError):
@@ -332,3 +354,20 @@ def test_weights_of_the_real_size_arrive_intact_and_latest_is_served(peer_and_cl
     pub.undeclare()
     q.undeclare()
     sub.undeclare()
+
+
+def test_a_weights_feed_follows_one_learner_and_refuses_another(peer_and_client) -> None:
+    """One absurd version number from another learner (a second learner on the run, a forgery)
+    must not capture the feed: versions count within the identity it follows."""
+    _, client = peer_and_client
+    feed = WeightsFeed(client, Keys("feed"))
+    try:
+        feed.offer(Weights(5, "fp", (), learner="learner-0.aaaa", boot=1))
+        feed.offer(Weights(1_000_000, "fp", (), learner="intruder.bbbb", boot=1))
+        assert feed.take().version == 5
+        feed.offer(Weights(6, "fp", (), learner="learner-0.aaaa", boot=2))  # a restart of the same learner
+        feed.offer(Weights(1_000_001, "fp", (), learner="intruder.bbbb", boot=1))
+        assert feed.take().version == 6 and feed.take() is None
+        assert feed.learner == "learner-0.aaaa" and feed.refused == {"intruder.bbbb": 2}
+    finally:
+        feed.close()

@@ -10,7 +10,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ from busutil import endpoint, free_port, make_episode, start_router, stop, wait_
 from learnutil import play_uniform, publish_episodes, start_learner, start_replay, wait_version
 from tat.bus.session import Keys, make_config, payload_of
 from tat.learner import checkpoint
-from tat.learner.checkpoint import Checkpoint
+from tat.learner.checkpoint import Checkpoint, CheckpointError
 from tat.learner.config import LearnerConfig, network_config
 from tat.actor.dqn_play import epsilon
 from tat.learner.schedule import (ContinuousSchedule, EpisodeFeed, Progress, ThesisDQNSchedule, ThesisSchedule,
@@ -262,7 +262,14 @@ def test_a_restart_never_publishes_a_version_it_published_before(tmp_path: Path)
         second = LearnerService(config, session)
         assert second.progress.version == 13 and second.progress.steps == first.progress.steps
         (tmp_path / "published-version").write_text("garbage")
-        assert LearnerService(config, session).progress.version == 7  # an unreadable record: the checkpoint's
+        third = LearnerService(config, session)
+        assert third.progress.version == 7  # an unreadable record: the checkpoint's
+        assert first.identity == second.identity == third.identity and (first.boot, third.boot) == (1, 3)
+        other = LearnerService(replace(config, checkpoint_dir=tmp_path / "other"), session)
+        assert other.identity != first.identity and other.boot == 1
+        (tmp_path / "learner-identity").write_text("{garbage")
+        with pytest.raises(CheckpointError, match="learner-identity"):  # never a new identity in silence
+            LearnerService(config, session)
 
 
 # === The learner as a process =======================================================
@@ -314,6 +321,7 @@ def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) 
         publish_episodes(cluster.session, keys, cluster.episodes("pv", 2))
         w1 = wait_version(cluster.session, keys, 1, proc, log)
         assert (w1.version, w1.episodes) == (1, 2) and w1.train_time > 0
+        assert w1.learner.startswith("0.") and w1.boot == 1
         wait_until(lambda: any(m.values["learner/version"] == 1 and "losses/total" in m.values for m in metrics),
                    10, "learner metrics with losses")
     finally:
@@ -329,7 +337,8 @@ def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) 
     # Restarted, it resumes at version 1; with --checkpoint-every 0 it checkpoints every update.
     proc = start_learner(cluster.port, "pv", log, *args, "--checkpoint-every", "0")
     try:
-        assert wait_version(cluster.session, keys, 0, proc, log).version == 1
+        w = wait_version(cluster.session, keys, 0, proc, log)
+        assert (w.version, w.learner, w.boot) == (1, w1.learner, 2)  # the same identity, started twice
         publish_episodes(cluster.session, keys, cluster.episodes("pv", 2))
         assert wait_version(cluster.session, keys, 2, proc, log).episodes == 4
         wait_until(lambda: _checkpointed_version(ckpt) == 2, 10, "the checkpoint of version 2")
@@ -341,7 +350,7 @@ def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) 
     proc = start_learner(cluster.port, "pv", log, *args)
     try:
         w = wait_version(cluster.session, keys, 0, proc, log)
-        assert (w.version, w.episodes) == (2, 4)
+        assert (w.version, w.episodes, w.learner, w.boot) == (2, 4, w1.learner, 3)
     finally:
         assert stop(proc) == 0, log.read_text()
     meta = json.loads(next(iter(sorted(ckpt.glob("ckpt-*"))[-1:])).joinpath("meta.json").read_text())

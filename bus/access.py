@@ -1,0 +1,179 @@
+"""Who may do what on the bus: the roles of a run, the router's access control for them, and
+their credentials.
+
+With access control on, every service authenticates to the router with a user name and a
+password (zenoh's usrpwd authentication, checked when the session opens), and the user name
+is its role. The router then lets each role send and receive exactly the messages its service
+uses (`ROLES`), on the keys of one run, and denies everything else: only the learner publishes
+weights, only actors publish episodes, only the replay acknowledges them, and an observer (the
+`tat run` status line, a dashboard elsewhere) only reads. A client without a valid password
+cannot even open a session.
+
+`write_access(directory, run)` (the command `tat access init`) writes, each file 0600:
+
+    DIR/acl.json          the router's `access_control` block (generated from ROLES)
+    DIR/users             the router's password dictionary, one `user:password` line per role
+    DIR/<role>.secret     one service's `user:password` (given to it with --credentials)
+
+Passwords never appear on a command line (where `ps` shows them) or in a log.
+"""
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from tat.bus.session import Keys
+
+if TYPE_CHECKING:
+    import zenoh
+
+KeySet = Callable[[Keys], tuple[str, ...]]
+
+
+def _none(keys: Keys) -> tuple[str, ...]:
+    return ()
+
+
+@dataclass(frozen=True)
+class Grant:
+    """What one role may do, as the key expressions of a run."""
+
+    put: KeySet = _none
+    """Keys it publishes on."""
+    subscribe: KeySet = _none
+    """Keys it subscribes to (and receives publications on)."""
+    query: KeySet = _none
+    """Keys it sends queries to (and receives replies from)."""
+    serve: KeySet = _none
+    """Keys it declares queryables on (and receives queries and sends replies on)."""
+
+    def rules(self, keys: Keys) -> list[tuple[str, str, tuple[str, ...]]]:
+        """(flow, message, key expressions) that this grant allows, as zenoh's ACL sees them
+        from the router: ingress is what the client sends, egress what the router sends it."""
+        out = []
+        # A declared publisher sends only where the router has told it of a subscriber, so a
+        # role that publishes receives the subscriber declarations on its keys.
+        for keyset, sent, received in ((self.put, ("put",), ("declare_subscriber",)),
+                                       (self.subscribe, ("declare_subscriber",), ("put",)),
+                                       (self.query, ("query",), ("reply",)),
+                                       (self.serve, ("declare_queryable", "reply"), ("query",))):
+            exprs = keyset(keys)
+            if exprs:
+                out += [("ingress", m, exprs) for m in sent] + [("egress", m, exprs) for m in received]
+        return out
+
+
+def _replay_queryables(k: Keys) -> tuple[str, ...]:
+    return (k.replay_sample, k.replay_transitions, k.replay_episodes)
+
+
+ROLES: dict[str, Grant] = {
+    "learner": Grant(put=lambda k: (k.weights, k.component_metrics("learner")),
+                     serve=lambda k: (k.weights_latest,),
+                     query=_replay_queryables,
+                     subscribe=lambda k: (k.weights, k.evals, k.all_metrics)),  # its dashboard's monitor
+    "actor": Grant(put=lambda k: (k.trajectories, k.component_metrics("actor")),
+                   subscribe=lambda k: (k.acks, k.weights),
+                   query=lambda k: (k.weights_latest,)),
+    "replay": Grant(put=lambda k: (k.acks, k.component_metrics("replay")),
+                    subscribe=lambda k: (k.trajectories,),
+                    serve=_replay_queryables),
+    "evaluator": Grant(put=lambda k: (k.evals, k.component_metrics("eval")),
+                       subscribe=lambda k: (k.weights,),
+                       query=lambda k: (k.weights_latest,)),
+    "observer": Grant(subscribe=lambda k: (k.weights, k.evals, k.all_metrics),
+                      query=lambda k: (k.weights_latest, k.replay_episodes)),
+}
+"""Each service's role (its user name). The services use exactly these keys (`tat.bus.session`
+lists them); a key a service needs and its role lacks shows as messages that never arrive."""
+
+SERVICE_ROLES = {"learner": "learner", "actor": "actor", "replay": "replay", "eval": "evaluator"}
+"""The role of each `tat <command>` that opens a session."""
+
+
+def access_control(run: str) -> dict:
+    """The router's `access_control` config for run `run`: deny by default, each role allowed
+    exactly its grant."""
+    keys = Keys(run)
+    rules, subjects, policies = [], [], []
+    for role, grant in ROLES.items():
+        ids = []
+        for flow, message, exprs in grant.rules(keys):
+            ids.append(f"{role}-{flow}-{message}")
+            rules.append({"id": ids[-1], "permission": "allow", "flows": [flow], "messages": [message],
+                          "key_exprs": list(exprs)})
+        subjects.append({"id": role, "usernames": [role]})
+        policies.append({"id": role, "rules": ids, "subjects": [role]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+@dataclass(frozen=True)
+class AccessFiles:
+    """The files of one run's access control (see the module's docstring)."""
+
+    directory: Path
+
+    @property
+    def acl(self) -> Path:
+        return self.directory / "acl.json"
+
+    @property
+    def users(self) -> Path:
+        return self.directory / "users"
+
+    def secret(self, role: str) -> Path:
+        if role not in ROLES:
+            raise ValueError(f"role {role!r} is not one of {', '.join(ROLES)}")
+        return self.directory / f"{role}.secret"
+
+    def exists(self) -> bool:
+        return self.acl.is_file() and self.users.is_file()
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(path, 0o600)  # also when the file existed with wider permissions
+
+
+def write_access(directory: Path, run: str) -> AccessFiles:
+    """Fresh passwords for every role and the router's ACL for `run`, into `directory`."""
+    files = AccessFiles(Path(directory))
+    files.directory.mkdir(parents=True, exist_ok=True)
+    os.chmod(files.directory, 0o700)
+    passwords = {role: secrets.token_urlsafe(24) for role in ROLES}
+    _write_private(files.acl, json.dumps(access_control(run), indent=1) + "\n")
+    _write_private(files.users, "".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
+    for role, pw in passwords.items():
+        _write_private(files.secret(role), f"{role}:{pw}\n")
+    return files
+
+
+def read_acl(files: AccessFiles) -> dict:
+    """The router's access_control block, or ValueError."""
+    try:
+        acl = json.loads(files.acl.read_text())
+    except OSError as exc:
+        raise ValueError(f"cannot read {files.acl}: {exc.strerror} (write it with `tat access init`)") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{files.acl} is not JSON: {exc}") from None
+    if not isinstance(acl, dict) or acl.get("enabled") is not True:
+        raise ValueError(f"{files.acl} is not an enabled access_control block")
+    if not files.users.is_file():
+        raise ValueError(f"{files.users} is missing (write it with `tat access init`)")
+    return acl
+
+
+def protect(config: zenoh.Config, files: AccessFiles) -> None:
+    """Turn a router's config into one that authenticates every client against `files.users`
+    and applies `files.acl`; ValueError if the files are not usable."""
+    acl = read_acl(files)
+    config.insert_json5("access_control", json.dumps(acl))
+    config.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(files.users.resolve())}))

@@ -1,0 +1,44 @@
+"""`tat access init DIR`: passwords and the router's access control for one run.
+
+Writes DIR/acl.json and DIR/users for `tat router --access DIR`, and one DIR/<role>.secret
+per role for the services' `--credentials` (`tat.bus.access` says which role may do what).
+`tat run --secure` does this by itself in the run's directory.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from tat.bus.access import ROLES, SERVICE_ROLES, AccessFiles, write_access
+from tat.bus.session import DEFAULT_RUN, run_name
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register `tat access`."""
+    p = subparsers.add_parser("access", help="make the bus's passwords and access control",
+                              description=__doc__.split("\n\n")[0])
+    verbs = p.add_subparsers(dest="verb", required=True, metavar="<verb>")
+    init = verbs.add_parser("init", help="write fresh passwords and the router's access control into DIR",
+                            description=__doc__.split("\n\n")[1])
+    init.add_argument("directory", type=Path, metavar="DIR")
+    init.add_argument("--run", default=DEFAULT_RUN, type=run_name,
+                      help=f"the run whose keys the roles may use (default {DEFAULT_RUN})")
+    init.add_argument("--force", action="store_true", help="replace the passwords DIR already has")
+    init.set_defaults(func=run_init)
+
+
+def run_init(args: argparse.Namespace) -> int:
+    files = AccessFiles(args.directory)
+    if files.exists() and not args.force:
+        raise SystemExit(f"tat access init: {args.directory} already has passwords; --force replaces them "
+                         "(every service then needs its new .secret)")
+    try:
+        files = write_access(args.directory, args.run)
+    except OSError as exc:
+        raise SystemExit(f"tat access init: cannot write {args.directory}: {exc.strerror}") from None
+    print(f"wrote the access control of run {args.run!r} into {files.directory}/ (files readable by you only):")
+    print(f"  router:   tat router --access {files.directory}")
+    for command, role in SERVICE_ROLES.items():
+        print(f"  {command + ':':9} tat {command} --credentials {files.secret(role)} ...")
+    print(f"  readers (status, dashboards): --credentials {files.secret('observer')}")
+    return 0

@@ -1,0 +1,176 @@
+"""Access control on the bus: a real `tat router --access` on loopback and real zenoh clients
+logging in with the credentials `tat access init` wrote.
+
+The router must refuse a client without a password or with a wrong one, let each role do its
+part, and drop what a role may not do: weights from anyone but the learner, episodes from
+anyone but an actor, replay queries from an actor. (`tat smoke`, which runs with --secure,
+shows that every service's grant is enough for the whole loop.)"""
+from __future__ import annotations
+
+import json
+import stat
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from busutil import PYTHON, endpoint, free_port, start_router, stop, tat_process, wait_until
+from tat.bus.access import ROLES, AccessFiles, access_control, write_access
+from tat.bus.session import Keys, authenticate, make_config, put_reliable, reliable_publisher
+
+RUN = "acl"
+KEYS = Keys(RUN)
+SETTLE_S = 1.0
+"""Time for a declaration to reach the router and the other clients."""
+
+
+@pytest.fixture(scope="module")
+def access(tmp_path_factory: pytest.TempPathFactory) -> AccessFiles:
+    return write_access(tmp_path_factory.mktemp("access"), RUN)
+
+
+@pytest.fixture(scope="module")
+def router(access: AccessFiles, tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
+    port = free_port()
+    log = tmp_path_factory.mktemp("router") / "router.log"
+    proc = tat_process(["router", "--listen", endpoint(port), "--access", str(access.directory)], log)
+    try:
+        wait_until(lambda: proc.poll() is not None or "listening" in log.read_text(), 20, "the router")
+        assert proc.poll() is None, log.read_text()
+        assert "with the access control of" in log.read_text()
+        yield port
+    finally:
+        stop(proc)
+    text = log.read_text()
+    for role in ROLES:  # passwords never reach a log
+        password = access.secret(role).read_text().strip().partition(":")[2]
+        assert password not in text
+
+
+def login(port: int, credentials: Path | None) -> zenoh.Session:
+    config = make_config([endpoint(port)], [], mode="client")
+    if credentials is not None:
+        authenticate(config, credentials)
+    return zenoh.open(config)
+
+
+class Inbox:
+    """What a subscriber received, by key."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.got: list[tuple[str, bytes]] = []
+        self._lock = threading.Lock()
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.got.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def payloads(self) -> list[bytes]:
+        with self._lock:
+            return [p for _, p in self.got]
+
+
+def test_files_are_private_and_cover_every_role(access: AccessFiles) -> None:
+    for path in (access.acl, access.users, *(access.secret(r) for r in ROLES)):
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+    assert stat.S_IMODE(access.directory.stat().st_mode) == 0o700
+    users = dict(line.split(":", 1) for line in access.users.read_text().split())
+    assert set(users) == set(ROLES)
+    for role in ROLES:
+        user, password = access.secret(role).read_text().strip().split(":", 1)
+        assert (user, users[user]) == (role, password) and len(password) >= 24
+    acl = json.loads(access.acl.read_text())
+    assert acl == access_control(RUN) and acl["default_permission"] == "deny"
+    assert {s["id"] for s in acl["subjects"]} == set(ROLES)
+    every_key = {k for rule in acl["rules"] for k in rule["key_exprs"]}
+    assert all(k.startswith(f"tat/{RUN}/") for k in every_key)  # one run's keys only
+
+
+def test_a_client_without_the_right_password_cannot_open(router: int, access: AccessFiles, tmp_path: Path) -> None:
+    with pytest.raises(zenoh.ZError):
+        login(router, None)
+    wrong = tmp_path / "wrong.secret"
+    wrong.write_text("learner:not-the-password\n")
+    with pytest.raises(zenoh.ZError):
+        login(router, wrong)
+    with login(router, access.secret("observer")):  # and the right password opens
+        pass
+
+
+def test_only_the_learner_publishes_weights(router: int, access: AccessFiles) -> None:
+    with login(router, access.secret("evaluator")) as evaluator, \
+            login(router, access.secret("learner")) as learner, \
+            login(router, access.secret("actor")) as actor, \
+            login(router, access.secret("observer")) as observer:
+        inbox = Inbox(evaluator, KEYS.weights)
+        time.sleep(SETTLE_S)
+        for name, session in (("actor", actor), ("observer", observer)):
+            put_reliable(session, KEYS.weights, f"forged by {name}".encode())
+            reliable_publisher(session, KEYS.weights).put(f"forged by a publisher of {name}".encode())
+        reliable_publisher(learner, KEYS.weights).put(b"v1 from the learner")
+        wait_until(lambda: inbox.payloads(), 10, "the learner's weights")
+        time.sleep(SETTLE_S)
+        assert inbox.payloads() == [b"v1 from the learner"]
+
+
+def test_only_actors_publish_episodes_and_only_the_replay_acknowledges(router: int, access: AccessFiles) -> None:
+    with login(router, access.secret("replay")) as replay, \
+            login(router, access.secret("actor")) as actor, \
+            login(router, access.secret("learner")) as learner, \
+            login(router, access.secret("evaluator")) as evaluator:
+        episodes = Inbox(replay, KEYS.trajectories)
+        acks = Inbox(actor, KEYS.ack("actor-0"))
+        time.sleep(SETTLE_S)
+        for session in (learner, evaluator):
+            reliable_publisher(session, KEYS.trajectory("actor-0")).put(b"forged episode")
+            put_reliable(session, KEYS.ack("actor-0"), b"forged ack")
+        reliable_publisher(actor, KEYS.trajectory("actor-0")).put(b"episode 1")
+        put_reliable(replay, KEYS.ack("actor-0"), b"ack 1")
+        wait_until(lambda: episodes.payloads() and acks.payloads(), 10, "the episode and its ack")
+        time.sleep(SETTLE_S)
+        assert episodes.payloads() == [b"episode 1"]
+        assert acks.payloads() == [b"ack 1"]
+
+
+def test_replay_queries_answer_the_learner_and_not_an_actor(router: int, access: AccessFiles) -> None:
+    with login(router, access.secret("replay")) as replay, \
+            login(router, access.secret("learner")) as learner, \
+            login(router, access.secret("actor")) as actor:
+        def on_query(q: zenoh.Query) -> None:
+            with q:
+                q.reply(q.key_expr, b"positions")
+
+        replay.declare_queryable(KEYS.replay_sample, on_query)
+        time.sleep(SETTLE_S)
+
+        def ask(session: zenoh.Session) -> list[bytes]:
+            return [r.ok.payload.to_bytes() for r in session.get(KEYS.replay_sample, timeout=3.0) if r.ok]
+
+        assert ask(learner) == [b"positions"]
+        assert ask(actor) == []
+        with login(router, access.secret("actor")) as forger:  # nor can an actor serve the replay's keys
+            forger.declare_queryable(KEYS.replay_sample, lambda q: q.reply(q.key_expr, b"forged"))
+            time.sleep(SETTLE_S)
+            assert ask(learner) == [b"positions"]
+
+
+def test_user_errors_are_one_line(tmp_path: Path) -> None:
+    """A missing credentials file or access directory: one line, non-zero, no traceback."""
+    for args, expected in ((["actor", "--credentials", str(tmp_path / "none.secret"), "--connect",
+                             endpoint(free_port())], "cannot read the credentials file"),
+                           (["router", "--listen", endpoint(free_port()), "--access", str(tmp_path)],
+                            "tat access init")):
+        done = subprocess.run([PYTHON, "-m", "tat.cli", *args], capture_output=True, text=True, timeout=60)
+        assert done.returncode != 0
+        assert expected in done.stderr and "Traceback" not in done.stderr, done.stderr
+    again = subprocess.run([PYTHON, "-m", "tat.cli", "access", "init", str(tmp_path / "a")], capture_output=True,
+                           text=True, timeout=60)
+    assert again.returncode == 0 and "tat router --access" in again.stdout
+    refused = subprocess.run([PYTHON, "-m", "tat.cli", "access", "init", str(tmp_path / "a")], capture_output=True,
+                             text=True, timeout=60)
+    assert refused.returncode != 0 and "--force" in refused.stderr
