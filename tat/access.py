@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tat.bus.access import ROLES, SERVICE_ROLES, AccessFiles, write_access
+from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access
 from tat.bus.session import DEFAULT_RUN, run_name
 
 

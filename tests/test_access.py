@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from busutil import PYTHON, endpoint, free_port, start_router, stop, tat_process, wait_until
+from busutil import PYTHON, endpoint, free_port, stop, tat_process, wait_until
 from tat.bus.access import ROLES, AccessFiles, access_control, write_access
 from tat.bus.session import Keys, authenticate, make_config, put_reliable, reliable_publisher
 
