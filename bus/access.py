@@ -9,7 +9,7 @@ weights, only actors publish episodes, only the replay acknowledges them, and an
 `tat run` status line, a dashboard elsewhere) only reads. A client without a valid password
 cannot even open a session.
 
-`write_access(directory, run)` (the command `tat access init`) writes, each file 0600:
+`write_access(directory, run)` (the command `tat access init`) writes, into a 0700 folder:
 
     DIR/acl.json          the router's `access_control` block (generated from ROLES)
     DIR/users             the router's password dictionary, one `user:password` line per role
@@ -136,23 +136,28 @@ class AccessFiles:
         return self.acl.is_file() and self.users.is_file()
 
 
-def _write_private(path: Path, text: str) -> None:
+def _write(path: Path, text: str, mode: int) -> None:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as f:
         f.write(text)
-    os.chmod(path, 0o600)  # also when the file existed with wider permissions
+    os.chmod(path, mode)  # also when the file existed with other permissions
 
 
-def write_access(directory: Path, run: str) -> AccessFiles:
-    """Fresh passwords for every role and the router's ACL for `run`, into `directory`."""
+def write_access(directory: Path, run: str, for_containers: bool = False) -> AccessFiles:
+    """Fresh passwords for every role and the router's ACL for `run`, into `directory` (0700).
+
+    The files are 0600; `for_containers` makes them 0644 so that a container's own user
+    (uid 10001 in deploy/Dockerfile) reads the ones bind-mounted into it, while on the host
+    the 0700 folder still keeps every other user out."""
     files = AccessFiles(Path(directory))
     files.directory.mkdir(parents=True, exist_ok=True)
     os.chmod(files.directory, 0o700)
+    mode = 0o644 if for_containers else 0o600
     passwords = {role: secrets.token_urlsafe(24) for role in ROLES}
-    _write_private(files.acl, json.dumps(access_control(run), indent=1) + "\n")
-    _write_private(files.users, "".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
+    _write(files.acl, json.dumps(access_control(run), indent=1) + "\n", mode)
+    _write(files.users, "".join(f"{role}:{pw}\n" for role, pw in passwords.items()), mode)
     for role, pw in passwords.items():
-        _write_private(files.secret(role), f"{role}:{pw}\n")
+        _write(files.secret(role), f"{role}:{pw}\n", mode)
     return files
 
 

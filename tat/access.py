@@ -24,6 +24,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     init.add_argument("--run", default=DEFAULT_RUN, type=run_name,
                       help=f"the run whose keys the roles may use (default {DEFAULT_RUN})")
     init.add_argument("--force", action="store_true", help="replace the passwords DIR already has")
+    init.add_argument("--for-containers", action="store_true",
+                      help="files readable by any user (0644), so that containers bind-mounting them can read "
+                           "them; DIR itself stays 0700, reachable by you only (deploy/compose.access.yml)")
     init.set_defaults(func=run_init)
 
 
@@ -33,10 +36,11 @@ def run_init(args: argparse.Namespace) -> int:
         raise SystemExit(f"tat access init: {args.directory} already has passwords; --force replaces them "
                          "(every service then needs its new .secret)")
     try:
-        files = write_access(args.directory, args.run)
+        files = write_access(args.directory, args.run, args.for_containers)
     except OSError as exc:
         raise SystemExit(f"tat access init: cannot write {args.directory}: {exc.strerror}") from None
-    print(f"wrote the access control of run {args.run!r} into {files.directory}/ (files readable by you only):")
+    who = "reachable by you only" if args.for_containers else "readable by you only"
+    print(f"wrote the access control of run {args.run!r} into {files.directory}/ ({who}):")
     print(f"  router:   tat router --access {files.directory}")
     for command, role in SERVICE_ROLES.items():
         print(f"  {command + ':':9} tat {command} --credentials {files.secret(role)} ...")

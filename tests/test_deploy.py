@@ -18,11 +18,14 @@ import subprocess
 import sys
 import threading
 import tomllib
+from pathlib import Path
 
 import pytest
+import yaml
 
 from deployutil import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags,
                         dockerfile_stages, image_uid, load_compose, registered_commands)
+from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access
 from tat.sim.server import ENV_BINARY
 
 HEALTHCHECK = DEPLOY / "healthcheck.py"
@@ -148,6 +151,37 @@ def test_docker_compose_validates_the_file():
     proc = subprocess.run([binary, "-f", str(COMPOSE), "config", "-q"], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_the_access_override_gives_every_service_its_role(tmp_path):
+    """deploy/compose.access.yml over the base file: the router applies the ACL, each client
+    logs in with its own role's secret and keeps the base file's settings."""
+    binary = shutil.which("docker-compose")
+    if binary is None:
+        pytest.skip("docker-compose not installed (`make deps-system` or apt-get install docker-compose)")
+    files = write_access(tmp_path / "access", "default", for_containers=True)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("TAT_", "COMPOSE_", "DOCKER_"))}
+    env["ACCESS_DIR"] = str(files.directory)
+    proc = subprocess.run([binary, "-f", str(COMPOSE), "-f", str(DEPLOY / "compose.access.yml"), "config"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    merged = yaml.safe_load(proc.stdout)
+    sources = {name: Path(spec["file"]) for name, spec in merged["secrets"].items()}
+    router = merged["services"]["router"]
+    access_dir = router["command"][router["command"].index("--access") + 1]
+    mounted = {m["target"]: sources[m["source"]] for m in router["secrets"]}
+    assert mounted == {"acl.json": files.acl, "users": files.users}
+    assert AccessFiles(Path(access_dir)).acl.name == "acl.json" and AccessFiles(Path(access_dir)).users.name == "users"
+    for name, command in SERVICES.items():
+        if name == "router":
+            continue
+        svc = merged["services"][name]
+        assert svc["environment"]["TAT_CREDENTIALS"] == "/run/secrets/credentials", name
+        assert svc["environment"]["TAT_CONNECT"] == "tcp/router:7447", name  # the base's settings stay
+        (secret,) = svc["secrets"]
+        assert secret["target"] == "credentials"
+        assert sources[secret["source"]] == files.secret(SERVICE_ROLES[command]), name
+    assert "--credentials" in cli_flags("actor") and "--access" in cli_flags("router")
 
 
 # ======================================================================== Dockerfile ===
