@@ -3,6 +3,7 @@
     send(episode): write <dir>/<id>.episode atomically (tmp file, fsync, rename, fsync dir),
                    then publish it
     Ack(ids)     : delete those files
+    finished.ledger: one line per episode ever spooled, kept (the books `tat chaos` checks)
     resend_due() : publish again every file older than `retry_after` without an ack
 
 So an episode survives a crash of the actor (it is resent from the spool at start), of the
@@ -42,6 +43,8 @@ SUFFIX = ".episode"
 TMP_PREFIX = ".tmp-"
 MAX_PENDING = 2000
 """Unacknowledged episodes after which the actor pauses (~30 kB each: ~60 MB of spool)."""
+LEDGER = "finished.ledger"
+"""In the spool directory: one line per episode ever spooled (`Spool.finished`)."""
 NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
 """A write that fails with one of these waits for room; any other error is raised."""
 
@@ -52,6 +55,7 @@ class Spool:
     def __init__(self, directory: Path) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
+        self._ledger_failed = False
         for stale in self.directory.glob(TMP_PREFIX + "*"):  # a write cut short by a crash
             stale.unlink(missing_ok=True)
 
@@ -74,6 +78,32 @@ class Spool:
             os.fsync(fd)  # the rename itself must be on disk, not just the file's data
         finally:
             os.close(fd)
+        self._note_finished(episode_id)
+
+    def _note_finished(self, episode_id: str) -> None:
+        """Append the id to the ledger: the books of every episode this actor finished, which
+        `tat chaos` holds against the replay's store. Written after the episode is durable, so
+        the ledger never names an episode that a crash could lose; one append without fsync
+        (a completed write survives the process). A ledger that cannot be written costs the
+        books a line, never the episode."""
+        try:
+            fd = os.open(self.directory / LEDGER, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                os.write(fd, f"{episode_id}\n".encode())
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            if not self._ledger_failed:
+                log.warning("cannot append to %s (%s): the books miss episodes from here on",
+                            self.directory / LEDGER, exc.strerror or exc)
+            self._ledger_failed = True
+
+    def finished(self) -> list[str]:
+        """Every episode id the ledger holds, in the order they were spooled."""
+        try:
+            return (self.directory / LEDGER).read_text().split()
+        except FileNotFoundError:
+            return []
 
     def read(self, episode_id: str) -> bytes | None:
         """The payload, or None if it is gone (acknowledged meanwhile)."""

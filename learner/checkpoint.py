@@ -15,6 +15,7 @@ import json
 import logging
 import os
 import re
+import secrets
 import shutil
 import time
 import zipfile
@@ -23,6 +24,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tat.bus.wire import NAME
 
 log = logging.getLogger(__name__)
 
@@ -129,3 +132,53 @@ def load_latest(directory: Path) -> tuple[Path, Checkpoint] | None:
         except (OSError, ValueError, KeyError, zipfile.BadZipFile, CheckpointError) as exc:
             log.warning("checkpoint %s unreadable, trying an older one: %s", path, exc)
     return None
+
+
+# === What else the checkpoint directory holds ======================================
+
+IDENTITY_FILE = "learner-identity"
+"""In the checkpoint directory: the learner's identity and how many times it started (JSON)."""
+
+
+def start_identity(directory: Path | None, learner_id: str) -> tuple[str, int]:
+    """(identity, start count) for a learner starting now: the checkpoint directory's identity
+    with its count raised by one (saved before anything is published), or a new identity
+    (`<id>.<random hex>`) for a new directory or none."""
+    fresh = f"{learner_id[:40]}.{secrets.token_hex(6)}"
+    if directory is None:
+        return fresh, 1
+    path = Path(directory) / IDENTITY_FILE
+    try:
+        doc = json.loads(path.read_text())
+        identity, boots = doc["identity"], doc["boots"]
+        if not isinstance(identity, str) or not NAME.fullmatch(identity) or not isinstance(boots, int):
+            raise ValueError("identity or boots of the wrong type")
+    except FileNotFoundError:
+        identity, boots = fresh, 0
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path} cannot be read ({exc}): receivers follow the identity it held; "
+                              "restore it, or delete it together with the checkpoints to start a new run") from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"identity": identity, "boots": boots + 1}) + "\n")
+    os.replace(tmp, path)
+    return identity, boots + 1
+
+
+PUBLISHED_FILE = "published-version"
+"""In the checkpoint directory: the highest version this learner ever published."""
+
+
+def published_version(directory: Path) -> int:
+    try:
+        return int((Path(directory) / PUBLISHED_FILE).read_text().strip())
+    except (OSError, ValueError):
+        return 0
+
+
+def record_published(directory: Path, version: int) -> None:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    tmp = directory / (PUBLISHED_FILE + ".tmp")
+    tmp.write_text(f"{version}\n")
+    os.replace(tmp, directory / PUBLISHED_FILE)

@@ -14,15 +14,11 @@ Checkpoints are written every `checkpoint_every` seconds (or after every update 
 """
 from __future__ import annotations
 
-import json
 import logging
-import os
-import secrets
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import fields
-from pathlib import Path
 
 import keras
 import numpy as np
@@ -34,7 +30,7 @@ from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.messages import Transitions
 from tat.bus.schemas import Episode, Metrics, SchemaError, Weights, encode
 from tat.learner import checkpoint
-from tat.learner.checkpoint import Checkpoint, CheckpointError
+from tat.learner.checkpoint import Checkpoint, CheckpointError, published_version, record_published, start_identity
 from tat.learner.config import LearnerConfig
 from tat.actor.dqn_play import epsilon
 from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, make_schedule
@@ -42,7 +38,6 @@ from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner.summary import ScalarWriter
 from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
 from tat.bus.lifecycle import AliveFile
-from tat.bus.wire import NAME
 
 log = logging.getLogger(__name__)
 
@@ -355,51 +350,3 @@ def _assign(variables: Sequence, arrays: Sequence[np.ndarray], what: str) -> Non
         if tuple(v.shape) != a.shape:
             raise CheckpointError(f"{what}: array {i} has shape {a.shape}, the variable {tuple(v.shape)}")
         v.assign(a)
-
-
-IDENTITY_FILE = "learner-identity"
-"""In the checkpoint directory: the learner's identity and how many times it started (JSON)."""
-
-
-def start_identity(directory: Path | None, learner_id: str) -> tuple[str, int]:
-    """(identity, start count) for a learner starting now: the checkpoint directory's identity
-    with its count raised by one (saved before anything is published), or a new identity
-    (`<id>.<random hex>`) for a new directory or none."""
-    fresh = f"{learner_id[:40]}.{secrets.token_hex(6)}"
-    if directory is None:
-        return fresh, 1
-    path = Path(directory) / IDENTITY_FILE
-    try:
-        doc = json.loads(path.read_text())
-        identity, boots = doc["identity"], doc["boots"]
-        if not isinstance(identity, str) or not NAME.fullmatch(identity) or not isinstance(boots, int):
-            raise ValueError("identity or boots of the wrong type")
-    except FileNotFoundError:
-        identity, boots = fresh, 0
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CheckpointError(f"{path} cannot be read ({exc}): receivers follow the identity it held; "
-                              "restore it, or delete it together with the checkpoints to start a new run") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"identity": identity, "boots": boots + 1}) + "\n")
-    os.replace(tmp, path)
-    return identity, boots + 1
-
-
-PUBLISHED_FILE = "published-version"
-"""In the checkpoint directory: the highest version this learner ever published."""
-
-
-def published_version(directory: Path) -> int:
-    try:
-        return int((Path(directory) / PUBLISHED_FILE).read_text().strip())
-    except (OSError, ValueError):
-        return 0
-
-
-def record_published(directory: Path, version: int) -> None:
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    tmp = directory / (PUBLISHED_FILE + ".tmp")
-    tmp.write_text(f"{version}\n")
-    os.replace(tmp, directory / PUBLISHED_FILE)

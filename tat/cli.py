@@ -25,6 +25,7 @@ COMMANDS: tuple[str, ...] = (
     "tat.access",
     "tat.actor.main",
     "tat.bench.main",
+    "tat.chaos",
     "tat.evaluator.main",
     "tat.evaluator.export",
     "tat.learner.main",

@@ -250,7 +250,8 @@ def test_a_checkpoint_restores_weights_optimizer_target_and_counters(tmp_path: P
 def test_a_restart_never_publishes_a_version_it_published_before(tmp_path: Path) -> None:
     """Checkpoints come every few minutes, versions every few seconds: a learner killed in
     between restarts from an older checkpoint, and numbers on from the highest it published."""
-    from tat.learner.service import LearnerService, published_version, record_published
+    from tat.learner.checkpoint import published_version, record_published
+    from tat.learner.service import LearnerService
 
     config = LearnerConfig(network="tiny", checkpoint_dir=tmp_path, seed=4)
     with zenoh.open(make_config([], [], "peer")) as session:

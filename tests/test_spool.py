@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from busutil import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
-from tat.actor.spool import SUFFIX, TMP_PREFIX, Spool, SpooledSender
+from tat.actor.spool import LEDGER, SUFFIX, TMP_PREFIX, Spool, SpooledSender
 from tat.replay.store import FILENAME
 from tat.bus.schemas import Ack, Episode, SchemaError, decode
 
@@ -44,6 +44,10 @@ def test_spool_writes_atomically_and_lists_oldest_first(tmp_path: Path) -> None:
     assert Spool(tmp_path).ids() == ["a.b.0", "a.b.2"]  # what a restarted actor finds
     with pytest.raises(ValueError):
         spool.write("../escape", b"x")
+    # The ledger keeps every id spooled, acknowledged or not, across restarts.
+    assert Spool(tmp_path).finished() == ["a.b.0", "a.b.1", "a.b.2"]
+    Spool(tmp_path).write("a.c.0", b"after a restart")
+    assert spool.finished() == ["a.b.0", "a.b.1", "a.b.2", "a.c.0"] and "a.c.0" in spool.ids()
 
 
 def test_sender_resends_until_acked(tmp_path: Path) -> None:
@@ -64,7 +68,7 @@ def test_sender_resends_until_acked(tmp_path: Path) -> None:
     assert sender.resend_due() == 2 and [decode(p, Episode).id for p in sent[3:]] == ids[1:]
     assert sender.resend_due() == 0  # not again before retry_after
     sender.on_ack(Ack("a", tuple(ids), "r"))
-    assert sender.pending == 0 and not list(tmp_path.iterdir())
+    assert sender.pending == 0 and not sender.spool.ids() and [p.name for p in tmp_path.iterdir()] == [LEDGER]
     # publish -> ack seconds: 4.9 for the first, 0 since their resend for the others
     assert sender.take_latencies() == pytest.approx([4.9, 0.0, 0.0]) and sender.take_latencies() == []
 
@@ -88,7 +92,7 @@ def test_invalid_episodes_fail_at_the_sender(tmp_path: Path) -> None:
         sender.send(Episode(**{**ep.__dict__, "total_return": 1e6}))
     with pytest.raises(ValueError):
         sender.send(make_episode("b", 1))
-    assert sender.pending == 0 and not list(tmp_path.iterdir())
+    assert sender.pending == 0 and not list(tmp_path.iterdir())  # not spooled, not in the books
 
 
 # === kill -9 =========================================================================
