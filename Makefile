@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv new-venv sim deps-system test test-c test-py lint lock smoke bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py lint lock smoke chaos bench run clean
 
 all: sim venv
 
@@ -72,6 +72,11 @@ test-py: sim venv
 # The whole system, tiny, as separate processes on loopback: must close the loop in 3 minutes.
 smoke: sim venv
 	$(BIN)/tat smoke
+
+# Fourteen faults at seeded random moments over 10 minutes, then the books (docs/reliability.md);
+# about 13 minutes. `make test` runs a short version (tests/test_chaos.py).
+chaos: sim venv
+	$(BIN)/tat chaos --faults 14 --duration 600 --seed 1
 
 bench: sim venv
 	$(MAKE) -C sim bench

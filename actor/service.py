@@ -182,6 +182,7 @@ class ActorService:
         self.stats.ack_latency_s = float(np.median(latencies)) if latencies else float("nan")
         self._last_sims, self._last_beat = (now, simulations), now
         values = self.stats.values(self.config.agent, self.config.games, self.sender.pending)
+        values["actor/weights_refused"] = float(sum(self.feed.refused.values()))  # another learner's versions
         metrics = Metrics("actor", self.config.actor_id, values, time.time())
         put_lossy(self.session, self.keys.metrics("actor", self.config.actor_id), encode(metrics))
 

@@ -212,7 +212,7 @@ def actor_row(actor_id: str, seen: Seen, newest_version: int, now: float) -> dic
             "sims_per_s": finite(v.get("selfplay/sims_per_s"), 4), "episodes": num("actor/episodes"),
             "moves": num("actor/moves"), "weights_version": num("actor/weights_version"),
             "weights_lag": None if lag is None else int(lag), "last_return": finite(v.get("actor/last_return"), 4),
-            "spooled": num("actor/spooled"), "uptime_s": finite(v.get("actor/uptime_s"), 4),
+            "spooled": num("actor/spooled"), "weights_refused": num("actor/weights_refused"), "uptime_s": finite(v.get("actor/uptime_s"), 4),
             "last_seen_s": finite(age, 3), "stale": age >= STALE_S}
 
 
@@ -259,6 +259,10 @@ def health(now: float, learner: dict, actors: dict, replay: dict, started: float
     lagging = [r["id"] for r in actors["actors"] if not r["stale"] and (r["weights_lag"] or 0) > LAG_WARN]
     if lagging:
         out.append((1, f"{len(lagging)} actor(s) more than {LAG_WARN} versions behind: {', '.join(lagging[:5])}"))
+    refusing = [r["id"] for r in actors["actors"] if not r["stale"] and (r.get("weights_refused") or 0) > 0]
+    if refusing:
+        out.append((1, f"{len(refusing)} actor(s) refused weights from another learner identity (a second learner "
+                       f"on this run?): {', '.join(refusing[:5])}"))
     if not any(not r["stale"] for r in replay["replays"]) and (warm or replay["replays"]):
         out.append((2, "no replay metrics in the last 30 s"))
     rejected = replay["latest"].get("rejected")

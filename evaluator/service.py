@@ -155,7 +155,7 @@ class EvalService:
         put_reliable(self.session, self.keys.eval(record.version), encode(result))
         metrics = {"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,
                    "eval/version": float(record.version), "eval/train_time": record.train_time,
-                   "eval/wall_time": record.wall_time}
+                   "eval/wall_time": record.wall_time, "eval/weights_refused": float(sum(self.feed.refused.values()))}
         put_lossy(self.session, self.keys.metrics("eval", self.config.id),
                   encode(Metrics("eval", self.config.id, metrics, time.time())))
         log.info("version %d (%s, %.0f s of training): mean return %.2f s over %d episodes (%d moves, %.1f s)",

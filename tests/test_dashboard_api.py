@@ -233,6 +233,11 @@ def test_health_includes_the_policy_and_the_evaluator() -> None:
     assert quiet and "evaluator behind or silent" in quiet[0][1]
     assert eval_health(point(30, 33.0), point(20, 34.0), 31) == []
     assert health(time.time(), learner, actors, replay, 0.0, []) == [{"level": "ok", "text": "healthy"}]
+    refusing = {"total": {"live": 1, "stale": 0},
+                "actors": [{"id": "actor-3", "stale": False, "weights_lag": 0, "weights_refused": 2}]}
+    (warning,) = health(time.time(), learner, refusing, replay, 0.0, [])
+    assert warning["level"] == "warn" and "refused weights from another learner" in warning["text"]
+    assert "actor-3" in warning["text"]
 
 
 def test_eval_history_survives_a_restart_and_other_runs_get_their_agent(tmp_path: Path) -> None:
