@@ -107,6 +107,10 @@ services:
       <<: *bus
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_ALIVE_FILE: /tmp/tat-alive
+      # The evaluations and the kept weights (best and every 10th) outlive the container.
+      TAT_STORE: /data/eval
+    volumes:
+      - eval:/data/eval
     healthcheck:
       test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
@@ -121,8 +125,8 @@ services:
         condition: service_started
 
   # Scales with `--scale actor=N`: no container_name, no host ports, no hostname and no
-  # TAT_ID, so replicas never collide; each takes its id from its container's hostname and
-  # starts its own tat-server inside its container.
+  # TAT_ID, so replicas never collide; each takes the id of a free spool folder (or a new one
+  # from its hostname) and starts its own tat-server inside its container.
   actor:
     <<: *service
     command: ["actor"]
@@ -133,6 +137,11 @@ services:
       TAT_NODES: ${TAT_NODES:-500}
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_ALIVE_FILE: /tmp/tat-alive
+      # One volume for every replica: each holds a folder of its own (flock-ed while it runs),
+      # and a recreated container takes over a free one, its id and its unacknowledged episodes.
+      TAT_SPOOL: /data/spool
+    volumes:
+      - spool:/data/spool
     healthcheck:
       test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
@@ -150,3 +159,5 @@ volumes:
   replay:
   checkpoints:
   logs:
+  spool:
+  eval:

@@ -25,7 +25,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rollout-policy", type=int, choices=sorted(ROLLOUT_POLICIES), default=d.rollout_policy,
                    help="the rollouts' default policy: 0 idle, 1 uniformly random (default %(default)s)")
     p.add_argument("--id", dest="actor_id", default=None, type=name_type("actor id"),
-                   help="actor id (default: hostname-pid, unique per container)")
+                   help="actor id (default: the id of a free spool under --spool, left by an actor that "
+                        "stopped, so its id and unacknowledged episodes live on; else hostname-pid)")
     p.add_argument("--sim", metavar="HOST:PORT", help="a running tat-server (default: start a private one)")
     p.add_argument("--spool", type=Path, default=d.spool_dir, help="spool directory (default %(default)s)")
     p.add_argument("--dt", type=float, default=d.dt, help="seconds per step (default %(default)s)")
@@ -47,13 +48,22 @@ def run(args: argparse.Namespace) -> int:
     from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
     from tat.actor.service import ActorConfig, default_actor_id, run_actor
+    from tat.actor.spool import SpoolBusy, claim_spool
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
     try:
+        claim = claim_spool(args.spool, args.actor_id, default_actor_id)  # held until the process ends
+    except SpoolBusy as exc:
+        print(f"tat actor: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"tat actor: cannot use the spool {args.spool}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    try:
         config = ActorConfig(agent=args.agent, games=args.games, nodes=args.nodes,
                              rollout_weight=args.rollout_weight, rollout_policy=args.rollout_policy,
-                             actor_id=args.actor_id or default_actor_id(), run=args.run, sim=args.sim,
+                             actor_id=claim.actor_id, run=args.run, sim=args.sim,
                              spool_dir=args.spool, dt=args.dt, max_time=args.max_time, seed=args.seed,
                              heartbeat_s=args.heartbeat, tf_threads=args.tf_threads)
     except ValueError as exc:

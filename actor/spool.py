@@ -21,18 +21,20 @@ zenoh thread, and a publish blocked by back-pressure must not keep it waiting.
 from __future__ import annotations
 
 import errno
+import fcntl
 import logging
 import os
 import secrets
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tat.bus.session import Keys, payload_of, reliable_publisher
 from tat.bus.schemas import Ack, Episode, SchemaError, decode, encode
-from tat.bus.wire import EPISODE_ID
+from tat.bus.wire import EPISODE_ID, NAME
 
 if TYPE_CHECKING:
     import zenoh
@@ -132,6 +134,64 @@ class Spool:
 
     def __len__(self) -> int:
         return len(self.ids())
+
+
+OWNER_LOCK = "owner.lock"
+"""In a spool directory: flock-ed by the actor process that uses it, for as long as it runs."""
+
+
+class SpoolBusy(RuntimeError):
+    """The spool of the asked-for actor id is held by another live process."""
+
+
+@dataclass(frozen=True)
+class SpoolClaim:
+    """An actor's hold on one spool directory, and so on its id, while the process lives
+    (the lock goes with the process, however it ends)."""
+
+    actor_id: str
+    directory: Path
+    fd: int
+
+
+def _try_lock(directory: Path) -> int | None:
+    directory.mkdir(parents=True, exist_ok=True)
+    fd = os.open(directory / OWNER_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def claim_spool(root: Path, actor_id: str | None, new_id: Callable[[], str]) -> SpoolClaim:
+    """The spool directory `root/<id>` this actor process will use, locked.
+
+    With an id (`tat actor --id`, as `tat run` gives): that directory, or SpoolBusy if another
+    live process holds it. Without: the first directory under `root` that no live process
+    holds (an actor that died, a container that was recreated, with whatever it left
+    unacknowledged), so that its id and its episodes live on; else a new id from `new_id`.
+    Replicas sharing one spool volume (`docker compose --scale`) so never collide and never
+    strand a spool. Needs a filesystem whose flock is seen by every claimant (one host)."""
+    root = Path(root)
+    if actor_id is not None:
+        fd = _try_lock(root / actor_id)
+        if fd is None:
+            raise SpoolBusy(f"actor id {actor_id!r} is in use: another live process holds {root / actor_id} "
+                            "(give this actor another --id, or none to take a free spool)")
+        return SpoolClaim(actor_id, root / actor_id, fd)
+    root.mkdir(parents=True, exist_ok=True)
+    for directory in sorted(p for p in root.iterdir() if p.is_dir() and NAME.fullmatch(p.name)):
+        fd = _try_lock(directory)
+        if fd is not None:
+            log.info("took over the free spool %s (its id and what it holds unacknowledged)", directory)
+            return SpoolClaim(directory.name, directory, fd)
+    fresh = new_id()
+    fd = _try_lock(root / fresh)
+    if fd is None:
+        raise SpoolBusy(f"the new actor id {fresh!r} is already held in {root}")
+    return SpoolClaim(fresh, root / fresh, fd)
 
 
 class SpooledSender:

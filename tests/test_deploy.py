@@ -106,7 +106,8 @@ def test_bus_settings_are_shared(services):
 
 def test_state_lives_on_named_volumes(compose, services):
     named = set(compose.get("volumes", {}))
-    for name, var in (("replay", "TAT_STORE"), ("learner", "TAT_CHECKPOINT_DIR"), ("learner", "TAT_LOG_DIR")):
+    for name, var in (("replay", "TAT_STORE"), ("learner", "TAT_CHECKPOINT_DIR"), ("learner", "TAT_LOG_DIR"),
+                      ("actor", "TAT_SPOOL"), ("evaluator", "TAT_STORE")):
         path = services[name]["environment"][var]
         mounts = {target: source for source, target, *_ in (v.split(":") for v in services[name]["volumes"])}
         assert mounts.get(path) in named, f"{name}: {var}={path} is not on a named volume"
@@ -136,7 +137,7 @@ def test_the_services_read_the_deployed_environment(services, monkeypatch):
             continue
         for key, value in env.items():
             got = args.get(key[len("TAT_"):].lower())
-            ok = got == value or str(got) == str(value) or got == [value]
+            ok = got == value or str(got) == str(value) or (isinstance(got, list) and list(map(str, got)) == [value])
             seen, missing = seen + ok, missing + (not ok)
     if seen == 0:
         pytest.skip("tat.cli reads no TAT_<FLAG> variables yet: docker-compose.yml and deploy/k8s need it")

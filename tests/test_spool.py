@@ -3,16 +3,18 @@ kill -9 the replay mid-stream, restart it, and every episode is stored exactly o
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sqlite3
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from busutil import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
-from tat.actor.spool import LEDGER, SUFFIX, TMP_PREFIX, Spool, SpooledSender
+from tat.actor.spool import LEDGER, SUFFIX, TMP_PREFIX, Spool, SpoolBusy, SpooledSender, claim_spool
 from tat.replay.store import FILENAME
 from tat.bus.schemas import Ack, Episode, SchemaError, decode
 
@@ -191,3 +193,29 @@ def test_a_full_disk_pauses_the_sender_and_drops_nothing(tmp_path: Path, monkeyp
     monkeypatch.setattr(spool, "write", lambda *_: (_ for _ in ()).throw(OSError(errno.EACCES, "denied")))
     with pytest.raises(PermissionError):  # not a lack of room: raised, not waited on
         sender.send(make_episode("a", 1, episode_id=sender.new_id()))
+
+
+def test_an_actor_claims_its_spool_and_a_free_one_lives_on(tmp_path: Path) -> None:
+    """Ids are stable: an id in use is refused, and an actor without one takes over a spool
+    whose process is gone (a recreated container), with what it left unacknowledged."""
+    held = claim_spool(tmp_path, "actor-0", lambda: "unused")
+    with pytest.raises(SpoolBusy, match="in use"):
+        claim_spool(tmp_path, "actor-0", lambda: "unused")
+    Spool(tmp_path / "host-1").write("host-1.b.1", b"left unacknowledged")
+    proc = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom pathlib import Path\n"
+                             "from tat.actor.spool import claim_spool\n"
+                             "claim_spool(Path(sys.argv[1]), 'host-1', str)\nprint('held', flush=True)\n"
+                             "time.sleep(60)", str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        fresh = claim_spool(tmp_path, None, lambda: "host-2")  # host-1 is held by the live process
+        assert fresh.actor_id == "host-2"
+    finally:
+        proc.kill()
+        proc.wait()
+    os.close(fresh.fd)
+    taken = claim_spool(tmp_path, None, lambda: "host-3")  # kill -9 let go of host-1
+    assert taken.actor_id == "host-1" and Spool(taken.directory).ids() == ["host-1.b.1"]
+    assert claim_spool(tmp_path, None, lambda: "host-4").actor_id == "host-2"
+    os.close(held.fd)
+    assert claim_spool(tmp_path, "actor-0", lambda: "unused").directory == tmp_path / "actor-0"

@@ -47,6 +47,13 @@ spec:
               value: "500"
             - name: TAT_MAX_TIME
               value: "1000.0"
+            - name: TAT_SPOOL
+              value: /data/spool
+          # The spool outlives a crash of the container (the pod keeps an emptyDir), not the
+          # pod: for spools that survive rescheduling, run actors as a StatefulSet with a claim.
+          volumeMounts:
+            - name: spool
+              mountPath: /data/spool
           # Requests sized for K=16 games (tat run's default): the search, batched inference and the simulator.
           resources:
             requests: {cpu: "1", memory: 2Gi}
@@ -65,3 +72,6 @@ spec:
           securityContext:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
+      volumes:
+        - name: spool
+          emptyDir: {}

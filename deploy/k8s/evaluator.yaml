@@ -1,4 +1,18 @@
-# The evaluator (`tat eval`): plays the latest weights and reports their score.
+# The evaluator (`tat eval`): plays the latest weights and reports their score; its results
+# and the kept weights (best and every 10th) live on its own volume.
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: evaluator
+  labels:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: evaluator
+spec:
+  accessModes: ["ReadWriteOnce"]
+  resources:
+    requests:
+      storage: 5Gi
+---
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -8,6 +22,8 @@ metadata:
     app.kubernetes.io/component: evaluator
 spec:
   replicas: 1
+  strategy:
+    type: Recreate  # one evaluator at a time on its volume
   selector:
     matchLabels:
       app.kubernetes.io/name: tat
@@ -39,6 +55,11 @@ spec:
               value: /tmp/tat-alive
             - name: TAT_MAX_TIME
               value: "1000.0"
+            - name: TAT_STORE
+              value: /data/eval
+          volumeMounts:
+            - name: data
+              mountPath: /data/eval
           resources:
             requests: {cpu: "1", memory: 2Gi}
             limits: {cpu: "2", memory: 4Gi}
@@ -56,3 +77,7 @@ spec:
           securityContext:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
+      volumes:
+        - name: data
+          persistentVolumeClaim:
+            claimName: evaluator
