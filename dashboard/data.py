@@ -149,7 +149,8 @@ class DashboardData:
         rejected = {k[len(prefix):]: int(v) for k, v in sorted(values.items()) if k.startswith(prefix)}
         counters = 0.0 if live else None  # counters a live replay has not needed yet are 0
         latest = {name: finite(values.get(f"replay/{name}")) for name in
-                  ("episodes", "positions", "window_positions", "newest_seq", "stored_per_s", "stored_positions_per_s")}
+                  ("episodes", "positions", "window_positions", "newest_seq", "stored_per_s", "stored_positions_per_s",
+                   "store_failing")}
         latest.update({name: finite(values.get(f"replay/{name}", counters)) for name in
                        ("duplicates", "rejected", "bad_queries")})
         return {"latest": latest, "rejected": rejected, "x": "unix_time",
@@ -265,6 +266,9 @@ def health(now: float, learner: dict, actors: dict, replay: dict, started: float
                        f"on this run?): {', '.join(refusing[:5])}"))
     if not any(not r["stale"] for r in replay["replays"]) and (warm or replay["replays"]):
         out.append((2, "no replay metrics in the last 30 s"))
+    if replay["latest"].get("store_failing"):
+        out.append((2, "the replay cannot write its store (disk full or read-only?): nothing is acknowledged, "
+                       "actors keep their episodes and will pause when their spools fill"))
     rejected = replay["latest"].get("rejected")
     if rejected:
         out.append((1, f"{rejected:.0f} episodes rejected: " + ", ".join(f"{k} {v}" for k, v in replay["rejected"].items())))

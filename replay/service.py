@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import sqlite3
 import threading
 import time
 from collections import defaultdict
@@ -55,6 +56,9 @@ class ReplayService:
         self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue(config.inbox)
         self._closing = threading.Event()
         self.store: Store | None = None
+        self.failing_since: float | None = None
+        """Monotonic time since when every write to the store has failed (disk full, read-only)."""
+        self._failed_batches = 0
         self._answers: dict[str, Callable[[bytes], bytes]] = {
             "sample": self._sample, "transitions": self._transitions, "episodes": self._episodes}
         # Replies go on the queryable's own key: a query's key may be a wildcard.
@@ -172,10 +176,13 @@ class ReplayService:
         assert self.store is not None
         try:
             seqs = self.store.add(good)
-        except Exception:  # disk full, I/O error: nothing is acked, the actors will resend
-            self.stats.count("store_errors")
-            log.exception("could not store %d episodes", len(good))
+        except Exception as exc:  # nothing is acked: the actors keep the episodes and resend them
+            self._store_failed(exc)
             return
+        if self.failing_since is not None:
+            log.info("storing again after %.0f s; the %d batches refused meanwhile come back as resends",
+                     time.monotonic() - self.failing_since, self._failed_batches)
+            self.failing_since, self._failed_batches = None, 0
         acks: dict[str, list[str]] = defaultdict(list)
         for (ep, _), seq in zip(good, seqs):
             if seq is None:
@@ -187,6 +194,20 @@ class ReplayService:
             acks[ep.actor].append(ep.id)
         for actor, ids in acks.items():
             self._send(self.keys.ack(actor), encode(Ack(actor, tuple(ids), self.config.id)))
+
+    def _store_failed(self, exc: Exception) -> None:
+        """One line when the store starts failing (disk full, read-only, I/O error), then quiet
+        until it works again; an error that is no storage trouble keeps its traceback."""
+        self.stats.count("store_errors")
+        self._failed_batches += 1
+        if self.failing_since is not None:
+            return
+        self.failing_since = time.monotonic()
+        if isinstance(exc, (sqlite3.OperationalError, OSError)):
+            log.error("cannot store episodes in %s (%s): acknowledging none, so the actors keep them in their spools "
+                      "and resend them; retrying with every batch", self.store.path if self.store else "?", exc)
+        else:
+            log.exception("cannot store episodes: acknowledging none, retrying with every batch")
 
     def _send(self, key: str, payload: bytes) -> None:
         """A lossy put that cannot stop the loop: a lost ack means one resend, nothing worse."""
@@ -243,6 +264,6 @@ class ReplayService:
         gauges = {"episodes": self.store.episodes, "positions": self.store.moves,
                   "newest_seq": self.store.newest, "window_positions": self.window.available(self.config.window),
                   "transition_buffer": self.window.available(self.config.transitions),
-                  "inbox": self.inbox.qsize()}
+                  "inbox": self.inbox.qsize(), "store_failing": float(self.failing_since is not None)}
         metrics = Metrics("replay", self.config.id, self.stats.snapshot(gauges), time.time())
         self._send(self.keys.metrics("replay", self.config.id), encode(metrics))

@@ -2,6 +2,7 @@
 process behind a `tat router` process, and in-process for the cases that need a fresh one."""
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 import subprocess
 import threading
@@ -16,6 +17,7 @@ import pytest
 import zenoh
 
 from busutil import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
+from tat.supervise import WaitTimeout
 from tat.bus.session import BusError, Keys, make_config, payload_of, query, reliable_publisher
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.config import ReplayConfig
@@ -272,3 +274,54 @@ def test_sigterm_stops_the_replay_cleanly(tmp_path: Path, cluster: Cluster) -> N
     assert stop(proc) == 0
     assert time.monotonic() - t0 < 3
     assert "replay r0 stopped" in (tmp_path / "replay.log").read_text()
+
+
+# === A full disk ======================================================================
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    """A real 4 MB filesystem (tmpfs), so that the disk really fills; skipped where this
+    process may not mount one."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mount)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def test_a_full_disk_stops_the_acks_with_one_line_and_storing_resumes_when_space_returns(
+        small_disk: Path, tmp_path: Path) -> None:
+    port = free_port()
+    router = start_router(port, tmp_path / "router.log")
+    log = tmp_path / "replay.log"
+    replay = start_replay(small_disk / "store", port, "full", log)
+    keys = Keys("full")
+    try:
+        with zenoh.open(make_config([endpoint(port)], [], "client")) as session:
+            client = ReplayClient(session, keys, timeout=2.0)
+            wait_until(lambda: replay.poll() is not None or _answers(client), 15, "the replay process")
+            _publish_and_wait_acks(session, keys, [make_episode("d", i) for i in range(3)])
+            filler = small_disk / "filler"
+            with open(filler, "wb") as f:  # fill what is left of the disk
+                with contextlib.suppress(OSError):
+                    while True:
+                        f.write(b"\0" * 65536)
+                        f.flush()
+            refused = [make_episode("d", i) for i in range(3, 40)]
+            with pytest.raises(WaitTimeout):
+                _publish_and_wait_acks(session, keys, refused, timeout=8)
+            wait_until(lambda: "cannot store episodes" in log.read_text(), 10, "the replay's line about the disk")
+            filler.unlink()  # space returns; the actors' spools resend what was not acknowledged
+            acked = _publish_and_wait_acks(session, keys, refused, timeout=30)
+            assert acked >= {e.id for e in refused}
+            wait_until(lambda: "storing again after" in log.read_text(), 10, "the replay's line about recovering")
+    finally:
+        assert stop(replay) == 0, log.read_text()
+        stop(router)
+    text = log.read_text()
+    assert text.count("cannot store episodes") == 1 and "Traceback" not in text, text
+    assert _stored(small_disk / "store", "d") == (40, 40)
