@@ -15,6 +15,10 @@ cannot even open a session.
     DIR/users             the router's password dictionary, one `user:password` line per role
     DIR/<role>.secret     one service's `user:password` (given to it with --credentials)
 
+and with TLS hosts (`tat access init --tls-host`), for runs across machines: DIR/ca.pem (what
+clients trust, `--tls-ca`), DIR/ca.key, DIR/router.pem and DIR/router.key, which the router
+serves on its tls/ endpoints.
+
 Passwords never appear on a command line (where `ps` shows them) or in a log.
 """
 from __future__ import annotations
@@ -132,6 +136,19 @@ class AccessFiles:
             raise ValueError(f"role {role!r} is not one of {', '.join(ROLES)}")
         return self.directory / f"{role}.secret"
 
+    @property
+    def ca(self) -> Path:
+        """The CA certificate clients trust for tls/ endpoints (`--tls-ca`)."""
+        return self.directory / "ca.pem"
+
+    @property
+    def router_certificate(self) -> Path:
+        return self.directory / "router.pem"
+
+    @property
+    def router_key(self) -> Path:
+        return self.directory / "router.key"
+
     def exists(self) -> bool:
         return self.acl.is_file() and self.users.is_file()
 
@@ -178,7 +195,53 @@ def read_acl(files: AccessFiles) -> dict:
 
 def protect(config: zenoh.Config, files: AccessFiles) -> None:
     """Turn a router's config into one that authenticates every client against `files.users`
-    and applies `files.acl`; ValueError if the files are not usable."""
+    and applies `files.acl`, and serves tls/ endpoints with the router's certificate if the
+    files have one; ValueError if the files are not usable."""
     acl = read_acl(files)
     config.insert_json5("access_control", json.dumps(acl))
     config.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(files.users.resolve())}))
+    if files.router_certificate.is_file() and files.router_key.is_file():
+        config.insert_json5("transport/link/tls", json.dumps({
+            "listen_certificate": str(files.router_certificate.resolve()),
+            "listen_private_key": str(files.router_key.resolve())}))
+
+
+def write_tls(files: AccessFiles, hosts: list[str], for_containers: bool = False) -> None:
+    """A CA of its own (ca.pem, and ca.key to sign more) and a router certificate for
+    `hosts` (names or IP addresses the actors connect to), made with the openssl command;
+    each key 0600 (0644 `for_containers`, as `write_access`)."""
+    import ipaddress
+    import shutil
+    import subprocess
+    import tempfile
+
+    if shutil.which("openssl") is None:
+        raise ValueError("TLS certificates need the openssl command (apt-get install openssl)")
+    names = []
+    for host in hosts:
+        try:
+            names.append(f"IP:{ipaddress.ip_address(host)}")
+        except ValueError:
+            names.append(f"DNS:{host}")
+    d = files.directory
+    curve = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes"]
+
+    def openssl(*args: str) -> None:
+        done = subprocess.run(["openssl", *args], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise ValueError(f"openssl {args[0]} failed: {done.stderr.strip()[-300:]}")
+
+    openssl("req", "-x509", *curve, "-keyout", str(d / "ca.key"), "-out", str(files.ca), "-days", "3650",
+            "-subj", "/CN=tat bus CA")
+    with tempfile.TemporaryDirectory() as tmp:
+        ext = Path(tmp) / "ext.cnf"
+        ext.write_text(f"subjectAltName={','.join(names)}\nbasicConstraints=CA:FALSE\n"
+                       "keyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth\n")
+        csr = Path(tmp) / "router.csr"
+        openssl("req", *curve, "-keyout", str(files.router_key), "-out", str(csr), "-subj", "/CN=tat router")
+        openssl("x509", "-req", "-in", str(csr), "-CA", str(files.ca), "-CAkey", str(d / "ca.key"),
+                "-CAcreateserial", "-out", str(files.router_certificate), "-days", "3650", "-extfile", str(ext))
+    (d / "ca.srl").unlink(missing_ok=True)
+    for path, private in ((files.ca, False), (d / "ca.key", True), (files.router_certificate, False),
+                          (files.router_key, True)):
+        os.chmod(path, 0o600 if private and not for_containers else 0o644)

@@ -45,6 +45,8 @@ log = logging.getLogger(__name__)
 
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+PROTOCOLS = ("tcp/", "tls/")
+"""Links the bus uses: plain TCP, or TLS (the router's certificate checked against a CA)."""
 DEFAULT_RUN = "default"
 QUERY_TIMEOUT = 10.0
 
@@ -142,8 +144,8 @@ def make_config(connect: list[str], listen: list[str], mode: str = "peer") -> ze
     if mode not in MODES:
         raise ValueError(f"mode {mode!r} not in {MODES}")
     for endpoint in (*connect, *listen):
-        if not endpoint.startswith("tcp/"):
-            raise ValueError(f"endpoint {endpoint!r}: only tcp/<host>:<port> endpoints are used")
+        if not endpoint.startswith(PROTOCOLS):
+            raise ValueError(f"endpoint {endpoint!r}: only tcp/<host>:<port> and tls/<host>:<port> endpoints are used")
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
@@ -173,6 +175,11 @@ def authenticate(config: zenoh.Config, credentials: Path) -> None:
     config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
 
 
+def trust(config: zenoh.Config, ca: Path) -> None:
+    """Make a client config accept a tls/ router whose certificate `ca` signed."""
+    config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(Path(ca).resolve())))
+
+
 def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
     """--connect, --listen, --mode and --run, as zenoh's examples/common.py does."""
     g = parser.add_argument_group("bus")
@@ -187,15 +194,18 @@ def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "clien
     g.add_argument("--credentials", type=Path, default=None, metavar="FILE",
                    help="log in to a router that has access control with this `user:password` file "
                         "(written by `tat access init`)")
+    g.add_argument("--tls-ca", type=Path, default=None, metavar="FILE",
+                   help="the CA certificate that signed the router's, for tls/ endpoints (`tat access init --tls-host`)")
     g.add_argument("--alive-file", type=Path, default=None, metavar="PATH",
                    help="touch this file every few seconds while the service works (container health checks)")
 
 
 def endpoint(text: str) -> str:
-    """argparse type of --connect/--listen: tcp/<host>:<port>, the only endpoints used."""
-    host, sep, port = text.removeprefix("tcp/").rpartition(":")
-    if not text.startswith("tcp/") or not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"{text!r} is not tcp/<host>:<port> (e.g. tcp/127.0.0.1:7447)")
+    """argparse type of --connect/--listen: tcp/<host>:<port> or tls/<host>:<port>."""
+    host, sep, port = text[4:].rpartition(":")
+    if not text.startswith(PROTOCOLS) or not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r} is not tcp/<host>:<port> or tls/<host>:<port> "
+                                         "(e.g. tcp/127.0.0.1:7447)")
     return text
 
 
@@ -234,6 +244,11 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     if not connect and (args.mode == "client" or not args.listen):  # a client needs a router
         connect = [DEFAULT_ROUTER]
     config = make_config(connect, list(args.listen), args.mode)
+    if args.tls_ca is not None:
+        if not args.tls_ca.is_file():
+            raise SystemExit(f"tat: the CA certificate {args.tls_ca} does not exist (`tat access init --tls-host` "
+                             "writes ca.pem)")
+        trust(config, args.tls_ca)
     if args.credentials is not None:
         try:
             authenticate(config, args.credentials)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access
+from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access, write_tls
 from tat.bus.session import DEFAULT_RUN, run_name
 
 
@@ -24,6 +24,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     init.add_argument("--run", default=DEFAULT_RUN, type=run_name,
                       help=f"the run whose keys the roles may use (default {DEFAULT_RUN})")
     init.add_argument("--force", action="store_true", help="replace the passwords DIR already has")
+    init.add_argument("--tls-host", action="append", default=[], metavar="HOST",
+                      help="also make a CA and a router certificate valid for HOST (a name or an IP address the "
+                           "clients connect to; repeatable), for tls/ endpoints")
     init.add_argument("--for-containers", action="store_true",
                       help="files readable by any user (0644), so that containers bind-mounting them can read "
                            "them; DIR itself stays 0700, reachable by you only (deploy/compose.access.yml)")
@@ -37,12 +40,19 @@ def run_init(args: argparse.Namespace) -> int:
                          "(every service then needs its new .secret)")
     try:
         files = write_access(args.directory, args.run, args.for_containers)
+        if args.tls_host:
+            write_tls(files, args.tls_host, args.for_containers)
     except OSError as exc:
         raise SystemExit(f"tat access init: cannot write {args.directory}: {exc.strerror}") from None
+    except ValueError as exc:
+        raise SystemExit(f"tat access init: {exc}") from None
     who = "reachable by you only" if args.for_containers else "readable by you only"
     print(f"wrote the access control of run {args.run!r} into {files.directory}/ ({who}):")
     print(f"  router:   tat router --access {files.directory}")
     for command, role in SERVICE_ROLES.items():
         print(f"  {command + ':':9} tat {command} --credentials {files.secret(role)} ...")
     print(f"  readers (status, dashboards): --credentials {files.secret('observer')}")
+    if args.tls_host:
+        print(f"  TLS for {', '.join(args.tls_host)}: the router listens on tls/<host>:<port>; every client adds "
+              f"--tls-ca {files.ca}")
     return 0

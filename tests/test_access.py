@@ -19,8 +19,8 @@ import pytest
 import zenoh
 
 from busutil import PYTHON, endpoint, free_port, stop, tat_process, wait_until
-from tat.bus.access import ROLES, AccessFiles, access_control, write_access
-from tat.bus.session import Keys, authenticate, make_config, put_reliable, reliable_publisher
+from tat.bus.access import ROLES, AccessFiles, access_control, write_access, write_tls
+from tat.bus.session import Keys, authenticate, make_config, put_reliable, reliable_publisher, trust
 
 RUN = "acl"
 KEYS = Keys(RUN)
@@ -174,3 +174,38 @@ def test_user_errors_are_one_line(tmp_path: Path) -> None:
     refused = subprocess.run([PYTHON, "-m", "tat.cli", "access", "init", str(tmp_path / "a")], capture_output=True,
                              text=True, timeout=60)
     assert refused.returncode != 0 and "--force" in refused.stderr
+
+
+def test_over_tls_only_clients_that_trust_the_ca_get_in(tmp_path: Path) -> None:
+    """Runs across machines: the router serves tls/ with the certificate `tat access init
+    --tls-host` made; a client that trusts the CA (and has its password) works, one without
+    the CA, or speaking plain TCP to the TLS port, cannot connect."""
+    files = write_access(tmp_path / "access", RUN)
+    write_tls(files, ["127.0.0.1"])
+    port = free_port()
+    tls = f"tls/127.0.0.1:{port}"
+    log = tmp_path / "router.log"
+    proc = tat_process(["router", "--listen", tls, "--access", str(files.directory)], log)
+    try:
+        wait_until(lambda: proc.poll() is not None or "listening" in log.read_text(), 20, "the TLS router")
+        assert proc.poll() is None, log.read_text()
+
+        def login_tls(credentials: Path, ca: Path | None, endpoint_: str = tls) -> zenoh.Session:
+            config = make_config([endpoint_], [], mode="client")
+            if ca is not None:
+                trust(config, ca)
+            authenticate(config, credentials)
+            return zenoh.open(config)
+
+        with login_tls(files.secret("evaluator"), files.ca) as evaluator, \
+                login_tls(files.secret("learner"), files.ca) as learner:
+            inbox = Inbox(evaluator, KEYS.weights)
+            time.sleep(SETTLE_S)
+            reliable_publisher(learner, KEYS.weights).put(b"v1 over TLS")
+            wait_until(lambda: inbox.payloads() == [b"v1 over TLS"], 10, "weights over TLS")
+        with pytest.raises(zenoh.ZError):
+            login_tls(files.secret("learner"), None)  # the router's certificate is not trusted
+        with pytest.raises(zenoh.ZError):
+            login_tls(files.secret("learner"), files.ca, endpoint(port))  # plain TCP to a TLS port
+    finally:
+        stop(proc)
