@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 import yaml
 from pydantic import ValidationError  # the kubernetes client's models are pydantic models
 
 from deployutil import DEPLOY, SERVICES, allowed_env, dockerfile_stages, image_uid, load_compose
+from tat.bus.access import SERVICE_ROLES, AccessFiles
 
 K8S = DEPLOY / "k8s"
 
@@ -184,3 +186,39 @@ def test_kustomize_build_is_valid(kustomization):
         validate(doc)
         if doc["kind"] != "Namespace":
             assert doc["metadata"]["namespace"] == kustomization["namespace"]
+
+
+def test_the_secure_overlay_gives_every_workload_its_role(manifests):
+    """deploy/k8s-secure = deploy/k8s + the access component: the router applies the ACL
+    from the Secret tat-access, each other workload mounts only its role's secret."""
+    kubectl = shutil.which("kubectl")
+    if kubectl is None:
+        pytest.skip("kubectl not installed: the overlay is not built")
+    proc = subprocess.run([kubectl, "kustomize", str(DEPLOY / "k8s-secure")], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    docs = [d for d in yaml.safe_load_all(proc.stdout) if d]
+    for doc in docs:
+        validate(doc)
+    built = {d["metadata"]["name"]: d for d in docs if d["kind"] in ("Deployment", "StatefulSet")}
+    assert set(built) == set(workloads(manifests))
+    for name, command in SERVICES.items():
+        pod = built[name]["spec"]["template"]["spec"]
+        (container,) = pod["containers"]
+        mount = next(m for m in container["volumeMounts"] if m["name"] == "access")
+        assert mount["mountPath"] == "/run/secrets/tat" and mount["readOnly"]
+        volume = next(v for v in pod["volumes"] if v["name"] == "access")["secret"]
+        assert volume["secretName"] == "tat-access"
+        items = {i["key"]: i["path"] for i in volume["items"]}
+        base = workloads(manifests)[name]["spec"]["template"]["spec"]
+        assert {v["name"] for v in base.get("volumes", [])} | {"access"} == {v["name"] for v in pod["volumes"]}
+        if name == "router":
+            args = container["args"]
+            files = AccessFiles(Path(args[args.index("--access") + 1]))
+            assert items == {files.acl.name: files.acl.name, files.users.name: files.users.name}
+            assert args[:3] == base["containers"][0]["args"][:3]  # still the base's router
+            continue
+        env = {e["name"]: e.get("value") for e in container["env"]}
+        assert env["TAT_CREDENTIALS"] == "/run/secrets/tat/credentials"
+        assert items == {f"{SERVICE_ROLES[command]}.secret": "credentials"}, name
+        assert {e["name"] for e in base["containers"][0]["env"]} < set(env)  # the base's settings stay
