@@ -43,7 +43,8 @@ def test_bad_environment_value_is_a_clear_error() -> None:
     listed = subprocess.run([sys.executable, "-m", "tat.cli", "actor"], capture_output=True, text=True, timeout=60,
                             env={"TAT_CONNECT": "garbage", "PATH": ""})
     assert listed.returncode == 2 and listed.stderr.strip().splitlines() == [
-        "tat: TAT_CONNECT='garbage': 'garbage' is not tcp/<host>:<port> (e.g. tcp/127.0.0.1:7447)"]
+        "tat: TAT_CONNECT='garbage': 'garbage' is not tcp/<host>:<port> or tls/<host>:<port> "
+        "(e.g. tcp/127.0.0.1:7447)"]
 
 
 def test_user_errors_are_one_line_without_a_traceback(tmp_path) -> None:
