@@ -23,7 +23,7 @@ from tat.bus.session import Keys, put_lossy
 from tat.bus.schemas import Metrics, encode
 from tat.net.weights import Networks, WeightsFeed
 from tat.bus.schemas import AGENTS
-from tat.bus.lifecycle import AliveFile
+from tat.bus.lifecycle import AliveFile, process_values
 from tat.actor.config import check_rollout_flags
 
 log = logging.getLogger(__name__)
@@ -127,6 +127,8 @@ class ActorService:
         self.global_episodes = 0
         self._last_beat = 0.0
         self._last_sims = (time.monotonic(), 0)
+        self.children: tuple[int, ...] = ()
+        """Processes this actor started (its tat-server), whose CPU its metrics report."""
 
     # --- weights ---------------------------------------------------------------------
 
@@ -183,6 +185,7 @@ class ActorService:
         self._last_sims, self._last_beat = (now, simulations), now
         values = self.stats.values(self.config.agent, self.config.games, self.sender.pending)
         values["actor/weights_refused"] = float(sum(self.feed.refused.values()))  # another learner's versions
+        values.update(process_values(self.children))
         metrics = Metrics("actor", self.config.actor_id, values, time.time())
         put_lossy(self.session, self.keys.metrics("actor", self.config.actor_id), encode(metrics))
 
@@ -221,6 +224,7 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive
         else:
             server = TatServer(ServerConfig(dt=config.dt, seed=config.seed, max_time=config.max_time)).start()
             address = server.address
+            service.children = (server.pid,)
             from tat.actor.link import serve_in_batches
             serve_in_batches(server.pid)  # it shares our core: let it serve whole stages
         log.info("actor %s: %s, %d games, M = %d, simulator at %s:%d", config.actor_id, config.agent,

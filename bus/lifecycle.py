@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import resource
 import signal
 import sys
 import tempfile
@@ -93,3 +94,34 @@ class AliveFile:
             if not self._warned:
                 logging.getLogger(__name__).warning("cannot touch the alive file %s: %s", self.path, exc)
                 self._warned = True
+
+
+def process_values(children: tuple[int, ...] = ()) -> dict[str, float]:
+    """What this process costs, for its Metrics: CPU seconds (user + system) since it started,
+    its resident memory in MB, and the CPU seconds of the given child processes still running
+    (an actor's tat-server, which shares its core)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    values = {"process/cpu_s": usage.ru_utime + usage.ru_stime, "process/rss_mb": _rss_mb("self")}
+    if children:
+        values["process/children_cpu_s"] = sum(_cpu_s(pid) for pid in children)
+    return values
+
+
+_PAGE = os.sysconf("SC_PAGE_SIZE")
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _rss_mb(pid: str) -> float:
+    try:
+        return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * _PAGE / 2**20
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def _cpu_s(pid: int) -> float:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        utime, stime = stat[stat.rindex(")") + 2:].split()[11:13]
+        return (int(utime) + int(stime)) / _TICK
+    except (OSError, ValueError, IndexError):
+        return 0.0

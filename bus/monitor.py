@@ -75,6 +75,11 @@ class RunMonitor:
         with self._lock:
             return {i: s for (c, i), s in self._metrics.items() if c == component}
 
+    def everything(self) -> dict[tuple[str, str], Seen]:
+        """(component, id) -> newest metrics of every instance seen, stale ones included."""
+        with self._lock:
+            return dict(self._metrics)
+
     def value(self, component: str, name: str, default: float = 0.0) -> float:
         """`name` summed over the instances of `component` that are not stale."""
         live = [s for s in self.components(component).values() if s.age_s < STALE_S]

@@ -173,7 +173,8 @@ class DashboardData:
             "run": self.run, "agent": self.agent, "learner": self.learner_id, "now": now, "started": self.started,
             "learner_state": {"version": learner["newest_version"], "steps": m.get("learner/steps"),
                               "episodes": m.get("learner/episodes"), "train_time_s": m.get("learner/train_time"),
-                              "samples_per_s": m.get("learner/samples_per_s"), "updated": learner["updated"]},
+                              "samples_per_s": m.get("learner/samples_per_s"),
+                              "busy_fraction": m.get("learner/busy_fraction"), "updated": learner["updated"]},
             "actors": actors["total"],
             "replay": {k: replay["latest"][k] for k in ("episodes", "positions", "stored_positions_per_s")},
             "eval": {"count": self.evals.count(self.run),
@@ -213,7 +214,8 @@ def actor_row(actor_id: str, seen: Seen, newest_version: int, now: float) -> dic
             "sims_per_s": finite(v.get("selfplay/sims_per_s"), 4), "episodes": num("actor/episodes"),
             "moves": num("actor/moves"), "weights_version": num("actor/weights_version"),
             "weights_lag": None if lag is None else int(lag), "last_return": finite(v.get("actor/last_return"), 4),
-            "spooled": num("actor/spooled"), "weights_refused": num("actor/weights_refused"), "uptime_s": finite(v.get("actor/uptime_s"), 4),
+            "spooled": num("actor/spooled"), "weights_refused": num("actor/weights_refused"),
+            "memory_mb": finite(v.get("process/rss_mb"), 4), "uptime_s": finite(v.get("actor/uptime_s"), 4),
             "last_seen_s": finite(age, 3), "stale": age >= STALE_S}
 
 

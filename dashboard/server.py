@@ -27,6 +27,7 @@ from tat.bus.wire import EPISODE_ID
 from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
 from tat.dashboard.data import Collector, DashboardData
 from tat.dashboard.evals import EvalBoard
+from tat.dashboard.prometheus import CONTENT_TYPE, exposition
 from tat.dashboard.series import CAPACITY
 from tat.sim.client import parse_address
 
@@ -56,6 +57,8 @@ API = {
     "/api/replay": "positions stored, ingest rate, rejected episodes by reason",
     "/api/episode": "the newest finished episode; ?step=T adds state T, ?id=ID pins an episode",
 }
+"""The JSON API. Besides it, /metrics serves every component's newest metrics in Prometheus's
+text format (`tat.dashboard.prometheus`)."""
 PARAMETERS = {"/api/eval": ("points",), "/api/learner": ("points",), "/api/actors": ("points",),
               "/api/replay": ("points",), "/api/episode": ("step", "id")}
 
@@ -162,7 +165,12 @@ class Handler(BaseHTTPRequestHandler):
         url = urlsplit(self.path)
         path = url.path
         try:
-            if path in API:
+            if path == "/metrics":
+                if url.query:
+                    raise BadRequest("/metrics takes no parameters")
+                self._send(HTTPStatus.OK, exposition(self.server.data.monitor, self.server.data.run), CONTENT_TYPE,
+                           body)
+            elif path in API:
                 doc = answer(self.server.data, path, parse_query(path, url.query))
                 content = json.dumps(json_safe(doc), separators=(",", ":"), allow_nan=False).encode()
                 self._send(HTTPStatus.OK, content, "application/json", body)

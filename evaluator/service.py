@@ -31,7 +31,7 @@ from tat.net.weights import Networks, WeightsFeed
 from tat.evaluator.config import EvalConfig
 from tat.evaluator.kept import KeptWeights
 from tat.evaluator.results import EvalRecord, ResultStore
-from tat.bus.lifecycle import AliveFile
+from tat.bus.lifecycle import AliveFile, process_values
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +94,8 @@ class EvalService:
         self._done = -1  # newest version evaluated (or found in the store) by this process
         self.kept = KeptWeights(store.path.parent, config.keep_every)
         self.feed = WeightsFeed(session, self.keys, accept=self._eligible, query_timeout=config.query_timeout)
+        self.children: tuple[int, ...] = ()
+        """Its tat-server, whose CPU its metrics report."""
 
     def _eligible(self, weights: Weights) -> bool:
         """Every k-th version, newer than the newest evaluated (any thread)."""
@@ -110,6 +112,7 @@ class EvalService:
     def run(self, stop: threading.Event) -> None:
         c = self.config
         server = TatServer(ServerConfig(dt=c.dt, seed=c.seed, max_time=c.max_time)).start()
+        self.children = (server.pid,)
         try:
             log.info("evaluator %s on %s/: %d episodes per version, every %d", c.id, self.keys.root, c.episodes, c.every)
             self.feed.ask_latest()
@@ -155,7 +158,8 @@ class EvalService:
         put_reliable(self.session, self.keys.eval(record.version), encode(result))
         metrics = {"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,
                    "eval/version": float(record.version), "eval/train_time": record.train_time,
-                   "eval/wall_time": record.wall_time, "eval/weights_refused": float(sum(self.feed.refused.values()))}
+                   "eval/wall_time": record.wall_time, "eval/weights_refused": float(sum(self.feed.refused.values())),
+                   **process_values(self.children)}
         put_lossy(self.session, self.keys.metrics("eval", self.config.id),
                   encode(Metrics("eval", self.config.id, metrics, time.time())))
         log.info("version %d (%s, %.0f s of training): mean return %.2f s over %d episodes (%d moves, %.1f s)",

@@ -37,7 +37,7 @@ from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained,
 from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner.summary import ScalarWriter
 from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
-from tat.bus.lifecycle import AliveFile
+from tat.bus.lifecycle import AliveFile, process_values
 
 log = logging.getLogger(__name__)
 
@@ -133,6 +133,7 @@ class LearnerService:
         self._busy = 0.0  # seconds spent training since the last report
         self._samples = 0  # samples trained since the last report
         self._speed = 0.0  # samples per second of training, as last measured
+        self._window_began = time.monotonic()  # when `_busy` began counting
         self._build()
 
     # --- networks and checkpoints -----------------------------------------------------
@@ -318,7 +319,11 @@ class LearnerService:
                   "learner/replay_ratio": p.samples / p.positions if p.positions else 0.0,
                   "learner/version": float(p.version), "learner/steps": float(p.steps),
                   "learner/samples": float(p.samples), "learner/episodes": float(p.episodes),
-                  "learner/positions": float(p.positions), "learner/train_time": p.train_time}
+                  "learner/positions": float(p.positions), "learner/train_time": p.train_time,
+                  # The share of wall time spent in gradient steps since the last report; the rest
+                  # is waiting for data (the replay ratio) or for the replay's answers.
+                  "learner/busy_fraction": self._busy / max(time.monotonic() - self._window_began, 1e-9),
+                  **process_values()}
         if self.config.dqn:
             values["learner/target_syncs"] = float(p.target_syncs)
             values["learner/epsilon"] = epsilon(p.episodes)
@@ -334,6 +339,7 @@ class LearnerService:
                      ", ".join(f"{k} {v:.4g}" for k, v in values.items() if k.startswith("losses/")))
             self.totals.reset()
             self._busy, self._samples = 0.0, 0
+            self._window_began = time.monotonic()
         self.summary.record_metrics(values)
         try:
             put_lossy(self.session, self.keys.metrics("learner", self.config.id),

@@ -30,7 +30,7 @@ from tat.replay.messages import EpisodeBatch, EpisodesRequest, SampleRequest, Tr
 from tat.replay.stats import Stats
 from tat.replay.store import Store
 from tat.replay.window import MoveWindow
-from tat.bus.lifecycle import AliveFile
+from tat.bus.lifecycle import AliveFile, process_values
 
 log = logging.getLogger(__name__)
 
@@ -264,6 +264,7 @@ class ReplayService:
         gauges = {"episodes": self.store.episodes, "positions": self.store.moves,
                   "newest_seq": self.store.newest, "window_positions": self.window.available(self.config.window),
                   "transition_buffer": self.window.available(self.config.transitions),
-                  "inbox": self.inbox.qsize(), "store_failing": float(self.failing_since is not None)}
-        metrics = Metrics("replay", self.config.id, self.stats.snapshot(gauges), time.time())
+                  "inbox": self.inbox.qsize(), "store_failing": float(self.failing_since is not None),
+                  "store_bytes": self.store.size_bytes()}
+        metrics = Metrics("replay", self.config.id, {**self.stats.snapshot(gauges), **process_values()}, time.time())
         self._send(self.keys.metrics("replay", self.config.id), encode(metrics))

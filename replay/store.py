@@ -113,6 +113,16 @@ class Store:
         out.reverse()
         return out
 
+    def size_bytes(self) -> float:
+        """Bytes on disk: the database and its write-ahead log."""
+        total = 0
+        for path in (self.path, self.path.with_name(self.path.name + "-wal")):
+            try:
+                total += path.stat().st_size
+            except FileNotFoundError:
+                pass
+        return float(total)
+
     def ids(self) -> list[str]:
         """Every stored id in arrival order (for checks and tests)."""
         return [r[0] for r in self.db.execute("SELECT id FROM episodes ORDER BY seq")]

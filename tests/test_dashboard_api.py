@@ -7,6 +7,8 @@ import hashlib
 import json
 import re
 import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -87,6 +89,26 @@ def test_every_endpoint_answers_json_of_its_shape(served) -> None:  # type: igno
     assert rp["rejected"] == {"inconsistent": 2}
     t, positions = rp["series"]["replay/positions"][-1]
     assert positions == 360.0 and abs(t - time.time()) < 60  # x is Unix time, not rounded away
+
+
+def test_metrics_serves_every_live_component_to_prometheus(served) -> None:  # type: ignore[no-untyped-def]
+    from prometheus_client.parser import text_string_to_metric_families
+
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    with opener.open(served.url + "metrics", timeout=5) as resp:
+        assert resp.status == 200 and resp.headers["Content-Type"].startswith("text/plain; version=0.0.4")
+        text = resp.read().decode()
+    families = {f.name: f for f in text_string_to_metric_families(text)}
+    versions = {s.labels["id"]: s.value for s in families["tat_actor_weights_version"].samples}
+    assert versions == {"actor-0": 3.0, "actor-1": 3.0}
+    assert all(s.labels["run"] == "api" and s.labels["component"] == "actor"
+               for s in families["tat_actor_weights_version"].samples)
+    assert {s.labels["id"] for s in families["tat_component_up"].samples if s.value == 1.0} >= {"actor-0", "actor-1"}
+    assert [s.value for s in families["tat_replay_positions"].samples] == [360.0]
+    assert "tat_actor_last_return" not in families  # NaN (not measured yet) is left out
+    with pytest.raises(urllib.error.HTTPError) as info:
+        opener.open(served.url + "metrics?x=1", timeout=5)
+    assert info.value.code == 400
 
 
 def test_the_episode_endpoint_steps_through_the_board(served, episode) -> None:  # type: ignore[no-untyped-def]

@@ -99,6 +99,16 @@ def test_the_page_shows_the_eval_chart_actors_and_board(browser, live_run: LiveR
     rows = browser.wait("[...document.querySelectorAll('#actors tbody tr[data-actor]')]"
                         ".map(r => [r.dataset.actor, r.classList.contains('stale')])", 20, "actor rows")
     assert ["actor-0", False] in rows
+    memory = browser.wait("document.querySelector('#actors tr[data-actor=\"actor-0\"] td.memory')?.textContent"
+                          ".endsWith(' MB') && document.querySelector('#actors tr[data-actor=\"actor-0\"] td.memory')"
+                          ".textContent", 20, "the actor's memory")
+    assert 50 < float(memory.removesuffix(" MB")) < 8000
+    learner = browser.wait("[...document.querySelectorAll('#headline .chip')].map(c => c.textContent)"
+                           ".find(t => t.startsWith('learner') && t.includes('busy'))", 30, "the learner's duty cycle")
+    assert "samples/s, busy " in learner and learner.endswith("%")
+    health = browser.wait("[...document.querySelectorAll('#health li')].map(li => [li.className, li.textContent])",
+                          10, "the health list")
+    assert health and all(level in ("ok", "warn", "bad") for level, _ in health)
     browser.wait(f"{MAIN}?.classList.contains('b-main')", 20, "the main building at [6, 11]")
     assert browser.eval(f"{MAIN}.textContent") == "M"
     assert browser.eval("document.querySelectorAll('#board .cell').length") == 169

@@ -22,6 +22,7 @@ from tat.bus.session import BusError, Keys, make_config, payload_of, query, reli
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.config import ReplayConfig
 from tat.replay.service import ReplayService
+from tat.replay.stats import Stats
 from tat.replay.store import FILENAME, Store
 from tat.replay.window import MoveWindow
 from tat.bus.schemas import Ack, Episode, Metrics, decode, encode
@@ -58,6 +59,27 @@ def _numbered(actor: str, seq: int, moves: int, first: int, terminal: bool = Tru
     """An episode whose state t has gold = first + t, so samples show where they came from."""
     ep = make_episode(actor, seq, moves=moves, terminal=terminal)
     return Episode(**{**ep.__dict__, "gold": np.arange(first, first + moves + 1, dtype=np.float32)})
+
+
+def test_ingest_rates_are_over_the_last_minute_not_between_bursts() -> None:
+    """K games end together, so episodes come in bursts: between two bursts a rate over the
+    few seconds since the last snapshot reads 0; over a minute it reads what arrives."""
+    now = [0.0]
+    stats = Stats(clock=lambda: now[0], window_s=60.0)
+
+    def rate_at(t: float, stored: int = 0) -> float:
+        now[0] = t
+        stats.count("stored", stored)
+        stats.count("stored_positions", 30 * stored)
+        return stats.snapshot({})["replay/stored_per_s"]
+
+    assert rate_at(5, 16) == pytest.approx(16 / 5)
+    assert rate_at(10) == pytest.approx(16 / 10)  # no new burst: not 0
+    assert rate_at(40, 16) == pytest.approx(32 / 40)
+    assert rate_at(64) == pytest.approx(32 / 64)  # still within a minute of the start
+    assert rate_at(90) == pytest.approx(16 / 80)  # the first burst (before 10 s) has left the window
+    assert rate_at(160) == 0.0  # a minute and more without episodes
+    assert stats.snapshot({})["replay/stored_positions_per_s"] == 0.0
 
 
 def test_positions_come_from_the_last_n_moves_only() -> None:

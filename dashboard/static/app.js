@@ -96,7 +96,8 @@ function renderHeader(s) {
     ["actors", `${s.actors.live} live` + (s.actors.stale ? `, ${s.actors.stale} stale` : "")],
     ["self-play", `${fmt(s.actors.sims_per_s, 0)} sims/s`],
     ["positions", fmt(s.replay.positions, 0)],
-    ["learner", `${fmt(s.learner_state.samples_per_s, 0)} samples/s`],
+    ["learner", `${fmt(s.learner_state.samples_per_s, 0)} samples/s` +
+      (s.learner_state.busy_fraction == null ? "" : `, busy ${fmt(100 * s.learner_state.busy_fraction, 0)}%`)],
   ];
   $("headline").replaceChildren(...chips.map(([k, v]) => {
     const d = el("div", "", "chip");
@@ -164,16 +165,17 @@ function renderActors(doc) {
     const lag = el("td", r.weights_lag ?? "–", (r.weights_lag || 0) > LAG_WARN ? "warn" : "");
     tr.append(el("td", r.id, "id"), el("td", (r.agent || "?").toUpperCase()), el("td", r.games ?? "–"),
       el("td", fmt(r.sims_per_s, 0)), el("td", r.episodes ?? "–"), el("td", r.weights_version ?? "–"), lag,
+      el("td", r.memory_mb == null ? "–" : `${fmt(r.memory_mb, 0)} MB`, "memory"),
       el("td", heartbeat(r), r.stale ? "bad" : ""));
     return tr;
   });
-  if (!rows.length) rows.push(emptyRow(8, "no actor has sent a heartbeat yet"));
+  if (!rows.length) rows.push(emptyRow(9, "no actor has sent a heartbeat yet"));
   $("actors").tBodies[0].replaceChildren(...rows);
   const t = doc.total;
   const foot = el("tr");
   foot.append(el("td", `${t.live} live`), el("td", t.stale ? `${t.stale} stale` : ""), el("td", t.games),
     el("td", fmt(t.sims_per_s, 0)), el("td", t.episodes), el("td", doc.newest_version >= 0 ? `newest v${doc.newest_version}` : ""),
-    el("td", ""), el("td", t.gone ? `${t.gone} gone` : ""));
+    el("td", ""), el("td", ""), el("td", t.gone ? `${t.gone} gone` : ""));
   $("actors").tFoot.replaceChildren(foot);
   $("actors-note").textContent = `stale after ${doc.stale_after_s} s without a heartbeat; lag = versions behind the newest`;
   const sims = doc.series ? doc.series["selfplay/sims_per_s"] : [];
