@@ -77,3 +77,12 @@ class KeptWeights:
             raise FileNotFoundError(f"no kept weights {path.name} in {self.folder} (kept: {', '.join(kept) or 'none'})")
         payload = path.read_bytes()
         return decode(payload, Weights, max_size=len(payload))
+
+
+def find_weights(store: Path, which: str) -> Weights:
+    """`best`, a version number kept in the evaluator's `store`, or the path of a weights file
+    (a kept `.weights` file, a Weights message on disk); OSError or SchemaError if it is not."""
+    if which == BEST or which.isdigit():
+        return KeptWeights(store).load(which if which == BEST else int(which))
+    payload = Path(which).read_bytes()
+    return decode(payload, Weights, max_size=len(payload))

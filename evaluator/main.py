@@ -141,16 +141,12 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
     """`tat eval --weights`: one kept version (or a weights file), played greedily on a private server."""
 
     from tat.bus.lifecycle import import_tensorflow
-    from tat.bus.schemas import SchemaError, Weights, decode
+    from tat.bus.schemas import SchemaError
     from tat.evaluator.curve import ci95
-    from tat.evaluator.kept import KeptWeights
+    from tat.evaluator.kept import find_weights
 
     try:
-        if which == "best" or which.isdigit():
-            weights = KeptWeights(store).load(which if which == "best" else int(which))
-        else:
-            payload = Path(which).read_bytes()
-            weights = decode(payload, Weights, max_size=len(payload))
+        weights = find_weights(store, which)
     except (OSError, SchemaError) as exc:
         print(f"tat eval --weights: {exc}", file=sys.stderr)
         return 1

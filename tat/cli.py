@@ -26,14 +26,14 @@ COMMANDS: tuple[str, ...] = (
     "tat.actor.main",
     "tat.bench.main",
     "tat.chaos",
-    "tat.evaluator.main",
     "tat.evaluator.export",
+    "tat.evaluator.main",
+    "tat.evaluator.play",
     "tat.learner.main",
     "tat.replay.main",
     "tat.router",
     "tat.run",
     "tat.sim.baseline",
-    "tat.sim.play",
     "tat.tensorboard",
 )
 

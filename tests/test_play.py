@@ -44,8 +44,8 @@ class Pane:
     def alive(self) -> bool:
         return subprocess.run([self.tmux, "-L", self.socket, "has-session", "-t", "play"], capture_output=True, timeout=10).returncode == 0
 
-    def wait_for(self, check: Callable[[str], bool], what: str) -> str:
-        deadline = time.monotonic() + POLL_LIMIT
+    def wait_for(self, check: Callable[[str], bool], what: str, limit: float = POLL_LIMIT) -> str:
+        deadline = time.monotonic() + limit
         while time.monotonic() < deadline:
             screen = self.text()
             if check(screen):
@@ -53,7 +53,7 @@ class Pane:
             time.sleep(0.05)
         screen = self.text() if self.alive() else "(session gone)"
         errors = self.log.read_text() if self.log.exists() else ""
-        raise AssertionError(f"{what} not seen within {POLL_LIMIT} s; screen:\n{screen}\nstderr:\n{errors}")
+        raise AssertionError(f"{what} not seen within {limit} s; screen:\n{screen}\nstderr:\n{errors}")
 
     def stop(self) -> None:
         subprocess.run([self.tmux, "-L", self.socket, "kill-server"], capture_output=True, timeout=10)
@@ -115,3 +115,39 @@ def test_play_realtime_idles(pane_factory: Callable[..., Pane]) -> None:
     pane = pane_factory("--seed", "2", "--realtime", "0.1")
     pane.wait_for(lambda s: len(board(s)) == 13, "the board")
     pane.wait_for(lambda s: (status(s) or (0, 0))[0] >= 3.0 and status(s)[1] > 30.0, "time and gold advancing without keys")
+
+
+def test_an_agent_plays_a_kept_version_by_itself(pane_factory: Callable[..., Pane], tmp_path: Path) -> None:
+    """`tat play --agent FILE`: the network of a weights file moves by itself, p pauses."""
+    from tat.bus.schemas import Weights, encode
+    from tat.net.architecture import preset
+    from tat.net.network import build_model, get_weights
+
+    config = preset("tiny")
+    w = get_weights(build_model(config), config, 7)
+    path = tmp_path / "v7.weights"
+    path.write_bytes(encode(Weights(w.version, w.fingerprint, w.arrays, train_time=120.0, learner="t.1", boot=1)))
+    pane = pane_factory("--agent", str(path), "--realtime", "0.05", "--seed", "3")
+    screen = pane.wait_for(lambda s: len(board(s)) == 13 and "agent v7 (tiny/policy_value, 2 training min)" in s,
+                           "the board and the agent's name", limit=90.0)  # TensorFlow starts first
+    assert "p pause/resume" in screen
+    pane.wait_for(lambda s: (status(s) or (0, 0))[0] >= 5.0, "the agent moving by itself")
+    pane.keys("p")
+    paused = pane.wait_for(lambda s: "PAUSED" in s, "paused")
+    time.sleep(0.5)
+    assert status(pane.text()) == status(paused)  # nothing moves while paused
+    pane.keys("Space")
+    pane.wait_for(lambda s: status(s) != status(paused), "one move on space")
+    pane.keys("q")
+    deadline = time.monotonic() + POLL_LIMIT
+    while pane.alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not pane.alive(), "tat play --agent did not quit on q"
+
+
+def test_a_missing_agent_is_one_line(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-c", "import pty, sys; sys.exit(pty.spawn([sys.executable, '-m', "
+                           "'tat.cli', 'play', '--agent', 'best', '--store', sys.argv[1]]) >> 8)", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert "tat play --agent: no kept weights best.weights" in done.stdout and "Traceback" not in done.stdout

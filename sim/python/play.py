@@ -1,24 +1,23 @@
-"""`tat play`: TAT in the terminal, for a human (thesis §6.4's human testing mode).
+"""TAT in the terminal: the game and its drawing behind `tat play` (the command itself is
+`tat.evaluator.play`, which can also hand the game to a trained agent).
 
-Every key that maps to an action is one step of dt simulated seconds, exactly as for an
-agent — moving the target costs time too. With `--realtime S` the game does not wait for
-you: after S seconds without a key it takes the idle action.
+For a human (thesis §6.4's human testing mode), every key that maps to an action is one step
+of dt simulated seconds, exactly as for an agent — moving the target costs time too. With
+`--realtime S` the game does not wait: after S seconds without a key it takes the idle
+action. With a pilot (an agent), the pilot moves every S seconds; p pauses, space steps.
 
 The game logic (`Game`) is separate from the curses drawing so that it reads, and can be
 driven, without a terminal.
 """
 from __future__ import annotations
 
-import argparse
 import curses
-import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tat.sim.board import BUILDING_CHARS, board_lines, buildings
 from tat.sim.client import TatClient, parse_address
 from tat.sim.protocol import MAP_SIZE, Action, Observation
-from tat.sim.server import ServerError
-from tat.sim.arguments import positive_float
 
 ACTION_NAMES = ("idle", "left", "right", "up", "down", "house", "turret", "tesla", "wall", "remove")
 KEYS: dict[int, Action] = {
@@ -36,6 +35,12 @@ KEYS: dict[int, Action] = {
     ord("."): Action.IDLE,
 }
 HELP = "arrows move target   h house  t turret  e tesla  w wall   r/x remove   space/. idle   q quit"
+PILOT_HELP = "the agent plays   p pause/resume   space one move while paused   n new game   q quit"
+PILOT_STEP_S = 0.3
+"""Seconds between the agent's moves when no --realtime is given."""
+
+Pilot = Callable[[Observation], int]
+"""An agent: the action it takes in a state."""
 BOARD_TOP = 3
 BOARD_LEFT = 5
 
@@ -102,11 +107,13 @@ def _put(win: curses.window, y: int, x: int, text: str, attr: int = 0) -> None:
             pass
 
 
-def draw(win: curses.window, game: Game, config: PlayConfig) -> None:
+def draw(win: curses.window, game: Game, config: PlayConfig, agent: str = "", paused: bool = False) -> None:
     """The whole screen: title, board with the target in reverse video, status, help."""
     win.erase()
     o = game.obs
     mode = f"realtime {config.realtime:g} s" if config.realtime else "turn-based"
+    if agent:
+        mode = f"agent {agent}" + ("   PAUSED" if paused else "")
     _put(win, 0, 0, f"TAT - They Are Trillions   dt {config.dt:g} s   {mode}", curses.A_BOLD)
     _put(win, BOARD_TOP - 1, BOARD_LEFT, "".join(str(x % 10) for x in range(MAP_SIZE)), curses.A_DIM)
     tx, ty = o.target
@@ -121,7 +128,7 @@ def draw(win: curses.window, game: Game, config: PlayConfig) -> None:
     _put(win, line + 2, 0, f"valid: {valid}")
     health = "  ".join(f"{BUILDING_CHARS[k]}[{x},{y}] {n}/16" for k, x, y, n in buildings(o))
     _put(win, line + 3, 0, f"buildings: {health}")
-    _put(win, line + 5, 0, HELP, curses.A_DIM)
+    _put(win, line + 5, 0, PILOT_HELP if agent else HELP, curses.A_DIM)
     if game.over:
         why = "GAME OVER - the main building fell" if o.terminal else "TIME LIMIT reached"
         _put(win, line + 7, 0, f"{why}. Survived {game.survived:.1f} s.   n new game   q quit", curses.A_BOLD)
@@ -155,8 +162,29 @@ def _loop(win: curses.window, game: Game, config: PlayConfig) -> None:
             game.act(KEYS[key])
 
 
-def play(config: PlayConfig) -> list[float]:
-    """Run the curses game; returns the survival times of the finished episodes."""
+def _pilot_loop(win: curses.window, game: Game, config: PlayConfig, pilot: Pilot, agent: str) -> None:
+    """The pilot moves every step interval; p pauses, space steps while paused, n, q."""
+    curses.curs_set(0)
+    win.keypad(True)
+    paused = False
+    while True:
+        draw(win, game, config, agent, paused)
+        wait = -1 if game.over or paused else int(1000 * (config.realtime or PILOT_STEP_S))
+        win.timeout(wait)
+        key = win.getch()
+        if key in (ord("q"), ord("Q")):
+            return
+        if key in (ord("n"), ord("N")):
+            game.new_game()
+        elif key in (ord("p"), ord("P")):
+            paused = not paused
+        elif not game.over and (key == -1 or (paused and key == ord(" "))):
+            game.act(pilot(game.obs))
+
+
+def play(config: PlayConfig, pilot: Pilot | None = None, agent: str = "") -> list[float]:
+    """Run the curses game (a human's, or `pilot`'s, named `agent` on screen); returns the
+    survival times of the finished episodes."""
     if config.sim:
         client = TatClient(*parse_address(config.sim), dt=config.dt)
     else:
@@ -164,45 +192,10 @@ def play(config: PlayConfig) -> list[float]:
     with client:
         game = Game(client, client.reset())
         try:
-            curses.wrapper(_loop, game, config)
+            if pilot is None:
+                curses.wrapper(_loop, game, config)
+            else:
+                curses.wrapper(_pilot_loop, game, config, pilot, agent)
         except KeyboardInterrupt:
             pass
     return game.episodes
-
-
-def run(args: argparse.Namespace) -> int:
-    """Entry point of `tat play`."""
-    if not (sys.stdin.isatty() and sys.stdout.isatty()):
-        print("tat play: needs a terminal (it draws the board with curses): run it in one, not through a pipe",
-              file=sys.stderr)
-        return 2
-    config = PlayConfig(dt=args.dt, seed=args.seed, realtime=args.realtime, sim=args.sim)
-    try:
-        episodes = play(config)
-    except (ServerError, OSError, ValueError) as exc:  # ServerNotFoundError is an OSError
-        print(f"tat play: {exc}", file=sys.stderr)
-        return 1
-    for survived in episodes:
-        print(f"survived {survived:.1f} s")
-    return 0
-
-
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    """Register `tat play`."""
-    p = subparsers.add_parser(
-        "play",
-        help="play TAT yourself in the terminal",
-        description=__doc__.split("\n\n")[0] + "\n\nKeys: " + HELP,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--dt", type=positive_float, default=1.0, help="simulated seconds per key press (default 1)")
-    p.add_argument("--seed", type=int, default=None, help="server seed for a reproducible game")
-    p.add_argument(
-        "--realtime",
-        type=float,
-        metavar="SECONDS",
-        default=None,
-        help="idle automatically when no key comes within SECONDS (thesis human mode)",
-    )
-    p.add_argument("--sim", metavar="HOST:PORT", default=None, help="play on a running tat-server")
-    p.set_defaults(func=run)

@@ -1,0 +1,91 @@
+"""`tat play`: play TAT yourself in the terminal, or watch a trained agent play it.
+
+Without --agent you play (thesis §6.4's human mode; the keys are below). With --agent, the
+network of a kept weights version plays, greedily and without search, as the thesis's
+metric and `tat eval` play it: `--agent best` (the best the evaluator kept), a version
+number kept in --store, or a `.weights` file. It moves every --realtime seconds (default
+0.3); p pauses, space steps once while paused, n starts a new game, q quits.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from tat.evaluator.config import EvalConfig
+from tat.sim.arguments import positive_float
+from tat.sim.play import HELP, PlayConfig, Pilot, play
+from tat.sim.protocol import Observation
+from tat.sim.server import ServerError
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register `tat play`."""
+    p = subparsers.add_parser("play", help="play TAT yourself in the terminal, or watch a kept agent play it",
+                              description=__doc__ + "\nKeys (you): " + HELP,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dt", type=positive_float, default=1.0, help="simulated seconds per move (default 1)")
+    p.add_argument("--seed", type=int, default=None, help="server seed for a reproducible game")
+    p.add_argument("--realtime", type=positive_float, metavar="SECONDS", default=None,
+                   help="you: idle automatically when no key comes within SECONDS (thesis human mode); "
+                        "an agent: seconds between its moves (default 0.3)")
+    p.add_argument("--sim", metavar="HOST:PORT", default=None, help="play on a running tat-server")
+    p.add_argument("--agent", default=None, metavar="best|VERSION|FILE",
+                   help="let a kept weights version play: best, a version number kept in --store, or a "
+                        ".weights file")
+    p.add_argument("--store", type=Path, default=EvalConfig().store,
+                   help="the evaluator's store, where --agent best|VERSION is kept (default %(default)s)")
+    p.set_defaults(func=run)
+
+
+def network_pilot(store: Path, which: str) -> tuple[Pilot, str]:
+    """(the greedy network-only policy of kept weights, its name on screen); ValueError with
+    one line if they cannot be found or loaded."""
+    from tat.bus.lifecycle import import_tensorflow
+    from tat.bus.schemas import SchemaError
+    from tat.evaluator.kept import find_weights
+
+    try:
+        weights = find_weights(store, which)
+    except (OSError, SchemaError) as exc:
+        raise ValueError(str(exc)) from None
+    import_tensorflow()
+    from tat.evaluator.service import greedy_actions
+    from tat.net.network import WeightsMismatch
+    from tat.net.weights import Networks
+    from tat.sim.observation import to_batch
+
+    try:
+        name, inference = Networks().load(weights)
+    except WeightsMismatch as exc:
+        raise ValueError(str(exc)) from None
+
+    def pilot(obs: Observation) -> int:
+        return int(greedy_actions(inference, to_batch([obs]), np.asarray(obs.valid)[None])[0])
+
+    return pilot, f"v{weights.version} ({name}, {weights.train_time / 60:.0f} training min)"
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        print("tat play: needs a terminal (it draws the board with curses): run it in one, not through a pipe",
+              file=sys.stderr)
+        return 2
+    config = PlayConfig(dt=args.dt, seed=args.seed, realtime=args.realtime, sim=args.sim)
+    pilot, agent = None, ""
+    if args.agent is not None:
+        try:
+            pilot, agent = network_pilot(args.store, args.agent)
+        except ValueError as exc:
+            print(f"tat play --agent: {exc}", file=sys.stderr)
+            return 1
+    try:
+        episodes = play(config, pilot, agent)
+    except (ServerError, OSError, ValueError) as exc:  # ServerNotFoundError is an OSError
+        print(f"tat play: {exc}", file=sys.stderr)
+        return 1
+    for survived in episodes:
+        print(f"survived {survived:.1f} s")
+    return 0
