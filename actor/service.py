@@ -185,6 +185,7 @@ class ActorService:
         self._last_sims, self._last_beat = (now, simulations), now
         values = self.stats.values(self.config.agent, self.config.games, self.sender.pending)
         values["actor/weights_refused"] = float(sum(self.feed.refused.values()))  # another learner's versions
+        values["actor/weights_invalid"] = float(sum(self.feed.invalid.values()))  # bad checksum, schema, ...
         values.update(process_values(self.children))
         metrics = Metrics("actor", self.config.actor_id, values, time.time())
         put_lossy(self.session, self.keys.metrics("actor", self.config.actor_id), encode(metrics))

@@ -215,6 +215,7 @@ def actor_row(actor_id: str, seen: Seen, newest_version: int, now: float) -> dic
             "moves": num("actor/moves"), "weights_version": num("actor/weights_version"),
             "weights_lag": None if lag is None else int(lag), "last_return": finite(v.get("actor/last_return"), 4),
             "spooled": num("actor/spooled"), "weights_refused": num("actor/weights_refused"),
+            "weights_invalid": num("actor/weights_invalid"),
             "memory_mb": finite(v.get("process/rss_mb"), 4), "uptime_s": finite(v.get("actor/uptime_s"), 4),
             "last_seen_s": finite(age, 3), "stale": age >= STALE_S}
 
@@ -266,6 +267,10 @@ def health(now: float, learner: dict, actors: dict, replay: dict, started: float
     if refusing:
         out.append((1, f"{len(refusing)} actor(s) refused weights from another learner identity (a second learner "
                        f"on this run?): {', '.join(refusing[:5])}"))
+    corrupt = [r["id"] for r in actors["actors"] if not r["stale"] and (r.get("weights_invalid") or 0) > 0]
+    if corrupt:
+        out.append((1, f"{len(corrupt)} actor(s) received invalid weights (bad checksum or schema; see their logs): "
+                       f"{', '.join(corrupt[:5])}"))
     if not any(not r["stale"] for r in replay["replays"]) and (warm or replay["replays"]):
         out.append((2, "no replay metrics in the last 30 s"))
     if replay["latest"].get("store_failing"):

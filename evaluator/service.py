@@ -159,6 +159,7 @@ class EvalService:
         metrics = {"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,
                    "eval/version": float(record.version), "eval/train_time": record.train_time,
                    "eval/wall_time": record.wall_time, "eval/weights_refused": float(sum(self.feed.refused.values())),
+                   "eval/weights_invalid": float(sum(self.feed.invalid.values())),
                    **process_values(self.children)}
         put_lossy(self.session, self.keys.metrics("eval", self.config.id),
                   encode(Metrics("eval", self.config.id, metrics, time.time())))

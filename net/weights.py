@@ -36,6 +36,8 @@ class WeightsFeed:
         """The learner identity this feed follows: the first one it saw."""
         self.refused: dict[str, int] = {}
         """Snapshots refused per other learner identity."""
+        self.invalid: dict[str, int] = {}
+        """Payloads on the weights keys that were no valid Weights, by SchemaError reason."""
         self._lock = threading.Lock()
         self._pending: Weights | None = None
         self._taken = -1
@@ -65,6 +67,7 @@ class WeightsFeed:
         try:
             self.offer(decode(payload_of(sample), Weights))
         except SchemaError as exc:
+            self._invalid(exc)
             log.warning("ignored invalid weights on %s: %s", sample.key_expr, exc)
 
     def ask_latest(self) -> None:
@@ -74,7 +77,12 @@ class WeightsFeed:
         except BusError:
             pass  # no learner yet, or nothing published: the caller keeps waiting
         except SchemaError as exc:
+            self._invalid(exc)
             log.warning("ignored invalid weights from %s: %s", self.keys.weights_latest, exc)
+
+    def _invalid(self, exc: SchemaError) -> None:
+        with self._lock:
+            self.invalid[exc.reason] = self.invalid.get(exc.reason, 0) + 1
 
     def take(self) -> Weights | None:
         """The newest weights not taken yet, or None."""

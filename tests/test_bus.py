@@ -359,7 +359,7 @@ def test_weights_of_the_real_size_arrive_intact_and_latest_is_served(peer_and_cl
 def test_a_weights_feed_follows_one_learner_and_refuses_another(peer_and_client) -> None:
     """One absurd version number from another learner (a second learner on the run, a forgery)
     must not capture the feed: versions count within the identity it follows."""
-    _, client = peer_and_client
+    server, client = peer_and_client
     feed = WeightsFeed(client, Keys("feed"))
     try:
         feed.offer(Weights(5, "fp", (), learner="learner-0.aaaa", boot=1))
@@ -369,5 +369,11 @@ def test_a_weights_feed_follows_one_learner_and_refuses_another(peer_and_client)
         feed.offer(Weights(1_000_001, "fp", (), learner="intruder.bbbb", boot=1))
         assert feed.take().version == 6 and feed.take() is None
         assert feed.learner == "learner-0.aaaa" and feed.refused == {"intruder.bbbb": 2}
+        good = encode(Weights(7, "fp", (np.ones(3, np.float32),), learner="learner-0.aaaa", boot=2))
+        corrupt = good.replace(np.ones(3, np.float32).tobytes(), np.zeros(3, np.float32).tobytes())
+        time.sleep(0.5)  # the feed's subscription reaches the peer
+        server.put(Keys("feed").weights, corrupt)  # a corrupted copy on the bus: counted, never kept
+        wait_until(lambda: feed.invalid == {"checksum": 1}, 10, "the corrupted weights to be counted")
+        assert feed.take() is None
     finally:
         feed.close()
