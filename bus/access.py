@@ -167,6 +167,9 @@ def write_access(directory: Path, run: str, for_containers: bool = False) -> Acc
     (uid 10001 in deploy/Dockerfile) reads the ones bind-mounted into it, while on the host
     the 0700 folder still keeps every other user out."""
     files = AccessFiles(Path(directory))
+    if files.directory.is_dir() and any(files.directory.iterdir()) and not files.exists():
+        raise ValueError(f"{files.directory} is not empty and holds no access files: choose an empty or new folder "
+                         "(it becomes readable by you only)")
     files.directory.mkdir(parents=True, exist_ok=True)
     os.chmod(files.directory, 0o700)
     mode = 0o644 if for_containers else 0o600
@@ -242,6 +245,7 @@ def write_tls(files: AccessFiles, hosts: list[str], for_containers: bool = False
         openssl("x509", "-req", "-in", str(csr), "-CA", str(files.ca), "-CAkey", str(d / "ca.key"),
                 "-CAcreateserial", "-out", str(files.router_certificate), "-days", "3650", "-extfile", str(ext))
     (d / "ca.srl").unlink(missing_ok=True)
-    for path, private in ((files.ca, False), (d / "ca.key", True), (files.router_certificate, False),
-                          (files.router_key, True)):
-        os.chmod(path, 0o600 if private and not for_containers else 0o644)
+    os.chmod(files.ca, 0o644)
+    os.chmod(files.router_certificate, 0o644)
+    os.chmod(d / "ca.key", 0o600)  # signs router certificates: never for a container
+    os.chmod(files.router_key, 0o644 if for_containers else 0o600)

@@ -293,7 +293,13 @@ class Weights(Message):
         return {"version": int(self.version), "fingerprint": self.fingerprint,
                 "arrays": [pack_array(a) for a in self.arrays], "episodes": int(self.episodes),
                 "train_time": float(self.train_time), "learner": self.learner, "boot": int(self.boot),
-                "checksum": arrays_checksum(self.arrays)}
+                "checksum": self.checksum()}
+
+    def checksum(self) -> str:
+        """BLAKE2b-128 of every field: the numbers and names, then the arrays."""
+        head = f"{int(self.version)}|{self.fingerprint}|{int(self.episodes)}|{float(self.train_time)!r}|" \
+               f"{self.learner}|{int(self.boot)}"
+        return arrays_checksum(self.arrays, head)
 
     @classmethod
     def read(cls, f: Fields) -> Weights:
@@ -307,17 +313,18 @@ class Weights(Message):
             arrays.append(a)
         weights = cls(version, fingerprint, tuple(arrays), f.int("episodes", 0, MAX_VERSION),
                       f.float("train_time", 0.0), f.str("learner", NAME), f.int("boot", 0, MAX_VERSION))
-        if f.str("checksum", CHECKSUM) != arrays_checksum(weights.arrays):
-            raise f.fail("checksum", "checksum", "the arrays do not match the checksum (corrupted in transit or on disk)")
+        if f.str("checksum", CHECKSUM) != weights.checksum():
+            raise f.fail("checksum", "checksum", "the fields do not match the checksum (corrupted in transit or on disk)")
         return weights
 
 
 CHECKSUM = re.compile(r"[0-9a-f]{32}")
 
 
-def arrays_checksum(arrays: tuple[np.ndarray, ...] | list[np.ndarray]) -> str:
-    """BLAKE2b-128 over every array's dtype, shape and little-endian bytes, in order."""
+def arrays_checksum(arrays: tuple[np.ndarray, ...] | list[np.ndarray], head: str = "") -> str:
+    """BLAKE2b-128 over `head`, then every array's dtype, shape and little-endian bytes, in order."""
     h = hashlib.blake2b(digest_size=16)
+    h.update(head.encode() + b";")
     for a in arrays:
         a = np.ascontiguousarray(a)
         if a.dtype.byteorder == ">":

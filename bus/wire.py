@@ -2,7 +2,7 @@
 
 A message on the wire is one msgpack map::
 
-    {"schema": 1, "type": "<tag>", <field>: <value>, ...}
+    {"schema": 2, "type": "<tag>", <field>: <value>, ...}
 
 with numpy arrays as {"dtype": "<f4", "shape": [T, 10], "data": <raw little-endian bytes>}.
 Never pickle: a payload is data, and decoding it must not be able to run code.
@@ -22,8 +22,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 1
-"""Bumped on any change of any message; receivers reject other versions."""
+SCHEMA_VERSION = 2
+"""Bumped on any change of any message; receivers reject other versions. 2: Weights carry
+the learner's identity, its start count and a checksum."""
 MAX_PAYLOAD = 64 * 1024 * 1024
 """Default size limit of one payload, in bytes."""
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -24,16 +25,24 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
+FOLLOW_TIMEOUT_S = 300.0
+"""A feed switches to another learner identity only after the one it follows has published
+nothing (not even `weights/latest` answers) for this long."""
+
+
 class WeightsFeed:
     """The newest weights seen on the bus and not taken yet (thread-safe)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys,
-                 accept: Callable[[Weights], bool] = lambda w: True, query_timeout: float = 5.0) -> None:
+                 accept: Callable[[Weights], bool] = lambda w: True, query_timeout: float = 5.0,
+                 follow_timeout_s: float = FOLLOW_TIMEOUT_S, clock: Callable[[], float] = time.monotonic) -> None:
         self.session, self.keys, self.accept = session, keys, accept
         self.query_timeout = query_timeout
         self.newest_seen = -1
         self.learner: str | None = None
-        """The learner identity this feed follows: the first one it saw."""
+        """The learner identity this feed follows: the first one it saw (see `offer`)."""
+        self.follow_timeout_s, self.clock = follow_timeout_s, clock
+        self._followed_at = clock()
         self.refused: dict[str, int] = {}
         """Snapshots refused per other learner identity."""
         self.invalid: dict[str, int] = {}
@@ -47,16 +56,28 @@ class WeightsFeed:
         """Keep `weights` if it comes from the learner this feed follows, is acceptable and
         is newer than anything kept or taken. Versions only count within one learner identity:
         another learner's (a second learner started on the run by mistake, a forgery) are
-        refused rather than let one large number capture the feed for good."""
+        refused rather than let one large number capture the feed for good, until the
+        followed learner has been silent for `follow_timeout_s` (then the feed follows the
+        one that publishes). Without access control on the bus, whoever publishes first is
+        followed: turn it on where others can reach the router."""
         with self._lock:
+            now = self.clock()
+            if self.learner is not None and weights.learner != self.learner \
+                    and now - self._followed_at > self.follow_timeout_s:
+                # The followed learner has been silent for long (its checkpoints lost, a new
+                # learner for the run): follow the one that publishes, numbering afresh.
+                log.warning("learner %s silent for %.0f s: following learner %s from its v%d on", self.learner,
+                            now - self._followed_at, weights.learner, weights.version)
+                self.learner, self._taken, self._pending = None, -1, None
             if self.learner is None:
                 self.learner = weights.learner
             elif weights.learner != self.learner:
                 self.refused[weights.learner] = self.refused.get(weights.learner, 0) + 1
                 if self.refused[weights.learner] == 1:
-                    log.warning("refused weights v%d from learner %s: this process follows learner %s "
-                                "(restart it to follow another)", weights.version, weights.learner, self.learner)
+                    log.warning("refused weights v%d from learner %s: this process follows learner %s",
+                                weights.version, weights.learner, self.learner)
                 return
+            self._followed_at = now
             self.newest_seen = max(self.newest_seen, weights.version)
             if weights.version <= self._taken or not self.accept(weights):
                 return

@@ -200,10 +200,11 @@ class ReplayService:
         until it works again; an error that is no storage trouble keeps its traceback."""
         self.stats.count("store_errors")
         self._failed_batches += 1
-        if self.failing_since is not None:
+        storage = isinstance(exc, (sqlite3.OperationalError, OSError))
+        if self.failing_since is not None and storage:
             return
-        self.failing_since = time.monotonic()
-        if isinstance(exc, (sqlite3.OperationalError, OSError)):
+        self.failing_since = self.failing_since or time.monotonic()
+        if storage:
             log.error("cannot store episodes in %s (%s): acknowledging none, so the actors keep them in their spools "
                       "and resend them; retrying with every batch", self.store.path if self.store else "?", exc)
         else:

@@ -39,7 +39,7 @@ def run_init(args: argparse.Namespace) -> int:
         raise SystemExit(f"tat access init: {args.directory} already has passwords; --force replaces them "
                          "(every service then needs its new .secret)")
     try:
-        files = write_access(args.directory, args.run, args.for_containers)
+        files = write_access(args.directory, args.run, args.for_containers)  # ValueError: a folder in use
         if args.tls_host:
             write_tls(files, args.tls_host, args.for_containers)
     except OSError as exc:

@@ -33,7 +33,7 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from tat.actor.spool import Spool
+from tat.actor.spool import LEDGER, SUFFIX
 from tat.learner.checkpoint import published_version
 from tat.run import SMOKE, RunConfig, open_monitor, start_system
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, wait_for
@@ -139,8 +139,17 @@ class Books:
     def stored(self) -> int:
         return len(self.stored_ids())
 
-    def spool(self, actor: str) -> Spool:
-        return Spool(self.run.root / "spool" / actor)
+    def finished(self, actor: str) -> list[str]:
+        """The actor's ledger, read from outside (a `Spool` would clean up its half-written
+        files, which belong to the live actor)."""
+        try:
+            return (self.run.root / "spool" / actor / LEDGER).read_text().split()
+        except FileNotFoundError:
+            return []
+
+    def spooled(self, actor: str) -> set[str]:
+        """Ids still waiting in the actor's spool for an acknowledgement."""
+        return {p.name[: -len(SUFFIX)] for p in (self.run.root / "spool" / actor).glob("*" + SUFFIX)}
 
     def boots(self, actor: str, ids: list[str]) -> set[str]:
         """The boot tokens (one per process start) among an actor's episode ids."""
@@ -242,11 +251,11 @@ class Chaos:
         ids = self.books.stored_ids()
         fault.baseline = {"stored": len(ids), "published": self.books.published()}
         if fault.kind in ("kill-actor", "kill-server"):
-            fault.baseline["boots"] = sorted(self.books.boots(fault.target, self.books.spool(fault.target).finished()))
+            fault.baseline["boots"] = sorted(self.books.boots(fault.target, self.books.finished(fault.target)))
         if fault.kind == "kill-server":
             servers = [pid for pid, name in process_group(child.proc.pid) if name == "tat-server"]
             if not servers:
-                fault.note = "no tat-server found; killed the actor instead"
+                fault.note = "no tat-server found; killed the actor instead (not counted as kill-server)"
                 os.kill(child.proc.pid, signal.SIGKILL)
             else:
                 os.kill(servers[0], signal.SIGKILL)
@@ -284,8 +293,9 @@ class Chaos:
 
     # --- the whole run ----------------------------------------------------------------
 
-    def run_faults(self, sup: Supervisor, keeper: Keeper, monitor) -> list[str]:  # type: ignore[no-untyped-def]
-        """Warm up, inject, wait for recoveries and settle; the problems found on the way."""
+    def run_faults(self, sup: Supervisor, keeper: Keeper, monitor,  # type: ignore[no-untyped-def]
+                   stop: threading.Event) -> list[str]:
+        """Warm up, inject, wait for recoveries and settle (or until `stop`); the problems found."""
         c = self.config
         problems: list[str] = []
         wait_for(lambda: self.books.stored() >= 2 and self.books.published() >= 1 or bool(sup.dead()),
@@ -299,7 +309,7 @@ class Chaos:
         frozen: set[str] = set()
         open_faults: list[Fault] = []
         last_fault_end = None
-        while True:
+        while not stop.is_set():
             for event in keeper.check():
                 self.say(event)
             self.watch(sup, monitor, frozen)
@@ -345,8 +355,8 @@ def close_books(chaos: Chaos, sup: Supervisor, monitor) -> dict:  # type: ignore
     for child in [ch for ch in sup.children if ch.name in chaos.actors]:
         sup.stop(child)  # SIGTERM: the actor says what it spooled and exits
     time.sleep(1.0)
-    finished = {a: books.spool(a).finished() for a in chaos.actors}
-    spooled = {a: set(books.spool(a).ids()) for a in chaos.actors}
+    finished = {a: books.finished(a) for a in chaos.actors}
+    spooled = {a: books.spooled(a) for a in chaos.actors}
     stored_list = books.stored_ids()
     stored = set(stored_list)
     every = [i for ids in finished.values() for i in ids]
@@ -379,11 +389,12 @@ def close_books(chaos: Chaos, sup: Supervisor, monitor) -> dict:  # type: ignore
 
 def judge(report: dict, chaos: Chaos) -> dict[str, bool]:
     b = report["books"]
-    kinds_done = {f["kind"] for f in report["faults"] if f["injected_s"] is not None}
+    kinds_done = {f["kind"] for f in report["faults"] if f["injected_s"] is not None and not f["note"]}
     memory_ok = all(m["max_while_learner_frozen_mb"] <= 1.25 * m["max_calm_mb"] + 64
                     for m in b["memory"].values() if m["max_while_learner_frozen_mb"])
     return {
-        "every fault was injected": all(f["injected_s"] is not None for f in report["faults"]),
+        "every fault was injected as planned": all(f["injected_s"] is not None and not f["note"]
+                                                   for f in report["faults"]),
         "every fault was recovered from": all(f["recovered_s"] is not None for f in report["faults"]),
         "every kind of fault was injected": kinds_done == set(KINDS) or len(report["faults"]) < len(KINDS),
         "no episode was lost": b["lost"] == 0 and b["episodes_finished"] > 0,
@@ -418,7 +429,7 @@ def run_chaos(config: ChaosConfig, run: RunConfig) -> int:
             try:
                 def faults() -> None:
                     try:
-                        problems.extend(chaos.run_faults(sup, keeper, monitor))
+                        problems.extend(chaos.run_faults(sup, keeper, monitor, stop))
                     except (RuntimeError, GiveUp) as exc:  # a warm-up that timed out, a child that keeps dying
                         problems.append(str(exc))
 
@@ -426,6 +437,7 @@ def run_chaos(config: ChaosConfig, run: RunConfig) -> int:
                 worker.start()
                 while worker.is_alive() and not stop.is_set():
                     worker.join(POLL_S)
+                worker.join(30)  # it sees `stop` within a poll: no fault after the stop begins
                 if stop.is_set():
                     problems.append("interrupted")
                 elif not problems or all("not recovered" in p for p in problems):

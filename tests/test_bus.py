@@ -136,7 +136,7 @@ def _set_item(doc: dict[str, Any], name: str, index: Any, value: Any) -> None:
 
 
 MALFORMED: list[tuple[str, Callable[[dict[str, Any]], None], str]] = [
-    ("wrong version", lambda d: d.update(schema=2), "version"),
+    ("wrong version", lambda d: d.update(schema=1), "version"),
     ("no version", lambda d: d.pop("schema"), "version"),
     ("wrong type tag", lambda d: d.update(type="ack"), "type"),
     ("missing field", lambda d: d.pop("rewards"), "missing_field"),
@@ -241,6 +241,8 @@ def test_weights_carry_a_checksum_that_every_decode_verifies() -> None:
                            (lambda d: d["arrays"].reverse(), "checksum"),
                            (lambda d: d["arrays"][0].update(shape=[3, 2]), "checksum"),
                            (lambda d: d.update(checksum="0" * 32), "checksum"),
+                           (lambda d: d.update(version=1_000_000), "checksum"),
+                           (lambda d: d.update(boot=3), "checksum"),
                            (lambda d: d.pop("checksum"), "missing_field"),
                            (lambda d: d.update(learner="no/slash"), "range")):
         with pytest.raises(SchemaError) as info:
@@ -369,6 +371,19 @@ def test_a_weights_feed_follows_one_learner_and_refuses_another(peer_and_client)
         feed.offer(Weights(1_000_001, "fp", (), learner="intruder.bbbb", boot=1))
         assert feed.take().version == 6 and feed.take() is None
         assert feed.learner == "learner-0.aaaa" and feed.refused == {"intruder.bbbb": 2}
+        # A learner that lost its checkpoints starts as a new identity: followed only once the
+        # old one has been silent for the timeout, numbering afresh.
+        now = [0.0]
+        quiet = WeightsFeed(client, Keys("quiet"), follow_timeout_s=60.0, clock=lambda: now[0])
+        quiet.offer(Weights(40, "fp", (), learner="old.1", boot=1))
+        assert quiet.take().version == 40
+        now[0] = 59.0
+        quiet.offer(Weights(0, "fp", (), learner="new.2", boot=1))
+        assert quiet.take() is None and quiet.learner == "old.1"
+        now[0] = 61.0
+        quiet.offer(Weights(1, "fp", (), learner="new.2", boot=1))
+        assert quiet.learner == "new.2" and quiet.take().version == 1
+        quiet.close()
         good = encode(Weights(7, "fp", (np.ones(3, np.float32),), learner="learner-0.aaaa", boot=2))
         corrupt = good.replace(np.ones(3, np.float32).tobytes(), np.zeros(3, np.float32).tobytes())
         time.sleep(0.5)  # the feed's subscription reaches the peer
