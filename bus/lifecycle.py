@@ -101,7 +101,7 @@ def process_values(children: tuple[int, ...] = ()) -> dict[str, float]:
     its resident memory in MB, and the CPU seconds of the given child processes still running
     (an actor's tat-server, which shares its core)."""
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    values = {"process/cpu_s": usage.ru_utime + usage.ru_stime, "process/rss_mb": _rss_mb("self")}
+    values = {"process/cpu_s": usage.ru_utime + usage.ru_stime, "process/rss_mb": rss_mb("self")}
     if children:
         values["process/children_cpu_s"] = sum(_cpu_s(pid) for pid in children)
     return values
@@ -111,7 +111,8 @@ _PAGE = os.sysconf("SC_PAGE_SIZE")
 _TICK = os.sysconf("SC_CLK_TCK")
 
 
-def _rss_mb(pid: str) -> float:
+def rss_mb(pid: int | str) -> float:
+    """Resident memory of a process (or "self") in MB; NaN if it is gone."""
     try:
         return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * _PAGE / 2**20
     except (OSError, ValueError, IndexError):

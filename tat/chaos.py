@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import signal
@@ -34,6 +35,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from tat.actor.spool import LEDGER, SUFFIX
+from tat.bus.lifecycle import rss_mb
 from tat.learner.checkpoint import published_version
 from tat.run import SMOKE, RunConfig, open_monitor, start_system
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, wait_for
@@ -177,16 +179,6 @@ def process_group(pgid: int) -> list[tuple[int, str]]:
     return found
 
 
-def rss_mb(pid: int) -> float | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
-
-
 # === The run ==========================================================================
 
 class Chaos:
@@ -234,7 +226,7 @@ class Chaos:
         for child in sup.children:
             if child.name in self.rss and child.alive:
                 mb = rss_mb(child.proc.pid)
-                if mb is not None:
+                if math.isfinite(mb):
                     self.rss[child.name].append((self.now(), mb, "learner" in frozen))
         dups = monitor.value("replay", "replay/duplicates", -1.0)
         done, current = self._replay_dups

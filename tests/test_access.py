@@ -51,8 +51,11 @@ def router(access: AccessFiles, tmp_path_factory: pytest.TempPathFactory) -> Ite
         assert password not in text
 
 
-def login(port: int, credentials: Path | None) -> zenoh.Session:
-    config = make_config([endpoint(port)], [], mode="client")
+def login(where: int | str, credentials: Path | None, ca: Path | None = None) -> zenoh.Session:
+    """A client session on a router port (plain TCP) or endpoint, with these credentials and CA."""
+    config = make_config([endpoint(where) if isinstance(where, int) else where], [], mode="client")
+    if ca is not None:
+        trust(config, ca)
     if credentials is not None:
         authenticate(config, credentials)
     return zenoh.open(config)
@@ -190,22 +193,15 @@ def test_over_tls_only_clients_that_trust_the_ca_get_in(tmp_path: Path) -> None:
         wait_until(lambda: proc.poll() is not None or "listening" in log.read_text(), 20, "the TLS router")
         assert proc.poll() is None, log.read_text()
 
-        def login_tls(credentials: Path, ca: Path | None, endpoint_: str = tls) -> zenoh.Session:
-            config = make_config([endpoint_], [], mode="client")
-            if ca is not None:
-                trust(config, ca)
-            authenticate(config, credentials)
-            return zenoh.open(config)
-
-        with login_tls(files.secret("evaluator"), files.ca) as evaluator, \
-                login_tls(files.secret("learner"), files.ca) as learner:
+        with login(tls, files.secret("evaluator"), files.ca) as evaluator, \
+                login(tls, files.secret("learner"), files.ca) as learner:
             inbox = Inbox(evaluator, KEYS.weights)
             time.sleep(SETTLE_S)
             reliable_publisher(learner, KEYS.weights).put(b"v1 over TLS")
             wait_until(lambda: inbox.payloads() == [b"v1 over TLS"], 10, "weights over TLS")
         with pytest.raises(zenoh.ZError):
-            login_tls(files.secret("learner"), None)  # the router's certificate is not trusted
+            login(tls, files.secret("learner"))  # the router's certificate is not trusted
         with pytest.raises(zenoh.ZError):
-            login_tls(files.secret("learner"), files.ca, endpoint(port))  # plain TCP to a TLS port
+            login(port, files.secret("learner"), files.ca)  # plain TCP to a TLS port
     finally:
         stop(proc)
