@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from tat.actor.config import SearchConfig
+
 THESIS_EPISODE_S = 8 * 60 + 53  # §8.2.2: one EXPI episode took 8 min 53 s
 
 
@@ -40,7 +42,7 @@ class SearchBenchConfig:
     simulations) and one with tree reuse, both in the deterministic opening."""
     seconds: float = 8.0
     """Repetitions of a sweep/ablation measurement stop at 3 or after this many seconds."""
-    nodes_per_move: int = 500
+    nodes_per_move: int = SearchConfig.nodes_per_move
     """M (§8.2.2)."""
     episode_games: int = 64
     """K of the whole-episode measurement."""

@@ -24,7 +24,8 @@ from tat.bus.schemas import Metrics, encode
 from tat.net.weights import Networks, WeightsFeed
 from tat.bus.schemas import AGENTS
 from tat.bus.lifecycle import AliveFile, process_values
-from tat.actor.config import check_rollout_flags
+from tat.actor.config import ROLLOUT_POLICIES, SearchConfig, check_rollout_flags
+from tat.bus.options import option
 
 log = logging.getLogger(__name__)
 
@@ -38,33 +39,40 @@ def default_actor_id() -> str:
 
 @dataclass(frozen=True)
 class ActorConfig:
-    agent: str = "expire"
+    """What `tat actor` needs beyond the bus session; each field with a docstring below is
+    also its command-line option (`tat.bus.options`, `tat.actor.main.OPTIONS`)."""
+
+    agent: str = option("expire", choices=AGENTS)
     """expi, expire (search) or dqn (ε-greedy on Q)."""
     games: int = 16
     """K: games played at once, one network call per round for all of them."""
-    nodes: int = 500
+    nodes: int = SearchConfig.nodes_per_move
     """M: decision nodes per move (§8.2.2)."""
-    rollout_weight: float = 0.0
-    """lambda: leaf value = (1 - lambda) network value + lambda rollout return (0: no rollouts)."""
-    rollout_policy: int = 0
+    rollout_weight: float = option(SearchConfig.rollout_weight, metavar="LAMBDA")
+    """lambda: leaf value = (1 - lambda) x network + lambda x the return of a rollout tat-server
+    plays from the leaf (0: the network alone, as the thesis)."""
+    rollout_policy: int = option(SearchConfig.rollout_policy, choices=tuple(sorted(ROLLOUT_POLICIES)))
     """The rollouts' default policy: 0 idle, 1 uniformly random."""
     actor_id: str = field(default_factory=default_actor_id)
     """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
     run: str = "default"
     """Run name: every key is under tat/<run>/."""
-    sim: str | None = None
-    """host:port of a running tat-server; None: start a private one."""
-    spool_dir: Path = Path("spool")
-    """Episodes wait here until the replay acknowledges them."""
+    sim: str | None = option(None, metavar="HOST:PORT")
+    """host:port of a running tat-server (default: start a private one)."""
+    spool_dir: Path = option(Path("spool"), flag="--spool", metavar="DIR")
+    """Episodes wait in a folder under here until the replay acknowledges them."""
     dt: float = 1.0
+    """Seconds per step."""
     max_time: float = 1000.0
+    """Episode cut in seconds."""
     seed: int | None = None
-    """Seeds the server and the search (None: fresh entropy)."""
-    heartbeat_s: float = 5.0
+    """Seeds the server and the search (default: fresh entropy)."""
+    heartbeat_s: float = option(5.0, flag="--heartbeat", metavar="SECONDS")
+    """Seconds between heartbeats."""
     retry_after_s: float = 10.0
     """Resend an unacknowledged episode after this long."""
-    tf_threads: int = 1
-    """TensorFlow's intra- and inter-op threads (0: its default, one per core). One is faster
+    tf_threads: int = option(1, metavar="N")
+    """TensorFlow's intra- and inter-op threads, 0 = one per core. One is faster
     for the actor's K-row network calls even with idle cores, and N actors then share the
     cores without oversubscribing them (docs/benchmarks.md, the loop section)."""
 

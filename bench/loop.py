@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from tat.actor.service import ActorConfig
+from tat.bus.options import default_of
 from tat.bench.watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
 
 TITLE = "## The distributed training loop (issue: The distributed training loop)"
@@ -38,9 +40,9 @@ TITLE = "## The distributed training loop (issue: The distributed training loop)
 
 @dataclass(frozen=True)
 class LoopBenchConfig:
-    agent: str = "expire"
+    agent: str = default_of(ActorConfig, "agent")
     """The actors' and the learner's --agent."""
-    games: int = 16
+    games: int = default_of(ActorConfig, "games")
     """K games per actor."""
     phases: tuple[tuple[int, int, tuple[int, ...]], ...] = ((500, 1, (1, 2)), (500, 0, (1,)), (50, 1, (1, 2)))
     """(M, the actors' --tf-threads, N values): for each, actors are started one after the

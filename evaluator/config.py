@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tat.bus.options import option
 from tat.bus.session import check_name
 from tat.learner.config import NETWORKS, check_positive
 
@@ -18,25 +19,27 @@ class EvalConfig:
     """Run name: weights come from tat/<run>/weights, results go to tat/<run>/eval/<version>."""
     id: str = "0"
     """This evaluator's id in its metrics key tat/<run>/metrics/eval/<id>."""
-    episodes: int = 50
+    episodes: int = option(50, metavar="N")
     """Episodes per evaluated version, played in lockstep (§8.3: 50)."""
-    every: int = 1
-    """Evaluate versions that are multiples of this (1: every version)."""
+    every: int = option(1, metavar="K")
+    """Evaluate versions that are multiples of K (1: every version)."""
     dt: float | None = None
-    """The tat-server's --dt (None: its default); must match the actors' for comparable returns."""
-    max_time: float | None = None
-    """The tat-server's --max-time episode cut (None: its default)."""
+    """The tat-server's --dt, which must match the actors' for comparable returns (default:
+    the server's)."""
+    max_time: float | None = option(None, metavar="SECONDS")
+    """The tat-server's --max-time episode cut (default: the server's)."""
     seed: int | None = None
-    """The tat-server's --seed (None: fresh entropy)."""
+    """The tat-server's --seed (default: fresh entropy)."""
     poll_interval: float = 0.5
     """Seconds between looks for newer weights while idle."""
     wait_log_interval: float = 30.0
     """Seconds between "waiting for weights" log lines."""
     query_timeout: float = 10.0
     """Seconds to wait for the learner's weights/latest answer."""
-    keep_every: int = 10
-    """Keep the weights of every this-many-th version under <store>/weights/ (the best
-    evaluated version is always kept there too: `tat.evaluator.kept`)."""
+    keep_every: int = option(10, metavar="K")
+    """Keep the weights of every K-th version in <store>/weights/, beside the best one (`tat
+    export` turns them into models). The best evaluated version is always kept there too:
+    `tat.evaluator.kept`."""
     networks: tuple[str, ...] = field(default=tuple(NETWORKS))
     """Architectures the evaluator recognises by fingerprint."""
 

@@ -5,12 +5,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from tat.bus.session import name_type
 from tat.evaluator.config import EvalConfig
+
+OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "id")
+"""The EvalConfig fields that are `tat eval`'s options (`tat.bus.options`); --store, which
+--report takes several of, is its own."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat eval`."""
+    from tat.bus.options import add_options
     from tat.bus.session import add_session_args
 
     d = EvalConfig()
@@ -37,18 +41,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "replay store, <store>/../replay, as `tat run` lays a run out")
     p.add_argument("--json", action="store_true", help="--report: print JSON (records and summary) instead")
     p.add_argument("--csv", action="store_true", help="--report: print CSV (one row per version) instead")
-    p.add_argument("--episodes", type=int, default=d.episodes, metavar="N",
-                   help=f"episodes per version (default {d.episodes})")
-    p.add_argument("--every", type=int, default=d.every, metavar="K",
-                   help=f"evaluate versions that are multiples of K (default {d.every})")
-    p.add_argument("--keep-every", type=int, default=d.keep_every, metavar="K",
-                   help=f"keep the weights of every K-th version in <store>/weights/, beside the best one "
-                        f"(default {d.keep_every}; `tat export` turns them into models)")
-    p.add_argument("--dt", type=float, default=None, help="tat-server --dt (match the actors'; default: the server's)")
-    p.add_argument("--max-time", type=float, default=None, metavar="S",
-                   help="tat-server --max-time episode cut (default: the server's)")
-    p.add_argument("--seed", type=int, default=None, help="tat-server --seed")
-    p.add_argument("--id", default=d.id, type=name_type("evaluator id"), help=f"evaluator id in the metrics key (default {d.id})")
+    add_options(p, EvalConfig, OPTIONS)
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     p.set_defaults(func=run)
@@ -182,14 +175,14 @@ def run(args: argparse.Namespace) -> int:
     if len(args.store) != 1 or args.plot or args.json or args.csv:
         raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
     args.store = args.store[0]
+    from tat.bus.options import values
     from tat.bus.session import config_from_args, open_session
     from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
     try:
-        config = EvalConfig(store=args.store, run=args.run, id=args.id, episodes=args.episodes, every=args.every,
-                            keep_every=args.keep_every, dt=args.dt, max_time=args.max_time, seed=args.seed)
+        config = EvalConfig(**values(args, OPTIONS), store=args.store, run=args.run)
     except ValueError as exc:
         raise SystemExit(f"tat eval: {exc}") from None
     stop = stop_on_signals()

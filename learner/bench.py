@@ -2,7 +2,7 @@
 
 The thesis schedule's gradient step on the default network (ResNet-20 of §8.1, AlphaZero
 losses, Adam), exactly as the learner runs it: `PolicyValueTrainer.train_batch` on rows of
-a `PositionBatch`, so each step includes turning compact states into the [13,13,8] input.
+a `Positions`, so each step includes turning compact states into the [13,13,8] input.
 The positions are random but valid (field bytes, gold, target, a policy on the valid
 actions, returns-to-go). TensorFlow keeps its default threads (every core), as in
 `tat learner`. Per batch size: the graph is traced and run a few times untimed, then
@@ -26,16 +26,17 @@ POOL = 8192
 def random_positions(n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
     from tat.bus.schemas import MAX_FIELD_BYTE
 
-    from tat.learner.training import PositionBatch
+    from tat.replay.messages import Positions
 
     valid = rng.random((n, 10)) < 0.5
     valid[:, 0] = True  # idle is always valid
     policies = rng.random((n, 10)).astype(np.float32) * valid
     policies /= policies.sum(axis=1, keepdims=True)
-    return PositionBatch(maps=rng.integers(0, MAX_FIELD_BYTE + 1, (n, 13, 13), dtype=np.uint8),
-                         gold=rng.uniform(0, 200, n).astype(np.float32),
-                         target=rng.integers(0, 13, (n, 2), dtype=np.uint8), valid=valid,
-                         policies=policies, values=rng.uniform(0, 60, n).astype(np.float32))
+    return Positions(maps=rng.integers(0, MAX_FIELD_BYTE + 1, (n, 13, 13), dtype=np.uint8),
+                     gold=rng.uniform(0, 200, n).astype(np.float32),
+                     target=rng.integers(0, 13, (n, 2), dtype=np.uint8), valid=valid,
+                     policies=policies, values=rng.uniform(0, 60, n).astype(np.float32),
+                     actions=np.zeros(n, np.uint8), window=n)
 
 
 def samples_per_s(batch_size: int, seconds: float, network: str, seed: int) -> dict:

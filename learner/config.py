@@ -5,6 +5,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tat.bus.schemas import AGENTS
+from tat.bus.options import option
 from tat.bus.session import check_name
 from tat.net.architecture import PRESETS, NetworkConfig, preset
 from tat.sim.client import parse_address
@@ -38,29 +39,31 @@ def check_positive(obj: object, names: tuple[str, ...]) -> None:
 class LearnerConfig:
     """What `tat learner` needs beyond the bus session. Defaults are the thesis's (§8.1, §8.2)."""
 
-    agent: str = "expire"
+    agent: str = option("expire", choices=AGENTS)
     """expi or expire (policy/value network, AlphaZero losses) or dqn (Q network)."""
-    schedule: str = "continuous"
+    schedule: str = option("continuous", choices=SCHEDULES,
+                           help="thesis: update after every N episodes (DQN: a step per episode); "
+                                "continuous: train on replay samples within --replay-ratio")
     """continuous: train all the time on uniform samples of the replay's window, as fast as
     `replay_ratio` allows; thesis: train after every `episodes_per_update` new episodes
     (Algorithm 4.2) or, for DQN, one training step per new episode (§4.1.3). Continuous is
     the default because the thesis's schedule fits each update to the last 50 games only
     (one pass, ~40 steps), then idles: measured in docs/results.md."""
-    network: str = "default"
-    """A key of NETWORKS: default (ResNet-20) or tiny (tests)."""
-    checkpoint_dir: Path | None = None
-    """Where checkpoints go and are resumed from; None: no checkpoints (a warning)."""
-    log_dir: Path | None = None
-    """TensorBoard event files; None: no TensorBoard."""
-    checkpoint_every: float = 300.0
-    """Seconds between checkpoints (also one on SIGTERM); 0: after every published update."""
-    episodes_per_update: int = 50
+    network: str = option("default", choices=tuple(sorted(NETWORKS)))
+    """The architecture: default = ResNet-20 of §8.1, tiny = for tests."""
+    checkpoint_dir: Path | None = option(None, metavar="DIR")
+    """Write checkpoints here and resume from the newest (default: none, with a warning)."""
+    log_dir: Path | None = option(None, metavar="DIR")
+    """TensorBoard event files (default: none)."""
+    checkpoint_every: float = option(300.0, metavar="SECONDS")
+    """Seconds between checkpoints (also one on SIGTERM), 0 = after every published update."""
+    episodes_per_update: int = option(50, metavar="N")
     """N of Algorithm 4.2 (§8.2.2): new episodes per update (thesis schedule, EXPI/EXPIRE)."""
-    replay_ratio: float = 8.0
+    replay_ratio: float = option(8.0, metavar="R")
     """Continuous schedule: most samples trained per position stored (a DQN sample counts
     once per epoch). 1.0 uses each position about once, as the thesis schedule does; at 8 one
     actor's ~10 positions/s keep the learner ~7% busy, on the core the actor leaves free."""
-    batch_size: int = 32
+    batch_size: int = option(32, metavar="B")
     """Positions (or transitions) per gradient step (§8.1: 32)."""
     learning_rate: float = 1e-3
     """Adam's learning rate (§8.1)."""
@@ -68,14 +71,14 @@ class LearnerConfig:
     """Adam's beta_1 (§8.1)."""
     beta_2: float = 0.999
     """Adam's beta_2 (§8.1)."""
-    dqn_epochs: int = 10
+    dqn_epochs: int = option(10, metavar="E")
     """DQN: epochs over each training step's sampled batch (§8.2.1)."""
-    target_sync: int = 100
+    target_sync: int = option(100, metavar="EPISODES")
     """DQN: copy the candidate into the target network every this many episodes (§8.2.1)."""
-    weights_average: float = 0.0
+    weights_average: float = option(0.0, metavar="DECAY")
     """Decay per gradient step of an exponential moving average of the weights that is
-    published instead of the raw weights (0: publish the raw weights, as the thesis)."""
-    publish_every: int = 100
+    published instead of the raw weights (e.g. 0.99; 0: the raw weights, as the thesis)."""
+    publish_every: int = option(100, metavar="STEPS")
     """Continuous schedule: gradient steps (DQN: training steps) between weight publications."""
     run: str = "default"
     """Run name: the learner serves tat/<run>/..."""
@@ -92,10 +95,11 @@ class LearnerConfig:
     query_timeout: float = 10.0
     """Seconds to wait for the replay's answer."""
     seed: int | None = None
-    """Seed of the initial weights and of the shuffles (None: fresh entropy)."""
-    dashboard: str | None = None
-    """host:port where the dashboard (`tat.dashboard.server`) listens; None: no dashboard.
-    `tat learner` defaults to 127.0.0.1:8080; any other address must be asked for."""
+    """Seed of the initial weights and of the shuffles (default: fresh entropy)."""
+    dashboard: str | None = option(None, metavar="HOST:PORT", none="off")
+    """Where the dashboard's web page and JSON API listen, or off (`tat.dashboard.server`).
+    `tat learner` defaults to 127.0.0.1:8080, this machine only; any other address (such as
+    0.0.0.0:8080, every interface) must be asked for."""
 
     def __post_init__(self) -> None:
         if self.dashboard is not None:

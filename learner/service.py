@@ -27,7 +27,7 @@ import zenoh
 from tat.bus.session import Keys, put_lossy, reliable_publisher, serve_latest
 from tat.net.network import build_model, get_weights, model_fingerprint
 from tat.replay.client import ReplayClient, ReplayError
-from tat.replay.messages import Transitions
+from tat.replay.messages import Positions, Transitions
 from tat.bus.schemas import Episode, Metrics, SchemaError, Weights, encode
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError, published_version, record_published, start_identity
@@ -36,7 +36,7 @@ from tat.actor.dqn_play import epsilon
 from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, make_schedule
 from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner.summary import ScalarWriter
-from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, WeightAverage, make_optimizer
+from tat.learner.training import LossTotals, PolicyValueTrainer, QTrainer, WeightAverage, make_optimizer
 from tat.bus.lifecycle import AliveFile, process_values
 
 log = logging.getLogger(__name__)
@@ -64,7 +64,7 @@ class ReplayTrainer:
 
     def train_episodes(self, episodes: Sequence[Episode]) -> Trained:
         assert isinstance(self.trainer, PolicyValueTrainer)
-        data = PositionBatch.from_episodes(episodes)
+        data = Positions.from_episodes(episodes)
         steps = self.trainer.train_pass(data, self.config.batch_size, self.rng, self.totals)
         return Trained(len(data), steps)
 
@@ -85,7 +85,7 @@ class ReplayTrainer:
             return Trained()
         if p is None:
             return Trained()
-        data = PositionBatch.from_positions(p)
+        data = p
         for i in range(0, batches * b, b):
             self.totals.add(self.trainer.train_batch(data.take(np.arange(i, i + b))), b)
         return Trained(batches * b, batches)

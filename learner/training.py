@@ -15,7 +15,6 @@ short batch of a pass) reuse one graph.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import keras
@@ -23,7 +22,7 @@ import numpy as np
 import tensorflow as tf
 
 from tat.net.network import NetworkConfig
-from tat.bus.schemas import Episode, features
+from tat.bus.schemas import features
 from tat.replay.messages import Positions, Transitions
 
 MASKED = -1e9
@@ -54,43 +53,6 @@ def make_optimizer(learning_rate: float = 1e-3, beta_1: float = 0.9, beta_2: flo
 
 
 # === Training data ==================================================================
-
-@dataclass(frozen=True)
-class PositionBatch:
-    """Training positions as compact states; `features()` makes the network input per batch."""
-
-    maps: np.ndarray
-    gold: np.ndarray
-    target: np.ndarray
-    valid: np.ndarray
-    policies: np.ndarray
-    values: np.ndarray
-    """float32[n] return-to-go in seconds."""
-
-    def __len__(self) -> int:
-        return len(self.maps)
-
-    @staticmethod
-    def from_episodes(episodes: Sequence[Episode]) -> PositionBatch:
-        """Every move's pre-move state of `episodes` (s_0..s_{T-1}), in order."""
-        if not episodes:
-            raise ValueError("no episodes to train on")
-        cat = np.concatenate
-        return PositionBatch(cat([e.maps[:-1] for e in episodes]), cat([e.gold[:-1] for e in episodes]),
-                             cat([e.target[:-1] for e in episodes]), cat([e.valid[:-1] for e in episodes]),
-                             cat([e.policies for e in episodes]), cat([e.returns_to_go() for e in episodes]))
-
-    @staticmethod
-    def from_positions(p: Positions) -> PositionBatch:
-        return PositionBatch(p.maps, p.gold, p.target, p.valid, p.policies, p.values)
-
-    def take(self, rows: np.ndarray) -> PositionBatch:
-        return PositionBatch(self.maps[rows], self.gold[rows], self.target[rows], self.valid[rows],
-                             self.policies[rows], self.values[rows])
-
-    def features(self) -> np.ndarray:
-        return features(self.maps, self.gold, self.target)
-
 
 @dataclass
 class LossTotals:
@@ -145,20 +107,20 @@ class PolicyValueTrainer:
         self.optimizer.apply_gradients(zip(tape.gradient(losses["losses/total"], variables), variables))
         return losses
 
-    def _tensors(self, batch: PositionBatch) -> list[tf.Tensor]:
+    def _tensors(self, batch: Positions) -> list[tf.Tensor]:
         return [tf.constant(batch.features()), tf.constant(batch.valid, tf.bool),
                 tf.constant(batch.policies, tf.float32),
                 tf.constant(batch.values / np.float32(self.config.value_scale), tf.float32)]
 
-    def train_batch(self, batch: PositionBatch) -> dict[str, float]:
+    def train_batch(self, batch: Positions) -> dict[str, float]:
         """One gradient step on `batch`; its losses (before the step)."""
         return {k: float(v) for k, v in self._train(*self._tensors(batch)).items()}
 
-    def losses(self, batch: PositionBatch) -> dict[str, float]:
+    def losses(self, batch: Positions) -> dict[str, float]:
         """The losses on `batch` in inference mode, without a step."""
         return {k: float(v) for k, v in self._eval(*self._tensors(batch)).items()}
 
-    def train_pass(self, data: PositionBatch, batch_size: int, rng: np.random.Generator,
+    def train_pass(self, data: Positions, batch_size: int, rng: np.random.Generator,
                    totals: LossTotals) -> int:
         """One pass over `data` in shuffled batches (the last one shorter); gradient steps."""
         order = rng.permutation(len(data))

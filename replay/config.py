@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from tat.bus.options import option
 from tat.bus.schemas import MAX_ACK_IDS
 from tat.bus.wire import MAX_PAYLOAD, NAME
 
@@ -12,19 +13,19 @@ from tat.bus.wire import MAX_PAYLOAD, NAME
 class ReplayConfig:
     """What `tat replay` needs beyond the bus session."""
 
-    store: Path
+    store: Path = option(metavar="DIR")
     """Directory of the SQLite store (created if missing); survives restarts."""
     run: str = "default"
     """Run name: the service serves tat/<run>/..."""
     id: str = "0"
     """This replay's id in its acks and its metrics key tat/<run>/metrics/replay/<id>."""
-    window: int = 100_000
-    """Positions sampled from: the most recent N moves over all stored episodes."""
-    transitions: int = 5000
+    window: int = option(100_000, metavar="N")
+    """Sample positions from the most recent N moves over all stored episodes."""
+    transitions: int = option(5000, metavar="N")
     """DQN transition buffer: the most recent N moves (thesis §8.2.1)."""
-    max_payload: int = MAX_PAYLOAD
+    max_payload: int = option(MAX_PAYLOAD, metavar="BYTES")
     """Bigger episode payloads are rejected unread ("oversized"); also bounds replies."""
-    metrics_interval: float = 5.0
+    metrics_interval: float = option(5.0, metavar="SECONDS")
     """Seconds between Metrics publications."""
     batch: int = 64
     """Most episodes stored in one transaction (one fsync) before they are acknowledged."""
@@ -32,7 +33,7 @@ class ReplayConfig:
     """Messages buffered between zenoh's threads and the service loop; when full, zenoh's
     receive thread waits, and BLOCK congestion control slows the publishers down."""
     seed: int | None = None
-    """Seed of the sampling RNG (None: fresh entropy)."""
+    """Seed of the sampling RNG (default: fresh entropy)."""
 
     def __post_init__(self) -> None:
         for name in ("run", "id"):

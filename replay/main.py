@@ -2,31 +2,22 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from tat.bus.session import name_type
 from tat.replay.config import ReplayConfig
+
+OPTIONS = ("store", "window", "transitions", "id", "max_payload", "metrics_interval", "seed")
+"""The ReplayConfig fields that are `tat replay`'s options (`tat.bus.options`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat replay`."""
+    from tat.bus.options import add_options
     from tat.bus.session import add_session_args
 
-    d = ReplayConfig(store=Path("."))
     p = subparsers.add_parser("replay", help="store episodes durably and serve them to the learner",
                               description="Receive episodes on tat/<run>/trajectory/*, store them in "
                                           "SQLite, acknowledge them, and serve samples to the learner.")
-    p.add_argument("--store", type=Path, required=True, metavar="DIR", help="directory of the SQLite store")
-    p.add_argument("--window", type=int, default=d.window, metavar="N",
-                   help=f"sample positions from the most recent N (default {d.window})")
-    p.add_argument("--transitions", type=int, default=d.transitions, metavar="N",
-                   help=f"DQN transition buffer size (default {d.transitions})")
-    p.add_argument("--id", default=d.id, type=name_type("replay id"), help=f"replay id in acks and the metrics key (default {d.id})")
-    p.add_argument("--max-payload", type=int, default=d.max_payload, metavar="BYTES",
-                   help=f"reject bigger episode messages (default {d.max_payload})")
-    p.add_argument("--metrics-interval", type=float, default=d.metrics_interval, metavar="S",
-                   help=f"seconds between metrics (default {d.metrics_interval})")
-    p.add_argument("--seed", type=int, default=None, help="seed of the sampling RNG")
+    add_options(p, ReplayConfig, OPTIONS)
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     p.set_defaults(func=run)
@@ -40,9 +31,11 @@ def run(args: argparse.Namespace) -> int:
     from tat.replay.service import ReplayService
 
     configure_logging(args.verbose)
-    config = ReplayConfig(store=args.store, run=args.run, id=args.id,
-                          window=args.window, transitions=args.transitions, max_payload=args.max_payload,
-                          metrics_interval=args.metrics_interval, seed=args.seed)
+    from tat.bus.options import values
+    try:
+        config = ReplayConfig(**values(args, OPTIONS), run=args.run)
+    except ValueError as exc:
+        raise SystemExit(f"tat replay: {exc}") from None
     try:
         config.store.mkdir(parents=True, exist_ok=True)
         probe = config.store / ".writable"

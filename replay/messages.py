@@ -11,7 +11,7 @@ Errors come back as zenoh error replies whose text starts with a reason ("empty:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -104,6 +104,27 @@ class Positions(Message):
     actions: np.ndarray
     window: int
     """Positions the sample was drawn from."""
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+    @classmethod
+    def from_episodes(cls, episodes: Sequence[Episode]) -> Positions:
+        """Every move's pre-move state of `episodes` (s_0..s_{T-1}), in order: what the
+        thesis schedule trains on."""
+        if not episodes:
+            raise ValueError("no episodes to train on")
+        cat = np.concatenate
+        maps = cat([e.maps[:-1] for e in episodes])
+        return cls(maps, cat([e.gold[:-1] for e in episodes]), cat([e.target[:-1] for e in episodes]),
+                   cat([e.valid[:-1] for e in episodes]), cat([e.policies for e in episodes]),
+                   cat([e.returns_to_go() for e in episodes]), cat([e.actions for e in episodes]), len(maps))
+
+    def take(self, rows: np.ndarray) -> Positions:
+        """The positions at `rows` (a shuffle, a batch)."""
+        return replace(self, maps=self.maps[rows], gold=self.gold[rows], target=self.target[rows],
+                       valid=self.valid[rows], policies=self.policies[rows], values=self.values[rows],
+                       actions=self.actions[rows])
 
     def features(self) -> np.ndarray:
         return features(self.maps, self.gold, self.target)

@@ -75,7 +75,9 @@ def apply_environment(parser: argparse.ArgumentParser, environ: Mapping[str, str
         if name is None or name not in environ:
             continue
         value = environ[name]
-        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+        if isinstance(action, argparse.BooleanOptionalAction):
+            action.default = value.strip().lower() in ("1", "true", "yes", "on")
+        elif isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
             truthy = value.strip().lower() in ("1", "true", "yes", "on")
             action.default = truthy if isinstance(action, argparse._StoreTrueAction) else not truthy
         elif action.nargs in ("*", "+") or isinstance(action, argparse._AppendAction):

@@ -17,11 +17,15 @@ import time
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from tat.actor.config import ROLLOUT_POLICIES, check_rollout_flags
+from tat.actor.config import check_rollout_flags
+from tat.actor.service import ActorConfig
 from tat.bus.access import AccessFiles, write_access
+from tat.bus.options import add_options, argv, default_of, option
 from tat.bus.schemas import AGENTS
 from tat.bus.wire import NAME
+from tat.evaluator.config import EvalConfig
 from tat.learner.config import NETWORKS, SCHEDULES, LearnerConfig, check_address
+from tat.replay.config import ReplayConfig
 from tat.supervise import GiveUp, Keeper, Supervisor, free_port, port_open, wait_for
 
 log = logging.getLogger(__name__)
@@ -38,42 +42,38 @@ def default_actors() -> int:
 
 @dataclass(frozen=True)
 class RunConfig:
-    agent: str = "expire"
-    """expi, expire or dqn (the learner and every actor)."""
+    """A whole run on one machine: the run's own settings, then the services' settings it
+    passes on (`FORWARDED`: their defaults and help are the services' own)."""
+
     actors: int = field(default_factory=default_actors)
-    games: int = 16
-    """Games per actor (K)."""
-    nodes: int = 500
-    """MCTS decision nodes per move (M, §8.2.2)."""
-    network: str = "default"
-    """default (ResNet-20 of §8.1) or tiny."""
+    """Actor processes (one per core but one, which the other services share)."""
     run: str = "default"
-    directory: Path | None = None
-    """Store, checkpoints, logs and spools (default runs/<run>)."""
+    """Run name."""
+    directory: Path | None = option(None, flag="--dir", metavar="DIR")
+    """Store, checkpoints, logs and run.json (default runs/<run>)."""
     port: int = 7447
     """The router listens on 127.0.0.1:<port>."""
-    schedule: str = LearnerConfig.schedule
-    """The learner's schedule: continuous (replay samples within `replay_ratio`) or thesis."""
-    replay_ratio: float = LearnerConfig.replay_ratio
-    """Continuous schedule: samples trained per position stored, at most."""
-    publish_every: int = LearnerConfig.publish_every
-    """Continuous schedule: gradient steps between weights versions."""
-    weights_average: float = LearnerConfig.weights_average
-    """Decay per step of the published moving average of the weights (0: raw weights)."""
-    rollout_weight: float = 0.0
-    """lambda of the actors' leaf value (1 - lambda) v + lambda z (0: no rollouts)."""
-    rollout_policy: int = 0
-    """The rollouts' default policy: 0 idle, 1 uniformly random."""
-    episodes_per_update: int = LearnerConfig.episodes_per_update
-    """N of the thesis schedule (§8.2.2)."""
-    eval_episodes: int = 50
-    eval_every: int = 1
-    max_time: float = 1000.0
-    seed: int | None = None
     dashboard: str | None = "127.0.0.1:8080"
     """Where the learner's dashboard listens (host:port); None: no dashboard."""
+    seed: int | None = None
+    """Seeds every process (default: fresh entropy)."""
     secure: bool = False
-    """Passwords and access control on the bus (`tat.bus.access`), kept in <dir>/access."""
+    """Passwords and access control on the bus: each process may only do its role's part
+    (passwords in <dir>/access, `tat.bus.access`)."""
+    agent: str = default_of(ActorConfig, "agent")
+    games: int = default_of(ActorConfig, "games")
+    nodes: int = default_of(ActorConfig, "nodes")
+    rollout_weight: float = default_of(ActorConfig, "rollout_weight")
+    rollout_policy: int = default_of(ActorConfig, "rollout_policy")
+    max_time: float = default_of(ActorConfig, "max_time")
+    network: str = default_of(LearnerConfig, "network")
+    schedule: str = default_of(LearnerConfig, "schedule")
+    replay_ratio: float = default_of(LearnerConfig, "replay_ratio")
+    publish_every: int = default_of(LearnerConfig, "publish_every")
+    weights_average: float = default_of(LearnerConfig, "weights_average")
+    episodes_per_update: int = default_of(LearnerConfig, "episodes_per_update")
+    eval_episodes: int = default_of(EvalConfig, "episodes")
+    eval_every: int = default_of(EvalConfig, "every")
 
     def __post_init__(self) -> None:
         """Every setting checked before anything starts: one line naming the option."""
@@ -138,22 +138,47 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
     sup.start("router", "router", "--listen", c.endpoint, *protect)
     wait_for(lambda: port_open(c.port), 30, "the router to listen", poll_s=0.2)
     bus = ["--connect", c.endpoint, "--run", c.run]
-    seed = [] if c.seed is None else ["--seed", str(c.seed)]
-    sup.start("replay", "replay", "--store", str(c.root / "replay"), *bus, *c.credentials("replay"))
-    sup.start("learner", "learner", "--agent", c.agent, "--network", c.network, "--schedule", c.schedule,
-              "--replay-ratio", str(c.replay_ratio), "--publish-every", str(c.publish_every),
-              "--weights-average", str(c.weights_average),
-              "--episodes-per-update", str(c.episodes_per_update), "--checkpoint-dir", str(c.root / "learner"),
-              "--log-dir", str(c.root / "tensorboard"), "--dashboard", c.dashboard or "off", *seed, *bus,
-              *c.credentials("learner"))
-    sup.start("eval", "eval", "--store", str(c.root / "eval"), "--episodes", str(c.eval_episodes),
-              "--every", str(c.eval_every), "--max-time", str(c.max_time), *bus, *c.credentials("evaluator"))
+    seed = {} if c.seed is None else {"seed": c.seed}
+    replay = ReplayConfig(store=c.root / "replay", run=c.run)
+    sup.start("replay", "replay", *argv(replay, ("store",)), *bus, *c.credentials("replay"))
+    learner = service_config(c, LearnerConfig, checkpoint_dir=c.root / "learner", log_dir=c.root / "tensorboard",
+                             dashboard=c.dashboard, **seed)
+    sup.start("learner", "learner", *argv(learner, (*forwarded(LearnerConfig), "checkpoint_dir", "log_dir",
+                                                    "dashboard", *seed)), *bus, *c.credentials("learner"))
+    evaluator = service_config(c, EvalConfig, store=c.root / "eval")
+    sup.start("eval", "eval", *argv(evaluator, (*forwarded(EvalConfig), "store")), *bus,
+              *c.credentials("evaluator"))
     for i in range(c.actors):
-        actor_seed = [] if c.seed is None else ["--seed", str(c.seed + 1 + i)]
-        sup.start(f"actor-{i}", "actor", "--agent", c.agent, "--games", str(c.games), "--nodes", str(c.nodes),
-                  "--rollout-weight", str(c.rollout_weight), "--rollout-policy", str(c.rollout_policy),
-                  "--id", f"actor-{i}", "--spool", str(c.root / "spool"), "--max-time", str(c.max_time),
-                  *actor_seed, *bus, *c.credentials("actor"))
+        actor_seed = {} if c.seed is None else {"seed": c.seed + 1 + i}
+        actor = service_config(c, ActorConfig, actor_id=f"actor-{i}", spool_dir=c.root / "spool", **actor_seed)
+        sup.start(f"actor-{i}", "actor", *argv(actor, (*forwarded(ActorConfig), "spool_dir", *actor_seed)),
+                  "--id", actor.actor_id, *bus, *c.credentials("actor"))
+
+
+FORWARDED: tuple[tuple[str, type, str], ...] = (
+    # (RunConfig field, the service config that owns it, its field there)
+    ("agent", ActorConfig, "agent"), ("agent", LearnerConfig, "agent"),
+    ("games", ActorConfig, "games"), ("nodes", ActorConfig, "nodes"),
+    ("rollout_weight", ActorConfig, "rollout_weight"), ("rollout_policy", ActorConfig, "rollout_policy"),
+    ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
+    ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
+    ("replay_ratio", LearnerConfig, "replay_ratio"), ("publish_every", LearnerConfig, "publish_every"),
+    ("weights_average", LearnerConfig, "weights_average"),
+    ("episodes_per_update", LearnerConfig, "episodes_per_update"),
+    ("eval_episodes", EvalConfig, "episodes"), ("eval_every", EvalConfig, "every"),
+)
+"""The services' settings a run passes on, each defined once on its service's config."""
+
+
+def forwarded(cls: type) -> tuple[str, ...]:
+    """The fields of service config `cls` that a run sets."""
+    return tuple(theirs for _, owner, theirs in FORWARDED if owner is cls)
+
+
+def service_config(c: RunConfig, cls: type, **extra: object):  # type: ignore[no-untyped-def]
+    """The config of a service of run `c`: the forwarded settings, `extra` and the run name."""
+    return cls(**{theirs: getattr(c, ours) for ours, owner, theirs in FORWARDED if owner is cls},
+               run=c.run, **extra)
 
 
 def open_monitor(c: RunConfig):  # type: ignore[no-untyped-def]
@@ -308,35 +333,13 @@ def smoke(c: RunConfig, timeout_s: float) -> int:
 
 # === CLI ==============================================================================
 
-OPTIONS: tuple[tuple[str, str, dict], ...] = (
-    # (flag, RunConfig field, argparse keywords); every default is RunConfig's, shown in --help
-    ("--agent", "agent", dict(choices=AGENTS)),
-    ("--actors", "actors", dict(type=int, help="actor processes")),
-    ("--games", "games", dict(type=int, help="games per actor, K")),
-    ("--nodes", "nodes", dict(type=int, help="MCTS decision nodes per move, M")),
-    ("--network", "network", dict(choices=("default", "tiny"))),
-    ("--run", "run", dict(help="run name")),
-    ("--dir", "directory", dict(type=Path, help="store, checkpoints, logs and run.json (default runs/<run>)")),
-    ("--schedule", "schedule", dict(choices=SCHEDULES, help="the learner's: continuous = train on replay samples "
-                                    "all along, within --replay-ratio; thesis = one pass over every N new episodes")),
-    ("--replay-ratio", "replay_ratio", dict(type=float, metavar="R",
-                                            help="continuous schedule: samples trained per position stored")),
-    ("--publish-every", "publish_every", dict(type=int, metavar="STEPS",
-                                              help="continuous schedule: gradient steps per weights version")),
-    ("--weights-average", "weights_average", dict(type=float, metavar="DECAY",
-                                                  help="publish a moving average of the weights, DECAY per step "
-                                                       "(0: the raw weights)")),
-    ("--episodes-per-update", "episodes_per_update", dict(type=int, metavar="N", help="the thesis schedule's N")),
-    ("--rollout-weight", "rollout_weight", dict(type=float, metavar="LAMBDA",
-                                                help="actors' leaf value = (1 - LAMBDA) network + LAMBDA rollout return")),
-    ("--rollout-policy", "rollout_policy", dict(type=int, choices=sorted(ROLLOUT_POLICIES),
-                                                help="the rollouts' default policy: 0 idle, 1 uniformly random")),
-    ("--eval-episodes", "eval_episodes", dict(type=int, help="episodes per evaluated version")),
-    ("--max-time", "max_time", dict(type=float, help="episode cut in seconds")),
-    ("--seed", "seed", dict(type=int, help="seeds every process (default: fresh entropy)")),
-    ("--secure", "secure", dict(action=argparse.BooleanOptionalAction, help="passwords and access control on the bus: each process "
-                                "may only do its role's part (passwords in <dir>/access)")),
-)
+RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
+"""RunConfig's own fields that are options of `tat run` and `tat smoke` (--port and
+--dashboard, which a resume may change, are `tat run`'s alone)."""
+RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
+             "publish_every", "weights_average", "episodes_per_update", "rollout_weight", "rollout_policy",
+             "eval_episodes", "max_time", "seed", "secure")
+"""Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})
 """Settings a resumed run may change; every other one is the run's, kept in run.json."""
 RUN_FILE = "run.json"
@@ -344,19 +347,18 @@ RUN_FILE = "run.json"
 
 def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
     """The run's options, all defaulting to None ("not given"), so that a resume can tell a
-    setting asked for from a default (`resolve`)."""
-    for flag, name, kwargs in OPTIONS:
-        kwargs = dict(kwargs)
-        shown = getattr(d, name)
-        text = kwargs.pop("help", "")
-        default = f"default {shown}" if shown is not None and name != "directory" else ""
-        kwargs["help"] = f"{text} ({default})" if text and default else (text or default or None)
-        p.add_argument(flag, dest=name, default=None, **kwargs)
+    setting asked for from a default (`resolve`); --help shows `d`'s values as the defaults."""
+    owners = {ours: (owner, theirs) for ours, owner, theirs in reversed(FORWARDED)}  # the first owner's help
+    for name in RUN_FLAGS:
+        owner, theirs = owners.get(name, (RunConfig, name))
+        rename = {theirs: "--" + name.replace("_", "-")} if theirs != name else {}
+        add_options(p, owner, (theirs,), flags=rename, defaults={theirs: None},
+                    shown_defaults={theirs: getattr(d, name)})
 
 
 def given(args: argparse.Namespace) -> dict[str, object]:
     """The run settings the command line (or a TAT_* variable) asked for."""
-    out = {name: getattr(args, name) for _, name, _ in OPTIONS if getattr(args, name, None) is not None}
+    out = {name: getattr(args, name) for name in RUN_FLAGS if getattr(args, name, None) is not None}
     if getattr(args, "port", None) is not None:
         out["port"] = args.port
     if getattr(args, "dashboard", None) is not None:
@@ -410,7 +412,7 @@ def resolve(args: argparse.Namespace, base: RunConfig) -> tuple[RunConfig, bool]
     saved = load_saved(fresh.root)
     if saved is None:
         return fresh, False
-    flags = {name: flag for flag, name, _ in OPTIONS}
+    flags = {name: "--dir" if name == "directory" else "--" + name.replace("_", "-") for name in RUN_FLAGS}
     clash = {k: v for k, v in asked.items()
              if k not in SAFE_ON_RESUME and k != "directory" and getattr(saved, k) != v}
     if clash:

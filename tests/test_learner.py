@@ -29,7 +29,8 @@ from tat.learner.schedule import (ContinuousSchedule, EpisodeFeed, Progress, The
                                   Trained)
 from tat.learner.service import ReplayTrainer
 from tat.learner.summary import read_scalars
-from tat.learner.training import (LossTotals, PolicyValueTrainer, PositionBatch, QTrainer, make_optimizer,
+from tat.replay.messages import Positions
+from tat.learner.training import (LossTotals, PolicyValueTrainer, QTrainer, make_optimizer,
                                   policy_loss, value_loss)
 from tat.net.network import build_model
 from tat.replay.window import MoveWindow
@@ -62,9 +63,9 @@ def test_the_policy_is_a_softmax_over_the_valid_actions_only() -> None:
     np.testing.assert_allclose(grad[0, [0, 2]], [0.5 - 0.25, 0.5 - 0.75], atol=1e-6)  # softmax - target
 
 
-def _positions(n: int, seed: int = 0) -> PositionBatch:
+def _positions(n: int, seed: int = 0) -> Positions:
     eps = [make_episode("p", seed + i, moves=n // 4) for i in range(4)]
-    return PositionBatch.from_episodes(eps)
+    return Positions.from_episodes(eps)
 
 
 def test_a_few_train_steps_reduce_the_loss_on_a_fixed_batch() -> None:
@@ -81,7 +82,7 @@ def test_a_few_train_steps_reduce_the_loss_on_a_fixed_batch() -> None:
 
 def test_positions_of_episodes_carry_their_returns_to_go() -> None:
     eps = [make_episode("p", 1, moves=3), make_episode("p", 2, moves=2)]
-    batch = PositionBatch.from_episodes(eps)
+    batch = Positions.from_episodes(eps)
     assert len(batch) == 5
     np.testing.assert_allclose(batch.values, [2.5, 1.5, 0.5, 1.5, 0.5])  # rewards 1, 1, 0.5
     np.testing.assert_array_equal(batch.maps[3], eps[1].maps[0])

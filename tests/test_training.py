@@ -12,7 +12,8 @@ import pytest
 
 from learnutil import play_uniform
 from tat.net.architecture import preset
-from tat.learner.training import LossTotals, PolicyValueTrainer, PositionBatch, WeightAverage, make_optimizer
+from tat.replay.messages import Positions
+from tat.learner.training import LossTotals, PolicyValueTrainer, WeightAverage, make_optimizer
 from tat.net.network import Inference, build_model
 from tat.sim.server import TatServer
 
@@ -26,7 +27,7 @@ def episodes(server_binary):
     with TatServer(binary=server_binary, seed=11) as server:
         eps = [play_uniform(("127.0.0.1", server.port), "t", i, 10_000, rng) for i in range(70)]
     assert all(e.terminal for e in eps)
-    return PositionBatch.from_episodes(eps[:50]), PositionBatch.from_episodes(eps[50:])
+    return Positions.from_episodes(eps[:50]), Positions.from_episodes(eps[50:])
 
 
 def _trainer():
@@ -36,7 +37,7 @@ def _trainer():
     return PolicyValueTrainer(model, config, make_optimizer()), Inference(model, config), config
 
 
-def _held_out_rmse(inference: Inference, held: PositionBatch) -> float:
+def _held_out_rmse(inference: Inference, held: Positions) -> float:
     _, value = inference(held.features(), held.valid)
     return float(np.sqrt(np.mean((value - held.values) ** 2)))
 
