@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv new-venv sim deps-system test test-c test-py lint lock smoke chaos bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast lint lock smoke chaos bench run clean
 
 all: sim venv
 
@@ -68,6 +68,11 @@ test-c:
 
 test-py: sim venv
 	$(BIN)/pytest
+
+# The tests a developer runs between edits: everything but the tests marked slow (whole
+# services and systems as processes, the browser, training runs). `make test` runs them all.
+test-fast: sim venv
+	$(BIN)/pytest -m "not slow"
 
 # The whole system, tiny, as separate processes on loopback: must close the loop in 3 minutes.
 smoke: sim venv

@@ -89,12 +89,12 @@ class Actor:
     def __init__(self, inference, k: int, cfg: SearchBenchConfig, *, max_time: float = 1000.0,
                  link: bool = True, pipeline: bool = True, batch_server: bool = True) -> None:
         from tat.actor.config import expi
-        from tat.actor.env import TatEnvironment
-        from tat.actor.evaluator import NetworkEvaluator
+        from tat.actor.simulator import TatEnvironment
+        from tat.actor.leaf import NetworkEvaluator
         from tat.actor.link import open_links, serve_in_batches
         from tat.actor.selfplay import BatchedSearch
         from tat.sim.client import TatClient
-        from tat.sim.server import TatServer
+        from tat.sim.launcher import TatServer
 
         self.server = TatServer(seed=cfg.seed, max_time=max_time).start()
         if batch_server:

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tat.actor.config import SearchConfig
-from tat.actor.env import RESET, Environment, Outcome
-from tat.actor.evaluator import Request
+from tat.actor.simulator import RESET, Environment, Outcome
+from tat.actor.leaf import Request
 from tat.actor.mcts import Need, Search, drive
 
 _RESET_CALL = bytes((RESET,))

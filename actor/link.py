@@ -32,7 +32,7 @@ from tat.sim.protocol import (FLAG_REJECTED, FLAG_SPARSE, FLAG_TERMINAL, FLAG_TR
                               decode_first_output, decode_observation, first_output_length,
                               message_length)
 
-from tat.actor.env import ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call
+from tat.actor.simulator import ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call
 
 BUFFER_SIZE = 1 << 16
 _REWARD = struct.Struct(">f")

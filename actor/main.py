@@ -42,15 +42,15 @@ def run(args: argparse.Namespace) -> int:
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
     try:
-        claim = claim_spool(args.spool_dir, args.actor_id, default_actor_id)  # held until the process ends
+        claim = claim_spool(args.spool, args.actor_id, default_actor_id)  # held until the process ends
     except SpoolBusy as exc:
         print(f"tat actor: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"tat actor: cannot use the spool {args.spool_dir}: {exc.strerror or exc}", file=sys.stderr)
+        print(f"tat actor: cannot use the spool {args.spool}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     try:
-        config = ActorConfig(**values(args, OPTIONS), actor_id=claim.actor_id, run=args.run)
+        config = ActorConfig(**values(args, ActorConfig, OPTIONS), actor_id=claim.actor_id, run=args.run)
     except ValueError as exc:
         print(f"tat actor: {exc}", file=sys.stderr)
         return 2

@@ -29,8 +29,8 @@ from typing import Protocol
 import numpy as np
 
 from tat.actor.config import SearchConfig
-from tat.actor.env import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
-from tat.actor.evaluator import Request
+from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
+from tat.actor.leaf import Request
 from tat.actor.redundancy import ChanceRef, RedundancyIndex
 from tat.actor.tree import (DecisionNode, add_dirichlet_noise, backup, choose_action, uct_action,
                    visit_policy)

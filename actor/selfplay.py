@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tat.actor.config import SearchConfig
-from tat.actor.env import Call, Environment, Outcome, PipelinedEnvironment, run_call
-from tat.actor.evaluator import Evaluator, Request, stack_requests
+from tat.actor.simulator import Call, Environment, Outcome, PipelinedEnvironment, run_call
+from tat.actor.leaf import Evaluator, Request, stack_requests
 from tat.actor.game import Game, Sample, Trajectory
 
 __all__ = ["BatchStats", "BatchedSearch", "Game", "Sample", "Trajectory",

@@ -219,7 +219,7 @@ def limit_threads(threads: int) -> None:
 def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive_file: Path | None = None) -> int:
     """Play until `stop`; the exit code."""
     from tat.sim.client import parse_address
-    from tat.sim.server import ServerConfig, TatServer
+    from tat.sim.launcher import ServerConfig, TatServer
 
     limit_threads(config.tf_threads)
     service = ActorService(config, session)
@@ -258,7 +258,7 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
     """EXPI/EXPIRE self-play: K searches, one network call per round."""
     from tat.actor.config import expi, expire
     from tat.actor.episodes import to_episode
-    from tat.actor.evaluator import NetworkEvaluator
+    from tat.actor.leaf import NetworkEvaluator
     from tat.actor.link import TatLink
     from tat.actor.selfplay import BatchedSearch
 

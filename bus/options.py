@@ -156,7 +156,7 @@ def add_options(parser: argparse.ArgumentParser | Any, cls: type, names: Iterabl
                 flags: Mapping[str, str] | None = None, defaults: Mapping[str, Any] | None = None,
                 shown_defaults: Mapping[str, Any] | None = None) -> None:
     """Add field `names` of config dataclass `cls` to `parser` (or an argument group) as
-    options whose dest is the field's name. `flags` renames a flag here (`tat run
+    options whose dest is the flag's name (`dest_of`; `values` maps them back). `flags` renames a flag here (`tat run
     --eval-episodes` for EvalConfig.episodes: dest eval_episodes); `defaults` replaces a
     field's default; `shown_defaults` what --help says the default is, where the parsed
     default is a marker (`tat run` parses None for "not given", to resume with the saved)."""
@@ -169,7 +169,7 @@ def add_options(parser: argparse.ArgumentParser | Any, cls: type, names: Iterabl
         required = name not in defaults and not has_default(cls, name)
         default = None if required else defaults[name] if name in defaults else default_of(cls, name)
         told = shown_defaults[name] if name in shown_defaults else default
-        kwargs: dict[str, Any] = dict(dest=flag[2:].replace("-", "_") if name in flags else name,
+        kwargs: dict[str, Any] = dict(dest=flag[2:].replace("-", "_"),
                                       default=default, required=required,
                                       help=help_text(cls, name, told, docs) if not required else
                                       help_text(cls, name, None, docs))
@@ -184,9 +184,14 @@ def add_options(parser: argparse.ArgumentParser | Any, cls: type, names: Iterabl
         parser.add_argument(flag, **kwargs)
 
 
-def values(args: argparse.Namespace, names: Iterable[str]) -> dict[str, Any]:
-    """The parsed values of `names` (the dests `add_options` gave them), to build a config."""
-    return {name: getattr(args, name) for name in names}
+def dest_of(cls: type, name: str) -> str:
+    """Where argparse puts field `name`: its flag's name (`args.spool` for --spool)."""
+    return flag_of(cls, name)[2:].replace("-", "_")
+
+
+def values(args: argparse.Namespace, cls: type, names: Iterable[str]) -> dict[str, Any]:
+    """The parsed values of fields `names` of `cls`, by field name, to build a config."""
+    return {name: getattr(args, dest_of(cls, name)) for name in names}
 
 
 def argv(config: Any, names: Iterable[str]) -> list[str]:

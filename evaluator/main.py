@@ -150,7 +150,7 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
     from tat.evaluator.service import play_greedy
     from tat.net.network import WeightsMismatch
     from tat.net.weights import Networks
-    from tat.sim.server import ServerConfig, TatServer
+    from tat.sim.launcher import ServerConfig, TatServer
 
     try:
         name, inference = Networks().load(weights)
@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
     try:
-        config = EvalConfig(**values(args, OPTIONS), store=args.store, run=args.run)
+        config = EvalConfig(**values(args, EvalConfig, OPTIONS), store=args.store, run=args.run)
     except ValueError as exc:
         raise SystemExit(f"tat eval: {exc}") from None
     stop = stop_on_signals()

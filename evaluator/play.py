@@ -18,7 +18,7 @@ from tat.evaluator.config import EvalConfig
 from tat.sim.arguments import positive_float
 from tat.sim.play import HELP, PlayConfig, Pilot, play
 from tat.sim.protocol import Observation
-from tat.sim.server import ServerError
+from tat.sim.launcher import ServerError
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

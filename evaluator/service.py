@@ -26,7 +26,7 @@ from tat.bus.schemas import EvalResult, Metrics, Weights, encode
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 from tat.sim.protocol import INPUT_RESET
-from tat.sim.server import ServerConfig, TatServer
+from tat.sim.launcher import ServerConfig, TatServer
 from tat.net.weights import Networks, WeightsFeed
 from tat.evaluator.config import EvalConfig
 from tat.evaluator.kept import KeptWeights

@@ -32,7 +32,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def config_from_args(args: argparse.Namespace) -> LearnerConfig:
     """The LearnerConfig of parsed `tat learner` arguments (ValueError on bad values)."""
     from tat.bus.options import values
-    return LearnerConfig(**values(args, OPTIONS), run=args.run)
+    return LearnerConfig(**values(args, LearnerConfig, OPTIONS), run=args.run)
 
 
 def run(args: argparse.Namespace) -> int:

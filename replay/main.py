@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     configure_logging(args.verbose)
     from tat.bus.options import values
     try:
-        config = ReplayConfig(**values(args, OPTIONS), run=args.run)
+        config = ReplayConfig(**values(args, ReplayConfig, OPTIONS), run=args.run)
     except ValueError as exc:
         raise SystemExit(f"tat replay: {exc}") from None
     try:

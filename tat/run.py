@@ -20,7 +20,7 @@ from pathlib import Path
 from tat.actor.config import check_rollout_flags
 from tat.actor.service import ActorConfig
 from tat.bus.access import AccessFiles, write_access
-from tat.bus.options import add_options, argv, default_of, option
+from tat.bus.options import add_options, argv, default_of, dest_of, flag_of, option
 from tat.bus.schemas import AGENTS
 from tat.bus.wire import NAME
 from tat.evaluator.config import EvalConfig
@@ -351,14 +351,15 @@ def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
     owners = {ours: (owner, theirs) for ours, owner, theirs in reversed(FORWARDED)}  # the first owner's help
     for name in RUN_FLAGS:
         owner, theirs = owners.get(name, (RunConfig, name))
-        rename = {theirs: "--" + name.replace("_", "-")} if theirs != name else {}
+        rename = {theirs: flag_of(RunConfig, name)} if owner is not RunConfig else {}
         add_options(p, owner, (theirs,), flags=rename, defaults={theirs: None},
                     shown_defaults={theirs: getattr(d, name)})
 
 
 def given(args: argparse.Namespace) -> dict[str, object]:
     """The run settings the command line (or a TAT_* variable) asked for."""
-    out = {name: getattr(args, name) for name in RUN_FLAGS if getattr(args, name, None) is not None}
+    asked = {name: getattr(args, dest_of(RunConfig, name), None) for name in RUN_FLAGS}
+    out = {name: value for name, value in asked.items() if value is not None}
     if getattr(args, "port", None) is not None:
         out["port"] = args.port
     if getattr(args, "dashboard", None) is not None:
@@ -412,7 +413,7 @@ def resolve(args: argparse.Namespace, base: RunConfig) -> tuple[RunConfig, bool]
     saved = load_saved(fresh.root)
     if saved is None:
         return fresh, False
-    flags = {name: "--dir" if name == "directory" else "--" + name.replace("_", "-") for name in RUN_FLAGS}
+    flags = {name: flag_of(RunConfig, name) for name in RUN_FLAGS}
     clash = {k: v for k, v in asked.items()
              if k not in SAFE_ON_RESUME and k != "directory" and getattr(saved, k) != v}
     if clash:

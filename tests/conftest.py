@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tat.sim.server import DEFAULT_BINARY, REPO_ROOT, ServerNotFoundError, TatServer, find_binary
+from tat.sim.launcher import DEFAULT_BINARY, REPO_ROOT, ServerNotFoundError, TatServer, find_binary
 
 BUILD_TIMEOUT = 300
 

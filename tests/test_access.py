@@ -18,9 +18,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from busutil import PYTHON, endpoint, free_port, stop, tat_process, wait_until
+from support.bus import PYTHON, endpoint, free_port, stop, tat_process, wait_until
 from tat.bus.access import ROLES, AccessFiles, access_control, write_access, write_tls
 from tat.bus.session import Keys, authenticate, make_config, put_reliable, reliable_publisher, trust
+
+pytestmark = pytest.mark.slow  # `make test-fast` leaves it out
 
 RUN = "acl"
 KEYS = Keys(RUN)

@@ -11,7 +11,7 @@ import pytest
 from tat.actor.config import expire
 from tat.actor.dqn_play import epsilon, epsilon_greedy
 from tat.actor.episodes import to_episode
-from tat.actor.evaluator import UniformEvaluator
+from support.toy import UniformEvaluator
 from tat.actor.link import open_links
 from tat.actor.selfplay import BatchedSearch
 from tat.bus.schemas import Episode, decode, encode
@@ -51,6 +51,7 @@ def test_a_searched_game_becomes_a_valid_replay_episode(server) -> None:
         assert np.allclose(back.policies.sum(axis=1), 1.0)
 
 
+@pytest.mark.slow
 def test_the_dqn_loop_closes() -> None:
     out = subprocess.run([sys.executable, "-m", "tat.cli", "smoke", "--agent", "dqn", "--timeout", "150"],
                          capture_output=True, text=True, timeout=240)

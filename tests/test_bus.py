@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from busutil import endpoint, free_port, make_episode, start_router, stop, wait_until
+from support.bus import endpoint, free_port, make_episode, start_router, stop, wait_until
 from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
 from tat.net.weights import WeightsFeed

@@ -10,8 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from busutil import PYTHON
+from support.bus import PYTHON
 from tat.chaos import KINDS, ChaosConfig, schedule
+
+pytestmark = pytest.mark.slow  # `make test-fast` leaves it out
 
 
 def test_the_schedule_is_seeded_spaced_and_covers_every_kind() -> None:

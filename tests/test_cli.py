@@ -5,6 +5,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 from tat.cli import COMMANDS, apply_environment, build_parser
 
 
@@ -58,6 +60,7 @@ def test_user_errors_are_one_line_without_a_traceback(tmp_path) -> None:
         assert done.returncode != 0 and expected in done.stderr and "Traceback" not in done.stderr, (argv, done.stderr)
 
 
+@pytest.mark.slow
 def test_no_router_is_one_clear_line_without_tensorflow_noise(tmp_path) -> None:
     """A service that cannot reach its router says so in one line (no zenoh trace, no
     TensorFlow start-up lines) and exits non-zero; a taken port likewise for the router."""

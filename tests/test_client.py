@@ -9,7 +9,7 @@ import pytest
 
 from tat.sim.client import ConnectionClosedError, TatClient
 from tat.sim.protocol import INPUT_RESET, INPUT_RESTORE, INPUT_SAVE, Action, Building, building_byte
-from tat.sim.server import TatServer
+from tat.sim.launcher import TatServer
 
 INITIAL_VALID = [0, 1, 2, 3, 4, 5, 8]  # 30 gold at an empty [6, 6]: moves, house (10), wall (20)
 
@@ -146,7 +146,7 @@ def test_server_gone_raises(start_server: Callable[..., TatServer]) -> None:
 
 
 def test_missing_binary_says_how_to_build(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from tat.sim.server import ServerNotFoundError, find_binary
+    from tat.sim.launcher import ServerNotFoundError, find_binary
 
     monkeypatch.setenv("TAT_SERVER", str(tmp_path / "nope"))
     with pytest.raises(ServerNotFoundError, match=r"make -C .*sim"):
@@ -156,7 +156,7 @@ def test_missing_binary_says_how_to_build(tmp_path, monkeypatch: pytest.MonkeyPa
 
 
 def test_env_var_selects_binary(server_binary, monkeypatch: pytest.MonkeyPatch) -> None:
-    from tat.sim.server import find_binary
+    from tat.sim.launcher import find_binary
 
     monkeypatch.setenv("TAT_SERVER", str(server_binary))
     assert find_binary() == server_binary

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from dashutil import actor_values, get_json, request, serve_recorded
-from learnutil import play_uniform
+from support.dashboard import actor_values, get_json, request, serve_recorded
+from support.learn import play_uniform
 from tat.bus.session import Keys, make_config, put_lossy, put_reliable
 from tat.cli import build_parser
 from tat.dashboard.board import EpisodeShelf, NoSuchEpisode
@@ -34,7 +34,7 @@ STATIC = Path(__file__).resolve().parent.parent / "dashboard" / "static"
 
 @pytest.fixture(scope="module")
 def episode(server_binary: Path):  # type: ignore[no-untyped-def]
-    from tat.sim.server import TatServer
+    from tat.sim.launcher import TatServer
     with TatServer(binary=server_binary, seed=3) as server:
         return play_uniform(server.address, "actor-0", 1, 40, np.random.default_rng(2))
 

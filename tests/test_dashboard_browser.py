@@ -3,7 +3,7 @@
 A small run (router, replay, learner with --network tiny and --dashboard on a free port,
 evaluator, one actor with --games 2 --nodes 8), every one a `tat` process as `tat smoke`
 starts them, and headless Chromium (Debian's `chromium`) on the learner's page. The tests
-read the live DOM over the DevTools protocol (`cdp.py`): the evaluation chart has points,
+read the live DOM over the DevTools protocol (`support/cdp.py`): the evaluation chart has points,
 the actors table lists the actors that are running, the board shows the main building at
 [6, 11], the buttons step through the episode; then a second actor starts and stops and the
 same page, never reloaded, lists it and marks it stale. One screenshot per run is kept as
@@ -19,15 +19,16 @@ from pathlib import Path
 
 import pytest
 
-from dashutil import ARTIFACTS, dump_dom, find_chromium, get_json
+from support.dashboard import ARTIFACTS, dump_dom, find_chromium, get_json
 from tat.bus.monitor import STALE_S
 from tat.run import RunConfig, dashboard_url, report_dead, start_system
 from tat.supervise import free_port
 from tat.supervise import Child, Supervisor
 
 CHROMIUM = find_chromium()
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not found: `make deps-system` (as root) installs "
-                                                          "Debian's chromium, or set CHROMIUM=/path/to/chrome")
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(CHROMIUM is None, reason="chromium not found: `make deps-system` (as root) installs "
+                                                          "Debian's chromium, or set CHROMIUM=/path/to/chrome")]
 READY_S = 240.0
 """Seconds the run gets to have an evaluation, a live actor and a finished episode."""
 
@@ -80,7 +81,7 @@ def live_run(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> I
 
 @pytest.fixture(scope="module")
 def browser(live_run: LiveRun) -> Iterator:  # type: ignore[no-untyped-def]
-    from cdp import Browser
+    from support.cdp import Browser
     with Browser(CHROMIUM, width=1480, height=1300) as b:  # type: ignore[arg-type]
         b.open(live_run.url)
         b.wait("document.readyState === 'complete'", 20)

@@ -23,10 +23,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from deployutil import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags,
+from support.deploy import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags,
                         dockerfile_stages, image_uid, load_compose, registered_commands)
 from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access
-from tat.sim.server import ENV_BINARY
+from tat.sim.launcher import ENV_BINARY
 
 HEALTHCHECK = DEPLOY / "healthcheck.py"
 

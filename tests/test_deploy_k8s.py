@@ -15,7 +15,7 @@ import pytest
 import yaml
 from pydantic import ValidationError  # the kubernetes client's models are pydantic models
 
-from deployutil import DEPLOY, SERVICES, allowed_env, dockerfile_stages, image_uid, load_compose
+from support.deploy import DEPLOY, SERVICES, allowed_env, dockerfile_stages, image_uid, load_compose
 from tat.bus.access import SERVICE_ROLES, AccessFiles
 
 K8S = DEPLOY / "k8s"

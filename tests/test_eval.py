@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from busutil import endpoint, free_port, start_router, stop, tat_process, wait_until
+from support.bus import endpoint, free_port, start_router, stop, tat_process, wait_until
 from tat.bus.session import Keys, make_config, payload_of, reliable_publisher, serve_latest
 from tat.learner.config import network_config
 from tat.evaluator.curve import format_summary, half_width, summarise
@@ -26,7 +26,7 @@ from tat.bus.schemas import EvalResult, Weights, decode, encode
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
 
 def _weights(agent: str, version: int, seed: int, train_time: float = 0.0) -> Weights:

@@ -16,7 +16,7 @@ from tat.evaluator.kept import KeptWeights
 from tat.net.network import Inference, build_model, get_weights
 from tat.bus.schemas import Weights
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 
 def _weights(version: int, seed: int) -> Weights:

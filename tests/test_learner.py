@@ -18,8 +18,8 @@ import pytest
 import tensorflow as tf
 import zenoh
 
-from busutil import endpoint, free_port, make_episode, start_router, stop, wait_until
-from learnutil import play_uniform, publish_episodes, start_learner, start_replay, wait_version
+from support.bus import endpoint, free_port, make_episode, start_router, stop, wait_until
+from support.learn import play_uniform, publish_episodes, start_learner, start_replay, wait_version
 from tat.bus.session import Keys, make_config, payload_of
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError
@@ -35,7 +35,7 @@ from tat.learner.training import (LossTotals, PolicyValueTrainer, QTrainer, make
 from tat.net.network import build_model
 from tat.replay.window import MoveWindow
 from tat.bus.schemas import Episode, Metrics, decode
-from tat.sim.server import TatServer
+from tat.sim.launcher import TatServer
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -310,6 +310,7 @@ def _checkpointed_version(directory: Path) -> int | None:
     return None if found is None else found[1].meta["progress"]["version"]
 
 
+@pytest.mark.slow
 def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) -> None:
     keys, tmp, log = Keys("pv"), cluster.tmp, cluster.tmp / "learner-pv.log"
     ckpt, tb = tmp / "ckpt-pv", tmp / "tb-pv"
@@ -359,6 +360,7 @@ def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) 
     assert meta["agent"] == "expire" and meta["network"] == "tiny" and meta["progress"]["steps"] >= 2
 
 
+@pytest.mark.slow
 def test_a_dqn_learner_trains_on_transitions_and_syncs_its_target(cluster: Cluster) -> None:
     keys, log = Keys("dqn"), cluster.tmp / "learner-dqn.log"
     metrics: list[Metrics] = []
@@ -380,6 +382,7 @@ def test_a_dqn_learner_trains_on_transitions_and_syncs_its_target(cluster: Clust
         sub.undeclare()
 
 
+@pytest.mark.slow
 def test_a_continuous_learner_stays_within_its_replay_ratio(cluster: Cluster) -> None:
     keys, log = Keys("cont"), cluster.tmp / "learner-cont.log"
     metrics: list[Metrics] = []
@@ -404,6 +407,7 @@ def test_a_continuous_learner_stays_within_its_replay_ratio(cluster: Cluster) ->
         sub.undeclare()
 
 
+@pytest.mark.slow
 def test_bad_flags_fail_with_a_clear_message() -> None:
     for flags, message in ((["--batch-size", "0"], "batch_size must be > 0"),
                            (["--dashboard", "nowhere"], "is not host:port")):

@@ -8,7 +8,7 @@ import threading
 import numpy as np
 import pytest
 
-from tat.actor.env import RESTORE, SAVE, ActionRejected, TatEnvironment
+from tat.actor.simulator import RESTORE, SAVE, ActionRejected, TatEnvironment
 from tat.actor.link import RawOutcome, TatLink, encode_raw, open_links
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch, to_tensor

@@ -4,12 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mdps import GAMBLE, run_search
+from support.mdps import GAMBLE, run_search
 from tat.actor.config import expi, expire
-from tat.actor.evaluator import NetworkEvaluator, UniformEvaluator
+from tat.actor.leaf import NetworkEvaluator
+from support.toy import UniformEvaluator
 from tat.actor.mcts import Search
 from tat.actor.selfplay import Game
-from tat.actor.toy import ModelEnvironment, OracleEvaluator, TableMDP, exact_q_values
+from support.toy import ModelEnvironment, OracleEvaluator, TableMDP, exact_q_values
 from tat.actor.tree import subtree
 
 

@@ -51,7 +51,7 @@ def parser() -> argparse.ArgumentParser:
 def test_a_field_is_an_option_with_its_type_default_and_first_sentence_as_help() -> None:
     p = parser()
     args = p.parse_args(["--store", "here"])
-    assert values(args, NAMES) == dict(store=Path("here"), games=16, rate=0.5, address="127.0.0.1:8080",
+    assert values(args, Example, NAMES) == dict(store=Path("here"), games=16, rate=0.5, address="127.0.0.1:8080",
                                        seed=None, loud=False, kind="a")
     text = " ".join(p.format_help().split())
     assert "--store DIR where it goes" in text and "second sentence" not in text
@@ -67,7 +67,7 @@ def test_a_field_is_an_option_with_its_type_default_and_first_sentence_as_help()
 def test_values_are_parsed_and_checked_by_argparse() -> None:
     args = parser().parse_args(["--store", "s", "--games", "3", "--rate", "0.25", "--address", "off", "--seed", "7",
                                 "--loud", "--type", "b"])
-    assert Example(**values(args, NAMES)) == Example(Path("s"), 3, 0.25, None, 7, True, "b")
+    assert Example(**values(args, Example, NAMES)) == Example(Path("s"), 3, 0.25, None, 7, True, "b")
     for bad in (["--games", "many"], ["--type", "c"], []):  # not an int, not a choice, --store missing
         with pytest.raises(SystemExit):
             parser().parse_args(["--store", "s", *bad] if bad else [])
@@ -75,7 +75,7 @@ def test_values_are_parsed_and_checked_by_argparse() -> None:
 
 def test_argv_is_the_inverse_of_parsing() -> None:
     for config in (Example(Path("x")), Example(Path("/tmp/y z"), 1, 1e-3, None, 0, True, "b")):
-        assert Example(**values(parser().parse_args(argv(config, NAMES)), NAMES)) == config
+        assert Example(**values(parser().parse_args(argv(config, NAMES)), Example, NAMES)) == config
     assert "--address" not in argv(Example(Path("x"), address=None), ("seed",))
     assert argv(Example(Path("x"), address=None), ("address",)) == ["--address", "off"]
 
@@ -121,7 +121,7 @@ def test_each_service_parses_back_the_config_it_was_given(command: str, cls: typ
                                                           config: object) -> None:
     extra = {"actor": ["--id", "a"], "eval": ["--store", "e"]}.get(command, [])
     args = build_parser({}).parse_args([command, *argv(config, names), *extra])
-    rebuilt = cls(**values(args, names), **{k: getattr(config, k) for k in ("actor_id", "store")
+    rebuilt = cls(**values(args, cls, names), **{k: getattr(config, k) for k in ("actor_id", "store")
                                             if hasattr(config, k) and k not in names})
     assert rebuilt == config
 
@@ -131,7 +131,7 @@ def test_each_service_defaults_to_its_config_defaults(command: str, cls: type, n
     required = {"replay": ["--store", "r"]}.get(command, [])
     args = build_parser({}).parse_args([command, *required])
     defaults = {"store": Path("r")} if command == "replay" else {}
-    built = cls(**values(args, names), **({"actor_id": "a"} if cls is ActorConfig else {}))
+    built = cls(**values(args, cls, names), **({"actor_id": "a"} if cls is ActorConfig else {}))
     expected = cls(**defaults, **({"actor_id": "a"} if cls is ActorConfig else {}))
     if cls is LearnerConfig:  # `tat learner` serves its dashboard on loopback unless told otherwise
         expected = replace(expected, dashboard=learner_main.DEFAULT_DASHBOARD)

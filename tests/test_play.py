@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # `make test-fast` leaves it out
+
 ROW = re.compile(r"^\s*(\d{1,2})  ([.MHTEW1-9+]{13})")
 STATUS = re.compile(r"time\s+([\d.]+) s\s+gold\s+([\d.]+)")
 TARGET = re.compile(r"target \[(\d+), (\d+)\]")

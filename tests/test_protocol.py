@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from tat.sim import protocol as p
-from tat.sim.protocol import Decoder, ProtocolError, decode_first_output, decode_observation, encode_input
+from support.decoder import Decoder
+from tat.sim.protocol import ProtocolError, decode_first_output, decode_observation, encode_input
 
 FIRST = bytes([13, 10, 5]) + struct.pack(">5f", 500, 100, 500, 100, 500)
 

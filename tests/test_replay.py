@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from busutil import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
+from support.bus import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
 from tat.supervise import WaitTimeout
 from tat.bus.session import BusError, Keys, make_config, payload_of, query, reliable_publisher
 from tat.replay.client import ReplayClient, ReplayError
@@ -315,6 +315,7 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
         subprocess.run(["umount", "-l", str(mount)], check=False)
 
 
+@pytest.mark.slow
 def test_a_full_disk_stops_the_acks_with_one_line_and_storing_resumes_when_space_returns(
         small_disk: Path, tmp_path: Path) -> None:
     port = free_port()

@@ -23,7 +23,7 @@ from tat.sim.protocol import (
     RolloutPolicy,
     rollout_input,
 )
-from tat.sim.server import TatServer
+from tat.sim.launcher import TatServer
 
 IDLE_MEAN = 25.72  # docs/benchmarks.md, survival baselines over 1000 episodes
 RANDOM_MEAN = 26.27

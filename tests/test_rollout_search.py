@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from tat.actor.config import expi
-from tat.actor.env import RolloutEnvironment, TatEnvironment
-from tat.actor.evaluator import UniformEvaluator, evaluate_requests
+from tat.actor.simulator import RolloutEnvironment, TatEnvironment
+from tat.actor.leaf import evaluate_requests
+from support.toy import UniformEvaluator
 from tat.actor.link import TatLink
 from tat.actor.mcts import Search
 from tat.sim.client import TatClient

@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 
 from tat.actor.config import expire
-from tat.actor.env import Environment, TatEnvironment
-from tat.actor.evaluator import NetworkEvaluator
+from tat.actor.simulator import Environment, TatEnvironment
+from tat.actor.leaf import NetworkEvaluator
 from tat.actor.selfplay import BatchedSearch
 
 
 @pytest.fixture
 def client():
     from tat.sim.client import TatClient
-    from tat.sim.server import ServerNotFoundError, find_binary
+    from tat.sim.launcher import ServerNotFoundError, find_binary
 
     try:
         find_binary()

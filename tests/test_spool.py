@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from busutil import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
+from support.bus import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
 from tat.actor.spool import LEDGER, SUFFIX, TMP_PREFIX, Spool, SpoolBusy, SpooledSender, claim_spool
 from tat.replay.store import FILENAME
 from tat.bus.schemas import Ack, Episode, SchemaError, decode
@@ -112,6 +112,7 @@ def _replay(store: Path, port: int, log: Path) -> subprocess.Popen:
                         "--id", "r0", "--metrics-interval", "1"], log)
 
 
+@pytest.mark.slow
 def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> None:
     count = 150
     port = free_port()
@@ -122,7 +123,7 @@ def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> No
     try:
         wait_until(lambda: "ready" in (tmp_path / "replay.log").read_text(), 15, "the replay")
         publisher = subprocess.Popen(
-            [PYTHON, str(HERE / "busutil.py"), "publish", "--connect", endpoint(port), "--run", "crash",
+            [PYTHON, str(HERE / "support" / "bus.py"), "publish", "--connect", endpoint(port), "--run", "crash",
              "--actor", "spooler", "--spool", str(tmp_path / "spool"), "--count", str(count),
              "--interval", "0.02", "--retry-after", "0.5", "--timeout", "40"],
             stdout=subprocess.PIPE, stderr=open(tmp_path / "publisher.log", "wb"))

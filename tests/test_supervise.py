@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from busutil import free_port
+from support.bus import free_port
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, port_open, wait_for
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 def test_only_exits_in_a_row_soon_after_a_start_count_as_fast_failures(tmp_path: Path) -> None:

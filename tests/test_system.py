@@ -39,7 +39,7 @@ from tat.bus.schemas import Weights, decode
 from tat.supervise import Child, Supervisor
 from tat.bus.wire import MAX_PAYLOAD
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 WAIT = 90.0
 """Seconds any one condition may take (TensorFlow imports on two busy cores)."""

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from busutil import free_port
+from support.bus import free_port
 from tat.learner.summary import ScalarWriter
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 def test_tensorboard_serves_the_runs_scalars(tmp_path: Path) -> None:

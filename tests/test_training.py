@@ -10,14 +10,14 @@ import keras
 import numpy as np
 import pytest
 
-from learnutil import play_uniform
+from support.learn import play_uniform
 from tat.net.architecture import preset
 from tat.replay.messages import Positions
 from tat.learner.training import LossTotals, PolicyValueTrainer, WeightAverage, make_optimizer
 from tat.net.network import Inference, build_model
-from tat.sim.server import TatServer
+from tat.sim.launcher import TatServer
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,7 @@ from tat.sim.protocol import (
     encode_observation,
     infected_byte,
 )
-from tat.sim.server import TatServer
+from tat.sim.launcher import TatServer
 
 VECTORS = Path(__file__).parent / "vectors"
 KNOWN_KINDS = ("field", "encode", "session")

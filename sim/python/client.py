@@ -45,7 +45,7 @@ from tat.sim.protocol import (
     message_length,
     rollout_input,
 )
-from tat.sim.server import ServerConfig, TatServer
+from tat.sim.launcher import ServerConfig, TatServer
 
 BUFFER_SIZE = 1 << 16
 MAX_PENDING = 4096

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -362,45 +361,6 @@ def decode_observation(data: bytes | bytearray | memoryview) -> Observation:
         raw=raw,
         rollout=bool(flags & FLAG_ROLLOUT),
     )
-
-
-class Decoder:
-    """Incremental decoder over a byte stream of regular outputs (for pipelined replies).
-
-    `feed` appends bytes; `next()` returns the next complete `Observation` or None. The
-    client's socket loop does the same with its own buffer; this class is for callers that
-    get bytes from elsewhere (files, other transports) and for tests.
-    """
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self._pos = 0
-
-    def feed(self, data: bytes | bytearray | memoryview) -> None:
-        """Append received bytes."""
-        if self._pos and self._pos >= len(self._buf) // 2:
-            del self._buf[: self._pos]
-            self._pos = 0
-        self._buf += data
-
-    @property
-    def buffered(self) -> int:
-        """Bytes received but not yet decoded."""
-        return len(self._buf) - self._pos
-
-    def next(self) -> Observation | None:
-        """Decode the next complete message, or None if it has not fully arrived."""
-        n = message_length(self._buf, self._pos)
-        if n is None or self.buffered < n:
-            return None
-        obs = decode_observation(memoryview(self._buf)[self._pos : self._pos + n])
-        self._pos += n
-        return obs
-
-    def __iter__(self) -> Iterator[Observation]:
-        """Yield every complete message currently buffered."""
-        while (obs := self.next()) is not None:
-            yield obs
 
 
 # === Building a message (tests, vectors, tools) =====================================

@@ -11,7 +11,7 @@ import yaml
 
 from tat.cli import build_parser
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "docker-compose.yml"
 DEPLOY = REPO / "deploy"
 

@@ -23,7 +23,7 @@ from types import TracebackType
 from typing import IO
 
 ENV_BINARY = "TAT_SERVER"
-REPO_ROOT = Path(__file__).resolve().parents[2]  # sim/python/server.py -> repo
+REPO_ROOT = Path(__file__).resolve().parents[2]  # sim/python/launcher.py -> repo
 DEFAULT_BINARY = REPO_ROOT / "sim" / "build" / "tat-server"
 
 

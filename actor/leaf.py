@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from tat.actor.env import Outcome
+from tat.actor.simulator import Outcome
 
 if TYPE_CHECKING:  # TensorFlow is imported only by those who build a network
     from tat.net.network import Inference
@@ -53,20 +53,6 @@ def stack_requests(requests: list[Request]) -> tuple[np.ndarray, np.ndarray]:
 def evaluate_requests(evaluator: Evaluator, requests: list[Request]) -> tuple[np.ndarray, np.ndarray]:
     """One evaluator call for all `requests` (stacked in order)."""
     return evaluator.evaluate(*stack_requests(requests))
-
-
-class UniformEvaluator:
-    """Uniform prior over the valid actions and a constant value: MCTS without a network."""
-
-    def __init__(self, value: float = 0.0) -> None:
-        self.value = float(value)
-        self.calls = 0
-
-    def evaluate(self, features: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self.calls += 1
-        valid = np.asarray(valid, dtype=bool)
-        counts = np.maximum(valid.sum(axis=1, keepdims=True), 1)
-        return valid / counts, np.full(valid.shape[0], self.value)
 
 
 class NetworkEvaluator:

@@ -1,6 +1,6 @@
 """Helpers for the bus, replay and spool tests: synthetic episodes, real processes, ports.
 
-Also a script: `python tests/busutil.py publish ...` is the spool-backed publisher process
+Also a script: `python tests/support/bus.py publish ...` is the spool-backed publisher process
 of test_spool.py (the actor service does not exist yet; this is its outbox alone).
 """
 from __future__ import annotations

@@ -20,7 +20,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from dashutil import CHROMIUM_FLAGS
+from support.dashboard import CHROMIUM_FLAGS
 
 
 class BrowserError(RuntimeError):

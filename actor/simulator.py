@@ -1,7 +1,7 @@
 """The environment as the search sees it: four calls and the outcome of each.
 
 Both the TAT server (through `TatEnvironment`, or the leaner `tat.actor.link.TatLink`) and
-the Python test MDPs of `tat.actor.toy` satisfy `Environment`. The search only needs, per
+the Python test MDPs of `support.toy` satisfy `Environment`. The search only needs, per
 outcome, a key that identifies the state, the reward, the valid-action mask, whether the
 episode is over and (for new nodes only) the network's input tensor, which is why
 `features()` is a method and not a field.

@@ -4,9 +4,10 @@ from __future__ import annotations
 import numpy as np
 
 from tat.actor.config import expi, expire
-from tat.actor.evaluator import NetworkEvaluator, UniformEvaluator
+from tat.actor.leaf import NetworkEvaluator
+from support.toy import UniformEvaluator
 from tat.actor.selfplay import BatchedSearch
-from tat.actor.toy import ModelEnvironment, RandomMDP
+from support.toy import ModelEnvironment, RandomMDP
 
 
 class RecordingEvaluator(UniformEvaluator):

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from busutil import endpoint, tat_process, wait_until
+from support.bus import endpoint, tat_process, wait_until
 from tat.bus.session import BusError, Keys, payload_of, query, reliable_publisher
 from tat.bus.schemas import Ack, Episode, Weights, decode, encode
 from tat.sim.client import TatClient

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from tat.actor.config import expi, expire
-from tat.actor.env import ACTION_CALLS, RESET, RESTORE, SAVE, TatEnvironment
-from tat.actor.evaluator import evaluate_requests
+from tat.actor.simulator import ACTION_CALLS, RESET, RESTORE, SAVE, TatEnvironment
+from tat.actor.leaf import evaluate_requests
 from tat.actor.selfplay import BatchedSearch, Game, run_pipelined, run_sequential
-from tat.actor.toy import ModelEnvironment, PipelinedModelEnvironment, RandomMDP
+from support.toy import ModelEnvironment, PipelinedModelEnvironment, RandomMDP
 from tat.actor.tree import subtree
 
 
@@ -116,7 +116,7 @@ def test_every_game_progresses_and_calls_have_the_promised_shape():
 
 def test_trace_count_stays_constant_over_a_whole_multi_game_run():
     from tat.net.network import Inference, NetworkConfig, build_model
-    from tat.actor.evaluator import NetworkEvaluator
+    from tat.actor.leaf import NetworkEvaluator
 
     config = NetworkConfig(board=3, planes=2, actions=4, filters=(4,), blocks_per_stage=1,
                            input_divisors=(1.0, 1.0))
@@ -177,7 +177,7 @@ def test_four_games_on_the_real_server_pipelined_equal_sequential(seeded):
 
 @pytest.mark.timeout(60)
 def test_four_games_through_the_compiled_network_on_the_server(seeded):
-    from tat.actor.evaluator import NetworkEvaluator
+    from tat.actor.leaf import NetworkEvaluator
     from tat.actor.link import open_links
     from tat.net.network import Inference, NetworkConfig, build_model
 

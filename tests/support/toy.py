@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from tat.actor.env import Call, run_call
+from tat.actor.simulator import Call, run_call
 
 State = Hashable
 
@@ -259,3 +259,17 @@ class TableMDP:
     def decode(self, features: np.ndarray) -> State:
         """The state a one-hot feature tensor stands for (for `OracleEvaluator`)."""
         return self.states[int(np.argmax(features))]
+
+
+class UniformEvaluator:
+    """Uniform prior over the valid actions and a constant value: MCTS without a network."""
+
+    def __init__(self, value: float = 0.0) -> None:
+        self.value = float(value)
+        self.calls = 0
+
+    def evaluate(self, features: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.calls += 1
+        valid = np.asarray(valid, dtype=bool)
+        counts = np.maximum(valid.sum(axis=1, keepdims=True), 1)
+        return valid / counts, np.full(valid.shape[0], self.value)
