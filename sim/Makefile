@@ -8,9 +8,10 @@ CFLAGS  := $(CSTD) $(WARN) $(OPT) -Isrc
 LDLIBS  := -lm
 
 BUILD   := build
-LIB_SRC := $(filter-out src/server.c,$(wildcard src/*.c))
+# fixtures.c (building states directly) is linked into the tests and benchmarks only.
+LIB_SRC := $(filter-out src/server.c src/fixtures.c,$(wildcard src/*.c))
 LIB_OBJ := $(LIB_SRC:src/%.c=$(BUILD)/obj/%.o)
-SAN_OBJ := $(LIB_SRC:src/%.c=$(BUILD)/san/obj/%.o)
+SAN_OBJ := $(LIB_SRC:src/%.c=$(BUILD)/san/obj/%.o) $(BUILD)/san/obj/fixtures.o
 TESTS   := $(patsubst tests/%.c,$(BUILD)/san/%,$(wildcard tests/test_*.c))
 BENCHES := $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/*.c))
 HEADERS := $(wildcard src/*.h) $(wildcard tests/*.h)
@@ -29,8 +30,8 @@ $(BUILD)/libtat.a: $(LIB_OBJ)
 $(BUILD)/tat-server: src/server.c $(BUILD)/libtat.a
 	$(CC) $(CFLAGS) $< $(BUILD)/libtat.a $(LDLIBS) -o $@
 
-$(BUILD)/%: bench/%.c $(BUILD)/libtat.a $(HEADERS)
-	$(CC) $(CFLAGS) -Ibench $< $(BUILD)/libtat.a $(LDLIBS) -o $@
+$(BUILD)/%: bench/%.c $(BUILD)/libtat.a $(BUILD)/obj/fixtures.o $(HEADERS)
+	$(CC) $(CFLAGS) -Ibench $< $(BUILD)/obj/fixtures.o $(BUILD)/libtat.a $(LDLIBS) -o $@
 
 # Tests run under AddressSanitizer + UndefinedBehaviorSanitizer.
 $(BUILD)/san/obj/%.o: src/%.c $(HEADERS)

@@ -14,6 +14,7 @@
 #include "encode.h"
 #include "protocol.h"
 #include "session.h"
+#include "fixtures.h"
 #include "world.h"
 
 static double now_s(void) {

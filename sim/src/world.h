@@ -158,18 +158,4 @@ typedef struct {
 
 bool tat_world_infected(const tat_world *world, uint32_t index, tat_infected_view *out);
 
-/* === Fixtures (tests and tools build states directly) ====================== */
-
-/* Place a building as if built now (no gold is spent; infected react, power is
- * recomputed, turrets pick their targets from rng). health <= 0 means full health.
- * False if the field is taken, is the spawner's, or type is not a building. */
-bool tat_world_put_building(tat_world *world, tat_rng *rng, int field, tat_building_type type, double health);
-/* Spawn one infected at (x, y) as a spawner (biased) or a destroyed building
- * (uniform) would: it charges the closest building it sees or starts roaming. */
-bool tat_world_spawn_infected(tat_world *world, tat_rng *rng, double x, double y, bool biased);
-/* Set a building's current health (0 < health <= max), the main building's too. */
-bool tat_world_set_health(tat_world *world, int field, double health);
-void tat_world_set_gold(tat_world *world, double gold);
-bool tat_world_set_target(tat_world *world, int x, int y);
-
 #endif

@@ -13,6 +13,7 @@
 
 #include <string.h>
 
+#include "fixtures.h"
 #include "world.h"
 
 #define BOARD_LETTERS "MHTEW" /* indexed by tat_building_type */

@@ -2,6 +2,7 @@
 #ifndef TAT_TEST_WORLDS_H
 #define TAT_TEST_WORLDS_H
 
+#include "fixtures.h"
 #include "world_internal.h"
 
 typedef struct {
