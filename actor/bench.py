@@ -26,7 +26,13 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from tat.actor.config import SearchConfig
+from tat.actor.config import SearchConfig, expi
+from tat.actor.leaf import NetworkEvaluator
+from tat.actor.link import open_links, serve_in_batches
+from tat.actor.selfplay import BatchedSearch
+from tat.actor.simulator import TatEnvironment
+from tat.sim.client import TatClient
+from tat.sim.launcher import TatServer
 
 THESIS_EPISODE_S = 8 * 60 + 53  # §8.2.2: one EXPI episode took 8 min 53 s
 
@@ -88,13 +94,6 @@ class Actor:
 
     def __init__(self, inference, k: int, cfg: SearchBenchConfig, *, max_time: float = 1000.0,
                  link: bool = True, pipeline: bool = True, batch_server: bool = True) -> None:
-        from tat.actor.config import expi
-        from tat.actor.simulator import TatEnvironment
-        from tat.actor.leaf import NetworkEvaluator
-        from tat.actor.link import open_links, serve_in_batches
-        from tat.actor.selfplay import BatchedSearch
-        from tat.sim.client import TatClient
-        from tat.sim.launcher import TatServer
 
         self.server = TatServer(seed=cfg.seed, max_time=max_time).start()
         if batch_server:

@@ -1,9 +1,16 @@
-"""Configuration of the expecti-max search (EXPI) and its redundancy check (EXPIRE)."""
+"""Configuration of the expecti-max search (EXPI), its redundancy check (EXPIRE) and the actor.
+
+Light on purpose (no TensorFlow, Keras or zenoh): `tat --help` and `tat run` read it."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import os
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
 
+from tat.bus.options import option
+from tat.bus.schemas import AGENTS
 
 ROLLOUT_POLICIES = {0: "idle", 1: "random"}
 """tat-server's rollout policies by id (the ROLLOUT input's low bits, docs/protocol.md)."""
@@ -69,3 +76,58 @@ def expi(**overrides) -> SearchConfig:
 def expire(**overrides) -> SearchConfig:
     """The EXPIRE agent's search (§7.2): EXPI plus the redundancy check."""
     return SearchConfig(redundancy=True, **overrides)
+
+
+def default_actor_id() -> str:
+    """host-pid: unique per container or process, stable within a process's life."""
+    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname())[:40] or "actor"
+    return f"{host}-{os.getpid()}"
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """What `tat actor` needs beyond the bus session; each field with a docstring below is
+    also its command-line option (`tat.bus.options`, `tat.actor.main.OPTIONS`)."""
+
+    agent: str = option("expire", choices=AGENTS)
+    """expi, expire (search) or dqn (ε-greedy on Q)."""
+    games: int = 16
+    """K: games played at once, one network call per round for all of them."""
+    nodes: int = SearchConfig.nodes_per_move
+    """M: decision nodes per move (§8.2.2)."""
+    rollout_weight: float = option(SearchConfig.rollout_weight, metavar="LAMBDA")
+    """lambda: leaf value = (1 - lambda) x network + lambda x the return of a rollout tat-server
+    plays from the leaf (0: the network alone, as the thesis)."""
+    rollout_policy: int = option(SearchConfig.rollout_policy, choices=tuple(sorted(ROLLOUT_POLICIES)))
+    """The rollouts' default policy: 0 idle, 1 uniformly random."""
+    actor_id: str = field(default_factory=default_actor_id)
+    """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
+    run: str = "default"
+    """Run name: every key is under tat/<run>/."""
+    sim: str | None = option(None, metavar="HOST:PORT")
+    """host:port of a running tat-server (default: start a private one)."""
+    spool_dir: Path = option(Path("spool"), flag="--spool", metavar="DIR")
+    """Episodes wait in a folder under here until the replay acknowledges them."""
+    dt: float = 1.0
+    """Seconds per step."""
+    max_time: float = 1000.0
+    """Episode cut in seconds."""
+    seed: int | None = None
+    """Seeds the server and the search (default: fresh entropy)."""
+    heartbeat_s: float = option(5.0, flag="--heartbeat", metavar="SECONDS")
+    """Seconds between heartbeats."""
+    retry_after_s: float = 10.0
+    """Resend an unacknowledged episode after this long."""
+    tf_threads: int = option(1, metavar="N")
+    """TensorFlow's intra- and inter-op threads, 0 = one per core. One is faster
+    for the actor's K-row network calls even with idle cores, and N actors then share the
+    cores without oversubscribing them (docs/benchmarks.md, the loop section)."""
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"--agent must be one of {AGENTS}, not {self.agent!r}")
+        if self.games < 1 or self.nodes < 1:
+            raise ValueError("--games and --nodes must be at least 1")
+        check_rollout_flags(self.rollout_weight, self.rollout_policy)
+        if self.tf_threads < 0:
+            raise ValueError("--tf-threads must be >= 0")

@@ -2,7 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
+from tat.actor.config import ActorConfig, default_actor_id
+from tat.actor.service import run_actor
+from tat.actor.spool import SpoolBusy, claim_spool
+from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
+from tat.bus.options import add_options, values
+from tat.bus.session import add_session_args, config_from_args, name_type, open_session
 
 OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "sim", "spool_dir", "dt", "max_time",
            "seed", "heartbeat_s", "tf_threads")
@@ -10,10 +17,7 @@ OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "sim",
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from tat.bus.options import add_options
-    from tat.bus.session import add_session_args, name_type
 
-    from tat.actor.service import ActorConfig
 
     p = subparsers.add_parser(
         "actor", help="play self-play games and publish them to the replay",
@@ -29,15 +33,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
 
 
-    from tat.bus.session import config_from_args, open_session
-    from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 
-    from tat.actor.service import ActorConfig, default_actor_id, run_actor
-    from tat.actor.spool import SpoolBusy, claim_spool
-    from tat.bus.options import values
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)

@@ -10,8 +10,6 @@ network instead of searching (`tat.actor.dqn_play`)."""
 from __future__ import annotations
 
 import logging
-import os
-import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,71 +17,22 @@ from pathlib import Path
 
 import numpy as np
 
-from tat.bus.session import Keys, put_lossy
-from tat.bus.schemas import Metrics, encode
-from tat.net.weights import Networks, WeightsFeed
-from tat.bus.schemas import AGENTS
+from tat.actor.config import ActorConfig, expi, expire
+from tat.actor.episodes import to_episode
+from tat.actor.leaf import NetworkEvaluator
+from tat.actor.dqn_play import play_dqn
+from tat.actor.link import TatLink, serve_in_batches
+from tat.actor.selfplay import BatchedSearch
+from tat.actor.spool import BusSender, Spool
 from tat.bus.lifecycle import AliveFile, process_values
-from tat.actor.config import ROLLOUT_POLICIES, SearchConfig, check_rollout_flags
-from tat.bus.options import option
+from tat.bus.schemas import Metrics, encode
+from tat.bus.session import Keys, put_lossy
+from tat.net.weights import Networks, WeightsFeed
+from tat.sim.client import parse_address
+from tat.sim.launcher import ServerConfig, TatServer
 
 log = logging.getLogger(__name__)
 
-
-
-def default_actor_id() -> str:
-    """host-pid: unique per container or process, stable within a process's life."""
-    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname())[:40] or "actor"
-    return f"{host}-{os.getpid()}"
-
-
-@dataclass(frozen=True)
-class ActorConfig:
-    """What `tat actor` needs beyond the bus session; each field with a docstring below is
-    also its command-line option (`tat.bus.options`, `tat.actor.main.OPTIONS`)."""
-
-    agent: str = option("expire", choices=AGENTS)
-    """expi, expire (search) or dqn (ε-greedy on Q)."""
-    games: int = 16
-    """K: games played at once, one network call per round for all of them."""
-    nodes: int = SearchConfig.nodes_per_move
-    """M: decision nodes per move (§8.2.2)."""
-    rollout_weight: float = option(SearchConfig.rollout_weight, metavar="LAMBDA")
-    """lambda: leaf value = (1 - lambda) x network + lambda x the return of a rollout tat-server
-    plays from the leaf (0: the network alone, as the thesis)."""
-    rollout_policy: int = option(SearchConfig.rollout_policy, choices=tuple(sorted(ROLLOUT_POLICIES)))
-    """The rollouts' default policy: 0 idle, 1 uniformly random."""
-    actor_id: str = field(default_factory=default_actor_id)
-    """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
-    run: str = "default"
-    """Run name: every key is under tat/<run>/."""
-    sim: str | None = option(None, metavar="HOST:PORT")
-    """host:port of a running tat-server (default: start a private one)."""
-    spool_dir: Path = option(Path("spool"), flag="--spool", metavar="DIR")
-    """Episodes wait in a folder under here until the replay acknowledges them."""
-    dt: float = 1.0
-    """Seconds per step."""
-    max_time: float = 1000.0
-    """Episode cut in seconds."""
-    seed: int | None = None
-    """Seeds the server and the search (default: fresh entropy)."""
-    heartbeat_s: float = option(5.0, flag="--heartbeat", metavar="SECONDS")
-    """Seconds between heartbeats."""
-    retry_after_s: float = 10.0
-    """Resend an unacknowledged episode after this long."""
-    tf_threads: int = option(1, metavar="N")
-    """TensorFlow's intra- and inter-op threads, 0 = one per core. One is faster
-    for the actor's K-row network calls even with idle cores, and N actors then share the
-    cores without oversubscribing them (docs/benchmarks.md, the loop section)."""
-
-    def __post_init__(self) -> None:
-        if self.agent not in AGENTS:
-            raise ValueError(f"--agent must be one of {AGENTS}, not {self.agent!r}")
-        if self.games < 1 or self.nodes < 1:
-            raise ValueError("--games and --nodes must be at least 1")
-        check_rollout_flags(self.rollout_weight, self.rollout_policy)
-        if self.tf_threads < 0:
-            raise ValueError("--tf-threads must be >= 0")
 
 
 @dataclass
@@ -121,7 +70,6 @@ class ActorService:
     def __init__(self, config: ActorConfig, session: object) -> None:
         self.alive = AliveFile(None)
         """Set by `tat actor --alive-file`; touched by every tick and while waiting."""
-        from tat.actor.spool import BusSender, Spool
         self.config = config
         self.session = session
         self.keys = Keys(config.run)
@@ -218,8 +166,6 @@ def limit_threads(threads: int) -> None:
 
 def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive_file: Path | None = None) -> int:
     """Play until `stop`; the exit code."""
-    from tat.sim.client import parse_address
-    from tat.sim.launcher import ServerConfig, TatServer
 
     limit_threads(config.tf_threads)
     service = ActorService(config, session)
@@ -234,14 +180,12 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive
             server = TatServer(ServerConfig(dt=config.dt, seed=config.seed, max_time=config.max_time)).start()
             address = server.address
             service.children = (server.pid,)
-            from tat.actor.link import serve_in_batches
             serve_in_batches(server.pid)  # it shares our core: let it serve whole stages
         log.info("actor %s: %s, %d games, M = %d, simulator at %s:%d", config.actor_id, config.agent,
                  config.games, config.nodes, *address)
         if not service.wait_for_weights(stop):
             return 0
         if config.agent == "dqn":
-            from tat.actor.dqn_play import play_dqn
             play_dqn(service, address, stop)
         else:
             play_search(service, address, stop)
@@ -256,11 +200,6 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive
 
 def play_search(service: ActorService, address: tuple[str, int], stop: threading.Event) -> None:
     """EXPI/EXPIRE self-play: K searches, one network call per round."""
-    from tat.actor.config import expi, expire
-    from tat.actor.episodes import to_episode
-    from tat.actor.leaf import NetworkEvaluator
-    from tat.actor.link import TatLink
-    from tat.actor.selfplay import BatchedSearch
 
     config = service.config
     search_config = (expire if config.agent == "expire" else expi)(

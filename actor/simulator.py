@@ -32,6 +32,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from tat.sim.observation import to_tensor
+
 
 @runtime_checkable
 class Outcome(Protocol):
@@ -142,7 +144,6 @@ REWARD_BYTES = 4
 
 
 def _default_encoder(observation: Any) -> np.ndarray:
-    from tat.sim.observation import to_tensor  # late: the actor must import without tat.sim
 
     return to_tensor(observation)
 

@@ -31,9 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from tat.actor.service import ActorConfig
-from tat.bus.options import default_of
+from tat.actor.config import ActorConfig
+from tat.bench.machine import machine_description
 from tat.bench.watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
+from tat.bus.options import default_of
+from tat.bus.schemas import Episode, decode
+from tat.bus.session import BusError, Keys, make_config, query
+from tat.supervise import Supervisor, free_port, port_open
+from tat.supervise import wait_for as poll
 
 TITLE = "## The distributed training loop (issue: The distributed training loop)"
 
@@ -73,7 +78,6 @@ class LoopBenchConfig:
 
 def wait_for(condition, timeout: float, what: str, bench: Bench | None = None) -> Any:  # type: ignore[no-untyped-def]
     """`tat.supervise.wait_for`, checking that the bench's processes are alive between polls."""
-    from tat.supervise import wait_for as poll
     return poll(condition, timeout, what, poll_s=0.25, check=None if bench is None else bench.check_alive)
 
 
@@ -83,7 +87,6 @@ class Bench:
     """One run's processes and observations."""
 
     def __init__(self, sup: Any, root: Path, port: int, cfg: LoopBenchConfig) -> None:
-        from tat.bus.session import Keys
         self.sup, self.root, self.cfg, self.port = sup, root, cfg, port
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.keys = Keys("bench")
@@ -105,8 +108,6 @@ class Bench:
         """The router, our session on it, the replay and the idle learner."""
         import zenoh
 
-        from tat.bus.session import make_config
-        from tat.supervise import port_open
         self.sup.start("router", "router", "--listen", self.endpoint)
         wait_for(lambda: port_open(self.port), 30, "the router")
         self.session = zenoh.open(make_config([self.endpoint], [], mode="client"))
@@ -116,7 +117,6 @@ class Bench:
         self.learner = self.start_learner(10**9)  # never trains: publishes v0 only
 
     def start_learner(self, episodes_per_update: int) -> Any:
-        from tat.bus.session import BusError, query
         child = self.sup.start(f"learner-{episodes_per_update}", "learner", "--agent", self.cfg.agent,
                                "--network", "default", "--seed",
                                str(self.cfg.seed), "--schedule", "thesis", "--episodes-per-update", str(episodes_per_update),
@@ -184,7 +184,6 @@ def store_figures(store: Path, rows: list[dict]) -> dict:
     """Moves per episode of each M's actors, and the store's received - created latency."""
     with sqlite3.connect(f"file:{store}?mode=ro", uri=True) as db:
         stored = db.execute("SELECT actor, moves, total_return, received, payload FROM episodes").fetchall()
-    from tat.bus.schemas import Episode, decode
     nodes = {a: row["nodes"] for row in rows for a in row["ids"]}
     by_m: dict[int, list[tuple[int, float]]] = {}
     lags = []
@@ -233,8 +232,6 @@ def learner_figures(cfg: LoopBenchConfig) -> dict:
 
 
 def measure(cfg: LoopBenchConfig) -> dict:
-    from tat.supervise import free_port
-    from tat.supervise import Supervisor
     began = time.monotonic()
     print("loop: learner training speed …", file=sys.stderr)
     wait_quiet(cfg.quiet_cores, cfg.quiet_wait_s)
@@ -258,7 +255,6 @@ def measure(cfg: LoopBenchConfig) -> dict:
 
 def loop_markdown(cfg: LoopBenchConfig | None = None) -> str:
     """Run the measurements and return the section of docs/benchmarks.md."""
-    from tat.bench.machine import machine_description
     cfg = cfg or LoopBenchConfig()
     r = measure(cfg)
     windows = ", ".join(f"{cfg.window(m):.0f} s at M = {m}" for m in sorted({p[0] for p in cfg.phases}, reverse=True))

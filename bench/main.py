@@ -13,6 +13,8 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from tat.bench.loop import loop_markdown as section
 from tat.bench.machine import machine_description
 
 REPO = Path(__file__).resolve().parent.parent
@@ -266,7 +268,6 @@ def _bound_lines(r: dict) -> list[str]:
 
 def loop_markdown(config: BenchConfig) -> str:
     """The distributed system's rates (`tat.bench.loop`: processes over the bus, ~7 min)."""
-    from tat.bench.loop import loop_markdown as section
     return section()
 
 

@@ -14,6 +14,9 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from tat.bus.schemas import Metrics, Weights, decode
+from tat.bus.session import payload_of
+
 
 def cpu_jiffies() -> tuple[int, int]:
     """(busy jiffies of the machine's processes, jiffies of this process and its descendants).
@@ -70,8 +73,6 @@ class Heartbeats:
         self._sub = session.declare_subscriber(f"{keys.root}/metrics/actor/*", self._on)
 
     def _on(self, sample: Any) -> None:
-        from tat.bus.session import payload_of
-        from tat.bus.schemas import Metrics, decode
         m = decode(payload_of(sample), Metrics)
         with self._lock:
             self.beats.append((m.timestamp, m.id, dict(m.values)))
@@ -100,8 +101,6 @@ class Arrivals:
         self._sub = session.declare_subscriber(keys.weights, self._on)
 
     def _on(self, sample: Any) -> None:
-        from tat.bus.session import payload_of
-        from tat.bus.schemas import Weights, decode
         at = time.time()
         self.times.setdefault(decode(payload_of(sample), Weights).version, at)
 

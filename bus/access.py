@@ -23,9 +23,13 @@ Passwords never appear on a command line (where `ps` shows them) or in a log.
 """
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import secrets
+import shutil
+import subprocess
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,10 +217,6 @@ def write_tls(files: AccessFiles, hosts: list[str], for_containers: bool = False
     """A CA of its own (ca.pem, and ca.key to sign more) and a router certificate for
     `hosts` (names or IP addresses the actors connect to), made with the openssl command;
     each key 0600 (0644 `for_containers`, as `write_access`)."""
-    import ipaddress
-    import shutil
-    import subprocess
-    import tempfile
 
     if shutil.which("openssl") is None:
         raise ValueError("TLS certificates need the openssl command (apt-get install openssl)")

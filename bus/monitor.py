@@ -8,8 +8,8 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from tat.bus.schemas import EvalResult, Metrics, SchemaError, Weights, decode
 from tat.bus.session import Keys, payload_of
-from tat.bus.schemas import EvalResult, Metrics, SchemaError, decode
 
 if TYPE_CHECKING:
     import zenoh
@@ -64,7 +64,6 @@ class RunMonitor:
                 self._evals[e.version] = e
 
     def _on_weights(self, sample: zenoh.Sample) -> None:
-        from tat.bus.schemas import Weights
         w = self._decode(sample, Weights)
         if w is not None:
             with self._lock:

@@ -1,4 +1,4 @@
-"""The learner's dashboard: a read-only web page and JSON API over HTTP (docs/dashboard.md).
+"""The learner's dashboard: a read-only web page and JSON API over HTTP (dashboard/README.md).
 
     dashboard = open_dashboard("127.0.0.1:8080", session, keys, agent, summary, ...)
     ...                                  # the page at http://127.0.0.1:8080/
@@ -23,12 +23,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs, urlsplit
 
+from tat.bus.monitor import RunMonitor
 from tat.bus.wire import EPISODE_ID
 from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
 from tat.dashboard.data import Collector, DashboardData
 from tat.dashboard.evals import EvalBoard
 from tat.dashboard.prometheus import CONTENT_TYPE, exposition
 from tat.dashboard.series import CAPACITY
+from tat.replay.client import ReplayClient
 from tat.sim.client import parse_address
 
 if TYPE_CHECKING:
@@ -40,6 +42,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 STATIC = Path(__file__).parent / "static"
+DOCS = Path(__file__).parent / "README.md"
+"""The dashboard's documentation, shipped with the package and served at /docs as text."""
 MAX_CONNECTIONS = 64
 """Connections served at once (a browser keeps about 6 open); more are answered 503 at once."""
 DEFAULT_POINTS = 600
@@ -67,8 +71,9 @@ class BadRequest(ValueError):
     """A query parameter the endpoint does not take, or a bad value (answered 400)."""
 
 
-def load_static(root: Path = STATIC) -> dict[str, tuple[bytes, str]]:
-    """URL path -> (content, type) of every file under `root` ("/" is index.html)."""
+def load_static(root: Path = STATIC, docs: Path = DOCS) -> dict[str, tuple[bytes, str]]:
+    """URL path -> (content, type) of every file under `root` ("/" is index.html) and of
+    the documentation ("/docs")."""
     files = {}
     for path in sorted(root.rglob("*")):
         if path.is_file():
@@ -77,6 +82,8 @@ def load_static(root: Path = STATIC) -> dict[str, tuple[bytes, str]]:
     if "/static/index.html" not in files:
         raise FileNotFoundError(f"{root / 'index.html'} is missing: is the package installed with its data?")
     files["/"] = files["/static/index.html"]
+    if docs.is_file():
+        files["/docs"] = (docs.read_bytes(), "text/plain; charset=utf-8")
     return files
 
 
@@ -123,7 +130,7 @@ def answer(data: DashboardData, path: str, params: dict[str, str]) -> dict[str, 
     """The JSON document of API `path` (KeyError: no such endpoint, BadRequest, NoSuchEpisode)."""
     if path == "/api":
         return {"endpoints": API, "parameters": {k: list(v) for k, v in PARAMETERS.items()},
-                "docs": "docs/dashboard.md"}
+                "docs": "/docs"}
     if path == "/api/episode":
         step = None if "step" not in params else _integer("step", params["step"], 0, 10**9)
         episode_id = params.get("id")
@@ -270,8 +277,6 @@ class Dashboard:
 def open_dashboard(address: str, session: zenoh.Session, keys: Keys, agent: str, summary: Summary,
                    learner_id: str = "0", history_dir: Path | None = None, interval: float = 1.0) -> Dashboard:
     """Listen on `address` (OSError if it cannot) and serve the run of `keys` from now on."""
-    from tat.bus.monitor import RunMonitor
-    from tat.replay.client import ReplayClient
 
     files = load_static()
     monitor = RunMonitor(session, keys)

@@ -9,12 +9,14 @@ imported only when a plot is asked for.
 from __future__ import annotations
 
 import math
+import sqlite3
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from tat.dashboard.evals import BASELINES, THESIS_RESULTS
 from tat.evaluator.results import EvalRecord
+from tat.replay.store import FILENAME as REPLAY_FILE
 
 MARKS = (30.0, 37.0)
 """Returns whose first crossing the summary reports: the thesis's EXPI and EXPIRE."""
@@ -93,9 +95,7 @@ class SelfPlay:
 
 def selfplay_returns(replay_dir: Path) -> dict[int, SelfPlay]:
     """Per weights version, the returns of the episodes stored in a replay's store (read-only)."""
-    import sqlite3
 
-    from tat.replay.store import FILENAME as REPLAY_FILE
 
     path = Path(replay_dir) / REPLAY_FILE
     if not path.is_file():

@@ -18,7 +18,10 @@ import json
 import sys
 from pathlib import Path
 
+from tat.bus.lifecycle import import_tensorflow
 from tat.evaluator.config import EvalConfig
+from tat.evaluator.kept import KeptWeights
+from tat.net.weights import Networks
 
 
 def version_arg(text: str) -> int | str:
@@ -46,10 +49,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def export(store: Path, version: int | str, out: Path) -> dict:
     """Write the models; what was written (also as out/model.json)."""
-    from tat.evaluator.kept import KeptWeights
-    from tat.bus.lifecycle import import_tensorflow
     import_tensorflow()
-    from tat.net.weights import Networks
 
     weights = KeptWeights(store).load(version)
     name, inference = Networks().load(weights)

@@ -2,10 +2,23 @@
 from __future__ import annotations
 
 import argparse
+import csv
+import dataclasses
+import json
 import sys
 from pathlib import Path
 
+from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
+from tat.bus.options import add_options, values
+from tat.bus.schemas import SchemaError
+from tat.bus.session import add_session_args, config_from_args, open_session
 from tat.evaluator.config import EvalConfig
+from tat.evaluator.curve import ci95, format_summary, selfplay_returns, summarise
+from tat.evaluator.curve import plot as draw
+from tat.evaluator.kept import find_weights
+from tat.evaluator.results import COLUMNS, ResultStore, format_table
+from tat.net.weights import Networks
+from tat.sim.launcher import ServerConfig, TatServer
 
 OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "id")
 """The EvalConfig fields that are `tat eval`'s options (`tat.bus.options`); --store, which
@@ -14,8 +27,6 @@ OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "id")
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat eval`."""
-    from tat.bus.options import add_options
-    from tat.bus.session import add_session_args
 
     d = EvalConfig()
     p = subparsers.add_parser("eval", help="evaluate each weights version greedily; --report prints the results",
@@ -56,7 +67,6 @@ def store_label(store: Path) -> str:
 
 def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) -> dict[str, list]:
     """label -> records of `run` in each store; SystemExit with one line if one has none."""
-    from tat.evaluator.results import ResultStore
 
     runs: dict[str, list] = {}
     for store in stores:
@@ -82,12 +92,7 @@ def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) 
 
 def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool = False,
            as_csv: bool = False, selfplay: bool = False, until_minutes: float | None = None) -> int:
-    import csv
-    import dataclasses
-    import json
 
-    from tat.evaluator.curve import format_summary, plot as draw, selfplay_returns, summarise
-    from tat.evaluator.results import COLUMNS, format_table
 
     runs = load_runs(stores, run, until_minutes)
     games: dict[str, dict] = {}
@@ -133,10 +138,6 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
                   seed: int | None) -> int:
     """`tat eval --weights`: one kept version (or a weights file), played greedily on a private server."""
 
-    from tat.bus.lifecycle import import_tensorflow
-    from tat.bus.schemas import SchemaError
-    from tat.evaluator.curve import ci95
-    from tat.evaluator.kept import find_weights
 
     try:
         weights = find_weights(store, which)
@@ -149,8 +150,6 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
     import_tensorflow()
     from tat.evaluator.service import play_greedy
     from tat.net.network import WeightsMismatch
-    from tat.net.weights import Networks
-    from tat.sim.launcher import ServerConfig, TatServer
 
     try:
         name, inference = Networks().load(weights)
@@ -175,9 +174,6 @@ def run(args: argparse.Namespace) -> int:
     if len(args.store) != 1 or args.plot or args.json or args.csv:
         raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
     args.store = args.store[0]
-    from tat.bus.options import values
-    from tat.bus.session import config_from_args, open_session
-    from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
@@ -188,7 +184,6 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
 
     from tat.evaluator.service import EvalService
-    from tat.evaluator.results import ResultStore
 
     store = ResultStore(config.store)
     try:

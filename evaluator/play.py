@@ -14,11 +14,16 @@ from pathlib import Path
 
 import numpy as np
 
+from tat.bus.lifecycle import import_tensorflow
+from tat.bus.schemas import SchemaError
 from tat.evaluator.config import EvalConfig
+from tat.evaluator.kept import find_weights
+from tat.net.weights import Networks
 from tat.sim.arguments import positive_float
-from tat.sim.play import HELP, PlayConfig, Pilot, play
-from tat.sim.protocol import Observation
 from tat.sim.launcher import ServerError
+from tat.sim.observation import to_batch
+from tat.sim.play import HELP, Pilot, PlayConfig, play
+from tat.sim.protocol import Observation
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -43,9 +48,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def network_pilot(store: Path, which: str) -> tuple[Pilot, str]:
     """(the greedy network-only policy of kept weights, its name on screen); ValueError with
     one line if they cannot be found or loaded."""
-    from tat.bus.lifecycle import import_tensorflow
-    from tat.bus.schemas import SchemaError
-    from tat.evaluator.kept import find_weights
 
     try:
         weights = find_weights(store, which)
@@ -54,8 +56,6 @@ def network_pilot(store: Path, which: str) -> tuple[Pilot, str]:
     import_tensorflow()
     from tat.evaluator.service import greedy_actions
     from tat.net.network import WeightsMismatch
-    from tat.net.weights import Networks
-    from tat.sim.observation import to_batch
 
     try:
         name, inference = Networks().load(weights)

@@ -19,14 +19,16 @@ import time
 
 import numpy as np
 
+from tat.bus.schemas import MAX_FIELD_BYTE
+from tat.learner.config import network_config
+from tat.replay.messages import Positions
+
 POOL = 8192
 """Positions to draw batches from."""
 
 
 def random_positions(n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
-    from tat.bus.schemas import MAX_FIELD_BYTE
 
-    from tat.replay.messages import Positions
 
     valid = rng.random((n, 10)) < 0.5
     valid[:, 0] = True  # idle is always valid
@@ -43,10 +45,8 @@ def samples_per_s(batch_size: int, seconds: float, network: str, seed: int) -> d
     """Median samples/s of `train_batch` over timed chunks of about a second."""
     import keras
 
-    from tat.net.network import build_model
-
-    from tat.learner.config import network_config
     from tat.learner.training import PolicyValueTrainer, make_optimizer
+    from tat.net.network import build_model
 
     keras.utils.set_random_seed(seed)
     net = network_config(network, "expire")

@@ -3,6 +3,11 @@ from __future__ import annotations
 
 import argparse
 
+from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
+from tat.bus.options import add_options, values
+from tat.bus.session import add_session_args, open_session
+from tat.bus.session import config_from_args as session_config
+from tat.learner.checkpoint import CheckpointError
 from tat.learner.config import LearnerConfig
 
 DEFAULT_DASHBOARD = "127.0.0.1:8080"
@@ -15,8 +20,6 @@ OPTIONS = ("agent", "schedule", "episodes_per_update", "replay_ratio", "publish_
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat learner`."""
-    from tat.bus.options import add_options
-    from tat.bus.session import add_session_args
 
     p = subparsers.add_parser("learner", help="train the network on the replay and publish weights",
                               description="Train the network of thesis §8.1 on the replay's data (EXPI/EXPIRE: "
@@ -31,13 +34,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def config_from_args(args: argparse.Namespace) -> LearnerConfig:
     """The LearnerConfig of parsed `tat learner` arguments (ValueError on bad values)."""
-    from tat.bus.options import values
     return LearnerConfig(**values(args, LearnerConfig, OPTIONS), run=args.run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from tat.bus.session import config_from_args as session_config, open_session
-    from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 
     configure_logging(args.verbose)
     import_tensorflow(args.verbose)
@@ -47,7 +47,6 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"tat learner: {exc}") from None
     stop = stop_on_signals()
 
-    from tat.learner.checkpoint import CheckpointError
     from tat.learner.service import LearnerService
 
     with open_session(session_config(args), "learner") as session:

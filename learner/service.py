@@ -24,20 +24,21 @@ import keras
 import numpy as np
 import zenoh
 
-from tat.bus.session import Keys, put_lossy, reliable_publisher, serve_latest
-from tat.net.network import build_model, get_weights, model_fingerprint
-from tat.replay.client import ReplayClient, ReplayError
-from tat.replay.messages import Positions, Transitions
+from tat.actor.dqn_play import epsilon
+from tat.bus.lifecycle import AliveFile, process_values
 from tat.bus.schemas import Episode, Metrics, SchemaError, Weights, encode
+from tat.bus.session import Keys, put_lossy, reliable_publisher, serve_latest
+from tat.dashboard.server import open_dashboard
+from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError, published_version, record_published, start_identity
 from tat.learner.config import LearnerConfig
-from tat.actor.dqn_play import epsilon
 from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, make_schedule
-from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner.summary import ScalarWriter
 from tat.learner.training import LossTotals, PolicyValueTrainer, QTrainer, WeightAverage, make_optimizer
-from tat.bus.lifecycle import AliveFile, process_values
+from tat.net.network import build_model, get_weights, model_fingerprint
+from tat.replay.client import ReplayClient, ReplayError
+from tat.replay.messages import Positions, Transitions
 
 log = logging.getLogger(__name__)
 
@@ -245,7 +246,6 @@ class LearnerService:
         c = self.config
         if not c.dashboard:
             return None
-        from tat.dashboard.server import open_dashboard
         try:
             dashboard = open_dashboard(c.dashboard, self.session, self.keys, c.agent, self.summary, c.id,
                                        history_dir=c.checkpoint_dir)

@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import argparse
 
+from tat.bus.lifecycle import AliveFile, configure_logging, stop_on_signals
+from tat.bus.options import add_options, values
+from tat.bus.session import add_session_args, config_from_args, open_session
 from tat.replay.config import ReplayConfig
 
 OPTIONS = ("store", "window", "transitions", "id", "max_payload", "metrics_interval", "seed")
@@ -11,8 +14,6 @@ OPTIONS = ("store", "window", "transitions", "id", "max_payload", "metrics_inter
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `tat replay`."""
-    from tat.bus.options import add_options
-    from tat.bus.session import add_session_args
 
     p = subparsers.add_parser("replay", help="store episodes durably and serve them to the learner",
                               description="Receive episodes on tat/<run>/trajectory/*, store them in "
@@ -26,12 +27,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
-    from tat.bus.session import config_from_args, open_session
-    from tat.bus.lifecycle import AliveFile, configure_logging, stop_on_signals
     from tat.replay.service import ReplayService
 
     configure_logging(args.verbose)
-    from tat.bus.options import values
     try:
         config = ReplayConfig(**values(args, ReplayConfig, OPTIONS), run=args.run)
     except ValueError as exc:

@@ -35,7 +35,9 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from tat.actor.spool import LEDGER, SUFFIX
-from tat.bus.lifecycle import rss_mb
+from tat.bus.lifecycle import rss_mb, stop_on_signals
+from tat.bus.schemas import SchemaError, Weights, decode
+from tat.bus.session import Keys, payload_of
 from tat.learner.checkpoint import published_version
 from tat.run import SMOKE, RunConfig, open_monitor, start_system
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, wait_for
@@ -210,8 +212,6 @@ class Chaos:
     # --- watching ---------------------------------------------------------------------
 
     def on_weights(self, sample) -> None:  # type: ignore[no-untyped-def]
-        from tat.bus.schemas import SchemaError, Weights, decode
-        from tat.bus.session import payload_of
         try:
             w = decode(payload_of(sample), Weights)
         except SchemaError:
@@ -401,8 +401,6 @@ def judge(report: dict, chaos: Chaos) -> dict[str, bool]:
 
 
 def run_chaos(config: ChaosConfig, run: RunConfig) -> int:
-    from tat.bus.lifecycle import stop_on_signals
-    from tat.bus.session import Keys
 
     stop = stop_on_signals()
     chaos = Chaos(config, run)

@@ -10,18 +10,23 @@ an evaluation published, and the learner's dashboard answered."""
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import sys
+import tempfile
 import time
+import urllib.request
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from tat.actor.config import check_rollout_flags
-from tat.actor.service import ActorConfig
+from tat.actor.config import ActorConfig, check_rollout_flags
 from tat.bus.access import AccessFiles, write_access
+from tat.bus.lifecycle import configure_logging, stop_on_signals
+from tat.bus.monitor import RunMonitor
 from tat.bus.options import add_options, argv, default_of, dest_of, flag_of, option
 from tat.bus.schemas import AGENTS
+from tat.bus.session import Keys, authenticate, make_config
 from tat.bus.wire import NAME
 from tat.evaluator.config import EvalConfig
 from tat.learner.config import NETWORKS, SCHEDULES, LearnerConfig, check_address
@@ -184,8 +189,6 @@ def service_config(c: RunConfig, cls: type, **extra: object):  # type: ignore[no
 def open_monitor(c: RunConfig):  # type: ignore[no-untyped-def]
     import zenoh
 
-    from tat.bus.session import Keys, authenticate, make_config
-    from tat.bus.monitor import RunMonitor
     config = make_config([c.endpoint], [], mode="client")
     if c.secure:
         authenticate(config, c.access.secret("observer"))
@@ -204,7 +207,6 @@ def report_dead(sup: Supervisor) -> str | None:
 # === tat run ==========================================================================
 
 def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
-    from tat.bus.lifecycle import stop_on_signals
     stop = stop_on_signals()
     c.root.mkdir(parents=True, exist_ok=True)
     with Supervisor(c.root / "logs") as sup:
@@ -265,8 +267,6 @@ def dashboard_url(address: str, path: str = "") -> str:
 
 def dashboard_answers(address: str, run: str) -> bool:
     """True if the dashboard's /api/summary answers for `run`."""
-    import json
-    import urllib.request
     opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
     try:
         with opener.open(dashboard_url(address, "api/summary"), timeout=2) as resp:
@@ -295,7 +295,6 @@ def judge(monitor, actors: int, dashboard: str | None = None, run: str = "") -> 
 
 
 def smoke(c: RunConfig, timeout_s: float) -> int:
-    import tempfile
     directory = Path(tempfile.mkdtemp(prefix="tat-smoke-")) if c.directory is None else c.directory
     c = replace(c, directory=directory, port=free_port(), dashboard=f"127.0.0.1:{free_port()}")
     began = time.monotonic()
@@ -380,7 +379,6 @@ def load_saved(root: Path) -> RunConfig | None:
     path = root / RUN_FILE
     if not path.is_file():
         return None
-    import json
     try:
         doc = json.loads(path.read_text())
         known = {f.name for f in fields(RunConfig)}
@@ -393,7 +391,6 @@ def load_saved(root: Path) -> RunConfig | None:
 
 
 def save_settings(c: RunConfig) -> Path:
-    import json
     doc = {f.name: getattr(c, f.name) for f in fields(RunConfig)}
     doc["directory"] = str(c.root)
     path = c.root / RUN_FILE
@@ -448,7 +445,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from tat.bus.lifecycle import configure_logging
     configure_logging()
     try:
         config, resumed = resolve(args, RunConfig())

@@ -56,6 +56,10 @@ def test_every_endpoint_answers_json_of_its_shape(served) -> None:  # type: igno
     index = get_json(u + "api")
     assert set(index["endpoints"]) == {"/api", "/api/summary", "/api/eval", "/api/learner", "/api/actors",
                                        "/api/replay", "/api/episode"}
+    with urllib.request.build_opener(urllib.request.ProxyHandler({})).open(u + index["docs"].lstrip("/")) as resp:
+        docs = resp.read().decode()
+        assert resp.headers["Content-Type"].startswith("text/plain") and docs.startswith("# ")
+        assert "/api/summary" in docs  # the documentation of this API, the page's footer link
 
     s = get_json(u + "api/summary")
     assert (s["run"], s["agent"]) == ("api", "expire")
@@ -348,4 +352,5 @@ def test_a_non_editable_install_ships_the_page(tmp_path: Path) -> None:
     (wheel,) = tmp_path.glob("tat-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     wanted = {"tat/dashboard/static/" + p.relative_to(STATIC).as_posix() for p in STATIC.rglob("*") if p.is_file()}
+    wanted.add("tat/dashboard/README.md")  # served at /docs, the page's documentation link
     assert wanted and wanted <= names, sorted(wanted - names)

@@ -12,6 +12,8 @@ artifacts/dashboard.png. Skipped only when Chromium is not installed.
 from __future__ import annotations
 
 import json
+import re
+import urllib.request
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -116,6 +118,29 @@ def test_the_page_shows_the_eval_chart_actors_and_board(browser, live_run: LiveR
     assert browser.eval("document.getElementById('run').textContent") == "run dash"
     assert browser.eval("document.getElementById('conn').className") == "conn ok"
     assert not [line for line in browser.console if line.startswith(("exception", "error"))], browser.console
+
+
+def test_the_eval_chart_marks_the_best_version_reads_out_on_hover_and_links_its_docs(  # type: ignore[no-untyped-def]
+        browser, live_run: LiveRun) -> None:
+    marked = browser.wait("document.getElementById('eval-chart').dataset.best", 20, "the best version's marker")
+    version, value = marked.removeprefix("v").split()
+    points = {p["version"]: p["mean_return"] for p in live_run.api("eval")["lines"][0]["points"]}
+    assert points[int(version)] == float(value)  # the page polled earlier: the best of what it had then
+    assert all(r < float(value) for v, r in points.items() if v < int(version))  # the first of the highest
+    assert all(r <= float(value) for v, r in points.items() if v <= int(version))
+    x = browser.eval("(() => { const a = charts.eval.plot.axes[0]; return [a.label, a._splits]; })()")
+    steps = {round(b - a, 6) for a, b in zip(x[1], x[1][1:])}
+    assert x[0] == "training minutes" and steps and steps <= {1, 2, 5, 10, 15, 20, 30, 60}, x  # no 2.5-minute ticks
+    assert browser.eval("charts.sims.plot.axes[0].label") == "wall-clock time"
+    browser.eval("(() => { const o = document.querySelector('#eval-chart .u-over'), r = o.getBoundingClientRect();"
+                 " o.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + r.width / 2,"
+                 " clientY: r.top + r.height / 2, bubbles: true})); })()")
+    readout = browser.wait("[...document.querySelectorAll('#eval-chart .u-legend .u-series')].map(s => s.textContent)"
+                           ".find(t => t.startsWith('EXPIRE (dash)') && / s$/.test(t))", 10, "a hover readout")
+    assert re.search(r"\d+\.\d s$", readout), readout
+    assert browser.eval("document.getElementById('docs-link').getAttribute('href')") == "/docs"
+    with urllib.request.build_opener(urllib.request.ProxyHandler({})).open(live_run.url + "docs", timeout=5) as resp:
+        assert resp.status == 200 and b"/api/summary" in resp.read()
 
 
 def test_the_buttons_step_through_the_episode(browser) -> None:  # type: ignore[no-untyped-def]

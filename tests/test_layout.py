@@ -6,6 +6,8 @@ nothing installed and sees what a structure tool sees."""
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -80,3 +82,47 @@ def test_no_module_imports_itself_back(graph) -> None:
         if m not in state:
             visit(m, [m])
     assert cycles == []
+
+
+HEAVY = ("tensorflow", "keras", "zenoh", "matplotlib")
+"""Libraries that take seconds to load or open sockets: only a command's `run` loads them."""
+
+
+def test_the_command_line_loads_no_heavy_library() -> None:
+    """`tat --help` builds every command's parser from the services' light config modules
+    (`tat.bus.options`), so it must not load what a service needs to run."""
+    code = ("import sys; from tat.cli import build_parser; build_parser({}); "
+            f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "", f"`tat --help` loads {out.stdout.strip()}"
+
+
+def imported(node: ast.Import | ast.ImportFrom, known: dict[str, Path]) -> set[str]:
+    """What one import statement loads: top-level library names and the project's modules."""
+    if isinstance(node, ast.Import):
+        return {a.name if a.name in known else a.name.split(".")[0] for a in node.names}
+    module = node.module or ""
+    if not module.startswith("tat"):
+        return {module.split(".")[0]}
+    return {f"{module}.{a.name}" if f"{module}.{a.name}" in known else module for a in node.names}
+
+
+def test_imports_inside_functions_are_only_the_heavy_ones() -> None:
+    """Every import is at the top of its module, except those of a HEAVY library or of a
+    module that loads one at its top (found here): they wait for the function that needs
+    them, so that `tat --help` and the light modules stay light."""
+    known = modules()
+    trees = {m: ast.parse(p.read_text()) for m, p in known.items()}
+    top = {m: set().union(*[imported(n, known) for n in t.body if isinstance(n, (ast.Import, ast.ImportFrom))])
+           for m, t in trees.items()}
+    heavy = set(HEAVY)
+    while True:  # a module is heavy if its top imports something heavy
+        grown = heavy | {m for m, names in top.items() if names & heavy}
+        if grown == heavy:
+            break
+        heavy = grown
+    light_inside = sorted(
+        f"{known[m].relative_to(ROOT)}:{n.lineno} {ast.unparse(n)}"
+        for m, t in trees.items() for f in ast.walk(t) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+        for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom)) and not imported(n, known) & heavy)
+    assert light_inside == [], "move these imports to the top of their module"

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from tat.actor import main as actor_main
-from tat.actor.service import ActorConfig
+from tat.actor.config import ActorConfig
 from tat.bus.options import add_options, argv, first_sentence, option, values
 from tat.cli import apply_environment, build_parser
 from tat.evaluator import main as eval_main

@@ -1,4 +1,4 @@
-// The dashboard page: polls the JSON API (docs/dashboard.md) and redraws, never reloads.
+// The dashboard page: polls the JSON API (dashboard/README.md) and redraws, never reloads.
 // A failed poll marks the page "unreachable" and the next one tries again, so the page
 // survives a learner restart; actors coming and going are just rows of the next answer.
 "use strict";
@@ -18,6 +18,7 @@ const charts = {
 };
 const board = new BoardView($("board"));
 window.board = board; // for scripts driving the page (tests, screenshots)
+window.charts = charts;
 let lastOk = 0;
 let failures = 0;
 
@@ -111,6 +112,8 @@ function renderEval(doc, unit) {
   charts.eval.set(Charts.evalChartData(doc, unit), Charts.evalChartOptions(doc, unit));
   const own = doc.lines.find((l) => l.own) || { points: [] };
   $("eval-chart").dataset.points = doc.lines.reduce((n, l) => n + l.points.length, 0);
+  const best = Charts.bestPoints(doc).find((b) => b.own);
+  $("eval-chart").dataset.best = best ? `v${best.version} ${best.mean_return}` : "";
   const rows = own.points.slice(-5).reverse().map((p) => {
     const tr = el("tr");
     tr.append(el("td", `v${p.version}`), el("td", duration(p.train_hours * 3600)), el("td", `${fmt(p.mean_return, 2)} s`),
@@ -140,16 +143,16 @@ function renderLearner(doc, unit) {
   const x = { label: unit.name, value: (u, v) => fmt(v, 2) };
   charts.loss.set(align(losses.map((k) => scaled(s[k], unit, true))), {
     key: unit.name, series: [x, ...losses.map((k) => lineSeries(k.replace("losses/", ""), colors[k], k === "losses/total" ? { dash: [6, 4] } : {}))],
-    scales: { x: { time: false }, y: { distr: 3 } }, axes: [axis(unit.name), Charts.logAxis("loss")],
+    scales: { x: { time: false }, y: { distr: 3 } }, axes: [Charts.trainingAxis(unit), Charts.logAxis("loss")],
   });
   charts.speed.set(align([scaled(s["learner/samples_per_s"], unit), scaled(s["learner/replay_ratio"], unit)]), {
     key: unit.name, series: [x, lineSeries("samples/s", "#1f9d55"), lineSeries("replay ratio", "#c23b6b", { scale: "r" })],
     scales: { x: { time: false } },
-    axes: [axis(unit.name), axis("samples/s"), axis("replay ratio", { side: 1, scale: "r", grid: { show: false } })],
+    axes: [Charts.trainingAxis(unit), axis("samples/s"), axis("replay ratio", { side: 1, scale: "r", grid: { show: false } })],
   });
   charts.version.set(align([scaled(s.versions, unit)]), {
     key: unit.name, series: [x, lineSeries("weights version", "#2f6fd0", { paths: uPlot.paths.stepped({ align: 1 }), points: { show: true, size: 4 } })],
-    scales: { x: { time: false } }, axes: [axis(unit.name), axis("version")], legend: { show: false },
+    scales: { x: { time: false } }, axes: [Charts.trainingAxis(unit), axis("version")],
   });
 }
 
@@ -181,7 +184,7 @@ function renderActors(doc) {
   const sims = doc.series ? doc.series["selfplay/sims_per_s"] : [];
   charts.sims.set(align([sims || []]), {
     series: [{}, lineSeries("simulations/s", "#1f9d55", { fill: "rgba(31,157,85,0.08)" })],
-    scales: { x: Charts.TIME_X }, axes: [Charts.timeAxis(), axis("sims/s")], legend: { show: false },
+    scales: { x: Charts.TIME_X }, axes: [Charts.timeAxis(), axis("sims/s")],
   });
 }
 

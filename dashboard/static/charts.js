@@ -26,7 +26,7 @@ class LiveChart {
     }
     if (this.plot) this.plot.destroy();
     this.signature = signature;
-    const legend = { live: false, ...(opts.legend || {}) }; // a key, not hover values
+    const legend = { live: true, ...(opts.legend || {}) }; // hovering shows each series' value there
     this.plot = new uPlot({ ...opts, legend, width: this.width(), height: this.height }, data, this.el);
   }
 
@@ -35,9 +35,17 @@ class LiveChart {
   }
 }
 
-// x values in hours, shown in minutes while the run is younger than two hours.
+// x values in hours, shown in minutes while the run is younger than two hours; ticks at
+// whole steps a reader counts in (never 2.5 minutes).
 function timeUnit(maxHours) {
-  return maxHours < 2 ? { name: "training minutes", scale: 60 } : { name: "training hours", scale: 1 };
+  return maxHours < 2
+    ? { name: "training minutes", scale: 60, incrs: [1, 2, 5, 10, 15, 20, 30, 60] }
+    : { name: "training hours", scale: 1, incrs: [0.25, 0.5, 1, 2, 3, 4, 6, 12, 24, 48, 96, 168, 336] };
+}
+
+// The x axis of the charts against the learner's training time (the thesis's x axis).
+function trainingAxis(unit) {
+  return axis(unit.name, { incrs: unit.incrs });
 }
 
 // Tick labels: thousands as "12k" so that wide numbers fit the axis.
@@ -55,9 +63,9 @@ function axis(label, extra) {
   return { label, stroke: "#444", grid: { stroke: "#eceef1" }, ticks: { stroke: "#d7dae0" }, values: tickValues, ...extra };
 }
 
-// The x axis of a time series: uPlot's own date and time labels.
+// The x axis of a series against the clock (not training time): uPlot's time labels.
 function timeAxis() {
-  return { stroke: "#444", grid: { stroke: "#eceef1" }, ticks: { stroke: "#d7dae0" } };
+  return { label: "wall-clock time", stroke: "#444", grid: { stroke: "#eceef1" }, ticks: { stroke: "#d7dae0" } };
 }
 
 function fmt(v, digits) {
@@ -103,6 +111,35 @@ function labelHook(labels) {
   };
 }
 
+// The best evaluated version of each line: the first of the highest (as the evaluator keeps it).
+function bestPoints(doc) {
+  return doc.lines.filter((l) => l.points.length).map((l) => {
+    const best = l.points.reduce((b, p) => (p.mean_return > b.mean_return ? p : b));
+    return { ...best, color: COLORS[l.agent] || GREY, own: l.own };
+  });
+}
+
+// A ring on each line's best version, labelled "best v12 41.7 s".
+function bestHook(best, unit) {
+  return (u) => {
+    const ctx = u.ctx;
+    ctx.save();
+    ctx.font = `${Math.round(11 * devicePixelRatio)}px system-ui, sans-serif`;
+    ctx.textAlign = "center";
+    ctx.textBaseline = "bottom";
+    for (const b of best) {
+      const px = u.valToPos(b.train_hours * unit.scale, "x", true), py = u.valToPos(b.mean_return, "y", true);
+      ctx.strokeStyle = ctx.fillStyle = b.color;
+      ctx.lineWidth = 2 * devicePixelRatio;
+      ctx.beginPath();
+      ctx.arc(px, py, 7 * devicePixelRatio, 0, 2 * Math.PI);
+      ctx.stroke();
+      ctx.fillText(`best v${b.version} ${fmt(b.mean_return, 1)} s`, px, py - 9 * devicePixelRatio);
+    }
+    ctx.restore();
+  };
+}
+
 function evalChartOptions(doc, unit) {
   const own = doc.lines.filter((l) => l.points.length || l.own);
   const series = [{ label: unit.name, value: (u, v) => fmt(v, 2) }];
@@ -127,8 +164,8 @@ function evalChartOptions(doc, unit) {
   return {
     key: unit.name, series,
     scales: { x: { time: false }, y: { range: (u, lo, hi) => [Math.min(20, Math.floor(lo - 1)), Math.max(40, Math.ceil(hi + 1))] } },
-    axes: [axis(unit.name), axis("mean return (s)")],
-    hooks: { draw: [labelHook(labels)] },
+    axes: [trainingAxis(unit), axis("mean return (s)")],
+    hooks: { draw: [labelHook(labels), bestHook(bestPoints(doc), unit)] },
   };
 }
 
@@ -159,4 +196,4 @@ function lineSeries(label, color, extra) {
   return { label, stroke: color, width: 2, spanGaps: true, points: { show: false }, value: (u, v) => fmt(v, 3), ...extra };
 }
 
-window.Charts = { TIME_X, logAxis, timeAxis, LiveChart, timeUnit, axis, fmt, align, evalChartOptions, evalChartData, lineSeries, COLORS, PALETTE, GREY };
+window.Charts = { TIME_X, logAxis, timeAxis, trainingAxis, bestPoints, LiveChart, timeUnit, axis, fmt, align, evalChartOptions, evalChartData, lineSeries, COLORS, PALETTE, GREY };

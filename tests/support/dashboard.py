@@ -32,7 +32,7 @@ from tat.bus.schemas import Episode, EvalResult, Metrics, encode
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
                   "--disable-default-apps", "--disable-extensions", "--hide-scrollbars", "--mute-audio"]
-ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 _OPENER = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # loopback: never via $http_proxy
 
 
