@@ -142,7 +142,7 @@ class ActorService:
         values = self.stats.values(self.config.agent, self.config.games, self.sender.pending)
         values["actor/weights_refused"] = float(sum(self.feed.refused.values()))  # another learner's versions
         values["actor/weights_invalid"] = float(sum(self.feed.invalid.values()))  # bad checksum, schema, ...
-        values.update(process_values(self.children))
+        values.update(process_values(self.children, (self.sender.spool.directory,)))
         metrics = Metrics("actor", self.config.actor_id, values, time.time())
         put_lossy(self.session, self.keys.metrics("actor", self.config.actor_id), encode(metrics))
 

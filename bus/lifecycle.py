@@ -96,15 +96,31 @@ class AliveFile:
                 self._warned = True
 
 
-def process_values(children: tuple[int, ...] = ()) -> dict[str, float]:
+def process_values(children: tuple[int, ...] = (), data: tuple[Path | None, ...] = ()) -> dict[str, float]:
     """What this process costs, for its Metrics: CPU seconds (user + system) since it started,
-    its resident memory in MB, and the CPU seconds of the given child processes still running
-    (an actor's tat-server, which shares its core)."""
+    its resident memory in MB, the CPU seconds of the given child processes still running
+    (an actor's tat-server, which shares its core), and the MB its data directories hold on
+    disk (a store, a spool, checkpoints), when it has any."""
     usage = resource.getrusage(resource.RUSAGE_SELF)
     values = {"process/cpu_s": usage.ru_utime + usage.ru_stime, "process/rss_mb": rss_mb("self")}
     if children:
         values["process/children_cpu_s"] = sum(_cpu_s(pid) for pid in children)
+    folders = [d for d in data if d is not None]
+    if folders:
+        values["process/disk_mb"] = sum(disk_bytes(d) for d in folders) / 2**20
     return values
+
+
+def disk_bytes(path: Path) -> int:
+    """Bytes of the files under `path` (0 if it is missing; files vanishing meanwhile skipped)."""
+    total = 0
+    for root, _, files in os.walk(path):
+        for name in files:
+            try:
+                total += os.stat(os.path.join(root, name)).st_size
+            except OSError:
+                pass
+    return total
 
 
 _PAGE = os.sysconf("SC_PAGE_SIZE")

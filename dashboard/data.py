@@ -153,6 +153,7 @@ class DashboardData:
                    "store_failing")}
         latest.update({name: finite(values.get(f"replay/{name}", counters)) for name in
                        ("duplicates", "rejected", "bad_queries")})
+        latest["disk_mb"] = finite(values.get("process/disk_mb"))
         return {"latest": latest, "rejected": rejected, "x": "unix_time",
                 "replays": [{"id": i, "last_seen_s": finite(now - s.received, 3), "stale": now - s.received >= STALE_S}
                             for i, s in sorted(seen.items())],
@@ -174,7 +175,8 @@ class DashboardData:
             "learner_state": {"version": learner["newest_version"], "steps": m.get("learner/steps"),
                               "episodes": m.get("learner/episodes"), "train_time_s": m.get("learner/train_time"),
                               "samples_per_s": m.get("learner/samples_per_s"),
-                              "busy_fraction": m.get("learner/busy_fraction"), "updated": learner["updated"]},
+                              "busy_fraction": m.get("learner/busy_fraction"), "disk_mb": m.get("process/disk_mb"),
+                              "updated": learner["updated"]},
             "actors": actors["total"],
             "replay": {k: replay["latest"][k] for k in ("episodes", "positions", "stored_positions_per_s")},
             "eval": {"count": self.evals.count(self.run),
@@ -216,7 +218,7 @@ def actor_row(actor_id: str, seen: Seen, newest_version: int, now: float) -> dic
             "weights_lag": None if lag is None else int(lag), "last_return": finite(v.get("actor/last_return"), 4),
             "spooled": num("actor/spooled"), "weights_refused": num("actor/weights_refused"),
             "weights_invalid": num("actor/weights_invalid"),
-            "memory_mb": finite(v.get("process/rss_mb"), 4), "uptime_s": finite(v.get("actor/uptime_s"), 4),
+            "memory_mb": finite(v.get("process/rss_mb"), 4), "disk_mb": finite(v.get("process/disk_mb"), 4), "uptime_s": finite(v.get("actor/uptime_s"), 4),
             "last_seen_s": finite(age, 3), "stale": age >= STALE_S}
 
 

@@ -160,7 +160,7 @@ class EvalService:
                    "eval/version": float(record.version), "eval/train_time": record.train_time,
                    "eval/wall_time": record.wall_time, "eval/weights_refused": float(sum(self.feed.refused.values())),
                    "eval/weights_invalid": float(sum(self.feed.invalid.values())),
-                   **process_values(self.children)}
+                   **process_values(self.children, (self.config.store,))}
         put_lossy(self.session, self.keys.metrics("eval", self.config.id),
                   encode(Metrics("eval", self.config.id, metrics, time.time())))
         log.info("version %d (%s, %.0f s of training): mean return %.2f s over %d episodes (%d moves, %.1f s)",

@@ -323,7 +323,7 @@ class LearnerService:
                   # The share of wall time spent in gradient steps since the last report; the rest
                   # is waiting for data (the replay ratio) or for the replay's answers.
                   "learner/busy_fraction": self._busy / max(time.monotonic() - self._window_began, 1e-9),
-                  **process_values()}
+                  **process_values(data=(self.config.checkpoint_dir, self.config.log_dir))}
         if self.config.dqn:
             values["learner/target_syncs"] = float(p.target_syncs)
             values["learner/epsilon"] = epsilon(p.episodes)

@@ -267,5 +267,5 @@ class ReplayService:
                   "transition_buffer": self.window.available(self.config.transitions),
                   "inbox": self.inbox.qsize(), "store_failing": float(self.failing_since is not None),
                   "store_bytes": self.store.size_bytes()}
-        metrics = Metrics("replay", self.config.id, {**self.stats.snapshot(gauges), **process_values()}, time.time())
+        metrics = Metrics("replay", self.config.id, {**self.stats.snapshot(gauges), **process_values(data=(self.config.store,))}, time.time())
         self._send(self.keys.metrics("replay", self.config.id), encode(metrics))

@@ -16,6 +16,7 @@ import pytest
 import zenoh
 
 from support.bus import endpoint, free_port, make_episode, start_router, stop, wait_until
+from tat.bus.lifecycle import process_values
 from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
 from tat.net.weights import WeightsFeed
@@ -392,3 +393,13 @@ def test_a_weights_feed_follows_one_learner_and_refuses_another(peer_and_client)
         assert feed.take() is None
     finally:
         feed.close()
+
+
+def test_process_values_count_cpu_memory_and_the_data_directories_on_disk(tmp_path) -> None:
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    (tmp_path / "a" / "one").write_bytes(b"x" * 300_000)
+    (tmp_path / "a" / "b" / "two").write_bytes(b"y" * 224_288)
+    values = process_values(data=(tmp_path / "a", None, tmp_path / "missing"))
+    assert values["process/disk_mb"] == pytest.approx(524_288 / 2**20)  # 0.5 MB: both files, nothing else
+    assert values["process/cpu_s"] > 0 and 10 < values["process/rss_mb"] < 100_000
+    assert "process/disk_mb" not in process_values() and "process/children_cpu_s" not in process_values()

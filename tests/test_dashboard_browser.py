@@ -106,6 +106,16 @@ def test_the_page_shows_the_eval_chart_actors_and_board(browser, live_run: LiveR
                           ".endsWith(' MB') && document.querySelector('#actors tr[data-actor=\"actor-0\"] td.memory')"
                           ".textContent", 20, "the actor's memory")
     assert 50 < float(memory.removesuffix(" MB")) < 8000
+    disk = browser.wait("document.querySelector('#actors tr[data-actor=\"actor-0\"] td.disk')?.textContent"
+                        ".endsWith(' MB') && document.querySelector('#actors tr[data-actor=\"actor-0\"] td.disk')"
+                        ".textContent", 20, "the actor's spool on disk")
+    assert 0 <= float(disk.removesuffix(" MB")) < 1000
+    store = browser.wait("[...document.querySelectorAll('#replay-facts dd')].map(d => d.textContent)"
+                         ".find(t => / MB$/.test(t))", 20, "the replay's store on disk")
+    assert float(store.removesuffix(" MB")) > 0  # the store holds the episodes stored so far
+    checkpoints = browser.wait("[...document.querySelectorAll('#headline .chip')].map(c => c.textContent)"
+                               ".find(t => t.startsWith('checkpoints'))", 30, "the learner's checkpoints on disk")
+    assert checkpoints.endswith(" MB on disk")
     learner = browser.wait("[...document.querySelectorAll('#headline .chip')].map(c => c.textContent)"
                            ".find(t => t.startsWith('learner') && t.includes('busy'))", 30, "the learner's duty cycle")
     assert "samples/s, busy " in learner and learner.endswith("%")

@@ -100,6 +100,7 @@ function renderHeader(s) {
     ["learner", `${fmt(s.learner_state.samples_per_s, 0)} samples/s` +
       (s.learner_state.busy_fraction == null ? "" : `, busy ${fmt(100 * s.learner_state.busy_fraction, 0)}%`)],
   ];
+  if (s.learner_state.disk_mb != null) chips.push(["checkpoints", `${fmt(s.learner_state.disk_mb, 1)} MB on disk`]);
   $("headline").replaceChildren(...chips.map(([k, v]) => {
     const d = el("div", "", "chip");
     d.append(el("dt", k), el("dd", v));
@@ -169,16 +170,17 @@ function renderActors(doc) {
     tr.append(el("td", r.id, "id"), el("td", (r.agent || "?").toUpperCase()), el("td", r.games ?? "–"),
       el("td", fmt(r.sims_per_s, 0)), el("td", r.episodes ?? "–"), el("td", r.weights_version ?? "–"), lag,
       el("td", r.memory_mb == null ? "–" : `${fmt(r.memory_mb, 0)} MB`, "memory"),
+      el("td", r.disk_mb == null ? "–" : `${fmt(r.disk_mb, 1)} MB`, "disk"),
       el("td", heartbeat(r), r.stale ? "bad" : ""));
     return tr;
   });
-  if (!rows.length) rows.push(emptyRow(9, "no actor has sent a heartbeat yet"));
+  if (!rows.length) rows.push(emptyRow(10, "no actor has sent a heartbeat yet"));
   $("actors").tBodies[0].replaceChildren(...rows);
   const t = doc.total;
   const foot = el("tr");
   foot.append(el("td", `${t.live} live`), el("td", t.stale ? `${t.stale} stale` : ""), el("td", t.games),
     el("td", fmt(t.sims_per_s, 0)), el("td", t.episodes), el("td", doc.newest_version >= 0 ? `newest v${doc.newest_version}` : ""),
-    el("td", ""), el("td", ""), el("td", t.gone ? `${t.gone} gone` : ""));
+    el("td", ""), el("td", ""), el("td", ""), el("td", t.gone ? `${t.gone} gone` : ""));
   $("actors").tFoot.replaceChildren(foot);
   $("actors-note").textContent = `stale after ${doc.stale_after_s} s without a heartbeat; lag = versions behind the newest`;
   const sims = doc.series ? doc.series["selfplay/sims_per_s"] : [];
@@ -192,7 +194,8 @@ function renderReplay(doc) {
   const l = doc.latest;
   const facts = [["positions stored", fmt(l.positions, 0)], ["episodes", fmt(l.episodes, 0)],
     ["ingest", `${fmt(l.stored_positions_per_s, 1)} positions/s`], ["", `${fmt(l.stored_per_s, 2)} episodes/s`],
-    ["training window", `${fmt(l.window_positions, 0)} positions`], ["duplicates", fmt(l.duplicates, 0)]];
+    ["training window", `${fmt(l.window_positions, 0)} positions`], ["duplicates", fmt(l.duplicates, 0)],
+    ["store on disk", l.disk_mb == null ? "–" : `${fmt(l.disk_mb, 1)} MB`]];
   $("replay-facts").replaceChildren(...facts.flatMap(([k, v]) => [el("dt", k), el("dd", v)]));
   const reasons = Object.entries(doc.rejected);
   const rows = reasons.map(([reason, n]) => {
