@@ -41,8 +41,10 @@ KEEPER_POLL_S = 1.0
 
 
 def default_actors() -> int:
-    """One actor per core, leaving one for the learner, router, replay and evaluator."""
-    return max(1, (os.cpu_count() or 2) - 1)
+    """One actor per core. The learner, router, replay and evaluator take little (the
+    learner waits for data within its replay ratio most of the time), so on 2 cores a second
+    actor nearly doubles the games per hour: measured in docs/results.md (AMD machine)."""
+    return max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,7 @@ class RunConfig:
     passes on (`FORWARDED`: their defaults and help are the services' own)."""
 
     actors: int = field(default_factory=default_actors)
-    """Actor processes (one per core but one, which the other services share)."""
+    """Actor processes (one per core)."""
     run: str = "default"
     """Run name."""
     directory: Path | None = option(None, flag="--dir", metavar="DIR")
