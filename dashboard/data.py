@@ -184,7 +184,8 @@ class DashboardData:
                                                         "train_hours": finite(ev.train_time / 3600.0)}},
             "episode": next(iter(self.shelf.ids()[-1:]), None),
             "health": health(now, learner, actors, replay, self.started,
-                             evaluation=eval_health(ev, self.evals.best(self.run), learner["newest_version"])),
+                             evaluation=eval_health(ev, self.evals.best(self.run), learner["newest_version"])
+                             + evaluator_health(now, self.monitor.components("eval"))),
             "dashboard": {"refreshes": self.refreshes, "errors": self.errors},
         }
 
@@ -243,6 +244,27 @@ def eval_health(latest, best, newest_version: int) -> list[tuple[int, str]]:  # 
     if best is not None and best.version != latest.version and latest.mean_return < FAR_BELOW_BEST * best.mean_return:
         out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is 30% or more below "
                        f"the best, {best.mean_return:.1f} s at v{best.version} (`tat export --version best` keeps it)"))
+    return out
+
+
+EVAL_QUIET_S = 120.0
+"""Seconds without the evaluator's Metrics (a heartbeat every 10 s, one per evaluation) before it counts as silent."""
+
+
+def evaluator_health(now: float, evaluators: dict[str, Seen]) -> list[tuple[int, str]]:
+    """Warnings from the evaluators' own Metrics: silent, refusing or receiving invalid weights."""
+    out: list[tuple[int, str]] = []
+    for name, seen in sorted(evaluators.items()):
+        v, age = seen.metrics.values, now - seen.received
+        if age > EVAL_QUIET_S:
+            out.append((1, f"evaluator {name} silent for {age:.0f} s"))
+            continue
+        if (v.get("eval/weights_refused") or 0) > 0:
+            out.append((1, f"evaluator {name} refused {v['eval/weights_refused']:.0f} weights from another learner "
+                           "identity (a second learner on this run?)"))
+        if (v.get("eval/weights_invalid") or 0) > 0:
+            out.append((1, f"evaluator {name} received {v['eval/weights_invalid']:.0f} invalid weights (bad checksum "
+                           "or schema; see its log)"))
     return out
 
 

@@ -36,6 +36,9 @@ class EvalConfig:
     """Seconds between "waiting for weights" log lines."""
     query_timeout: float = 10.0
     """Seconds to wait for the learner's weights/latest answer."""
+    heartbeat_s: float = option(10.0, flag="--heartbeat", metavar="SECONDS")
+    """Seconds between Metrics while no evaluation finishes (weights refused or invalid,
+    what the process costs), so a silent or refusing evaluator shows on the dashboard."""
     keep_every: int = option(10, metavar="K")
     """Keep the weights of every K-th version in <store>/weights/, beside the best one (`tat
     export` turns them into models). The best evaluated version is always kept there too:
@@ -47,7 +50,7 @@ class EvalConfig:
         check_name(self.run, "run")
         check_name(self.id, "id")
         check_positive(self, ("episodes", "every", "keep_every", "poll_interval", "wait_log_interval",
-                               "query_timeout"))
+                               "query_timeout", "heartbeat_s"))
         for name in ("dt", "max_time"):
             value = getattr(self, name)
             if value is not None and value <= 0:

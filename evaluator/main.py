@@ -20,7 +20,7 @@ from tat.evaluator.results import COLUMNS, ResultStore, format_table
 from tat.net.weights import Networks
 from tat.sim.launcher import ServerConfig, TatServer
 
-OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "id")
+OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "heartbeat_s", "id")
 """The EvalConfig fields that are `tat eval`'s options (`tat.bus.options`); --store, which
 --report takes several of, is its own."""
 

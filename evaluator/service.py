@@ -96,6 +96,7 @@ class EvalService:
         self.feed = WeightsFeed(session, self.keys, accept=self._eligible, query_timeout=config.query_timeout)
         self.children: tuple[int, ...] = ()
         """Its tat-server, whose CPU its metrics report."""
+        self._beat_at = 0.0
 
     def _eligible(self, weights: Weights) -> bool:
         """Every k-th version, newer than the newest evaluated (any thread)."""
@@ -119,6 +120,8 @@ class EvalService:
             waited = None
             while not stop.is_set():
                 self.alive.beat()
+                if time.monotonic() - self._beat_at >= c.heartbeat_s:
+                    self.publish_metrics({})
                 weights = self._take()
                 if weights is not None:
                     try:
@@ -139,6 +142,17 @@ class EvalService:
             server.stop()
             log.info("evaluator %s stopped", c.id)
 
+    def publish_metrics(self, values: dict[str, float]) -> None:
+        """`values` with what every heartbeat says: the newest version evaluated, weights
+        refused (another learner's) and invalid, and the process's costs."""
+        metrics = {**values, "eval/version": float(self._done),
+                   "eval/weights_refused": float(sum(self.feed.refused.values())),
+                   "eval/weights_invalid": float(sum(self.feed.invalid.values())),
+                   **process_values(self.children, (self.config.store,))}
+        put_lossy(self.session, self.keys.metrics("eval", self.config.id),
+                  encode(Metrics("eval", self.config.id, metrics, time.time())))
+        self._beat_at = time.monotonic()
+
     def _evaluate(self, weights: Weights, address: tuple[str, int]) -> EvalRecord:
         t0 = time.monotonic()
         name, inference = self.networks.load(weights)
@@ -156,13 +170,8 @@ class EvalService:
             log.error("could not keep the weights of version %d: %s", weights.version, exc)
         result = EvalResult(record.version, record.mean_return, record.episodes, record.wall_time, record.train_time)
         put_reliable(self.session, self.keys.eval(record.version), encode(result))
-        metrics = {"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,
-                   "eval/version": float(record.version), "eval/train_time": record.train_time,
-                   "eval/wall_time": record.wall_time, "eval/weights_refused": float(sum(self.feed.refused.values())),
-                   "eval/weights_invalid": float(sum(self.feed.invalid.values())),
-                   **process_values(self.children, (self.config.store,))}
-        put_lossy(self.session, self.keys.metrics("eval", self.config.id),
-                  encode(Metrics("eval", self.config.id, metrics, time.time())))
+        self.publish_metrics({"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,
+                              "eval/train_time": record.train_time, "eval/wall_time": record.wall_time})
         log.info("version %d (%s, %.0f s of training): mean return %.2f s over %d episodes (%d moves, %.1f s)",
                  record.version, name, record.train_time, record.mean_return, record.episodes, moves, record.wall_time)
         return record

@@ -21,7 +21,7 @@ from support.learn import play_uniform
 from tat.bus.session import Keys, make_config, put_lossy, put_reliable
 from tat.cli import build_parser
 from tat.dashboard.board import EpisodeShelf, NoSuchEpisode
-from tat.dashboard.data import FORGET_S, DashboardData, actor_row, eval_health, health
+from tat.dashboard.data import EVAL_QUIET_S, FORGET_S, DashboardData, actor_row, eval_health, evaluator_health, health
 from tat.dashboard.evals import EvalBoard, EvalPoint
 from tat.dashboard.series import Series, downsample, finite
 from tat.learner.main import config_from_args
@@ -264,6 +264,20 @@ def test_health_includes_the_policy_and_the_evaluator() -> None:
     (warning,) = health(time.time(), learner, refusing, replay, 0.0, [])
     assert warning["level"] == "warn" and "refused weights from another learner" in warning["text"]
     assert "actor-3" in warning["text"]
+
+
+def test_health_reads_the_evaluators_own_heartbeat() -> None:
+    now = time.time()
+
+    def evaluator(age: float, **values: float) -> Seen:
+        return Seen(Metrics("eval", "0", {"eval/version": 3.0, **values}, now - age), received=now - age)
+    assert evaluator_health(now, {"0": evaluator(5.0, **{"eval/weights_refused": 0.0})}) == []
+    (silent,) = evaluator_health(now, {"0": evaluator(EVAL_QUIET_S + 5)})
+    assert silent[0] == 1 and silent[1].startswith("evaluator 0 silent for 125 s")
+    found = evaluator_health(now, {"e1": evaluator(1.0, **{"eval/weights_refused": 2.0, "eval/weights_invalid": 1.0})})
+    assert [level for level, _ in found] == [1, 1]
+    assert "evaluator e1 refused 2 weights from another learner" in found[0][1]
+    assert "evaluator e1 received 1 invalid weights" in found[1][1]
 
 
 def test_eval_history_survives_a_restart_and_other_runs_get_their_agent(tmp_path: Path) -> None:

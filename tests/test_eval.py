@@ -22,7 +22,7 @@ from tat.evaluator.service import greedy_actions, play_greedy
 from tat.net.weights import Networks
 from tat.evaluator.results import EvalRecord, ResultStore, format_table
 from tat.net.network import WeightsMismatch, build_model, get_weights
-from tat.bus.schemas import EvalResult, Weights, decode, encode
+from tat.bus.schemas import EvalResult, Metrics, Weights, decode, encode
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 
@@ -121,14 +121,20 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
     router = start_router(port, tmp_path / "router.log")
     log, store, keys = tmp_path / "eval.log", tmp_path / "evals", Keys("ev")
     proc = tat_process(["eval", "--connect", endpoint(port), "--run", "ev", "--store", str(store),
-                        "--episodes", "4", "--max-time", "60", "--seed", "1"], log)
+                        "--episodes", "4", "--max-time", "60", "--seed", "1", "--heartbeat", "1"], log)
     try:
         with zenoh.open(make_config([endpoint(port)], [], "client")) as session:
             results: list[EvalResult] = []
             sub = session.declare_subscriber(keys.evals, lambda s: results.append(decode(payload_of(s), EvalResult)))
+            beats: list[Metrics] = []
+            beat_sub = session.declare_subscriber(keys.metrics("eval", "0"),
+                                                  lambda s: beats.append(decode(payload_of(s), Metrics)))
             wait_until(lambda: "waiting for weights" in log.read_text() or proc.poll() is not None, 40,
                        "the evaluator to wait for weights")
             assert proc.poll() is None, log.read_text()
+            wait_until(lambda: beats, 15, "a heartbeat before any weights")  # the dashboard sees it alive
+            idle = beats[-1].values
+            assert idle["eval/version"] == -1 and idle["eval/weights_refused"] == 0 and idle["process/cpu_s"] > 0
             latest: list[bytes] = []
             queryable = serve_latest(session, keys.weights_latest, lambda: latest[-1] if latest else None)
             pub = reliable_publisher(session, keys.weights)
@@ -145,9 +151,12 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
             assert kept.load(0).version == 0  # every 10th version is kept too
             assert by_version[1].train_time == 65.0 and by_version[1].episodes == 4
             assert all(0 < r.mean_return <= 60.0 + 1e-6 for r in results)
+            wait_until(lambda: any(b.values["eval/version"] == 1.0 and "eval/mean_return" in b.values for b in beats), 10,
+                       "the metrics of version 1's evaluation")
             pub.undeclare()
             queryable.undeclare()
             sub.undeclare()
+            beat_sub.undeclare()
     finally:
         assert stop(proc) == 0, log.read_text()
         stop(router)
