@@ -75,8 +75,15 @@ def _remove_partial(directory: Path) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
+def newest_path(directory: Path) -> Path | None:
+    """The newest complete checkpoint's folder in `directory`, if any."""
+    numbered = _numbered(directory)
+    return numbered[-1][1] if numbered else None
+
+
 def save(directory: Path, ckpt: Checkpoint) -> Path:
-    """Write `ckpt` as the newest checkpoint in `directory`; its path."""
+    """Write `ckpt` as the newest checkpoint in `directory`; its path. OSError (a full or
+    read-only disk) leaves the directory as it was."""
     directory.mkdir(parents=True, exist_ok=True)
     _remove_partial(directory)
     existing = _numbered(directory)
@@ -84,20 +91,24 @@ def save(directory: Path, ckpt: Checkpoint) -> Path:
     final = directory / f"{PREFIX}{seq:012d}"
     tmp = directory / f".tmp-{final.name}-{os.getpid()}"
     tmp.mkdir()
-    arrays = {f"model/{i:04d}": a for i, a in enumerate(ckpt.model)}
-    arrays.update({f"optimizer/{i:04d}": a for i, a in enumerate(ckpt.optimizer)})
-    if ckpt.target is not None:
-        arrays.update({f"target/{i:04d}": a for i, a in enumerate(ckpt.target)})
-    with open(tmp / "arrays.npz", "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    meta = {**ckpt.meta, "format": FORMAT, "saved": time.time()}
-    with open(tmp / "meta.json", "w") as f:
-        json.dump(meta, f, indent=1, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    _fsync(tmp)
+    try:
+        arrays = {f"model/{i:04d}": a for i, a in enumerate(ckpt.model)}
+        arrays.update({f"optimizer/{i:04d}": a for i, a in enumerate(ckpt.optimizer)})
+        if ckpt.target is not None:
+            arrays.update({f"target/{i:04d}": a for i, a in enumerate(ckpt.target)})
+        with open(tmp / "arrays.npz", "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        meta = {**ckpt.meta, "format": FORMAT, "saved": time.time()}
+        with open(tmp / "meta.json", "w") as f:
+            json.dump(meta, f, indent=1, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+        _fsync(tmp)
+    except OSError:  # a full disk: leave no partial checkpoint behind, the previous ones stay
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     os.rename(tmp, final)
     _fsync(directory)
     for _, old in existing[:max(0, len(existing) + 1 - KEEP)]:

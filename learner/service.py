@@ -210,7 +210,13 @@ class LearnerService:
                 "fingerprint": self.fingerprint, "run": self.config.run}
         ckpt = Checkpoint(meta, self.model.get_weights(), [np.asarray(v) for v in self.optimizer.variables],
                           None if self.target is None else self.target.get_weights())
-        path = checkpoint.save(self.config.checkpoint_dir, ckpt)
+        try:
+            path = checkpoint.save(self.config.checkpoint_dir, ckpt)
+        except OSError as exc:  # disk full or read-only: one line; training goes on, the next one retries
+            kept = checkpoint.newest_path(self.config.checkpoint_dir)
+            log.error("checkpoint of version %d failed: %s; %s", self.progress.version, exc.strerror or exc,
+                      f"the newest one kept is {kept}" if kept else "no checkpoint is kept yet")
+            return
         log.info("checkpoint %s (version %d, %d steps)", path, self.progress.version, self.progress.steps)
 
     # --- the loop -----------------------------------------------------------------------

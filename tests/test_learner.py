@@ -226,6 +226,35 @@ def test_checkpoints_are_atomic_and_the_newest_readable_one_wins(tmp_path: Path)
     assert checkpoint.load_latest(tmp_path)[1].meta["v"] == 2
 
 
+FULL_DISK = """
+import json, resource, signal, sys
+from pathlib import Path
+import numpy as np
+from tat.learner import checkpoint
+from tat.learner.checkpoint import Checkpoint
+root = Path(sys.argv[1])
+checkpoint.save(root, Checkpoint({"v": 1}, [np.ones(10, np.float32)], [], None))
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG, as on a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+try:
+    checkpoint.save(root, Checkpoint({"v": 2}, [np.ones(1_000_000, np.float32)], [], None))
+    error = None
+except OSError as exc:
+    error = exc.strerror
+print(json.dumps({"error": error, "left": sorted(p.name for p in root.iterdir()),
+                  "newest": checkpoint.load_latest(root)[1].meta["v"]}))
+"""
+
+
+def test_a_checkpoint_that_cannot_be_written_leaves_the_previous_one_and_no_partial(tmp_path: Path) -> None:
+    """The kernel refuses the write (a file-size limit, which fails a write as a full disk
+    does, without needing a mount): save raises OSError and the folder is as it was."""
+    out = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result == {"error": "File too large", "left": ["ckpt-000000000001"], "newest": 1}
+
+
 def test_a_checkpoint_restores_weights_optimizer_target_and_counters(tmp_path: Path) -> None:
     from tat.learner.checkpoint import CheckpointError
     from tat.learner.service import LearnerService
