@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast lint lock smoke chaos bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast lint typecheck lock smoke chaos bench run clean
 
 all: sim venv
 
@@ -59,9 +59,18 @@ deps-system:
 
 test: deps-system lint test-c smoke test-py
 
-# Pyflakes and the import rule of pyproject.toml (absolute imports only).
-lint: venv
+# Pyflakes and the import rule of pyproject.toml (absolute imports only), then the types.
+lint: venv typecheck
 	$(BIN)/ruff check tat bus net bench actor learner evaluator dashboard replay sim/python tests
+
+# mypy over the package through links that lay the folders out as `tat.*` (pyproject.toml).
+TYPES := build/typecheck
+typecheck: venv
+	@rm -rf $(TYPES) && mkdir -p $(TYPES)/tat
+	@ln -s $(CURDIR)/tat/*.py $(TYPES)/tat/
+	@for d in bus net actor replay learner evaluator dashboard bench; do ln -s $(CURDIR)/$$d $(TYPES)/tat/$$d; done
+	@ln -s $(CURDIR)/sim/python $(TYPES)/tat/sim
+	cd $(TYPES) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml -p tat
 
 test-c:
 	$(MAKE) -C sim test

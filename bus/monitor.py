@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from tat.bus.schemas import EvalResult, Metrics, SchemaError, Weights, decode
+from tat.bus.schemas import EvalResult, M, Metrics, SchemaError, Weights, decode
 from tat.bus.session import Keys, payload_of
 
 if TYPE_CHECKING:
@@ -44,7 +44,7 @@ class RunMonitor:
             session.declare_subscriber(keys.weights, self._on_weights),
         ]
 
-    def _decode(self, sample: zenoh.Sample, kind: type):  # type: ignore[no-untyped-def]
+    def _decode(self, sample: zenoh.Sample, kind: type[M]) -> M | None:
         try:
             return decode(payload_of(sample), kind)
         except SchemaError:
