@@ -74,6 +74,9 @@ services:
       TAT_NETWORK: ${TAT_NETWORK:-default}
       TAT_SCHEDULE: ${TAT_SCHEDULE:-continuous}
       TAT_REPLAY_RATIO: ${TAT_REPLAY_RATIO:-8.0}
+      TAT_PUBLISH_EVERY: ${TAT_PUBLISH_EVERY:-100}
+      TAT_WEIGHTS_AVERAGE: ${TAT_WEIGHTS_AVERAGE:-0.0}
+      TAT_EPISODES_PER_UPDATE: ${TAT_EPISODES_PER_UPDATE:-50}
       TAT_CHECKPOINT_DIR: /data/checkpoints
       TAT_LOG_DIR: /data/logs
       TAT_DASHBOARD: 0.0.0.0:8080
@@ -106,6 +109,8 @@ services:
     environment:
       <<: *bus
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
+      # `tat run --eval-episodes`: episodes per evaluated version.
+      TAT_EPISODES: ${TAT_EVAL_EPISODES:-50}
       TAT_ALIVE_FILE: /tmp/tat-alive
       # The evaluations and the kept weights (best and every 10th) outlive the container.
       TAT_STORE: /data/eval
@@ -135,6 +140,8 @@ services:
       TAT_AGENT: ${TAT_AGENT:-expire}
       TAT_GAMES: ${TAT_GAMES:-16}
       TAT_NODES: ${TAT_NODES:-500}
+      TAT_ROLLOUT_WEIGHT: ${TAT_ROLLOUT_WEIGHT:-0.0}
+      TAT_ROLLOUT_POLICY: ${TAT_ROLLOUT_POLICY:-0}
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_ALIVE_FILE: /tmp/tat-alive
       # One volume for every replica: each holds a folder of its own (flock-ed while it runs),

@@ -19,9 +19,14 @@ RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
 # Dependencies before the sources: editing code must not reinstall TensorFlow. The run lock
-# holds the whole tree, each file checked against its hash.
+# holds the whole tree, each file checked against its hash. Without a package index (a
+# machine whose registry the build cannot reach): put the wheels in deploy/wheels/ and pass
+# --build-arg PIP_OFFLINE_ARGS="--no-index --find-links /wheels" (deploy/README.md; `make
+# test-compose` does so). By default /wheels holds only its README and pip uses the index.
+ARG PIP_OFFLINE_ARGS=""
+COPY deploy/wheels/ /wheels/
 COPY pyproject.toml requirements.lock ./
-RUN pip install --require-hashes -r requirements.lock
+RUN pip install --require-hashes -r requirements.lock ${PIP_OFFLINE_ARGS}
 
 COPY sim/ sim/
 RUN make -C sim
@@ -35,7 +40,7 @@ COPY evaluator/ evaluator/
 COPY dashboard/ dashboard/
 COPY replay/ replay/
 COPY bench/ bench/
-RUN pip install --no-deps . \
+RUN pip install --no-deps . ${PIP_OFFLINE_ARGS} \
  && pip check
 
 # Inside the venv so the runtime stage gets it with one COPY; stdlib only (see the script).

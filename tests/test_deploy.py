@@ -23,9 +23,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from support.deploy import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags,
+from support.deploy import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags, subparsers,
                         dockerfile_stages, image_uid, load_compose, registered_commands)
+from tat.actor.config import ActorConfig
 from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access
+from tat.bus.options import dest_of
+from tat.evaluator.config import EvalConfig
+from tat.learner.config import LearnerConfig
+from tat.run import FORWARDED, RunConfig
 from tat.sim.launcher import ENV_BINARY
 
 HEALTHCHECK = DEPLOY / "healthcheck.py"
@@ -302,3 +307,25 @@ def test_a_service_touches_its_alive_file_without_a_router(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_compose_defaults_are_tat_runs() -> None:
+    """Every setting compose passes as ${TAT_X:-default} defaults to what `tat run` passes
+    that service (`tat.run.FORWARDED`), or else to the service's own default: one set of
+    defaults everywhere."""
+    commands = {ActorConfig: "actor", LearnerConfig: "learner", EvalConfig: "eval"}
+    from_run = {(commands[owner], dest_of(owner, theirs)): getattr(RunConfig(), ours)
+                for ours, owner, theirs in FORWARDED}
+    raw = yaml.safe_load(COMPOSE.read_text())["services"]
+    checked = 0
+    for name, command in SERVICES.items():
+        actions = {a.dest: a for a in subparsers()[command]._actions}
+        for key, value in (raw[name].get("environment") or {}).items():
+            found = re.fullmatch(r"\$\{\w+:-(.*)\}", str(value))
+            if not found or key in ("TAT_CONNECT", "TAT_RUN"):
+                continue
+            dest = key[len("TAT_"):].lower()
+            expected = from_run.get((command, dest), actions[dest].default)
+            assert (actions[dest].type or str)(found.group(1)) == expected, (name, key, found.group(1), expected)
+            checked += 1
+    assert checked >= 12
