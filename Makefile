@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast lint typecheck lock smoke chaos bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast test-compose lint typecheck lock smoke chaos bench run clean
 
 all: sim venv
 
@@ -86,6 +86,11 @@ test-fast: sim venv
 # The whole system, tiny, as separate processes on loopback: must close the loop in 3 minutes.
 smoke: sim venv
 	$(BIN)/tat smoke
+
+# `docker compose up --scale actor=8` for real, in a private Docker engine (root; about 15
+# minutes, more on the first run, which downloads the wheels): deploy/compose_test.py.
+test-compose: venv
+	$(BIN)/python deploy/compose_test.py
 
 # Fourteen faults at seeded random moments over 10 minutes, then the books (docs/reliability.md);
 # about 13 minutes. `make test` runs a short version (tests/test_chaos.py).

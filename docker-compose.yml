@@ -6,7 +6,7 @@
 #
 # Settings reach the services as TAT_<FLAG> variables, the same names as the `tat` flags
 # (--connect -> TAT_CONNECT). Host-side knobs that are no flag (where to publish ports) have
-# no TAT_ prefix: ROUTER_PUBLISH, DASHBOARD_PUBLISH, DASHBOARD_PORT. See deploy/README.md.
+# no TAT_ prefix: ROUTER_PUBLISH, ROUTER_PORT, DASHBOARD_PUBLISH, DASHBOARD_PORT. See deploy/README.md.
 
 x-service: &service
   image: ${TAT_IMAGE:-tat:0.1.0}
@@ -34,7 +34,7 @@ services:
     command: ["router", "--listen", "tcp/0.0.0.0:7447"]
     # Loopback only by default; ROUTER_PUBLISH=0.0.0.0 lets actors on other machines in.
     ports:
-      - "${ROUTER_PUBLISH:-127.0.0.1}:7447:7447"
+      - "${ROUTER_PUBLISH:-127.0.0.1}:${ROUTER_PORT:-7447}:7447"
     healthcheck:
       test: ["CMD", "tat-healthcheck", "tcp", "127.0.0.1:7447"]
       interval: 10s
@@ -123,6 +123,8 @@ services:
       retries: 3
       start_period: 60s
     restart: on-failure
+    # Time to finish the episode in play and let TensorFlow and its tat-server go.
+    stop_grace_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -149,6 +151,9 @@ services:
       TAT_SPOOL: /data/spool
     volumes:
       - spool:/data/spool
+    # An actor stops between rounds and keeps what is unacknowledged in its spool; this is
+    # time for TensorFlow and its tat-server to go before compose kills it.
+    stop_grace_period: 30s
     healthcheck:
       test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
