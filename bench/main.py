@@ -278,7 +278,8 @@ SECTIONS = {"simulator": ("## Simulator", simulator_markdown), "search": (SEARCH
 def replace_sections(old: str, new: dict[str, str]) -> str:
     """The body of an existing benchmarks.md with the sections in `new` (keyed by their
     first line) replaced, or appended if missing; the others are kept as they were."""
-    parts, current = [], []
+    parts: list[str] = []
+    current: list[str] = []
     for line in old.splitlines(keepends=True):
         if line.startswith("## ") and current:
             parts.append("".join(current))

@@ -296,7 +296,8 @@ def query(session: zenoh.Session, key: str, payload: bytes, timeout: float = QUE
     for reply in session.get(key, payload=payload, timeout=timeout):
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
-        errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+        elif reply.err is not None:
+            errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
     if errors:
         raise BusError(errors[0])
     raise BusError(f"no reply on {key} within {timeout} s")

@@ -94,8 +94,8 @@ def _hms(seconds: float) -> str:
 def format_table(records: list[EvalRecord], selfplay: dict | None = None) -> str:
     """The records as an aligned text table, one line per version; with `selfplay` (version ->
     `tat.evaluator.curve.SelfPlay`), the mean return and count of that version's self-play games."""
-    head = ("run", "version", "train time", "mean return", "std", "min", "max", "episodes", "eval s", "evaluated (UTC)")
-    rows = [(r.run, str(r.version), _hms(r.train_time), f"{r.mean_return:.2f}", f"{r.std_return:.2f}",
+    head: tuple[str, ...] = ("run", "version", "train time", "mean return", "std", "min", "max", "episodes", "eval s", "evaluated (UTC)")
+    rows: list[tuple[str, ...]] = [(r.run, str(r.version), _hms(r.train_time), f"{r.mean_return:.2f}", f"{r.std_return:.2f}",
              f"{r.min_return:.2f}", f"{r.max_return:.2f}", str(r.episodes), f"{r.wall_time:.1f}",
              time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(r.evaluated))) for r in records]
     if selfplay is not None:

@@ -113,7 +113,7 @@ class EvalService:
     def run(self, stop: threading.Event) -> None:
         c = self.config
         server = TatServer(ServerConfig(dt=c.dt, seed=c.seed, max_time=c.max_time)).start()
-        self.children = (server.pid,)
+        self.children = () if server.pid is None else (server.pid,)
         try:
             log.info("evaluator %s on %s/: %d episodes per version, every %d", c.id, self.keys.root, c.episodes, c.every)
             self.feed.ask_latest()

@@ -27,7 +27,7 @@ POOL = 8192
 """Positions to draw batches from."""
 
 
-def random_positions(n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
+def random_positions(n: int, rng: np.random.Generator):
 
 
     valid = rng.random((n, 10)) < 0.5
@@ -58,7 +58,8 @@ def samples_per_s(batch_size: int, seconds: float, network: str, seed: int) -> d
     for b in batches[:3]:  # trace and warm up
         trainer.train_batch(b)
     chunk = max(2, 1024 // batch_size)  # about a second of steps
-    rates, steps, began = [], 0, time.perf_counter()
+    rates: list[float] = []
+    steps, began = 0, time.perf_counter()
     while time.perf_counter() - began < seconds or len(rates) < 3:
         t0 = time.perf_counter()
         for i in range(chunk):

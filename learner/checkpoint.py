@@ -92,7 +92,7 @@ def save(directory: Path, ckpt: Checkpoint) -> Path:
     tmp = directory / f".tmp-{final.name}-{os.getpid()}"
     tmp.mkdir()
     try:
-        arrays = {f"model/{i:04d}": a for i, a in enumerate(ckpt.model)}
+        arrays: dict[str, Any] = {f"model/{i:04d}": a for i, a in enumerate(ckpt.model)}
         arrays.update({f"optimizer/{i:04d}": a for i, a in enumerate(ckpt.optimizer)})
         if ckpt.target is not None:
             arrays.update({f"target/{i:04d}": a for i, a in enumerate(ckpt.target)})

@@ -18,7 +18,8 @@ import importlib
 import os
 import re
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import Any, cast
 
 COMMANDS: tuple[str, ...] = (
     # one module per line, alphabetical
@@ -81,7 +82,7 @@ def apply_environment(parser: argparse.ArgumentParser, environ: Mapping[str, str
             truthy = value.strip().lower() in ("1", "true", "yes", "on")
             action.default = truthy if isinstance(action, argparse._StoreTrueAction) else not truthy
         elif action.nargs in ("*", "+") or isinstance(action, argparse._AppendAction):
-            convert = action.type or str
+            convert = cast(Callable[[str], Any], action.type or str)
             try:
                 action.default = [convert(v) for v in re.split(r"[,\s]+", value.strip()) if v]
             except (argparse.ArgumentTypeError, ValueError) as exc:

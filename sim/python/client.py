@@ -203,8 +203,9 @@ class TatClient:
         while len(out) < n:
             try:
                 length = message_length(self._view[: self._w], self._r)
-                complete = length is not None and self._w - self._r >= length
-                obs = decode_observation(self._view[self._r : self._r + length]) if complete else None
+                obs = None
+                if length is not None and self._w - self._r >= length:
+                    obs = decode_observation(self._view[self._r : self._r + length])
             except ProtocolError:
                 self._broken()
                 raise

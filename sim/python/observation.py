@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tat.sim.protocol import (
     FIELD_BUILDING,
@@ -60,7 +61,7 @@ def field_table(max_health: tuple[float, ...] = MAX_HEALTH) -> np.ndarray:
     return table
 
 
-def encode_states(maps: np.ndarray, gold: np.ndarray, target: np.ndarray,
+def encode_states(maps: np.ndarray, gold: ArrayLike, target: ArrayLike,
                   max_health: tuple[float, ...] = MAX_HEALTH) -> np.ndarray:
     """float32[B, 13, 13, 8] of B states: field bytes uint8[B, 13, 13] indexed [x, y], gold [B]
     (floored here, in float64 as the wire's float32 converts exactly) and target [B, 2]."""
