@@ -95,9 +95,11 @@ class ActorConfig:
     """K: games played at once, one network call per round for all of them."""
     nodes: int = SearchConfig.nodes_per_move
     """M: decision nodes per move (§8.2.2)."""
-    rollout_weight: float = option(SearchConfig.rollout_weight, metavar="LAMBDA")
+    rollout_weight: float = option(0.5, metavar="LAMBDA")
     """lambda: leaf value = (1 - lambda) x network + lambda x the return of a rollout tat-server
-    plays from the leaf (0: the network alone, as the thesis)."""
+    plays from the leaf (0: the network alone, as the thesis). Half and half by default: on the
+    2-core AMD machine it took the network alone past 37 s at 31 training minutes, where
+    without rollouts it had not reached 36 s at 50 (docs/results.md)."""
     rollout_policy: int = option(SearchConfig.rollout_policy, choices=tuple(sorted(ROLLOUT_POLICIES)))
     """The rollouts' default policy: 0 idle, 1 uniformly random."""
     actor_id: str = field(default_factory=default_actor_id)
