@@ -3,12 +3,14 @@
 The policy a run produces swings from one version to the next, and the learner's checkpoints
 keep only the newest, so the evaluator, which holds every version it scores, keeps them:
 
-    <store>/weights/best.weights        the best mean return so far (its record: best.json)
-    <store>/weights/v000000120.weights  every `keep_every`-th version
+    <store>/weights/best.json           the best mean return so far: its record and its file
+    <store>/weights/v000000120.weights  every `keep_every`-th version, and the best one
 
 Each file is the Weights message exactly as it came over the bus (msgpack, checked against
 its schema when loaded); every write goes to a temporary file that is renamed into place, so a crash
-never leaves a half-written file where a good one was. `tat export` turns a kept version
+never leaves a half-written file where a good one was. The best is one record, best.json,
+written after the file it names and before the previous best's file goes: a crash at any
+point leaves best.json naming a complete file of the version it describes. `tat export` turns a kept version
 into a model that loads without this project.
 """
 from __future__ import annotations
@@ -42,8 +44,13 @@ class KeptWeights:
         self.keep_every = keep_every
 
     def path(self, version: int | str) -> Path:
-        """The file of a version number, or of "best"."""
-        return self.folder / (f"{BEST}.weights" if version == BEST else f"v{int(version):09d}.weights")
+        """The file of a version number, or of "best" (the file best.json names)."""
+        if version == BEST:
+            best = self.best()
+            if best is not None and "file" in best:
+                return self.folder / best["file"]
+            return self.folder / f"{BEST}.weights"  # none yet, or a store kept before best.json named its file
+        return self.folder / f"v{int(version):09d}.weights"
 
     def best(self) -> dict | None:
         """{"version", "mean_return", ...} of the kept best, or None."""
@@ -63,11 +70,22 @@ class KeptWeights:
             written.append(self.path(weights.version))
         best = self.best()
         if best is None or mean_return > best["mean_return"]:
-            _write_atomically(self.path(BEST), payload or encode(weights))
-            meta = {"version": weights.version, "mean_return": mean_return, **(record or {})}
+            previous = self.path(BEST) if best is not None else None
+            mine = self.path(weights.version)
+            if not mine.is_file():
+                _write_atomically(mine, payload or encode(weights))
+            meta = {"version": weights.version, "mean_return": mean_return, "file": mine.name, **(record or {})}
             _write_atomically(self.folder / f"{BEST}.json", json.dumps(meta, indent=1).encode())
-            written.append(self.path(BEST))
+            if mine not in written:
+                written.append(mine)
+            if previous is not None and previous != mine and not self._nth(previous):
+                previous.unlink(missing_ok=True)  # the old best, no longer named, unless an N-th keeps it
         return written
+
+    def _nth(self, path: Path) -> bool:
+        """Whether `path` is an N-th version's file, kept for its own sake."""
+        digits = path.stem.removeprefix("v")
+        return path.name.startswith("v") and digits.isdigit() and int(digits) % self.keep_every == 0
 
     def load(self, version: int | str) -> Weights:
         """The kept weights of a version number or "best"; FileNotFoundError naming what is kept."""

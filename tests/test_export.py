@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from tat.learner.config import network_config
+from tat.bus.schemas import encode
 from tat.evaluator.kept import KeptWeights
 from tat.net.network import Inference, build_model, get_weights
 from tat.bus.schemas import Weights
@@ -32,14 +33,29 @@ def _weights(version: int, seed: int) -> Weights:
 
 def test_the_best_and_every_nth_version_are_kept(tmp_path: Path) -> None:
     kept = KeptWeights(tmp_path, keep_every=10)
-    assert kept.consider(_weights(0, 0), 25.0) == [kept.path(0), kept.path("best")]
-    assert kept.consider(_weights(3, 1), 31.0) == [kept.path("best")]
+    assert kept.consider(_weights(0, 0), 25.0) == [kept.path(0)]  # a tenth, and the best so far
+    assert kept.path("best") == kept.path(0)
+    assert kept.consider(_weights(3, 1), 31.0) == [kept.path(3)]
     assert kept.consider(_weights(7, 2), 28.0) == []  # worse, not a tenth
     assert kept.consider(_weights(10, 3), 30.0) == [kept.path(10)]
-    assert kept.best()["version"] == 3 and kept.load("best").version == 3 and kept.load(10).version == 10
+    assert kept.consider(_weights(12, 4), 33.0) == [kept.path(12)]  # the new best: v3's file goes, v0 stays
+    assert kept.best()["version"] == 12 and kept.load("best").version == 12 and kept.load(10).version == 10
+    assert sorted(p.name for p in kept.folder.iterdir()) == ["best.json", "v000000000.weights",
+                                                             "v000000010.weights", "v000000012.weights"]
     assert not list(kept.folder.glob("*.tmp"))
-    with pytest.raises(FileNotFoundError, match="kept: best, v000000000, v000000010"):
+    with pytest.raises(FileNotFoundError, match="kept: v000000000, v000000010, v000000012"):
         kept.load(7)
+
+
+def test_the_best_record_always_names_a_whole_file_of_its_version(tmp_path: Path) -> None:
+    """A crash between the best's two writes (its file, then best.json) leaves the previous
+    best whole and named; best.json is never ahead of, or behind, the file it names."""
+    kept = KeptWeights(tmp_path, keep_every=100)
+    kept.consider(_weights(1, 0), 30.0)
+    kept.path(2).write_bytes(encode(_weights(2, 1)))  # as if v2's file was written, then the process died
+    assert kept.best()["version"] == 1 and kept.load("best").version == 1
+    kept.consider(_weights(2, 1), 35.0)  # the next run keeps v2 properly
+    assert kept.load("best").version == 2 and not kept.path(1).exists()
 
 
 def test_an_exported_model_loads_without_the_project(tmp_path: Path) -> None:
