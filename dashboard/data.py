@@ -184,7 +184,8 @@ class DashboardData:
                                                         "train_hours": finite(ev.train_time / 3600.0)}},
             "episode": next(iter(self.shelf.ids()[-1:]), None),
             "health": health(now, learner, actors, replay, self.started,
-                             evaluation=eval_health(ev, self.evals.best(self.run), learner["newest_version"])
+                             evaluation=eval_health(ev, self.evals.best(self.run), learner["newest_version"],
+                                                    evaluation_every(self.monitor.components("eval")))
                              + evaluator_health(now, self.monitor.components("eval"))),
             "dashboard": {"refreshes": self.refreshes, "errors": self.errors},
         }
@@ -229,14 +230,16 @@ FAR_BELOW_BEST = 0.7
 """The latest evaluation below this fraction of the best (30% or more under it) is worth a warning."""
 
 
-def eval_health(latest, best, newest_version: int) -> list[tuple[int, str]]:  # type: ignore[no-untyped-def]
-    """Warnings about the policy itself, from the newest and the best evaluation (EvalPoints)."""
+def eval_health(latest, best, newest_version: int, every: int = 1) -> list[tuple[int, str]]:  # type: ignore[no-untyped-def]
+    """Warnings about the policy itself, from the newest and the best evaluation (EvalPoints);
+    `every`: the evaluator scores every every-th version only (`tat eval --every`)."""
     out: list[tuple[int, str]] = []
+    behind = EVAL_BEHIND * max(1, every)
     if latest is None:
-        if newest_version >= EVAL_BEHIND:
+        if newest_version >= behind:
             out.append((1, f"no evaluation yet, the learner is at v{newest_version}: is the evaluator running?"))
         return out
-    if newest_version - latest.version > EVAL_BEHIND:
+    if newest_version - latest.version > behind:
         out.append((1, f"evaluator behind or silent: newest evaluation v{latest.version}, learner at v{newest_version}"))
     if all(latest.mean_return < value for _, value in BASELINES):
         out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is below the "
@@ -249,6 +252,11 @@ def eval_health(latest, best, newest_version: int) -> list[tuple[int, str]]:  # 
 
 EVAL_QUIET_S = 120.0
 """Seconds without the evaluator's Metrics (a heartbeat every 10 s, one per evaluation) before it counts as silent."""
+
+
+def evaluation_every(evaluators: dict[str, Seen]) -> int:
+    """The largest `--every` an evaluator reports (1 before any has): how far apart its versions are."""
+    return max((int(s.metrics.values.get("eval/every") or 1) for s in evaluators.values()), default=1)
 
 
 def evaluator_health(now: float, evaluators: dict[str, Seen]) -> list[tuple[int, str]]:

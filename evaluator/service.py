@@ -145,7 +145,7 @@ class EvalService:
     def publish_metrics(self, values: dict[str, float]) -> None:
         """`values` with what every heartbeat says: the newest version evaluated, weights
         refused (another learner's) and invalid, and the process's costs."""
-        metrics = {**values, "eval/version": float(self._done),
+        metrics = {**values, "eval/version": float(self._done), "eval/every": float(self.config.every),
                    "eval/weights_refused": float(sum(self.feed.refused.values())),
                    "eval/weights_invalid": float(sum(self.feed.invalid.values())),
                    **process_values(self.children, (self.config.store,))}

@@ -21,7 +21,8 @@ from support.learn import play_uniform
 from tat.bus.session import Keys, make_config, put_lossy, put_reliable
 from tat.cli import build_parser
 from tat.dashboard.board import EpisodeShelf, NoSuchEpisode
-from tat.dashboard.data import EVAL_QUIET_S, FORGET_S, DashboardData, actor_row, eval_health, evaluator_health, health
+from tat.dashboard.data import (EVAL_QUIET_S, FORGET_S, DashboardData, actor_row, eval_health, evaluation_every,
+                                evaluator_health, health)
 from tat.dashboard.evals import EvalBoard, EvalPoint
 from tat.dashboard.series import Series, downsample, finite
 from tat.learner.main import config_from_args
@@ -257,6 +258,7 @@ def test_health_includes_the_policy_and_the_evaluator() -> None:
     assert any("30% or more below the best, 34.3 s at v6" in t for t in texts)
     quiet = eval_health(point(3, 30.0), point(3, 30.0), 20)
     assert quiet and "evaluator behind or silent" in quiet[0][1]
+    assert eval_health(point(40, 30.0), point(40, 30.0), 55, every=20) == []  # --every 20: v60 is its next
     assert eval_health(point(30, 33.0), point(20, 34.0), 31) == []
     assert health(time.time(), learner, actors, replay, 0.0, []) == [{"level": "ok", "text": "healthy"}]
     refusing = {"total": {"live": 1, "stale": 0},
@@ -278,6 +280,7 @@ def test_health_reads_the_evaluators_own_heartbeat() -> None:
     assert [level for level, _ in found] == [1, 1]
     assert "evaluator e1 refused 2 weights from another learner" in found[0][1]
     assert "evaluator e1 received 1 invalid weights" in found[1][1]
+    assert evaluation_every({"0": evaluator(1.0, **{"eval/every": 20.0})}) == 20 and evaluation_every({}) == 1
 
 
 def test_eval_history_survives_a_restart_and_other_runs_get_their_agent(tmp_path: Path) -> None:

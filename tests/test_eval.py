@@ -135,6 +135,7 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
             wait_until(lambda: beats, 15, "a heartbeat before any weights")  # the dashboard sees it alive
             idle = beats[-1].values
             assert idle["eval/version"] == -1 and idle["eval/weights_refused"] == 0 and idle["process/cpu_s"] > 0
+            assert idle["eval/every"] == 1.0  # the dashboard's "behind" allows for --every
             latest: list[bytes] = []
             queryable = serve_latest(session, keys.weights_latest, lambda: latest[-1] if latest else None)
             pub = reliable_publisher(session, keys.weights)
