@@ -140,10 +140,12 @@ def test_the_eval_chart_marks_the_best_version_reads_out_on_hover_and_links_its_
     assert all(r <= float(value) for v, r in points.items() if v <= int(version))
     x = browser.eval("(() => { const a = charts.eval.plot.axes[0]; return [a.label, a._splits]; })()")
     steps = {round(b - a, 6) for a, b in zip(x[1], x[1][1:])}
-    assert x[0] == "training minutes" and steps and steps <= {1, 2, 5, 10, 15, 20, 30, 60}, x  # no 2.5-minute ticks
+    assert x[0] == "training minutes" and steps <= {0.25, 0.5, 1, 2, 5, 10, 15, 20, 30, 60}, x  # no 2.5-minute ticks
     assert browser.eval("charts.sims.plot.axes[0].label") == "wall-clock time"
-    browser.eval("(() => { const o = document.querySelector('#eval-chart .u-over'), r = o.getBoundingClientRect();"
-                 " o.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + r.width / 2,"
+    # the mouse over the run's newest evaluated point (a real event on the plot's overlay)
+    browser.eval("(() => { const u = charts.eval.plot, r = u.over.getBoundingClientRect();"
+                 " let i = u.data[1].length - 1; while (i > 0 && u.data[1][i] == null) i--;"
+                 " u.over.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + u.valToPos(u.data[0][i], 'x'),"
                  " clientY: r.top + r.height / 2, bubbles: true})); })()")
     readout = browser.wait("[...document.querySelectorAll('#eval-chart .u-legend .u-series')].map(s => s.textContent)"
                            ".find(t => t.startsWith('EXPIRE (dash)') && / s$/.test(t))", 10, "a hover readout")

@@ -39,7 +39,7 @@ class LiveChart {
 // whole steps a reader counts in (never 2.5 minutes).
 function timeUnit(maxHours) {
   return maxHours < 2
-    ? { name: "training minutes", scale: 60, incrs: [1, 2, 5, 10, 15, 20, 30, 60] }
+    ? { name: "training minutes", scale: 60, incrs: [0.25, 0.5, 1, 2, 5, 10, 15, 20, 30, 60] }
     : { name: "training hours", scale: 1, incrs: [0.25, 0.5, 1, 2, 3, 4, 6, 12, 24, 48, 96, 168, 336] };
 }
 

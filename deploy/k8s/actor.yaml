@@ -45,6 +45,10 @@ spec:
               value: "16"
             - name: TAT_NODES
               value: "500"
+            - name: TAT_ROLLOUT_WEIGHT
+              value: "0.5"
+            - name: TAT_ROLLOUT_POLICY
+              value: "0"
             - name: TAT_MAX_TIME
               value: "1000.0"
             - name: TAT_SPOOL

@@ -55,6 +55,8 @@ spec:
               value: /tmp/tat-alive
             - name: TAT_MAX_TIME
               value: "1000.0"
+            - name: TAT_EPISODES
+              value: "50"
             - name: TAT_STORE
               value: /data/eval
           volumeMounts:

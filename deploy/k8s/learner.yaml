@@ -63,6 +63,12 @@ spec:
               value: continuous
             - name: TAT_REPLAY_RATIO
               value: "8.0"
+            - name: TAT_PUBLISH_EVERY
+              value: "100"
+            - name: TAT_WEIGHTS_AVERAGE
+              value: "0.0"
+            - name: TAT_EPISODES_PER_UPDATE
+              value: "50"
             - name: TAT_CHECKPOINT_DIR
               value: /data/checkpoints
             - name: TAT_LOG_DIR
