@@ -168,11 +168,9 @@ def add_options(parser: argparse.ArgumentParser | Any, cls: type, names: Iterabl
         flag = flags.get(name) or flag_of(cls, name)
         required = name not in defaults and not has_default(cls, name)
         default = None if required else defaults[name] if name in defaults else default_of(cls, name)
-        told = shown_defaults[name] if name in shown_defaults else default
-        kwargs: dict[str, Any] = dict(dest=flag[2:].replace("-", "_"),
-                                      default=default, required=required,
-                                      help=help_text(cls, name, told, docs) if not required else
-                                      help_text(cls, name, None, docs))
+        told = None if required else shown_defaults[name] if name in shown_defaults else default
+        kwargs: dict[str, Any] = dict(dest=flag[2:].replace("-", "_"), default=default, required=required,
+                                      help=help_text(cls, name, told, docs))
         if kind is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
         else:

@@ -170,6 +170,7 @@ class DashboardData:
     def _summary(self, now: float, learner: dict, actors: dict, replay: dict) -> dict[str, Any]:
         m = learner["latest"]
         ev = self.evals.latest(self.run)
+        evaluators = self.monitor.components("eval")
         return {
             "run": self.run, "agent": self.agent, "learner": self.learner_id, "now": now, "started": self.started,
             "learner_state": {"version": learner["newest_version"], "steps": m.get("learner/steps"),
@@ -185,8 +186,8 @@ class DashboardData:
             "episode": next(iter(self.shelf.ids()[-1:]), None),
             "health": health(now, learner, actors, replay, self.started,
                              evaluation=eval_health(ev, self.evals.best(self.run), learner["newest_version"],
-                                                    evaluation_every(self.monitor.components("eval")))
-                             + evaluator_health(now, self.monitor.components("eval"))),
+                                                    evaluation_every(evaluators))
+                             + evaluator_health(now, evaluators)),
             "dashboard": {"refreshes": self.refreshes, "errors": self.errors},
         }
 

@@ -18,7 +18,7 @@ Run as root (it installs Debian packages and starts a Docker engine). In order:
 
 Prints a progress line per step and the figures at the end (also build/compose-test/report.json).
 Where the engine cannot start it says so in one line and exits 1, unless TAT_SKIP_COMPOSE=1.
-Standard library only; `python deploy/compose_test.py --help` lists the knobs."""
+Runs with the project's venv (`make test-compose`); `python deploy/compose_test.py --help` lists the knobs."""
 from __future__ import annotations
 
 import argparse
@@ -33,6 +33,8 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
+
+from tat.supervise import WaitTimeout, free_port, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 WORK = REPO / "build" / "compose-test"
@@ -207,12 +209,6 @@ def disk_mb(path: Path) -> float:
     return float(out.stdout.split()[0]) if out.returncode == 0 and out.stdout else 0.0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def api(port: int, path: str) -> dict:
     opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
     with opener.open(f"http://127.0.0.1:{port}/api/{path}", timeout=5) as resp:
@@ -220,17 +216,20 @@ def api(port: int, path: str) -> dict:
 
 
 def wait(what: str, timeout: float, check):  # type: ignore[no-untyped-def]
-    """Poll `check()` until it returns something true; its value. Failed after `timeout`."""
-    deadline, last_error = time.monotonic() + timeout, ""
-    while time.monotonic() < deadline:
+    """`tat.supervise.wait_for` on `check()`, a service that is not up yet (refused, half an
+    answer) counting as not yet; Failed after `timeout`, with the last such error."""
+    last_error = [""]
+
+    def quietly():  # type: ignore[no-untyped-def]
         try:
-            value = check()
-            if value:
-                return value
+            return check()
         except (OSError, ValueError, KeyError) as exc:
-            last_error = f" (last: {exc})"
-        time.sleep(2)
-    raise Failed(f"{what}: not within {timeout:.0f} s{last_error}")
+            last_error[0] = f" (last: {exc})"
+            return None
+    try:
+        return wait_for(quietly, timeout, what, poll_s=2.0)
+    except WaitTimeout:
+        raise Failed(f"{what}: not within {timeout:.0f} s{last_error[0]}") from None
 
 
 def build_base(steps: Steps) -> None:

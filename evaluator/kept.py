@@ -71,6 +71,7 @@ class KeptWeights:
         best = self.best()
         if best is None or mean_return > best["mean_return"]:
             previous = self.path(BEST) if best is not None else None
+            previous_nth = best is not None and "file" in best and best["version"] % self.keep_every == 0
             mine = self.path(weights.version)
             if not mine.is_file():
                 _write_atomically(mine, payload or encode(weights))
@@ -78,14 +79,9 @@ class KeptWeights:
             _write_atomically(self.folder / f"{BEST}.json", json.dumps(meta, indent=1).encode())
             if mine not in written:
                 written.append(mine)
-            if previous is not None and previous != mine and not self._nth(previous):
+            if previous is not None and previous != mine and not previous_nth:
                 previous.unlink(missing_ok=True)  # the old best, no longer named, unless an N-th keeps it
         return written
-
-    def _nth(self, path: Path) -> bool:
-        """Whether `path` is an N-th version's file, kept for its own sake."""
-        digits = path.stem.removeprefix("v")
-        return path.name.startswith("v") and digits.isdigit() and int(digits) % self.keep_every == 0
 
     def load(self, version: int | str) -> Weights:
         """The kept weights of a version number or "best"; FileNotFoundError naming what is kept."""

@@ -145,20 +145,19 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
     sup.start("router", "router", "--listen", c.endpoint, *protect)
     wait_for(lambda: port_open(c.port), 30, "the router to listen", poll_s=0.2)
     bus = ["--connect", c.endpoint, "--run", c.run]
-    seed = {} if c.seed is None else {"seed": c.seed}
     replay = ReplayConfig(store=c.root / "replay", run=c.run)
     sup.start("replay", "replay", *argv(replay, ("store",)), *bus, *c.credentials("replay"))
     learner = service_config(c, LearnerConfig, checkpoint_dir=c.root / "learner", log_dir=c.root / "tensorboard",
-                             dashboard=c.dashboard, **seed)
+                             dashboard=c.dashboard, seed=c.seed)
     sup.start("learner", "learner", *argv(learner, (*forwarded(LearnerConfig), "checkpoint_dir", "log_dir",
-                                                    "dashboard", *seed)), *bus, *c.credentials("learner"))
+                                                    "dashboard", "seed")), *bus, *c.credentials("learner"))
     evaluator = service_config(c, EvalConfig, store=c.root / "eval")
     sup.start("eval", "eval", *argv(evaluator, (*forwarded(EvalConfig), "store")), *bus,
               *c.credentials("evaluator"))
     for i in range(c.actors):
-        actor_seed = {} if c.seed is None else {"seed": c.seed + 1 + i}
-        actor = service_config(c, ActorConfig, actor_id=f"actor-{i}", spool_dir=c.root / "spool", **actor_seed)
-        sup.start(f"actor-{i}", "actor", *argv(actor, (*forwarded(ActorConfig), "spool_dir", *actor_seed)),
+        actor = service_config(c, ActorConfig, actor_id=f"actor-{i}", spool_dir=c.root / "spool",
+                               seed=None if c.seed is None else c.seed + 1 + i)
+        sup.start(f"actor-{i}", "actor", *argv(actor, (*forwarded(ActorConfig), "spool_dir", "seed")),
                   "--id", actor.actor_id, *bus, *c.credentials("actor"))
 
 
