@@ -113,6 +113,9 @@ def test_the_page_shows_the_eval_chart_actors_and_board(browser, live_run: LiveR
     store = browser.wait("[...document.querySelectorAll('#replay-facts dd')].map(d => d.textContent)"
                          ".find(t => / MB$/.test(t))", 20, "the replay's store on disk")
     assert float(store.removesuffix(" MB")) > 0  # the store holds the episodes stored so far
+    ingest = browser.wait("[...document.querySelectorAll('#replay-facts dd')].map(d => d.textContent)"
+                          ".find(t => / positions\\/s$/.test(t) && parseFloat(t) > 0)", 30, "an ingest rate above 0")
+    assert float(ingest.removesuffix(" positions/s")) > 0  # over the last minute, not 0 between bursts
     checkpoints = browser.wait("[...document.querySelectorAll('#headline .chip')].map(c => c.textContent)"
                                ".find(t => t.startsWith('checkpoints'))", 30, "the learner's checkpoints on disk")
     assert checkpoints.endswith(" MB on disk")
