@@ -37,6 +37,8 @@ BASELINES = (("idle", 25.72), ("uniformly random", 26.40))
 """Mean survival (s) without learning, 1000 episodes each, measured on this simulator:
 docs/benchmarks.md, section Simulator, "Survival baselines"."""
 UNKNOWN = "unknown"
+HISTORY_FILE = "dashboard-evals.jsonl"
+"""The board's history in the learner's checkpoint directory: one `history_line` per result."""
 MAX_RUNS = 16
 MAX_PER_RUN = 20_000
 
@@ -156,7 +158,7 @@ class EvalBoard:
             self.history.parent.mkdir(parents=True, exist_ok=True)
             with open(self.history, "a") as out:
                 for p in pending:
-                    out.write(json.dumps({**asdict(p), "agent": agents.get(p.run, UNKNOWN)}) + "\n")
+                    out.write(history_line(p, agents.get(p.run, UNKNOWN)))
         except OSError as exc:
             log.warning("dashboard: cannot append to %s: %s", self.history, exc)
 
@@ -195,6 +197,13 @@ class EvalBoard:
             "baselines": [{"policy": p, "mean_return": r, "source": "docs/benchmarks.md (Simulator)"}
                           for p, r in BASELINES],
         }
+
+
+def history_line(point: EvalPoint, agent: str) -> str:
+    """One line of a board's history file, as `EvalBoard` reads it back at start (`tat
+    compare` writes the finished runs of a comparison into the next run's, so that its
+    dashboard draws them beside the run in progress)."""
+    return json.dumps({**asdict(point), "agent": agent}) + "\n"
 
 
 def _point_json(p: EvalPoint) -> dict:

@@ -27,7 +27,7 @@ from tat.bus.monitor import RunMonitor
 from tat.bus.wire import EPISODE_ID
 from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
 from tat.dashboard.data import Collector, DashboardData
-from tat.dashboard.evals import EvalBoard
+from tat.dashboard.evals import HISTORY_FILE, EvalBoard
 from tat.dashboard.prometheus import CONTENT_TYPE, exposition
 from tat.dashboard.series import CAPACITY
 from tat.replay.client import ReplayClient
@@ -281,7 +281,7 @@ def open_dashboard(address: str, session: zenoh.Session, keys: Keys, agent: str,
 
     files = load_static()
     monitor = RunMonitor(session, keys)
-    evals = EvalBoard(keys.run, agent, None if history_dir is None else history_dir / "dashboard-evals.jsonl")
+    evals = EvalBoard(keys.run, agent, None if history_dir is None else history_dir / HISTORY_FILE)
     closers: list = [monitor.close]
     try:
         evals.listen(session)

@@ -14,6 +14,8 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+
 from tat.dashboard.evals import BASELINES, THESIS_RESULTS
 from tat.evaluator.results import EvalRecord
 from tat.replay.store import FILENAME as REPLAY_FILE
@@ -110,6 +112,62 @@ def selfplay_returns(replay_dir: Path) -> dict[int, SelfPlay]:
             for v, n, m, m2 in rows}
 
 
+def draw_references(ax) -> None:  # type: ignore[no-untyped-def]
+    """The thesis's final results and the baselines as horizontal lines on `ax`."""
+    for agent, value in THESIS_RESULTS:
+        ax.axhline(value, color="0.35", linestyle="--", linewidth=0.9)
+        ax.annotate(f"thesis {agent.upper()} {value:g} s (~96 h)", (0, value), xytext=(2, 2),
+                    textcoords="offset points", fontsize=7, color="0.3", xycoords=("axes fraction", "data"))
+    for name, value in BASELINES:
+        ax.axhline(value, color="0.65", linestyle=":", linewidth=0.9)
+        ax.annotate(f"{name} {value:g} s", (1, value), xytext=(-2, -9), textcoords="offset points",
+                    fontsize=7, color="0.45", ha="right", xycoords=("axes fraction", "data"))
+
+
+def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, title: str = "") -> Path:
+    """A PNG like the thesis's Figure 8.3: one line per agent against training minutes. One
+    seed: its evaluations with the 95% band over the episodes; several: their mean on a common
+    time grid (up to the shortest seed's last evaluation) with the band from the lowest to the
+    highest seed, each seed drawn thin."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
+    for agent, seeds in agents.items():
+        curves = [sorted(rs, key=lambda r: r.version) for rs in seeds if rs]
+        if not curves:
+            continue
+        if len(curves) == 1:
+            rs = curves[0]
+            x = np.array([r.train_time / 60 for r in rs])
+            y = np.array([r.mean_return for r in rs])
+            h = np.array([half_width(r) for r in rs])
+            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.4, label=f"{agent} (95% band, episodes)")
+            ax.fill_between(x, y - h, y + h, color=line.get_color(), alpha=0.18, linewidth=0)
+            continue
+        end = min(rs[-1].train_time for rs in curves) / 60
+        grid = np.linspace(0.0, end, 60) if end > 0 else np.zeros(1)
+        ys = np.array([np.interp(grid, [r.train_time / 60 for r in rs], [r.mean_return for r in rs])
+                       for rs in curves])
+        (line,) = ax.plot(grid, ys.mean(axis=0), linewidth=1.6, label=f"{agent} (mean of {len(curves)} seeds, range)")
+        ax.fill_between(grid, ys.min(axis=0), ys.max(axis=0), color=line.get_color(), alpha=0.18, linewidth=0)
+        for rs in curves:
+            ax.plot([r.train_time / 60 for r in rs], [r.mean_return for r in rs], color=line.get_color(),
+                    linewidth=0.7, alpha=0.4)
+    draw_references(ax)
+    ax.set_xlabel("training time (minutes)")
+    ax.set_ylabel("mean survival, network-only episodes (s)")
+    ax.set_title(title or "Evaluation return per weights version", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(0.0, 0.93))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot(runs: dict[str, Sequence[EvalRecord]], path: Path, title: str = "",
          selfplay: dict[str, dict[int, SelfPlay]] | None = None) -> Path:
     """A PNG of evaluation return against training minutes, one line (and 95% band) per run;
@@ -132,14 +190,7 @@ def plot(runs: dict[str, Sequence[EvalRecord]], path: Path, title: str = "",
             at = [(t, games[r.version]) for t, r in zip(x, rs) if r.version in games]
             ax.plot([t for t, _ in at], [g.mean_return for _, g in at], linestyle="--", linewidth=1.0,
                     color=line.get_color(), alpha=0.8, label=f"{label}: self-play with search")
-    for agent, value in THESIS_RESULTS:
-        ax.axhline(value, color="0.35", linestyle="--", linewidth=0.9)
-        ax.annotate(f"thesis {agent.upper()} {value:g} s (~96 h)", (0, value), xytext=(2, 2),
-                    textcoords="offset points", fontsize=7, color="0.3", xycoords=("axes fraction", "data"))
-    for name, value in BASELINES:
-        ax.axhline(value, color="0.65", linestyle=":", linewidth=0.9)
-        ax.annotate(f"{name} {value:g} s", (1, value), xytext=(-2, -9), textcoords="offset points",
-                    fontsize=7, color="0.45", ha="right", xycoords=("axes fraction", "data"))
+    draw_references(ax)
     ax.set_xlabel("training time (minutes)")
     ax.set_ylabel("mean survival, 50 network-only episodes (s)")
     ax.set_title(title or "Evaluation return per weights version (95% band over the episodes)", fontsize=10)

@@ -27,6 +27,7 @@ COMMANDS: tuple[str, ...] = (
     "tat.actor.main",
     "tat.bench.main",
     "tat.chaos",
+    "tat.compare",
     "tat.evaluator.export",
     "tat.evaluator.main",
     "tat.evaluator.play",

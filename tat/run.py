@@ -135,6 +135,12 @@ class RunConfig:
 
 def start_system(sup: Supervisor, c: RunConfig) -> None:
     """Router first (everyone connects to it), then the services, then the actors."""
+    start_router(sup, c)
+    start_services(sup, c)
+
+
+def start_router(sup: Supervisor, c: RunConfig) -> None:
+    """The run's router on 127.0.0.1:<port>, listening when this returns."""
     if port_open(c.port):
         raise RuntimeError(f"127.0.0.1:{c.port} is taken: is another run going? (choose --port)")
     protect = []
@@ -144,6 +150,11 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
         protect = ["--access", str(c.access.directory)]
     sup.start("router", "router", "--listen", c.endpoint, *protect)
     wait_for(lambda: port_open(c.port), 30, "the router to listen", poll_s=0.2)
+
+
+def start_services(sup: Supervisor, c: RunConfig) -> None:
+    """Replay, learner and evaluator, then the actors, on the router at `c.endpoint` (several
+    runs with different names may share one router: their keys are tat/<run>/…)."""
     bus = ["--connect", c.endpoint, "--run", c.run]
     replay = ReplayConfig(store=c.root / "replay", run=c.run)
     sup.start("replay", "replay", *argv(replay, ("store",)), *bus, *c.credentials("replay"))
@@ -345,20 +356,20 @@ SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})
 RUN_FILE = "run.json"
 
 
-def add_run_args(p: argparse.ArgumentParser, d: RunConfig) -> None:
-    """The run's options, all defaulting to None ("not given"), so that a resume can tell a
-    setting asked for from a default (`resolve`); --help shows `d`'s values as the defaults."""
+def add_run_args(p: argparse.ArgumentParser, d: RunConfig, names: tuple[str, ...] = RUN_FLAGS) -> None:
+    """The run's options `names`, all defaulting to None ("not given"), so that a resume can
+    tell a setting asked for from a default (`resolve`); --help shows `d`'s values as the defaults."""
     owners = {ours: (owner, theirs) for ours, owner, theirs in reversed(FORWARDED)}  # the first owner's help
-    for name in RUN_FLAGS:
+    for name in names:
         owner, theirs = owners.get(name, (RunConfig, name))
         rename = {theirs: flag_of(RunConfig, name)} if owner is not RunConfig else {}
         add_options(p, owner, (theirs,), flags=rename, defaults={theirs: None},
                     shown_defaults={theirs: getattr(d, name)})
 
 
-def given(args: argparse.Namespace) -> dict[str, object]:
-    """The run settings the command line (or a TAT_* variable) asked for."""
-    asked = {name: getattr(args, dest_of(RunConfig, name), None) for name in RUN_FLAGS}
+def given(args: argparse.Namespace, names: tuple[str, ...] = RUN_FLAGS) -> dict[str, object]:
+    """The run settings `names` that the command line (or a TAT_* variable) asked for."""
+    asked = {name: getattr(args, dest_of(RunConfig, name), None) for name in names}
     out = {name: value for name, value in asked.items() if value is not None}
     if getattr(args, "port", None) is not None:
         out["port"] = args.port

@@ -1,0 +1,551 @@
+"""`tat compare`: the thesis's comparison (Table 8.1, Figure 8.3) on one budget, repeatable.
+
+Each agent (and seed) is one *leg*: a whole `tat run` system (`tat.run.start_services`)
+trained for the same wall-clock budget, one leg after the other or, with --side-by-side,
+all at once with the actors split between them. Every leg shares one router (the legs' keys
+are tat/<agent>-s<seed>/…), so the dashboard of the running leg's learner draws every leg's
+evaluations on one chart; the finished legs' results are written into the next leg's
+dashboard history (`tat.dashboard.evals.history_line`) for the same reason.
+
+When a leg's budget is spent its actors and learner stop (the learner checkpoints), the
+evaluator is given --drain seconds to evaluate the newest version, and the rest stops. The
+comparison's directory holds compare.json (its settings), one run directory per leg (with
+leg.json: the wall-clock seconds spent and whether it is done), and at the end results.json
+(every number), results.md (the table) and compare.png (the plot). An interrupted
+comparison continues where it stopped: done legs are kept, a leg cut short resumes from its
+checkpoint and store for the rest of its budget.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from tat.bus.lifecycle import configure_logging, stop_on_signals
+from tat.bus.schemas import AGENTS
+from tat.dashboard.evals import HISTORY_FILE, EvalPoint, history_line
+from tat.evaluator.curve import MARKS, SelfPlay, plot_seeds, selfplay_returns, summarise
+from tat.evaluator.results import EvalRecord, ResultStore
+from tat.learner.checkpoint import published_version
+from tat.replay.store import FILENAME as REPLAY_FILE
+from tat.run import (RUN_FILE, RunConfig, RunSettingsError, add_run_args, dashboard_url, given, save_settings,
+                     start_router, start_services)
+from tat.supervise import Child, GiveUp, Keeper, Supervisor
+
+SETTINGS_FILE = "compare.json"
+LEG_FILE = "leg.json"
+RESULTS_JSON, RESULTS_TABLE, RESULTS_PLOT = "results.json", "results.md", "compare.png"
+SHARED_FLAGS = ("actors", "games", "nodes", "network", "schedule", "replay_ratio", "publish_every",
+                "weights_average", "episodes_per_update", "rollout_weight", "rollout_policy", "eval_episodes",
+                "max_time")
+"""The `tat run` settings every leg shares (each leg's agent, run name, directory and seed are its own)."""
+STATUS_EVERY_S = 10.0
+POLL_S = 1.0
+
+
+# === Settings ===========================================================================
+
+DURATION = re.compile(r"(?:(?P<h>\d+(?:\.\d+)?)h)?(?:(?P<m>\d+(?:\.\d+)?)m)?(?:(?P<s>\d+(?:\.\d+)?)s)?")
+
+
+def parse_duration(text: str) -> float:
+    """Seconds in '90s', '30m', '2h' or '1h30m' (ValueError for anything else)."""
+    match = DURATION.fullmatch(text.strip().lower())
+    if not text.strip() or match is None or not any(match.groups()):
+        raise ValueError(f"{text!r} is not a duration such as 90s, 30m, 2h or 1h30m")
+    parts = match.groupdict()
+    return sum(float(parts[u] or 0) * k for u, k in (("h", 3600), ("m", 60), ("s", 1)))
+
+
+def format_duration(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+@dataclass(frozen=True)
+class CompareConfig:
+    """A comparison: which agents and seeds, the budget of each, and the settings they share."""
+
+    budget_s: float
+    """Wall-clock seconds each leg runs (processes up; the drain comes on top)."""
+    agents: tuple[str, ...] = ("dqn", "expi", "expire")
+    seeds: int = 1
+    side_by_side: bool = False
+    """All legs at once, the actors split between them, instead of one after the other."""
+    shared: RunConfig = field(default_factory=RunConfig)
+    """What every leg runs with (its agent, run name, directory and seed replaced per leg)."""
+    directory: Path = Path("runs/compare")
+    drain_s: float = 300.0
+    """Seconds the evaluator may take, after a leg's budget, to evaluate its newest version."""
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not self.budget_s > 0:
+            problems.append(f"--budget must be positive, not {self.budget_s:g} s")
+        unknown = [a for a in self.agents if a not in AGENTS]
+        if unknown or not self.agents:
+            problems.append(f"--agents takes a comma-separated list of {', '.join(AGENTS)}, not "
+                            f"{','.join(self.agents)!r}")
+        if len(set(self.agents)) != len(self.agents):
+            problems.append(f"--agents names an agent twice: {','.join(self.agents)}")
+        if self.seeds < 1:
+            problems.append(f"--seeds must be at least 1, not {self.seeds}")
+        if self.drain_s < 0:
+            problems.append(f"--drain must be at least 0, not {self.drain_s:g}")
+        if problems:
+            raise RunSettingsError("; ".join(problems))
+
+    @property
+    def legs(self) -> list[Leg]:
+        """Seed by seed, agent by agent: an interrupted comparison has every agent's first seed first."""
+        return [Leg(agent, seed, self.directory / f"{agent}-s{seed}")
+                for seed in range(1, self.seeds + 1) for agent in self.agents]
+
+    def leg_config(self, leg: Leg, dashboard: str | None) -> RunConfig:
+        """The run of `leg`: the shared settings with its agent, name, directory, seed and actors."""
+        actors = max(1, self.shared.actors // len(self.legs)) if self.side_by_side else self.shared.actors
+        return replace(self.shared, agent=leg.agent, run=leg.name, directory=leg.directory, seed=leg.seed,
+                       actors=actors, dashboard=dashboard, secure=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        shared = {name: getattr(self.shared, name) for name in SHARED_FLAGS}
+        return {"budget_s": self.budget_s, "agents": list(self.agents), "seeds": self.seeds,
+                "side_by_side": self.side_by_side, "shared": shared}
+
+
+def load_settings(directory: Path) -> dict[str, Any] | None:
+    path = directory / SETTINGS_FILE
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise RunSettingsError(f"{path} cannot be read ({exc}); fix or delete it") from None
+
+
+def check_resume(config: CompareConfig) -> bool:
+    """True if `config.directory` holds this comparison already (resume), False if it is new;
+    RunSettingsError if it holds another one."""
+    saved = load_settings(config.directory)
+    if saved is None:
+        return False
+    mine = json.loads(json.dumps(config.to_dict()))  # the types JSON gives back
+    clash = {k: (saved.get(k), v) for k, v in mine.items() if saved.get(k) != v}
+    if "shared" in clash:
+        theirs, ours = clash.pop("shared")
+        clash.update({k: ((theirs or {}).get(k), v) for k, v in ours.items() if (theirs or {}).get(k) != v})
+    if clash:
+        said = "; ".join(f"{k}: it has {a!r}, this command asks for {b!r}" for k, (a, b) in clash.items())
+        raise RunSettingsError(f"{config.directory} holds another comparison ({said}). Resume it with the same "
+                               f"options (its {SETTINGS_FILE} holds them), or choose another --dir")
+    return True
+
+
+# === Legs ===============================================================================
+
+@dataclass(frozen=True)
+class Leg:
+    agent: str
+    seed: int
+    directory: Path
+
+    @property
+    def name(self) -> str:
+        return f"{self.agent}-s{self.seed}"
+
+    def progress(self) -> dict[str, Any]:
+        try:
+            return json.loads((self.directory / LEG_FILE).read_text())
+        except (OSError, ValueError):
+            return {"elapsed_s": 0.0, "done": False}
+
+    def record(self, elapsed_s: float, done: bool) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        tmp = self.directory / (LEG_FILE + ".tmp")
+        tmp.write_text(json.dumps({"elapsed_s": elapsed_s, "done": done}) + "\n")
+        tmp.replace(self.directory / LEG_FILE)
+
+
+def seed_history(leg: Leg, finished: list[Leg]) -> None:
+    """Write the finished legs' evaluations into `leg`'s dashboard history (once)."""
+    path = leg.directory / "learner" / HISTORY_FILE
+    if path.exists():
+        return
+    lines = []
+    for other in finished:
+        for r in eval_records(other):
+            lines.append(history_line(EvalPoint(r.run, r.version, r.mean_return, r.episodes, r.train_time,
+                                                r.wall_time), other.agent))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(lines))
+
+
+class LegRun:
+    """One leg's processes, from start to drained."""
+
+    def __init__(self, config: CompareConfig, leg: Leg, dashboard: str | None) -> None:
+        self.leg, self.config = leg, config
+        self.run = config.leg_config(leg, dashboard)
+        self.spent = float(leg.progress().get("elapsed_s", 0.0))
+        self.sup = Supervisor(self.run.root / "logs")
+        self.keeper = Keeper(self.sup)
+        self.started = 0.0
+        self.drain_until: float | None = None
+        self.target = -1
+        self.stopping: list[Child] = []
+        self.stop_deadline = 0.0
+        self.finished = False
+
+    def start(self) -> None:
+        resumed = (self.run.root / RUN_FILE).is_file()
+        save_settings(self.run)
+        start_services(self.sup, self.run)
+        self.started = time.monotonic()
+        print(f"{stamp()}{self.leg.name}: {'resumed' if resumed else 'started'} ({self.run.actors} actors x "
+              f"{self.run.games} games, {format_duration(self.spent)} of {format_duration(self.config.budget_s)} "
+              f"spent before)", flush=True)
+
+    @property
+    def elapsed(self) -> float:
+        return self.spent + (time.monotonic() - self.started if self.started and self.drain_until is None else 0.0)
+
+    def poll(self) -> None:
+        """Restart what died and save progress; at the budget, stop the actors and the
+        learner; once they are gone and the newest version is evaluated, finish. Never waits:
+        legs side by side are polled in turn."""
+        if self.finished:
+            return
+        if self.drain_until is None:
+            for event in self.keeper.check():
+                print(f"{stamp()}{self.leg.name}: {event}", file=sys.stderr, flush=True)
+            self.leg.record(self.elapsed, False)
+            if self.elapsed >= self.config.budget_s:
+                self._begin_drain()
+            return
+        stopping = [c for c in self.stopping if c.alive]
+        if stopping:
+            if time.monotonic() < self.stop_deadline:
+                return
+            for child in stopping:  # past its grace: killed (Supervisor.stop)
+                self.sup.stop(child)
+        if self.target < 0:
+            version = published_version(self.run.root / "learner")
+            self.target = version // self.run.eval_every * self.run.eval_every
+            self.drain_until = time.monotonic() + self.config.drain_s
+            print(f"{stamp()}{self.leg.name}: budget spent; actors and learner stopped at version {version}, "
+                  "waiting for its evaluation", flush=True)
+        newest = newest_evaluated(self.leg)
+        if newest >= self.target or time.monotonic() >= self.drain_until:
+            if newest < self.target:
+                print(f"{stamp()}{self.leg.name}: version {self.target} not evaluated within --drain "
+                      f"{self.config.drain_s:g} s; the newest evaluated is {newest}", file=sys.stderr, flush=True)
+            self.stop()
+            self.leg.record(self.spent, True)
+            self.finished = True
+            print(f"{stamp()}{self.leg.name}: done ({format_duration(self.spent)}; newest version evaluated "
+                  f"{newest})", flush=True)
+
+    def _begin_drain(self) -> None:
+        """The budget is spent: keep the time, and ask the actors and the learner to stop."""
+        self.spent = self.elapsed
+        self.drain_until = math.inf  # until the learner is gone and its last version known
+        self.leg.record(self.spent, False)
+        self.stopping = [c for c in self.sup.children if c.name.startswith("actor-") or c.name == "learner"]
+        for child in self.stopping:
+            if child.alive:
+                child.proc.send_signal(signal.SIGTERM)
+        self.stop_deadline = time.monotonic() + self.sup.grace_s
+
+    def stop(self) -> None:
+        """Stop every process of the leg (the learner checkpoints) and keep the time spent."""
+        if self.drain_until is None and self.started:
+            self.spent = self.elapsed
+            self.leg.record(self.spent, False)
+        self.sup.stop_all()
+
+
+def newest_evaluated(leg: Leg) -> int:
+    records = eval_records(leg)
+    return max((r.version for r in records), default=-1)
+
+
+def eval_records(leg: Leg) -> list[EvalRecord]:
+    try:
+        store = ResultStore(leg.directory / "eval", readonly=True)
+    except FileNotFoundError:
+        return []
+    try:
+        return store.records(leg.name)
+    except sqlite3.OperationalError:  # the evaluator has not created its table yet
+        return []
+    finally:
+        store.close()
+
+
+def stamp() -> str:
+    return time.strftime("%H:%M:%S ")
+
+
+def status(runs: list[LegRun], done: int, total: int) -> str:
+    parts = []
+    for r in runs:
+        if r.finished:
+            continue
+        phase = "draining" if r.drain_until is not None else \
+            f"{format_duration(r.elapsed)} of {format_duration(r.config.budget_s)}"
+        evals = eval_records(r.leg)
+        latest = f"latest eval v{evals[-1].version} {evals[-1].mean_return:.1f} s" if evals else "no eval yet"
+        parts.append(f"{r.leg.name} {phase}, {latest}")
+    return " | ".join([f"{stamp()}compare {done}/{total} legs done", *parts])
+
+
+# === Running ============================================================================
+
+def run_comparison(config: CompareConfig, stop: threading.Event) -> int:
+    """Run every leg not done yet; 0 when all are, 1 if stopped or a leg gave up."""
+    legs = config.legs
+    todo = [leg for leg in legs if not leg.progress().get("done")]
+    with Supervisor(config.directory / "logs") as routers:
+        if todo:
+            start_router(routers, config.shared)  # one router for every leg
+        waves = [todo] if config.side_by_side else [[leg] for leg in todo]
+        for wave in waves:
+            for leg in wave:
+                seed_history(leg, [other for other in legs if other.progress().get("done")])
+            runs = [LegRun(config, leg, config.shared.dashboard if i == 0 else None) for i, leg in enumerate(wave)]
+            if config.shared.dashboard and runs:
+                print(f"dashboard: {dashboard_url(config.shared.dashboard)} (once {runs[0].leg.name}'s learner "
+                      "is up)", flush=True)
+            try:
+                for r in runs:
+                    r.start()
+                next_status = time.monotonic() + STATUS_EVERY_S
+                while not all(r.finished for r in runs):
+                    if stop.wait(POLL_S):
+                        print(f"{stamp()}stopping every process (the learners checkpoint) …", flush=True)
+                        return 1
+                    for r in runs:
+                        r.poll()
+                    if time.monotonic() >= next_status:
+                        next_status += STATUS_EVERY_S
+                        done = sum(1 for leg in legs if leg.progress().get("done"))
+                        print(status(runs, done, len(legs)), flush=True)
+            except GiveUp as exc:
+                print(f"{stamp()}stopping: {exc}", file=sys.stderr, flush=True)
+                return 1
+            finally:
+                for r in runs:
+                    if not r.finished:
+                        r.stop()
+    return 0
+
+
+# === Results ============================================================================
+
+@dataclass(frozen=True)
+class LegResult:
+    agent: str
+    seed: int
+    name: str
+    elapsed_s: float
+    episodes: int
+    records: list[EvalRecord]
+    selfplay: dict[int, SelfPlay]
+
+
+def leg_result(leg: Leg) -> LegResult:
+    path = leg.directory / "replay" / REPLAY_FILE
+    episodes = 0
+    if path.is_file():
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            episodes = int(db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0])
+        finally:
+            db.close()
+    try:
+        games = selfplay_returns(leg.directory / "replay")
+    except FileNotFoundError:
+        games = {}
+    return LegResult(leg.agent, leg.seed, leg.name, float(leg.progress().get("elapsed_s", 0.0)), episodes,
+                     eval_records(leg), games)
+
+
+def pooled(values: list[tuple[float, float, int]]) -> tuple[float, float]:
+    """(mean, 95% half-width) of the mean of several seeds' means, each (mean, std, episodes):
+    the seeds' evaluation episodes are independent, so their variances of the mean add."""
+    k = len(values)
+    mean = sum(m for m, _, _ in values) / k
+    var = sum(s * s / max(n, 1) for _, s, n in values) / (k * k)
+    return mean, 1.96 * math.sqrt(var)
+
+
+def agent_row(agent: str, legs: list[LegResult]) -> dict[str, Any]:
+    """One row of the table (Table 8.1's columns and more) over an agent's seeds."""
+    evaluated = [leg for leg in legs if leg.records]
+    row: dict[str, Any] = {"agent": agent, "seeds": len(legs), "episodes": sum(leg.episodes for leg in legs),
+                           "wall_s": sum(leg.elapsed_s for leg in legs)}
+    row["s_per_episode"] = row["wall_s"] / row["episodes"] if row["episodes"] else None
+    updates = [(leg.records[-1].train_time, leg.records[-1].version) for leg in evaluated]
+    row["train_s_per_version"] = (sum(t for t, _ in updates) / sum(v for _, v in updates)
+                                  if updates and sum(v for _, v in updates) > 0 else None)
+    if not evaluated:
+        row.update(final=None, final_ci=None, best=None, best_ci=None, versions=0,
+                   **{f"minutes_to_{m:g}": [None] * len(legs) for m in MARKS})
+        return row
+    finals = [max(leg.records, key=lambda r: r.version) for leg in evaluated]
+    bests = [max(leg.records, key=lambda r: r.mean_return) for leg in evaluated]
+    row["final"], row["final_ci"] = pooled([(r.mean_return, r.std_return, r.episodes) for r in finals])
+    row["best"], row["best_ci"] = pooled([(r.mean_return, r.std_return, r.episodes) for r in bests])
+    row["best_versions"] = [r.version for r in bests]
+    row["versions"] = sum(len(leg.records) for leg in evaluated)
+    summaries = {leg.name: summarise(leg.records) for leg in evaluated}
+    for m in MARKS:
+        row[f"minutes_to_{m:g}"] = [summaries[leg.name].first_at[f"{m:g}"] if leg.name in summaries else None
+                                    for leg in legs]
+    return row
+
+
+def format_rows(rows: list[dict[str, Any]]) -> str:
+    """The table as Markdown (readable as text too)."""
+    def seconds(value: float | None, ci: float | None = None) -> str:
+        if value is None:
+            return "-"
+        return f"{value:.1f} ± {ci:.1f}" if ci is not None else f"{value:.1f}"
+
+    def minutes(values: list[float | None]) -> str:
+        return " / ".join("not reached" if v is None else f"{v:.1f} min" for v in values)
+
+    head = ("agent", "seeds", "episodes", "s per episode", "training s per version", "final return (s, 95%)",
+            "best return (s, 95%)", *(f"time to {m:g} s" for m in MARKS))
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = (r["agent"], str(r["seeds"]), str(r["episodes"]), seconds(r["s_per_episode"]),
+                 seconds(r["train_s_per_version"]), seconds(r["final"], r["final_ci"]),
+                 seconds(r["best"], r["best_ci"]), *(minutes(r[f"minutes_to_{m:g}"]) for m in MARKS))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def provenance() -> dict[str, Any]:
+    """Where the numbers come from: the commit (if a git checkout), the machine, the date."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "-C", str(here), "describe", "--always", "--dirty"], capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"commit": commit, "cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
+            "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def write_results(config: CompareConfig) -> dict[str, Path]:
+    """results.json, results.md and compare.png from the legs' stores."""
+    results = [leg_result(leg) for leg in config.legs]
+    rows = [agent_row(agent, [r for r in results if r.agent == agent]) for agent in config.agents]
+    doc = {"settings": config.to_dict(), "provenance": provenance(), "agents": rows,
+           "legs": [{"agent": r.agent, "seed": r.seed, "run": r.name, "elapsed_s": r.elapsed_s,
+                     "episodes": r.episodes,
+                     "summary": summarise(r.records).to_dict() if r.records else None,
+                     "evaluations": [dataclasses.asdict(e) for e in r.records],
+                     "selfplay": [dataclasses.asdict(g) for g in sorted(r.selfplay.values(), key=lambda g: g.version)]}
+                    for r in results]}
+    out = config.directory
+    paths = {"json": out / RESULTS_JSON, "table": out / RESULTS_TABLE, "plot": out / RESULTS_PLOT}
+    tmp = paths["json"].with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(paths["json"])
+    budget = format_duration(config.budget_s)
+    paths["table"].write_text(f"`tat compare`, {budget} per leg, {config.seeds} seed(s) per agent "
+                              f"(commit {doc['provenance']['commit']}, {doc['provenance']['cpu']}, "
+                              f"{doc['provenance']['cores']} cores)\n\n{format_rows(rows)}\n")
+    plot_seeds({agent: [r.records for r in results if r.agent == agent] for agent in config.agents},
+               paths["plot"], title=f"tat compare: {budget} per leg, network-only evaluation per version")
+    return paths
+
+
+# === CLI ================================================================================
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("compare", help="DQN, EXPI and EXPIRE on one budget: the thesis's table and figure",
+                              description="The thesis's comparison (Table 8.1, Figure 8.3) on one budget. Runs each agent (and seed) as a whole "
+                                          "system for --budget, then writes results.json, results.md and "
+                                          "compare.png into --dir and prints the table; run it again to resume.")
+    p.add_argument("--budget", required=True, type=str, metavar="DURATION",
+                   help="wall-clock time of each leg: 90s, 30m, 2h or 1h30m")
+    p.add_argument("--agents", default="dqn,expi,expire", metavar="A,B",
+                   help=f"comma-separated agents among {', '.join(AGENTS)} (default %(default)s)")
+    p.add_argument("--seeds", type=int, default=1, help="runs per agent, seeded 1..N (default %(default)s)")
+    p.add_argument("--side-by-side", action="store_true",
+                   help="run all legs at once, the actors split between them (default: one after the other)")
+    p.add_argument("--dir", type=Path, default=CompareConfig.directory, dest="compare_dir",
+                   help="where the comparison lives (default %(default)s)")
+    p.add_argument("--drain", type=float, default=CompareConfig.drain_s, metavar="SECONDS",
+                   help="after a leg's budget, how long its evaluator may take for the newest version "
+                        "(default %(default)s)")
+    p.add_argument("--port", type=int, default=RunConfig.port,
+                   help="the shared router's port on 127.0.0.1 (default %(default)s)")
+    p.add_argument("--dashboard", default=RunConfig.dashboard, metavar="HOST:PORT",
+                   help="the running leg's learner dashboard, or 'off' (default %(default)s)")
+    add_run_args(p, RunConfig(), SHARED_FLAGS)
+    p.set_defaults(func=_compare)
+
+
+def config_from_args(args: argparse.Namespace) -> CompareConfig:
+    shared = replace(RunConfig(), **given(args, SHARED_FLAGS))  # with --port and --dashboard ('off': None)
+    return CompareConfig(budget_s=parse_duration(args.budget),
+                         agents=tuple(a.strip() for a in args.agents.split(",") if a.strip()),
+                         seeds=args.seeds, side_by_side=args.side_by_side, shared=shared,
+                         directory=args.compare_dir, drain_s=args.drain)
+
+
+def _compare(args: argparse.Namespace) -> int:
+    configure_logging()
+    try:
+        config = config_from_args(args)
+        resumed = check_resume(config)
+    except (ValueError, RunSettingsError) as exc:
+        print(f"tat compare: {exc}", file=sys.stderr)
+        return 2
+    config.directory.mkdir(parents=True, exist_ok=True)
+    if not resumed:
+        (config.directory / SETTINGS_FILE).write_text(json.dumps(config.to_dict(), indent=1) + "\n")
+    legs = config.legs
+    done = [leg.name for leg in legs if leg.progress().get("done")]
+    print(f"compare {', '.join(config.agents)} x {config.seeds} seed(s), {format_duration(config.budget_s)} "
+          f"each, {'side by side' if config.side_by_side else 'one after the other'}, in {config.directory}"
+          + (f"; resuming, done: {', '.join(done) or 'none'}" if resumed else ""), flush=True)
+    stop = stop_on_signals()
+    try:
+        code = run_comparison(config, stop)
+    except RuntimeError as exc:
+        print(f"tat compare: {exc}", file=sys.stderr)
+        return 1
+    if code != 0:
+        print(f"stopped; `tat compare` with the same options and --dir {config.directory} resumes", flush=True)
+        return code
+    paths = write_results(config)
+    print(paths["table"].read_text())
+    for kind, path in paths.items():
+        print(f"{kind}: {path}")
+    return 0

@@ -1,0 +1,247 @@
+"""`tat compare` (issue "The thesis's comparison, repeatable").
+
+The numbers: durations, settings and their refusal on resume, the pooled confidence interval,
+one table row from known evaluations, the plot, and the dashboard history that the next leg
+reads. Then the real thing, tiny: `tat compare` as a process on loopback with two agents one
+after the other (its dashboard draws both legs; every file written and consistent with the
+legs' stores; run again, it only rewrites the results), and two legs side by side, stopped
+by Ctrl-C half-way and resumed to the end of their budget.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from tat.compare import (LEG_FILE, RESULTS_JSON, RESULTS_PLOT, RESULTS_TABLE, SETTINGS_FILE, CompareConfig, Leg,
+                         LegResult, agent_row, check_resume, eval_records, format_rows, parse_duration, pooled, seed_history)
+from tat.dashboard.evals import EvalBoard
+from tat.evaluator.curve import plot_seeds
+from tat.evaluator.results import EvalRecord, ResultStore
+from tat.learner.checkpoint import published_version
+from tat.run import RunConfig, RunSettingsError
+from tat.supervise import free_port
+
+TINY = ["--network", "tiny", "--games", "2", "--nodes", "8", "--max-time", "30", "--eval-episodes", "4",
+        "--publish-every", "5", "--drain", "60"]
+
+
+def record(run: str, version: int, mean: float, minutes: float, std: float = 2.0, episodes: int = 50) -> EvalRecord:
+    return EvalRecord(run, version, mean, std, mean - 3, mean + 3, episodes, 100, minutes * 60.0, 5.0, 0.0)
+
+
+# --- the numbers ------------------------------------------------------------------------
+
+def test_durations_take_units_and_refuse_the_rest() -> None:
+    assert parse_duration("90s") == 90.0
+    assert parse_duration("30m") == 1800.0
+    assert parse_duration("2h") == 7200.0
+    assert parse_duration("1h30m") == 5400.0
+    assert parse_duration("1.5m") == 90.0
+    for bad in ("", "30", "m", "30x", "-5m", "5m3h"):
+        with pytest.raises(ValueError, match="not a duration"):
+            parse_duration(bad)
+
+
+def test_settings_are_checked_in_one_line_each() -> None:
+    with pytest.raises(RunSettingsError) as exc:
+        CompareConfig(budget_s=0, agents=("dqn", "alphazero", "dqn"), seeds=0, drain_s=-1)
+    text = str(exc.value)
+    for part in ("--budget must be positive", "--agents takes", "names an agent twice", "--seeds must be",
+                 "--drain must be"):
+        assert part in text
+
+
+def test_legs_are_seed_by_seed_and_side_by_side_splits_the_actors(tmp_path: Path) -> None:
+    c = CompareConfig(budget_s=60, agents=("dqn", "expire"), seeds=2, directory=tmp_path,
+                      shared=RunConfig(actors=4, dashboard=None))
+    assert [leg.name for leg in c.legs] == ["dqn-s1", "expire-s1", "dqn-s2", "expire-s2"]
+    leg = c.legs[3]
+    run = c.leg_config(leg, dashboard=None)
+    assert (run.agent, run.run, run.directory, run.seed, run.actors) == ("expire", "expire-s2", tmp_path / "expire-s2",
+                                                                         2, 4)
+    side = CompareConfig(budget_s=60, agents=("dqn", "expire"), seeds=2, directory=tmp_path, side_by_side=True,
+                         shared=RunConfig(actors=4, dashboard=None))
+    assert side.leg_config(leg, dashboard=None).actors == 1
+
+
+def test_a_directory_with_another_comparison_is_refused(tmp_path: Path) -> None:
+    c = CompareConfig(budget_s=60, agents=("dqn",), directory=tmp_path, shared=RunConfig(dashboard=None))
+    assert check_resume(c) is False
+    (tmp_path / SETTINGS_FILE).write_text(json.dumps(c.to_dict()))
+    assert check_resume(c) is True
+    other = CompareConfig(budget_s=120, agents=("dqn",), directory=tmp_path, shared=RunConfig(nodes=64, dashboard=None))
+    with pytest.raises(RunSettingsError) as exc:
+        check_resume(other)
+    assert "budget_s: it has 60" in str(exc.value) and "nodes: it has 500" in str(exc.value)
+
+
+def test_pooled_interval_of_seeds() -> None:
+    mean, half = pooled([(30.0, 5.0, 50)])
+    assert mean == 30.0 and half == pytest.approx(1.96 * 5.0 / math.sqrt(50))
+    mean, half = pooled([(30.0, 5.0, 50), (34.0, 5.0, 50)])
+    assert mean == 32.0 and half == pytest.approx(1.96 * 5.0 / math.sqrt(50) / math.sqrt(2))
+
+
+def test_a_row_from_known_evaluations() -> None:
+    legs = [LegResult("expire", 1, "expire-s1", 600.0, 100,
+                      [record("expire-s1", 0, 26.0, 0.0), record("expire-s1", 1, 31.0, 4.0),
+                       record("expire-s1", 2, 38.0, 8.0), record("expire-s1", 3, 35.0, 9.0)], {}),
+            LegResult("expire", 2, "expire-s2", 600.0, 50,
+                      [record("expire-s2", 0, 25.0, 0.0), record("expire-s2", 2, 29.0, 10.0)], {})]
+    row = agent_row("expire", legs)
+    assert row["episodes"] == 150 and row["s_per_episode"] == pytest.approx(1200.0 / 150)
+    assert row["train_s_per_version"] == pytest.approx((540.0 + 600.0) / (3 + 2))
+    assert row["final"] == pytest.approx((35.0 + 29.0) / 2)        # each seed's newest version
+    assert row["best"] == pytest.approx((38.0 + 29.0) / 2)         # each seed's best
+    assert row["best_versions"] == [2, 2]
+    assert row["minutes_to_30"] == [4.0, None] and row["minutes_to_37"] == [8.0, None]
+    table = format_rows([row])
+    assert "| expire | 2 | 150 |" in table and "4.0 min / not reached" in table and "32.0 ±" in table
+    empty = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", 60.0, 0, [], {})])
+    assert empty["final"] is None and "| dqn | 1 | 0 | - |" in format_rows([empty])
+
+
+def test_the_plot_draws_seeds_as_a_band(tmp_path: Path) -> None:
+    seeds = [[record("expi-s1", v, 25 + v, 2.0 * v) for v in range(6)],
+             [record("expi-s2", v, 24 + 1.5 * v, 2.5 * v) for v in range(5)]]
+    one = [[record("dqn-s1", v, 26 + 0.2 * v, 3.0 * v) for v in range(4)]]
+    path = plot_seeds({"expi": seeds, "dqn": one, "expire": []}, tmp_path / "plot.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def test_finished_legs_reach_the_next_legs_dashboard(tmp_path: Path) -> None:
+    done = Leg("dqn", 1, tmp_path / "dqn-s1")
+    store = ResultStore(done.directory / "eval")
+    for v, mean in enumerate((24.0, 27.5, 29.0)):
+        store.add(record("dqn-s1", v, mean, float(v)))
+    store.close()
+    nxt = Leg("expire", 1, tmp_path / "expire-s1")
+    seed_history(nxt, [done])
+    board = EvalBoard("expire-s1", "expire", nxt.directory / "learner" / "dashboard-evals.jsonl")
+    doc = board.snapshot(100)
+    lines = {line["run"]: line for line in doc["lines"]}
+    assert lines["dqn-s1"]["agent"] == "dqn"
+    assert [p["mean_return"] for p in lines["dqn-s1"]["points"]] == [24.0, 27.5, 29.0]
+    assert lines["expire-s1"]["own"] and lines["expire-s1"]["points"] == []
+
+
+# --- the real thing ---------------------------------------------------------------------
+
+def tat(*args: str) -> list[str]:
+    return [sys.executable, "-m", "tat.cli", *args]
+
+
+def api(port: int, path: str) -> dict | None:
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    try:
+        with opener.open(f"http://127.0.0.1:{port}{path}", timeout=2) as resp:
+            return json.loads(resp.read())
+    except (OSError, ValueError):
+        return None
+
+
+def check_results(directory: Path, agents: tuple[str, ...], budget_s: float) -> dict:
+    """Every file is there and each number agrees with the legs' own stores."""
+    doc = json.loads((directory / RESULTS_JSON).read_text())
+    assert (directory / RESULTS_PLOT).read_bytes()[:4] == b"\x89PNG"
+    table = (directory / RESULTS_TABLE).read_text()
+    assert [row["agent"] for row in doc["agents"]] == list(agents)
+    assert doc["provenance"]["cores"] and doc["settings"]["budget_s"] == budget_s
+    for leg in doc["legs"]:
+        run_dir = directory / leg["run"]
+        assert json.loads((run_dir / LEG_FILE).read_text())["done"] is True
+        assert budget_s <= leg["elapsed_s"] < budget_s + 5
+        assert leg["episodes"] >= 1
+        store = ResultStore(run_dir / "eval", readonly=True)
+        stored = store.records(leg["run"])
+        store.close()
+        assert [e["version"] for e in leg["evaluations"]] == [r.version for r in stored]
+        assert stored[-1].version == published_version(run_dir / "learner")  # the drain evaluated the last
+        times = [r.train_time for r in stored]
+        assert times == sorted(times) and times[-1] <= leg["elapsed_s"]
+        assert leg["summary"]["best_return"] == max(r.mean_return for r in stored)
+    for row in doc["agents"]:
+        legs = [leg for leg in doc["legs"] if leg["agent"] == row["agent"]]
+        finals = [leg["evaluations"][-1]["mean_return"] for leg in legs]
+        assert row["final"] == pytest.approx(sum(finals) / len(finals))
+        assert row["best"] >= row["final"] - 1e-9
+        assert row["episodes"] == sum(leg["episodes"] for leg in legs)
+        assert f"| {row['agent']} | {row['seeds']} | {row['episodes']} |" in table
+    return doc
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_compare_two_agents_one_after_the_other(tmp_path: Path) -> None:
+    directory, dash = tmp_path / "cmp", free_port()
+    command = tat("compare", "--budget", "25s", "--agents", "dqn,expire", "--actors", "1", *TINY,
+                  "--dir", str(directory), "--port", str(free_port()), "--dashboard", f"127.0.0.1:{dash}")
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    both = None
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline:
+        if both is None and (directory / "dqn-s1" / LEG_FILE).exists() and \
+                json.loads((directory / "dqn-s1" / LEG_FILE).read_text())["done"]:
+            doc = api(dash, "/api/eval")  # the second leg's learner, with the first leg drawn
+            if doc is not None:
+                lines = {line["run"]: line for line in doc["lines"]}
+                if lines.get("dqn-s1", {}).get("points") and lines.get("expire-s1", {}).get("points"):
+                    both = lines
+        time.sleep(0.5)
+    out = proc.communicate(timeout=60)[0]
+    print(out)
+    assert proc.returncode == 0, out
+    assert both is not None, "the dashboard never drew both legs"
+    assert both["dqn-s1"]["agent"] == "dqn" and both["expire-s1"]["agent"] == "expire" and both["expire-s1"]["own"]
+    doc = check_results(directory, ("dqn", "expire"), 25.0)
+    assert "| agent | seeds | episodes |" in out and str(directory / RESULTS_PLOT) in out
+
+    again = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "resuming, done: dqn-s1, expire-s1" in again.stdout and "started" not in again.stdout
+    redo = json.loads((directory / RESULTS_JSON).read_text())
+    assert redo["legs"] == doc["legs"] and redo["agents"] == doc["agents"]
+
+    other = subprocess.run(tat("compare", "--budget", "30s", "--agents", "dqn,expire", "--dir", str(directory),
+                               "--dashboard", "off"), capture_output=True, text=True, timeout=60)
+    assert other.returncode == 2 and "holds another comparison" in other.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_compare_side_by_side_stopped_and_resumed(tmp_path: Path) -> None:
+    directory = tmp_path / "cmp"
+    command = tat("compare", "--budget", "40s", "--agents", "expi,expire", "--side-by-side", "--actors", "2", *TINY,
+                  "--dir", str(directory), "--port", str(free_port()), "--dashboard", "off")
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    legs = [directory / name / LEG_FILE for name in ("expi-s1", "expire-s1")]
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and proc.poll() is None:
+        if all(p.exists() and json.loads(p.read_text())["elapsed_s"] >= 15 for p in legs):
+            break
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 1, out
+    assert "resumes" in out
+    cut = [json.loads(p.read_text()) for p in legs]
+    assert all(not c["done"] and 15 <= c["elapsed_s"] < 40 for c in cut), cut
+    assert not (directory / RESULTS_JSON).exists()
+    before = {name: max((r.version for r in eval_records(Leg(agent, 1, directory / name))), default=-1)
+              for agent, name in (("expi", "expi-s1"), ("expire", "expire-s1"))}
+
+    resumed = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert "expi-s1: resumed" in resumed.stdout and "expire-s1: resumed" in resumed.stdout
+    doc = check_results(directory, ("expi", "expire"), 40.0)
+    for leg in doc["legs"]:  # the learner went on from its checkpoint: versions never went back
+        versions = [e["version"] for e in leg["evaluations"]]
+        assert versions == sorted(set(versions)) and versions[-1] >= before[leg["run"]]
