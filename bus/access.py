@@ -77,7 +77,7 @@ class Grant:
 
 
 def _replay_queryables(k: Keys) -> tuple[str, ...]:
-    return (k.replay_sample, k.replay_transitions, k.replay_episodes)
+    return (k.replay_sample, k.replay_transitions, k.replay_episodes, k.replay_returns)
 
 
 ROLES: dict[str, Grant] = {
@@ -95,7 +95,7 @@ ROLES: dict[str, Grant] = {
                        subscribe=lambda k: (k.weights,),
                        query=lambda k: (k.weights_latest,)),
     "observer": Grant(subscribe=lambda k: (k.weights, k.evals, k.all_metrics),
-                      query=lambda k: (k.weights_latest, k.replay_episodes)),
+                      query=lambda k: (k.weights_latest, k.replay_episodes, k.replay_returns)),
 }
 """Each service's role (its user name). The services use exactly these keys (`tat.bus.session`
 lists them); a key a service needs and its role lacks shows as messages that never arrive."""

@@ -11,6 +11,7 @@ Every key lives under `tat/<run>/` so several runs can share one router::
     tat/<run>/replay/sample               queryable      SampleRequest -> Positions
     tat/<run>/replay/transitions          queryable      TransitionsRequest -> Transitions
     tat/<run>/replay/episodes             queryable      EpisodesRequest -> EpisodeBatch
+    tat/<run>/replay/returns              queryable      ReturnsRequest -> Returns
 
 Messages are in `tat.bus.schemas` (and `tat.replay.messages`). Measured with zenoh 1.10.2:
 
@@ -128,6 +129,10 @@ class Keys:
     @property
     def replay_episodes(self) -> str:
         return f"{self.root}/replay/episodes"
+
+    @property
+    def replay_returns(self) -> str:
+        return f"{self.root}/replay/returns"
 
     @staticmethod
     def last_chunk(key: str) -> str:

@@ -103,6 +103,10 @@ class Fields:
         self.seen.add(name)
         return self.doc[name]
 
+    def has(self, name: str) -> bool:
+        """Whether the message carries field `name` (for fields added later, read only if present)."""
+        return name in self.doc
+
     def finish(self) -> None:
         extra = sorted(set(self.doc) - self.seen)
         if extra:

@@ -23,7 +23,7 @@ from typing import Any
 from tat.bus.monitor import STALE_S, RunMonitor, Seen
 from tat.bus.schemas import AGENTS
 from tat.dashboard.board import EpisodeShelf, EpisodeSource
-from tat.dashboard.evals import BASELINES, EvalBoard
+from tat.dashboard.evals import BASELINES, EvalBoard, SelfPlayPoint
 from tat.dashboard.series import Series, downsample, finite
 from tat.dashboard.summary import Summary
 
@@ -37,6 +37,8 @@ LEARNER_SERIES = ("losses/value", "losses/policy", "losses/q", "losses/total", "
 REPLAY_SERIES = ("replay/positions", "replay/stored_positions_per_s", "replay/episodes")
 LEARNER_QUIET_S = 120.0
 """No learner metrics for this long is worth a warning (it reports every 5 s)."""
+SELFPLAY_EVERY_S = 10.0
+"""Seconds between asks for the self-play returns per version (`tat.replay.returns`)."""
 LAG_WARN = 5
 """Versions an actor may trail the newest before it is flagged."""
 
@@ -65,6 +67,9 @@ class DashboardData:
         self._actor_sims = Series()
         self._actors_seen = 0.0
         self._next_episode = 0.0
+        self._next_selfplay = 0.0
+        self._version_times: dict[int, float] = {}
+        """Version -> training seconds, of the versions this learner published."""
         self.refreshes = 0
         self.errors = 0
 
@@ -93,6 +98,9 @@ class DashboardData:
         if self.episodes is not None and replay_up and now >= self._next_episode:  # no query while it is away
             self._next_episode = now + self.episode_every
             self._refresh_episode(replay)
+        if self.episodes is not None and replay_up and now >= self._next_selfplay:
+            self._next_selfplay = now + SELFPLAY_EVERY_S
+            self._refresh_selfplay()
         self.evals.save()
         summary = self._summary(now, learner, actors, replay)
         with self._lock:
@@ -109,6 +117,7 @@ class DashboardData:
                     series.add(hours, metrics[name])
         for record in self.summary.versions_since(self._newest_version):
             self._versions.add(record.train_time / 3600.0, record.version)
+            self._version_times[record.version] = record.train_time
             self._newest_version = record.version
         series = {k: _Frozen(s) for k, s in self._learner.items() if len(s)}
         series["versions"] = _Frozen(self._versions)
@@ -166,6 +175,20 @@ class DashboardData:
                 log.debug("dashboard: newest episode is now %s", self.shelf.ids()[-1])
         except Exception as exc:  # the replay may be away; the board keeps what it has
             log.debug("dashboard: no episode from the replay: %s", exc)
+
+    def _refresh_selfplay(self) -> None:
+        """The replay's self-play returns per version, placed at each version's training time
+        (this learner's record, else the evaluation's: a restarted learner knows only its own)."""
+        assert self.episodes is not None
+        try:
+            rows = self.episodes.client.returns()
+        except Exception as exc:  # the replay may be away; the chart keeps what it has
+            log.debug("dashboard: no self-play returns from the replay: %s", exc)
+            return
+        times = {**self.evals.train_times(self.run), **self._version_times}
+        self.evals.set_selfplay([SelfPlayPoint(int(v), times[int(v)], int(n), float(m), float(sd))
+                                 for v, n, m, sd in zip(rows.versions, rows.episodes, rows.mean, rows.std)
+                                 if int(v) in times])
 
     def _summary(self, now: float, learner: dict, actors: dict, replay: dict) -> dict[str, Any]:
         m = learner["latest"]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from dataclasses import asdict, dataclass
@@ -53,6 +54,20 @@ class EvalPoint:
     """The learner's training wall time at this version, seconds."""
     wall_time: float
     """Seconds the evaluation took."""
+    std_return: float | None = None
+    """Standard deviation over the episodes (None in history written before it was sent)."""
+
+
+@dataclass(frozen=True)
+class SelfPlayPoint:
+    """The stored self-play episodes of one weights version (network plus search)."""
+
+    version: int
+    train_time: float
+    """The learner's training wall time at this version, seconds."""
+    episodes: int
+    mean_return: float
+    std_return: float
 
 
 class EvalBoard:
@@ -64,6 +79,8 @@ class EvalBoard:
         self._points: dict[str, dict[int, EvalPoint]] = {}
         self._agents: dict[str, str] = {own_run: own_agent}
         self._unsaved: list[EvalPoint] = []
+        self._selfplay: list[SelfPlayPoint] = []
+        """The own run's self-play returns per version (`set_selfplay`; not kept in the history)."""
         self._subscribers: list = []
         self.history = history
         if history is not None:
@@ -106,7 +123,7 @@ class EvalBoard:
 
     def add(self, run: str, result: EvalResult) -> None:
         point = EvalPoint(run, result.version, result.mean_return, result.episodes, result.train_time,
-                          result.wall_time)
+                          result.wall_time, result.std_return)
         with self._lock:
             if self._store(point):
                 self._unsaved.append(point)
@@ -121,6 +138,16 @@ class EvalBoard:
             versions.pop(min(versions))
         versions[point.version] = point
         return True
+
+    def set_selfplay(self, points: list[SelfPlayPoint]) -> None:
+        """The own run's self-play returns, every version at once (the replay's newest answer)."""
+        with self._lock:
+            self._selfplay = sorted(points, key=lambda p: p.version)[-MAX_PER_RUN:]
+
+    def train_times(self, run: str) -> dict[int, float]:
+        """Version -> training seconds of the run's evaluated versions."""
+        with self._lock:
+            return {v: p.train_time for v, p in self._points.get(run, {}).items()}
 
     # --- persistence --------------------------------------------------------------------
 
@@ -185,11 +212,13 @@ class EvalBoard:
         with self._lock:
             runs = {run: sorted(v.values(), key=lambda p: p.version) for run, v in self._points.items()}
             agents = dict(self._agents)
+            selfplay = list(self._selfplay)
         order = sorted(runs, key=lambda r: (r != self.own_run, r))
         lines = [{"run": run, "agent": agents.get(run, UNKNOWN), "own": run == self.own_run,
                   "points": _thin(runs[run], points)} for run in order]
         if self.own_run not in runs:
             lines.insert(0, {"run": self.own_run, "agent": agents[self.own_run], "own": True, "points": []})
+        lines[0]["selfplay"] = [_selfplay_json(p) for p in _every_kth(selfplay, points)]
         return {
             "x": "train_hours", "y": "mean_return_s", "updated": time.time(), "lines": lines,
             "references": [{"agent": a, "mean_return": r, "train_hours": THESIS_HOURS,
@@ -206,14 +235,28 @@ def history_line(point: EvalPoint, agent: str) -> str:
     return json.dumps({**asdict(point), "agent": agent}) + "\n"
 
 
+def half_width(std: float | None, n: int) -> float | None:
+    """Half-width of the 95% interval of a mean of n returns with this standard deviation."""
+    return None if std is None else finite(1.96 * std / math.sqrt(max(n, 1)))
+
+
 def _point_json(p: EvalPoint) -> dict:
     return {"version": p.version, "train_hours": finite(p.train_time / 3600.0), "mean_return": finite(p.mean_return),
-            "episodes": p.episodes, "wall_time_s": finite(p.wall_time)}
+            "episodes": p.episodes, "wall_time_s": finite(p.wall_time), "half_width": half_width(p.std_return, p.episodes)}
 
 
-def _thin(points: list[EvalPoint], n: int) -> list[dict]:
-    """At most n points: every k-th version, always the newest (evaluations are already means)."""
+def _selfplay_json(p: SelfPlayPoint) -> dict:
+    return {"version": p.version, "train_hours": finite(p.train_time / 3600.0), "mean_return": finite(p.mean_return),
+            "episodes": p.episodes, "half_width": half_width(p.std_return, p.episodes)}
+
+
+def _every_kth(points: list, n: int) -> list:
+    """At most n points: every k-th version, always the newest (the points are already means)."""
     if len(points) > n:
         step = -(-len(points) // n)
         points = points[-1::-step][::-1]
-    return [_point_json(p) for p in points]
+    return points
+
+
+def _thin(points: list[EvalPoint], n: int) -> list[dict]:
+    return [_point_json(p) for p in _every_kth(points, n)]

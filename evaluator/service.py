@@ -168,7 +168,8 @@ class EvalService:
                 log.info("kept version %d in %s", weights.version, path)
         except OSError as exc:  # a full disk must not stop the evaluations
             log.error("could not keep the weights of version %d: %s", weights.version, exc)
-        result = EvalResult(record.version, record.mean_return, record.episodes, record.wall_time, record.train_time)
+        result = EvalResult(record.version, record.mean_return, record.episodes, record.wall_time, record.train_time,
+                            record.std_return)
         put_reliable(self.session, self.keys.eval(record.version), encode(result))
         self.publish_metrics({"eval/mean_return": record.mean_return, "eval/std_return": record.std_return,
                               "eval/train_time": record.train_time, "eval/wall_time": record.wall_time})

@@ -1,9 +1,10 @@
-"""The learner's side of the replay: three queries, validated replies.
+"""The learner's side of the replay: four queries, validated replies.
 
     client = ReplayClient(session, Keys(run))
     batch = client.sample(256)              # Positions, or None while the replay is empty
     batch = client.transitions(32)          # Transitions (DQN), or None
     page = client.episodes(after=cursor)    # EpisodeBatch; next cursor = page.items[-1][0]
+    rows = client.returns(since=0)          # Returns: self-play returns per weights version
 """
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from typing import TYPE_CHECKING
 from tat.bus.session import QUERY_TIMEOUT, BusError, Keys, query
 from tat.bus.schemas import Message, decode, encode
 from tat.bus.wire import MAX_PAYLOAD
-from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions, TransitionsRequest
+from tat.replay.messages import (EpisodeBatch, EpisodesRequest, Positions, Returns, ReturnsRequest, SampleRequest,
+                                 Transitions, TransitionsRequest)
 
 if TYPE_CHECKING:
     import zenoh
@@ -59,3 +61,10 @@ class ReplayClient:
         if reply is None:
             raise ReplayError("empty reply to an episodes request")
         return decode(reply, EpisodeBatch, self.max_reply)
+
+    def returns(self, since: int = 0) -> Returns:
+        """The self-play returns of every weights version >= `since` (empty before any episode)."""
+        reply = self._ask(self.keys.replay_returns, ReturnsRequest(since))
+        if reply is None:
+            raise ReplayError("empty reply to a returns request")
+        return decode(reply, Returns, self.max_reply)

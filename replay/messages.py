@@ -4,6 +4,7 @@
     replay/sample             SampleRequest(n)     Positions     uniform over the last `window` positions
     replay/transitions        TransitionsRequest   Transitions   uniform over the last 5000 moves (DQN)
     replay/episodes           EpisodesRequest      EpisodeBatch  whole episodes after a sequence number
+    replay/returns            ReturnsRequest       Returns       self-play returns per weights version
 
 Errors come back as zenoh error replies whose text starts with a reason ("empty: ...",
 "bad_request: ..."); `tat.replay.client` turns them into None or `ReplayError`.
@@ -37,6 +38,7 @@ from tat.bus.schemas import (
 from tat.sim.protocol import N_ACTIONS
 from tat.bus.wire import Fields, pack, pack_array
 
+I64, F64 = "<i8", "<f8"
 MAX_BATCH = 1 << 16
 """Rows of one sample reply."""
 MAX_EPISODES = 10_000
@@ -87,6 +89,65 @@ class EpisodesRequest(Message):
     @classmethod
     def read(cls, f: Fields) -> EpisodesRequest:
         return cls(f.int("after", 0, MAX_VERSION), f.int("limit", 1, MAX_EPISODES))
+
+
+MAX_RETURN_ROWS = 100_000
+"""Weights versions in one Returns reply."""
+
+
+@dataclass(frozen=True, eq=False)
+class ReturnsRequest(Message):
+    """Ask for the self-play returns of every weights version >= `since`."""
+
+    TAG: ClassVar[str] = "returns_request"
+    since: int = 0
+
+    def fields(self) -> dict[str, Any]:
+        return {"since": int(self.since)}
+
+    @classmethod
+    def read(cls, f: Fields) -> ReturnsRequest:
+        return cls(f.int("since", 0, MAX_VERSION))
+
+
+@dataclass(frozen=True, eq=False)
+class Returns(Message):
+    """Per weights version (ascending), the stored episodes played with it: how many, and
+    the mean and standard deviation of their returns (seconds survived, search included)."""
+
+    TAG: ClassVar[str] = "returns"
+    versions: np.ndarray
+    """int64[n], ascending."""
+    episodes: np.ndarray
+    """int64[n], each at least 1."""
+    mean: np.ndarray
+    """float64[n]."""
+    std: np.ndarray
+    """float64[n]."""
+
+    def __len__(self) -> int:
+        return len(self.versions)
+
+    def fields(self) -> dict[str, Any]:
+        return {"versions": pack_array(self.versions, I64), "episodes": pack_array(self.episodes, I64),
+                "mean": pack_array(self.mean, F64), "std": pack_array(self.std, F64)}
+
+    @classmethod
+    def read(cls, f: Fields) -> Returns:
+        versions = f.array("versions", I64, (None,))
+        n = len(versions)
+        if n > MAX_RETURN_ROWS:
+            raise f.fail("range", "versions", f"{n} rows > {MAX_RETURN_ROWS}")
+        if n and (versions.min() < 0 or np.any(np.diff(versions) <= 0)):
+            raise f.fail("range", "versions", "versions must be non-negative and ascending")
+        episodes = f.array("episodes", I64, (n,))
+        if n and episodes.min() < 1:
+            raise f.fail("range", "episodes", "every version has at least one episode")
+        mean, std = f.array("mean", F64, (n,)), f.array("std", F64, (n,))
+        for name, a in (("mean", mean), ("std", std)):
+            if not np.all(np.isfinite(a)) or (n and (a.min() < 0 or a.max() > MAX_REWARD * MAX_MOVES)):
+                raise f.fail("range", name, "returns must be finite and in [0, the longest episode]")
+        return cls(versions, episodes, mean, std)
 
 
 @dataclass(frozen=True, eq=False)

@@ -26,7 +26,8 @@ import zenoh
 from tat.bus.session import Keys, payload_of, put_lossy
 from tat.bus.schemas import Ack, Episode, Metrics, SchemaError, decode, encode
 from tat.replay.config import ReplayConfig
-from tat.replay.messages import EpisodeBatch, EpisodesRequest, SampleRequest, TransitionsRequest
+from tat.replay.messages import EpisodeBatch, EpisodesRequest, ReturnsRequest, SampleRequest, TransitionsRequest
+from tat.replay.returns import ReturnsByVersion
 from tat.replay.stats import Stats
 from tat.replay.store import Store
 from tat.replay.window import MoveWindow
@@ -56,14 +57,16 @@ class ReplayService:
         self.inbox: queue.Queue[tuple[Any, ...]] = queue.Queue(config.inbox)
         self._closing = threading.Event()
         self.store: Store | None = None
+        self.returns = ReturnsByVersion()
         self.failing_since: float | None = None
         """Monotonic time since when every write to the store has failed (disk full, read-only)."""
         self._failed_batches = 0
         self._answers: dict[str, Callable[[bytes], bytes]] = {
-            "sample": self._sample, "transitions": self._transitions, "episodes": self._episodes}
+            "sample": self._sample, "transitions": self._transitions, "episodes": self._episodes,
+            "returns": self._returns}
         # Replies go on the queryable's own key: a query's key may be a wildcard.
         self._reply_keys = {"sample": self.keys.replay_sample, "transitions": self.keys.replay_transitions,
-                            "episodes": self.keys.replay_episodes}
+                            "episodes": self.keys.replay_episodes, "returns": self.keys.replay_returns}
 
     # --- lifecycle ------------------------------------------------------------------
 
@@ -71,6 +74,7 @@ class ReplayService:
         self.store = Store(self.config.store)
         try:
             self._load_window()
+            self.returns = ReturnsByVersion(self.store.returns_by_version())
             entities = self._declare()
             try:
                 log.info("replay %s ready on %s/ (%d episodes, %d positions)",
@@ -90,7 +94,8 @@ class ReplayService:
         return [self.session.declare_subscriber(k.trajectories, self._on_sample),
                 self.session.declare_queryable(k.replay_sample, self._on_query("sample")),
                 self.session.declare_queryable(k.replay_transitions, self._on_query("transitions")),
-                self.session.declare_queryable(k.replay_episodes, self._on_query("episodes"))]
+                self.session.declare_queryable(k.replay_episodes, self._on_query("episodes")),
+                self.session.declare_queryable(k.replay_returns, self._on_query("returns"))]
 
     def _load_window(self) -> None:
         """Refill the in-memory window from the newest stored episodes after a restart."""
@@ -189,6 +194,7 @@ class ReplayService:
                 self.stats.count("duplicates")
             else:
                 self.window.add(ep)
+                self.returns.add(ep.weights_version, ep.total_return)
                 self.stats.count("stored")
                 self.stats.count("stored_positions", ep.moves)
             acks[ep.actor].append(ep.id)
@@ -257,6 +263,10 @@ class ReplayService:
         assert self.store is not None
         items = self.store.after(req.after, req.limit, self.config.max_payload - REPLY_OVERHEAD)
         return EpisodeBatch.encode_raw(items, self.store.newest)
+
+    def _returns(self, payload: bytes) -> bytes:
+        req = decode(payload, ReturnsRequest, REQUEST_MAX)
+        return encode(self.returns.message(req.since))
 
     # --- metrics --------------------------------------------------------------------
 

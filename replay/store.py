@@ -113,6 +113,12 @@ class Store:
         out.reverse()
         return out
 
+    def returns_by_version(self) -> list[tuple[int, int, float, float]]:
+        """(weights version, episodes, sum of returns, sum of squared returns) per version."""
+        return [(int(v), int(n), float(t), float(q)) for v, n, t, q in self.db.execute(
+            "SELECT weights_version, COUNT(*), SUM(total_return), SUM(total_return * total_return) "
+            "FROM episodes GROUP BY weights_version")]
+
     def size_bytes(self) -> float:
         """Bytes on disk: the database and its write-ahead log."""
         total = 0

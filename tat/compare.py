@@ -188,7 +188,7 @@ def seed_history(leg: Leg, finished: list[Leg]) -> None:
     for other in finished:
         for r in eval_records(other):
             lines.append(history_line(EvalPoint(r.run, r.version, r.mean_return, r.episodes, r.train_time,
-                                                r.wall_time), other.agent))
+                                                r.wall_time, r.std_return), other.agent))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("".join(lines))
 

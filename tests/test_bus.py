@@ -125,6 +125,12 @@ def _mutated(mutate: Callable[[dict[str, Any]], None], message: Any = None) -> b
     return msgpack.packb(doc, use_bin_type=True)
 
 
+def test_an_eval_result_sent_before_std_return_existed_still_decodes() -> None:
+    older = _mutated(lambda d: d.pop("std_return"), EvalResult(1, 30.0, 50, 4.0, 60.0, std_return=2.5))
+    assert decode(older, EvalResult) == EvalResult(1, 30.0, 50, 4.0, 60.0, std_return=0.0)
+    assert decode(encode(EvalResult(1, 30.0, 50, 4.0, 60.0, std_return=2.5)), EvalResult).std_return == 2.5
+
+
 def _array(doc: dict[str, Any], name: str, a: np.ndarray) -> None:
     doc[name] = {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 

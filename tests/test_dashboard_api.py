@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 import time
 import urllib.error
@@ -74,7 +75,9 @@ def test_every_endpoint_answers_json_of_its_shape(served) -> None:  # type: igno
     own = ev["lines"][0]
     assert (own["run"], own["agent"], own["own"]) == ("api", "expire", True)
     assert [p["version"] for p in own["points"]] == [1, 2, 3, 4]
-    assert set(own["points"][0]) == {"version", "train_hours", "mean_return", "episodes", "wall_time_s"}
+    assert set(own["points"][0]) == {"version", "train_hours", "mean_return", "episodes", "wall_time_s", "half_width"}
+    assert own["points"][0]["half_width"] == pytest.approx(1.96 * 3.0 / math.sqrt(50))  # the evaluator's std
+    assert own["selfplay"] == []  # no replay behind this dashboard to ask
     assert {(r["agent"], r["mean_return"]) for r in ev["references"]} == {("dqn", 27.0), ("expi", 30.0), ("expire", 37.0)}
     assert [b["mean_return"] for b in ev["baselines"]] == [25.72, 26.40]
 

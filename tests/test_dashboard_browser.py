@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import re
+import sqlite3
 import urllib.request
 import time
 from collections.abc import Iterator
@@ -156,6 +157,29 @@ def test_the_eval_chart_marks_the_best_version_reads_out_on_hover_and_links_its_
     assert browser.eval("document.getElementById('docs-link').getAttribute('href')") == "/docs"
     with urllib.request.build_opener(urllib.request.ProxyHandler({})).open(live_run.url + "docs", timeout=5) as resp:
         assert resp.status == 200 and b"/api/summary" in resp.read()
+
+
+def test_the_eval_chart_draws_self_play_beside_the_network_with_bands(  # type: ignore[no-untyped-def]
+        browser, live_run: LiveRun) -> None:
+    count = int(browser.wait("Number(document.getElementById('eval-chart').dataset.selfplay) > 0 && "
+                             "Number(document.getElementById('eval-chart').dataset.selfplay)", 60, "self-play points"))
+    own = live_run.api("eval")["lines"][0]
+    assert len(own["selfplay"]) >= count
+    store = sqlite3.connect(f"file:{live_run.config.root / 'replay' / 'replay.sqlite3'}?mode=ro", uri=True)
+    try:
+        stored = dict(store.execute("SELECT weights_version, COUNT(*) FROM episodes GROUP BY weights_version"))
+    finally:
+        store.close()
+    for g in own["selfplay"]:  # counts the replay had when asked: never more than it has now
+        assert 1 <= g["episodes"] <= stored[g["version"]] and g["half_width"] is not None and g["half_width"] >= 0
+    assert all(p["half_width"] is not None and p["half_width"] >= 0 for p in own["points"])
+    labels = browser.eval("charts.eval.plot.series.map(s => s.label)")
+    assert "EXPIRE (dash): network alone" in labels and "EXPIRE (dash): self-play with search" in labels
+    assert browser.eval("charts.eval.plot.hooks.drawAxes.length") == 1  # the bands, under the lines
+    cells = browser.wait("[...document.querySelectorAll('#eval-table tbody tr')].map(r => "
+                         "[...r.children].map(td => td.textContent))", 10, "the evaluation table")
+    assert all(len(row) == 6 for row in cells) and " ± " in cells[0][2]
+    assert any(re.fullmatch(r"\d+\.\d s \(\d+\)", row[5]) for row in cells), cells  # "38.5 s (12)"
 
 
 def test_the_buttons_step_through_the_episode(browser) -> None:  # type: ignore[no-untyped-def]

@@ -25,7 +25,8 @@ from tat.replay.service import ReplayService
 from tat.replay.stats import Stats
 from tat.replay.store import FILENAME, Store
 from tat.replay.window import MoveWindow
-from tat.bus.schemas import Ack, Episode, Metrics, decode, encode
+from tat.bus.schemas import Ack, Episode, Metrics, SchemaError, decode, encode
+from tat.replay.messages import Returns
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -171,6 +172,35 @@ def test_an_empty_replay_answers_none_and_a_restarted_one_reloads(tmp_path: Path
         batch = client.sample(100)
         assert batch is not None and batch.window == 12
         assert client.episodes(0).newest == 3
+
+
+def test_self_play_returns_per_version_are_exact_after_duplicates_and_a_restart(tmp_path: Path) -> None:
+    # seq // 10 is the weights version: versions 0, 1 and 2 with 10, 10 and 5 episodes
+    eps = [make_episode("sp", i, moves=4 + i % 7) for i in range(25)]
+    with replay_in_process(tmp_path) as client:
+        assert len(client.returns()) == 0
+        _publish_and_wait_acks(client.session, client.keys, eps)
+        _publish_and_wait_acks(client.session, client.keys, eps[:5])  # resent: acked, not counted again
+        live = client.returns()
+    with replay_in_process(tmp_path) as client:
+        reloaded = client.returns()
+        newer = client.returns(since=1)
+    for rows in (live, reloaded):
+        assert rows.versions.tolist() == [0, 1, 2] and rows.episodes.tolist() == [10, 10, 5]
+        for i, version in enumerate(rows.versions):
+            returns = np.array([e.total_return for e in eps if e.weights_version == version])
+            assert rows.mean[i] == pytest.approx(returns.mean()) and rows.std[i] == pytest.approx(returns.std())
+    assert newer.versions.tolist() == [1, 2]
+
+
+def test_a_returns_reply_out_of_range_is_refused() -> None:
+    good = Returns(np.array([0, 3]), np.array([2, 1]), np.array([30.0, 41.5]), np.array([1.0, 0.0]))
+    assert decode(encode(good), Returns).versions.tolist() == [0, 3]
+    for bad in (Returns(np.array([3, 0]), np.array([2, 1]), np.array([30.0, 41.5]), np.array([1.0, 0.0])),
+                Returns(np.array([0, 3]), np.array([0, 1]), np.array([30.0, 41.5]), np.array([1.0, 0.0])),
+                Returns(np.array([0, 3]), np.array([2, 1]), np.array([30.0, np.nan]), np.array([1.0, 0.0]))):
+        with pytest.raises(SchemaError, match="range"):
+            decode(encode(bad), Returns)
 
 
 # === The replay as processes behind a router ========================================

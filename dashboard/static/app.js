@@ -115,13 +115,17 @@ function renderEval(doc, unit) {
   $("eval-chart").dataset.points = doc.lines.reduce((n, l) => n + l.points.length, 0);
   const best = Charts.bestPoints(doc).find((b) => b.own);
   $("eval-chart").dataset.best = best ? `v${best.version} ${best.mean_return}` : "";
+  const games = new Map((own.selfplay || []).map((g) => [g.version, g]));
+  $("eval-chart").dataset.selfplay = games.size;
   const rows = own.points.slice(-5).reverse().map((p) => {
     const tr = el("tr");
-    tr.append(el("td", `v${p.version}`), el("td", duration(p.train_hours * 3600)), el("td", `${fmt(p.mean_return, 2)} s`),
-      el("td", p.episodes), el("td", `${fmt(p.wall_time_s, 1)} s`));
+    const g = games.get(p.version);
+    const band = p.half_width == null ? "" : ` ± ${fmt(p.half_width, 1)}`;
+    tr.append(el("td", `v${p.version}`), el("td", duration(p.train_hours * 3600)), el("td", `${fmt(p.mean_return, 2)} s${band}`),
+      el("td", p.episodes), el("td", `${fmt(p.wall_time_s, 1)} s`), el("td", g ? `${fmt(g.mean_return, 1)} s (${g.episodes})` : "–"));
     return tr;
   });
-  if (!rows.length) rows.push(emptyRow(5, "no evaluation yet: the evaluator publishes one per weights version"));
+  if (!rows.length) rows.push(emptyRow(6, "no evaluation yet: the evaluator publishes one per weights version"));
   $("eval-table").tBodies[0].replaceChildren(...rows);
 }
 

@@ -140,13 +140,53 @@ function bestHook(best, unit) {
   };
 }
 
+// The lines of the evaluation chart: each run's network-only evaluations, and beside the own
+// run's the self-play return of each version (network plus search, the replay's episodes).
+function evalLines(doc) {
+  const runs = doc.lines.filter((l) => l.points.length || l.own);
+  const out = runs.map((l, i) => ({ kind: "eval", line: l, points: l.points,
+    color: COLORS[l.agent] || PALETTE[i % PALETTE.length] }));
+  for (const o of [...out]) {
+    if ((o.line.selfplay || []).length) out.push({ kind: "selfplay", line: o.line, points: o.line.selfplay, color: o.color });
+  }
+  return out;
+}
+
+// The 95% band of each line's points (half_width over the episodes), under the lines.
+function bandHook(lines, unit) {
+  return (u) => {
+    const ctx = u.ctx;
+    ctx.save();
+    ctx.beginPath();
+    ctx.rect(u.bbox.left, u.bbox.top, u.bbox.width, u.bbox.height);
+    ctx.clip();
+    for (const l of lines) {
+      const pts = l.points.filter((p) => p.half_width != null && p.mean_return != null && p.train_hours != null);
+      if (pts.length < 1) continue;
+      const x = (p) => u.valToPos(p.train_hours * unit.scale, "x", true);
+      ctx.beginPath();
+      pts.forEach((p, i) => (i ? ctx.lineTo : ctx.moveTo).call(ctx, x(p), u.valToPos(p.mean_return + p.half_width, "y", true)));
+      [...pts].reverse().forEach((p) => ctx.lineTo(x(p), u.valToPos(p.mean_return - p.half_width, "y", true)));
+      ctx.closePath();
+      ctx.globalAlpha = l.kind === "selfplay" ? 0.10 : 0.16;
+      ctx.fillStyle = l.color;
+      ctx.fill();
+    }
+    ctx.restore();
+  };
+}
+
 function evalChartOptions(doc, unit) {
-  const own = doc.lines.filter((l) => l.points.length || l.own);
+  const lines = evalLines(doc);
   const series = [{ label: unit.name, value: (u, v) => fmt(v, 2) }];
-  own.forEach((l, i) => series.push({
-    label: `${l.agent.toUpperCase()} (${l.run})`, stroke: COLORS[l.agent] || PALETTE[i % PALETTE.length],
-    width: 2.5, spanGaps: true, points: { show: true, size: 6 }, value: (u, v) => fmt(v, 1) + " s",
-  }));
+  for (const l of lines) {
+    const name = `${l.line.agent.toUpperCase()} (${l.line.run})`;
+    series.push(l.kind === "eval"
+      ? { label: `${name}: network alone`, stroke: l.color, width: 2.5, spanGaps: true, points: { show: true, size: 6 },
+          value: (u, v) => fmt(v, 1) + " s" }
+      : { label: `${name}: self-play with search`, stroke: l.color, width: 1.5, dash: [6, 3], spanGaps: true,
+          points: { show: true, size: 4 }, value: (u, v) => fmt(v, 1) + " s" });
+  }
   const labels = [];
   for (const r of doc.references) {
     const color = COLORS[r.agent] || GREY;
@@ -165,13 +205,12 @@ function evalChartOptions(doc, unit) {
     key: unit.name, series,
     scales: { x: { time: false }, y: { range: (u, lo, hi) => [Math.min(20, Math.floor(lo - 1)), Math.max(40, Math.ceil(hi + 1))] } },
     axes: [trainingAxis(unit), axis("mean return (s)")],
-    hooks: { draw: [labelHook(labels), bestHook(bestPoints(doc), unit)] },
+    hooks: { drawAxes: [bandHook(lines, unit)], draw: [labelHook(labels), bestHook(bestPoints(doc), unit)] },
   };
 }
 
 function evalChartData(doc, unit) {
-  const own = doc.lines.filter((l) => l.points.length || l.own);
-  const lists = own.map((l) => l.points.map((p) => [p.train_hours * unit.scale, p.mean_return]));
+  const lists = evalLines(doc).map((l) => l.points.map((p) => [p.train_hours * unit.scale, p.mean_return]));
   const allX = lists.flat().map((p) => p[0]);
   const span = [0, Math.max(...allX, 0) || 1];
   const data = align([...lists, span.map((x) => [x, null])]);
@@ -196,4 +235,4 @@ function lineSeries(label, color, extra) {
   return { label, stroke: color, width: 2, spanGaps: true, points: { show: false }, value: (u, v) => fmt(v, 3), ...extra };
 }
 
-window.Charts = { TIME_X, logAxis, timeAxis, trainingAxis, bestPoints, LiveChart, timeUnit, axis, fmt, align, evalChartOptions, evalChartData, lineSeries, COLORS, PALETTE, GREY };
+window.Charts = { evalLines, TIME_X, logAxis, timeAxis, trainingAxis, bestPoints, LiveChart, timeUnit, axis, fmt, align, evalChartOptions, evalChartData, lineSeries, COLORS, PALETTE, GREY };

@@ -141,7 +141,7 @@ def record_run(session, keys: Keys, summary: Summary, evals: int = 4,  # type: i
         summary.record_version(VersionRecord(v, time.time(), t, 10 * v, 2 * v))
         after_each()
         if v:
-            put_reliable(session, keys.eval(v), encode(EvalResult(v, 25.5 + v, 50, 12.0, t)))
+            put_reliable(session, keys.eval(v), encode(EvalResult(v, 25.5 + v, 50, 12.0, t, std_return=3.0)))
     for i, sims in enumerate((420.0, 380.0)):
         put_lossy(session, keys.metrics("actor", f"actor-{i}"),
                   encode(Metrics("actor", f"actor-{i}", actor_values(sims=sims, lag=i), time.time())))
