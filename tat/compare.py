@@ -2,9 +2,11 @@
 
 Each agent (and seed) is one *leg*: a whole `tat run` system (`tat.run.start_services`)
 trained for the same wall-clock budget, one leg after the other or, with --side-by-side,
-all at once with the actors split between them. Every leg shares one router (the legs' keys
-are tat/<agent>-s<seed>/…), so the dashboard of the running leg's learner draws every leg's
-evaluations on one chart; the finished legs' results are written into the next leg's
+all at once with the actors split between them. An ablation compares *variants* instead: the
+same agent with other `tat run` settings (`--variant m16="--nodes 16"`), each variant of each
+agent its own legs. Every leg shares one router (the legs' keys are
+tat/<agent>[-<variant>]-s<seed>/…), so the dashboard of the running leg's learner draws every
+leg's evaluations on one chart; the finished legs' results are written into the next leg's
 dashboard history (`tat.dashboard.evals.history_line`) for the same reason.
 
 When a leg's budget is spent its actors and learner stop (the learner checkpoints), the
@@ -24,6 +26,7 @@ import math
 import os
 import platform
 import re
+import shlex
 import signal
 import sqlite3
 import subprocess
@@ -58,6 +61,8 @@ POLL_S = 1.0
 
 # === Settings ===========================================================================
 
+VARIANT_NAME = re.compile(r"[a-z0-9][a-z0-9.]{0,23}")
+"""A variant's name: part of its legs' run names (tat/<agent>-<variant>-s<seed>/…)."""
 DURATION = re.compile(r"(?:(?P<h>\d+(?:\.\d+)?)h)?(?:(?P<m>\d+(?:\.\d+)?)m)?(?:(?P<s>\d+(?:\.\d+)?)s)?")
 
 
@@ -90,9 +95,22 @@ class CompareConfig:
     directory: Path = Path("runs/compare")
     drain_s: float = 300.0
     """Seconds the evaluator may take, after a leg's budget, to evaluate its newest version."""
+    variants: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
+    """(name, the RunConfig settings it changes) of each variant; none: every agent as `shared`."""
 
     def __post_init__(self) -> None:
         problems = []
+        names = [name for name, _ in self.variants]
+        for name in names:
+            if not VARIANT_NAME.fullmatch(name):
+                problems.append(f"--variant name {name!r} must match {VARIANT_NAME.pattern}")
+        if len(set(names)) != len(names):
+            problems.append(f"--variant names one variant twice: {', '.join(names)}")
+        for name, settings in self.variants:
+            try:
+                replace(self.shared, **dict(settings))
+            except RunSettingsError as exc:
+                problems.append(f"--variant {name}: {exc}")
         if not self.budget_s > 0:
             problems.append(f"--budget must be positive, not {self.budget_s:g} s")
         unknown = [a for a in self.agents if a not in AGENTS]
@@ -109,21 +127,59 @@ class CompareConfig:
             raise RunSettingsError("; ".join(problems))
 
     @property
+    def entries(self) -> list[tuple[str, str]]:
+        """(agent, variant) of every line of the table, in order ("" without variants)."""
+        return [(agent, name) for agent in self.agents for name in ([n for n, _ in self.variants] or [""])]
+
+    @property
     def legs(self) -> list[Leg]:
-        """Seed by seed, agent by agent: an interrupted comparison has every agent's first seed first."""
-        return [Leg(agent, seed, self.directory / f"{agent}-s{seed}")
-                for seed in range(1, self.seeds + 1) for agent in self.agents]
+        """Seed by seed, entry by entry: an interrupted comparison has every entry's first seed first."""
+        return [Leg(agent, seed, self.directory / leg_name(agent, variant, seed), variant)
+                for seed in range(1, self.seeds + 1) for agent, variant in self.entries]
 
     def leg_config(self, leg: Leg, dashboard: str | None) -> RunConfig:
-        """The run of `leg`: the shared settings with its agent, name, directory, seed and actors."""
+        """The run of `leg`: the shared settings and its variant's, with its agent, name,
+        directory, seed and actors."""
         actors = max(1, self.shared.actors // len(self.legs)) if self.side_by_side else self.shared.actors
-        return replace(self.shared, agent=leg.agent, run=leg.name, directory=leg.directory, seed=leg.seed,
-                       actors=actors, dashboard=dashboard, secure=False)
+        settings = dict(dict(self.variants).get(leg.variant, ()))
+        return replace(self.shared, **settings, agent=leg.agent, run=leg.name, directory=leg.directory,
+                       seed=leg.seed, actors=actors, dashboard=dashboard, secure=False)
 
     def to_dict(self) -> dict[str, Any]:
         shared = {name: getattr(self.shared, name) for name in SHARED_FLAGS}
-        return {"budget_s": self.budget_s, "agents": list(self.agents), "seeds": self.seeds,
-                "side_by_side": self.side_by_side, "shared": shared}
+        doc: dict[str, Any] = {"budget_s": self.budget_s, "agents": list(self.agents), "seeds": self.seeds,
+                               "side_by_side": self.side_by_side, "shared": shared}
+        if self.variants:
+            doc["variants"] = {name: dict(settings) for name, settings in self.variants}
+        return doc
+
+
+def leg_name(agent: str, variant: str, seed: int) -> str:
+    return f"{agent}-{variant}-s{seed}" if variant else f"{agent}-s{seed}"
+
+
+def entry_label(agent: str, variant: str) -> str:
+    """How the table and the plot name an (agent, variant)."""
+    return f"{agent} {variant}" if variant else agent
+
+
+def parse_variant(text: str) -> tuple[str, tuple[tuple[str, Any], ...]]:
+    """NAME=FLAGS (FLAGS: `tat run` flags among SHARED_FLAGS, possibly none) -> (name, settings)."""
+    name, sep, flags = text.partition("=")
+    if not sep:
+        raise ValueError(f"--variant {text!r} is not NAME=FLAGS (e.g. m16=\"--nodes 16\", or base= for the shared "
+                         "settings)")
+    parser = argparse.ArgumentParser(prog=f"--variant {name}", add_help=False, exit_on_error=False)
+    add_run_args(parser, RunConfig(), SHARED_FLAGS)
+    try:
+        args, extra = parser.parse_known_args(shlex.split(flags))
+    except (argparse.ArgumentError, ValueError, SystemExit) as exc:  # SystemExit: argparse's usage errors
+        raise ValueError(f"--variant {name}: {exc}") from None
+    if extra:
+        raise ValueError(f"--variant {name}: {' '.join(extra)} is not a setting a variant may change "
+                         f"({', '.join('--' + f.replace('_', '-') for f in SHARED_FLAGS)})")
+    settings = {k: v for k, v in given(args, SHARED_FLAGS).items() if k not in ("port", "dashboard")}
+    return name.strip(), tuple(sorted(settings.items()))
 
 
 def load_settings(directory: Path) -> dict[str, Any] | None:
@@ -161,10 +217,15 @@ class Leg:
     agent: str
     seed: int
     directory: Path
+    variant: str = ""
 
     @property
     def name(self) -> str:
-        return f"{self.agent}-s{self.seed}"
+        return leg_name(self.agent, self.variant, self.seed)
+
+    @property
+    def label(self) -> str:
+        return entry_label(self.agent, self.variant)
 
     def progress(self) -> dict[str, Any]:
         try:
@@ -185,7 +246,7 @@ def seed_history(leg: Leg, finished: list[Leg]) -> None:
     if path.exists():
         return
     lines = []
-    for other in finished:
+    for other in finished:  # the agent field names the line: variants of one agent stay apart
         for r in eval_records(other):
             lines.append(history_line(EvalPoint(r.run, r.version, r.mean_return, r.episodes, r.train_time,
                                                 r.wall_time, r.std_return), other.agent))
@@ -360,6 +421,7 @@ class LegResult:
     agent: str
     seed: int
     name: str
+    label: str
     elapsed_s: float
     episodes: int
     records: list[EvalRecord]
@@ -379,7 +441,7 @@ def leg_result(leg: Leg) -> LegResult:
         games = selfplay_returns(leg.directory / "replay")
     except FileNotFoundError:
         games = {}
-    return LegResult(leg.agent, leg.seed, leg.name, float(leg.progress().get("elapsed_s", 0.0)), episodes,
+    return LegResult(leg.agent, leg.seed, leg.name, leg.label, float(leg.progress().get("elapsed_s", 0.0)), episodes,
                      eval_records(leg), games)
 
 
@@ -392,10 +454,11 @@ def pooled(values: list[tuple[float, float, int]]) -> tuple[float, float]:
     return mean, 1.96 * math.sqrt(var)
 
 
-def agent_row(agent: str, legs: list[LegResult]) -> dict[str, Any]:
-    """One row of the table (Table 8.1's columns and more) over an agent's seeds."""
+def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
+    """One row of the table (Table 8.1's columns and more) over the seeds of an agent (or of
+    one variant of it: `label`)."""
     evaluated = [leg for leg in legs if leg.records]
-    row: dict[str, Any] = {"agent": agent, "seeds": len(legs), "episodes": sum(leg.episodes for leg in legs),
+    row: dict[str, Any] = {"agent": label, "seeds": len(legs), "episodes": sum(leg.episodes for leg in legs),
                            "wall_s": sum(leg.elapsed_s for leg in legs)}
     row["s_per_episode"] = row["wall_s"] / row["episodes"] if row["episodes"] else None
     updates = [(leg.records[-1].train_time, leg.records[-1].version) for leg in evaluated]
@@ -462,9 +525,10 @@ def provenance() -> dict[str, Any]:
 def write_results(config: CompareConfig) -> dict[str, Path]:
     """results.json, results.md and compare.png from the legs' stores."""
     results = [leg_result(leg) for leg in config.legs]
-    rows = [agent_row(agent, [r for r in results if r.agent == agent]) for agent in config.agents]
+    labels = [entry_label(agent, variant) for agent, variant in config.entries]
+    rows = [agent_row(label, [r for r in results if r.label == label]) for label in labels]
     doc = {"settings": config.to_dict(), "provenance": provenance(), "agents": rows,
-           "legs": [{"agent": r.agent, "seed": r.seed, "run": r.name, "elapsed_s": r.elapsed_s,
+           "legs": [{"agent": r.agent, "label": r.label, "seed": r.seed, "run": r.name, "elapsed_s": r.elapsed_s,
                      "episodes": r.episodes,
                      "summary": summarise(r.records).to_dict() if r.records else None,
                      "evaluations": [dataclasses.asdict(e) for e in r.records],
@@ -479,7 +543,7 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
     paths["table"].write_text(f"`tat compare`, {budget} per leg, {config.seeds} seed(s) per agent "
                               f"(commit {doc['provenance']['commit']}, {doc['provenance']['cpu']}, "
                               f"{doc['provenance']['cores']} cores)\n\n{format_rows(rows)}\n")
-    plot_seeds({agent: [r.records for r in results if r.agent == agent] for agent in config.agents},
+    plot_seeds({label: [r.records for r in results if r.label == label] for label in labels},
                paths["plot"], title=f"tat compare: {budget} per leg, network-only evaluation per version")
     return paths
 
@@ -496,6 +560,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--agents", default="dqn,expi,expire", metavar="A,B",
                    help=f"comma-separated agents among {', '.join(AGENTS)} (default %(default)s)")
     p.add_argument("--seeds", type=int, default=1, help="runs per agent, seeded 1..N (default %(default)s)")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS",
+                   help="an ablation: each agent also (or, given several times, only) with these `tat run` "
+                        "settings, e.g. --variant m16=\"--nodes 16\" --variant m500= (repeatable)")
     p.add_argument("--side-by-side", action="store_true",
                    help="run all legs at once, the actors split between them (default: one after the other)")
     p.add_argument("--dir", type=Path, default=CompareConfig.directory, dest="compare_dir",
@@ -516,7 +583,8 @@ def config_from_args(args: argparse.Namespace) -> CompareConfig:
     return CompareConfig(budget_s=parse_duration(args.budget),
                          agents=tuple(a.strip() for a in args.agents.split(",") if a.strip()),
                          seeds=args.seeds, side_by_side=args.side_by_side, shared=shared,
-                         directory=args.compare_dir, drain_s=args.drain)
+                         directory=args.compare_dir, drain_s=args.drain,
+                         variants=tuple(parse_variant(v) for v in args.variant))
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -532,7 +600,8 @@ def _compare(args: argparse.Namespace) -> int:
         (config.directory / SETTINGS_FILE).write_text(json.dumps(config.to_dict(), indent=1) + "\n")
     legs = config.legs
     done = [leg.name for leg in legs if leg.progress().get("done")]
-    print(f"compare {', '.join(config.agents)} x {config.seeds} seed(s), {format_duration(config.budget_s)} "
+    variants = f" (variants {', '.join(n for n, _ in config.variants)})" if config.variants else ""
+    print(f"compare {', '.join(config.agents)}{variants} x {config.seeds} seed(s), {format_duration(config.budget_s)} "
           f"each, {'side by side' if config.side_by_side else 'one after the other'}, in {config.directory}"
           + (f"; resuming, done: {', '.join(done) or 'none'}" if resumed else ""), flush=True)
     stop = stop_on_signals()

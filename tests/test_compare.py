@@ -21,7 +21,8 @@ from pathlib import Path
 import pytest
 
 from tat.compare import (LEG_FILE, RESULTS_JSON, RESULTS_PLOT, RESULTS_TABLE, SETTINGS_FILE, CompareConfig, Leg,
-                         LegResult, agent_row, check_resume, eval_records, format_rows, parse_duration, pooled, seed_history)
+                         LegResult, agent_row, check_resume, eval_records, format_rows, parse_duration, parse_variant,
+                         pooled, seed_history)
 from tat.dashboard.evals import EvalBoard
 from tat.evaluator.curve import plot_seeds
 from tat.evaluator.results import EvalRecord, ResultStore
@@ -72,6 +73,25 @@ def test_legs_are_seed_by_seed_and_side_by_side_splits_the_actors(tmp_path: Path
     assert side.leg_config(leg, dashboard=None).actors == 1
 
 
+def test_variants_are_run_settings_with_a_name(tmp_path: Path) -> None:
+    assert parse_variant("m16=--nodes 16 --rollout-weight 0") == ("m16", (("nodes", 16), ("rollout_weight", 0.0)))
+    assert parse_variant("base=") == ("base", ())
+    for bad, says in (("m16", "is not NAME=FLAGS"), ("m16=--nodes sixteen", "invalid int"),
+                      ("m16=--agent dqn", "not a setting a variant may change"), ("m16=--port 1", "not a setting")):
+        with pytest.raises(ValueError, match=says):
+            parse_variant(bad)
+    c = CompareConfig(budget_s=60, agents=("expire",), directory=tmp_path, shared=RunConfig(dashboard=None),
+                      variants=(parse_variant("m16=--nodes 16"), parse_variant("m500=")))
+    assert [(leg.name, leg.label) for leg in c.legs] == [("expire-m16-s1", "expire m16"), ("expire-m500-s1", "expire m500")]
+    assert [c.leg_config(leg, None).nodes for leg in c.legs] == [16, 500]
+    assert c.to_dict()["variants"] == {"m16": {"nodes": 16}, "m500": {}}
+    with pytest.raises(RunSettingsError) as exc:
+        CompareConfig(budget_s=60, agents=("expire",), shared=RunConfig(dashboard=None),
+                      variants=(("M 16", ()), ("a", (("nodes", 0),)), ("a", ())))
+    assert "must match" in str(exc.value) and "one variant twice" in str(exc.value)
+    assert "--variant a: --nodes must be at least 1" in str(exc.value)
+
+
 def test_a_directory_with_another_comparison_is_refused(tmp_path: Path) -> None:
     c = CompareConfig(budget_s=60, agents=("dqn",), directory=tmp_path, shared=RunConfig(dashboard=None))
     assert check_resume(c) is False
@@ -91,10 +111,10 @@ def test_pooled_interval_of_seeds() -> None:
 
 
 def test_a_row_from_known_evaluations() -> None:
-    legs = [LegResult("expire", 1, "expire-s1", 600.0, 100,
+    legs = [LegResult("expire", 1, "expire-s1", "expire", 600.0, 100,
                       [record("expire-s1", 0, 26.0, 0.0), record("expire-s1", 1, 31.0, 4.0),
                        record("expire-s1", 2, 38.0, 8.0), record("expire-s1", 3, 35.0, 9.0)], {}),
-            LegResult("expire", 2, "expire-s2", 600.0, 50,
+            LegResult("expire", 2, "expire-s2", "expire", 600.0, 50,
                       [record("expire-s2", 0, 25.0, 0.0), record("expire-s2", 2, 29.0, 10.0)], {})]
     row = agent_row("expire", legs)
     assert row["episodes"] == 150 and row["s_per_episode"] == pytest.approx(1200.0 / 150)
@@ -105,7 +125,7 @@ def test_a_row_from_known_evaluations() -> None:
     assert row["minutes_to_30"] == [4.0, None] and row["minutes_to_37"] == [8.0, None]
     table = format_rows([row])
     assert "| expire | 2 | 150 |" in table and "4.0 min / not reached" in table and "32.0 ±" in table
-    empty = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", 60.0, 0, [], {})])
+    empty = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", "dqn", 60.0, 0, [], {})])
     assert empty["final"] is None and "| dqn | 1 | 0 | - |" in format_rows([empty])
 
 
@@ -217,12 +237,14 @@ def test_compare_two_agents_one_after_the_other(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(420)
-def test_compare_side_by_side_stopped_and_resumed(tmp_path: Path) -> None:
+def test_compare_variants_side_by_side_stopped_and_resumed(tmp_path: Path) -> None:
     directory = tmp_path / "cmp"
-    command = tat("compare", "--budget", "40s", "--agents", "expi,expire", "--side-by-side", "--actors", "2", *TINY,
-                  "--dir", str(directory), "--port", str(free_port()), "--dashboard", "off")
+    command = tat("compare", "--budget", "40s", "--agents", "expire", "--variant", "m4=--nodes 4", "--variant", "m8=",
+                  "--side-by-side", "--actors", "2", *TINY, "--dir", str(directory), "--port", str(free_port()),
+                  "--dashboard", "off")
+    names = ("expire-m4-s1", "expire-m8-s1")
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    legs = [directory / name / LEG_FILE for name in ("expi-s1", "expire-s1")]
+    legs = [directory / name / LEG_FILE for name in names]
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and proc.poll() is None:
         if all(p.exists() and json.loads(p.read_text())["elapsed_s"] >= 15 for p in legs):
@@ -235,13 +257,15 @@ def test_compare_side_by_side_stopped_and_resumed(tmp_path: Path) -> None:
     cut = [json.loads(p.read_text()) for p in legs]
     assert all(not c["done"] and 15 <= c["elapsed_s"] < 40 for c in cut), cut
     assert not (directory / RESULTS_JSON).exists()
-    before = {name: max((r.version for r in eval_records(Leg(agent, 1, directory / name))), default=-1)
-              for agent, name in (("expi", "expi-s1"), ("expire", "expire-s1"))}
+    before = {name: max((r.version for r in eval_records(Leg("expire", 1, directory / name, name.split("-")[1]))),
+                        default=-1) for name in names}
 
     resumed = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
-    assert "expi-s1: resumed" in resumed.stdout and "expire-s1: resumed" in resumed.stdout
-    doc = check_results(directory, ("expi", "expire"), 40.0)
+    assert all(f"{name}: resumed" in resumed.stdout for name in names), resumed.stdout
+    doc = check_results(directory, ("expire m4", "expire m8"), 40.0)
     for leg in doc["legs"]:  # the learner went on from its checkpoint: versions never went back
         versions = [e["version"] for e in leg["evaluations"]]
         assert versions == sorted(set(versions)) and versions[-1] >= before[leg["run"]]
+    settings = {name: json.loads((directory / name / "run.json").read_text()) for name in names}
+    assert [(s["nodes"], s["actors"], s["agent"]) for s in settings.values()] == [(4, 1, "expire"), (8, 1, "expire")]
