@@ -382,6 +382,7 @@ def run_comparison(config: CompareConfig, stop: threading.Event) -> int:
     with Supervisor(config.directory / "logs") as routers:
         if todo:
             start_router(routers, config.shared)  # one router for every leg
+        router_keeper = Keeper(routers)
         waves = [todo] if config.side_by_side else [[leg] for leg in todo]
         for wave in waves:
             for leg in wave:
@@ -398,6 +399,8 @@ def run_comparison(config: CompareConfig, stop: threading.Event) -> int:
                     if stop.wait(POLL_S):
                         print(f"{stamp()}stopping every process (the learners checkpoint) …", flush=True)
                         return 1
+                    for event in router_keeper.check():
+                        print(f"{stamp()}{event}", file=sys.stderr, flush=True)
                     for r in runs:
                         r.poll()
                     if time.monotonic() >= next_status:
