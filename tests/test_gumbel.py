@@ -1,0 +1,73 @@
+"""Gumbel root selection with sequential halving (`tat.actor.gumbel`), on bandits with known values."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tat.actor.gumbel import GumbelConfig, GumbelRoot, visit_schedule
+
+
+def test_the_schedule_halves_and_visits_evenly_within_a_phase() -> None:
+    s = visit_schedule(4, 16)  # 2 phases: 4 actions x 2 visits, then 2 actions x 4 visits
+    assert len(s) == 16
+    assert s[:8] == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert s[8:] == [2, 2, 3, 3, 4, 4, 5, 5]
+    assert visit_schedule(1, 5) == [0, 1, 2, 3, 4]
+    assert visit_schedule(8, 3) == [0, 0, 0]  # fewer simulations than actions: one visit each, in turn
+
+
+def play(root: GumbelRoot, q: np.ndarray, budget: int, noise: float = 0.0,
+         rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Run `budget` simulations of a bandit whose action a returns q[a] (+ noise)."""
+    n, w = np.zeros_like(q), np.zeros_like(q)
+    rng = rng or np.random.default_rng(0)
+    for _ in range(budget):
+        a = root.select(n, w)
+        n[a] += 1
+        w[a] += q[a] + (rng.normal(0, noise) if noise else 0.0)
+    return n, w
+
+
+def test_with_enough_simulations_the_best_considered_action_is_played() -> None:
+    q = np.array([30.0, 31.0, 45.0, 29.0, 33.0, 30.5, 28.0, 32.0, 0.0, 0.0])
+    valid = np.array([True] * 8 + [False] * 2)
+    prior = np.where(valid, 1.0 / 8, 0.0)
+    wins = 0
+    for seed in range(50):
+        root = GumbelRoot(prior, valid, value=30.0, budget=64, base=np.zeros(10), rng=np.random.default_rng(seed),
+                          config=GumbelConfig(considered=8))
+        n, w = play(root, q, 64, noise=2.0, rng=np.random.default_rng(100 + seed))
+        assert n[~valid].sum() == 0 and n.sum() == 64
+        wins += root.action(n, w) == 2
+        target = root.policy(n, w)
+        assert target[~valid].sum() == 0 and target.sum() == pytest.approx(1.0)
+        assert target.argmax() == 2  # the target improves on the uniform prior
+    assert wins >= 45  # the best nearly always; the Gumbel noise left in g + logit + sigma(q) still explores
+
+
+def test_one_simulation_per_move_samples_the_prior() -> None:
+    # The Gumbel-max trick: the top of g + logit is a draw from the prior.
+    prior = np.array([0.6, 0.3, 0.1])
+    valid = np.ones(3, dtype=bool)
+    counts = np.zeros(3)
+    for seed in range(4000):
+        root = GumbelRoot(prior, valid, value=0.0, budget=1, base=np.zeros(3), rng=np.random.default_rng(seed),
+                          config=GumbelConfig(considered=1))
+        counts[root.select(np.zeros(3), np.zeros(3))] += 1
+    assert counts / counts.sum() == pytest.approx(prior, abs=0.03)
+
+
+def test_unvisited_actions_get_the_mixed_value_and_visits_count_from_the_move() -> None:
+    prior = np.array([0.5, 0.25, 0.25])
+    valid = np.ones(3, dtype=bool)
+    root = GumbelRoot(prior, valid, value=10.0, budget=4, base=np.array([5.0, 0.0, 0.0]),
+                      rng=np.random.default_rng(1), config=GumbelConfig(considered=3))
+    n, w = np.array([5.0, 1.0, 0.0]), np.array([100.0, 30.0, 0.0])
+    q = root.completed_q(n, w)
+    visited_mean = (0.5 * 20.0 + 0.25 * 30.0) / 0.75
+    assert q[:2].tolist() == [20.0, 30.0] and q[2] == pytest.approx((10.0 + 6 * visited_mean) / 7)
+    # of this move, action 0 has 0 visits and action 1 has 1: the schedule's next (visits 0) is 0 or 2
+    assert root.select(n, w) in (0, 2)
+    assert math.isclose(root.policy(n, w).sum(), 1.0)
