@@ -12,6 +12,8 @@ from pathlib import Path
 from tat.bus.options import option
 from tat.bus.schemas import AGENTS
 
+ROOTS = ("uct", "gumbel")
+"""Root selections of the search (SearchConfig.root_selection)."""
 ROLLOUT_POLICIES = {0: "idle", 1: "random"}
 """tat-server's rollout policies by id (the ROLLOUT input's low bits, docs/protocol.md)."""
 
@@ -45,8 +47,18 @@ class SearchConfig:
     network's value alone (the thesis), 1: the rollout alone (§4.2's standalone MCTS)."""
     rollout_policy: int = 0
     """The rollout's default policy: 0 idle (the no-op every step), 1 uniformly random."""
+    root_selection: str = "uct"
+    """How the root is searched and what the policy learns: "uct" (the thesis: UCT with
+    Dirichlet noise, trained on the visit counts) or "gumbel" (`tat.actor.gumbel`: sequential
+    halving over Gumbel-sampled actions, trained on the completed-q policy)."""
+    gumbel_considered: int = 16
+    """m: actions the Gumbel root considers."""
 
     def __post_init__(self) -> None:
+        if self.root_selection not in ROOTS:
+            raise ValueError(f"root_selection must be one of {', '.join(ROOTS)}, not {self.root_selection!r}")
+        if self.gumbel_considered < 1:
+            raise ValueError("gumbel_considered must be >= 1")
         if self.nodes_per_move < 1:
             raise ValueError("nodes_per_move must be >= 1")
         if not 0.0 <= self.dirichlet_epsilon <= 1.0:
@@ -102,6 +114,9 @@ class ActorConfig:
     without rollouts it had not reached 36 s at 50 (docs/results.md)."""
     rollout_policy: int = option(SearchConfig.rollout_policy, choices=tuple(sorted(ROLLOUT_POLICIES)))
     """The rollouts' default policy: 0 idle, 1 uniformly random."""
+    root_selection: str = option(SearchConfig.root_selection, choices=ROOTS)
+    """Root selection: uct (the thesis: UCT, Dirichlet noise, visit-count targets) or gumbel
+    (sequential halving over Gumbel-sampled actions, completed-q targets; Danihelka et al. 2022)."""
     actor_id: str = field(default_factory=default_actor_id)
     """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
     run: str = "default"

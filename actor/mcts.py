@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from tat.actor.config import SearchConfig
+from tat.actor.gumbel import GumbelConfig, GumbelRoot
 from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
 from tat.actor.leaf import Request
 from tat.actor.redundancy import ChanceRef, RedundancyIndex
@@ -97,6 +98,8 @@ class Search:
         self.root: DecisionNode | None = None
         self.root_outcome: Outcome | None = None
         self.index: RedundancyIndex | None = None
+        self.gumbel: GumbelRoot | None = None
+        """The move's Gumbel root selection (config.root_selection == "gumbel"), made once the root is evaluated."""
         self.simulations = 0
         self.evaluations = 0
         self._sim: _Simulation | None = None
@@ -112,6 +115,7 @@ class Search:
             raise ValueError("cannot search from a terminal state")
         self.root = DecisionNode((outcome.key, 0.0), outcome.valid, False)  # (s_t, 0), line 9
         self.root_outcome = outcome
+        self.gumbel = None
         self.index = RedundancyIndex(self.rng) if self.config.redundancy else None
         self._fresh = True
 
@@ -157,8 +161,11 @@ class Search:
         sim.leaf.evaluated = True
         self.evaluations += 1
         if sim.leaf is self.root:
-            add_dirichlet_noise(self.root, self.config.dirichlet_epsilon,
-                                self.config.dirichlet_alpha, self.rng)
+            if self.config.root_selection == "gumbel":
+                self._begin_gumbel(float(value))
+            else:
+                add_dirichlet_noise(self.root, self.config.dirichlet_epsilon,
+                                    self.config.dirichlet_alpha, self.rng)
         else:  # the root has no rollout: its value is never backed up into a choice
             lam = self.config.rollout_weight
             value = (1.0 - lam) * float(value) + lam * sim.rollout_return if lam else value
@@ -174,7 +181,11 @@ class Search:
         """Select at the root; the call restores (or saves) the root and takes that action."""
         self.simulations += 1
         sim = _Simulation(self.root, check=self.index is not None)
-        action, sim.check = select(self.root, self.config, sim.check)
+        if self.gumbel is not None:  # below the root, the thesis's selection (and check) as ever
+            action = self.gumbel.select(self.root.child_N, self.root.child_W)
+            sim.check = bool(sim.check and self.root.child_R[action] < self.config.redundant_threshold)
+        else:
+            action, sim.check = select(self.root, self.config, sim.check)
         sim.path.append((self.root, action))
         self._sim = sim
         self._call = _FIRST_CALLS[SAVE if self._fresh else RESTORE][action]
@@ -217,12 +228,23 @@ class Search:
     # --- the move -------------------------------------------------------------------
 
     def policy(self) -> np.ndarray:
-        """p_t: the root's chance-node visit counts, normalised."""
+        """p_t: the root's chance-node visit counts, normalised (Gumbel: the completed-q policy)."""
+        if self.gumbel is not None:
+            return self.gumbel.policy(self.root.child_N, self.root.child_W)
         return visit_policy(self.root)
 
     def choose(self) -> int:
-        """a_t: argmax p_t, or a sample at the configured temperature."""
+        """a_t: argmax p_t, or a sample at the configured temperature (Gumbel: its survivor)."""
+        if self.gumbel is not None:
+            return self.gumbel.action(self.root.child_N, self.root.child_W)
         return choose_action(self.root, self.config.temperature, self.rng)
+
+    def _begin_gumbel(self, value: float) -> None:
+        """The move's Gumbel selection over the evaluated root: its prior and value, the
+        simulations left of M, and its visits so far (a kept root's do not count as this move's)."""
+        root = self.root
+        self.gumbel = GumbelRoot(root.prior, root.valid, value, max(self.config.nodes_per_move - root.N, 1),
+                                 root.child_N, self.rng, GumbelConfig(considered=self.config.gumbel_considered))
 
     def play_call(self, action: int) -> Call:
         """The call that plays `action` from the root state; answer it with `played`."""
@@ -252,7 +274,10 @@ class Search:
         """The reached state is in the tree: keep its subtree, only M - T(child) to add."""
         child.parent, child.action = None, -1
         self.root, self.root_outcome = child, outcome
-        add_dirichlet_noise(child, self.config.dirichlet_epsilon, self.config.dirichlet_alpha, self.rng)
+        if self.config.root_selection == "gumbel":
+            self._begin_gumbel(child.value)
+        else:
+            add_dirichlet_noise(child, self.config.dirichlet_epsilon, self.config.dirichlet_alpha, self.rng)
         if self.index is not None:
             self.index.prune(child)
         self._fresh = True

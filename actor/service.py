@@ -181,8 +181,8 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive
             address = server.address
             service.children = (server.pid,)
             serve_in_batches(server.pid)  # it shares our core: let it serve whole stages
-        log.info("actor %s: %s, %d games, M = %d, simulator at %s:%d", config.actor_id, config.agent,
-                 config.games, config.nodes, *address)
+        log.info("actor %s: %s, %d games, M = %d, %s root, rollout weight %g, simulator at %s:%d", config.actor_id,
+                 config.agent, config.games, config.nodes, config.root_selection, config.rollout_weight, *address)
         if not service.wait_for_weights(stop):
             return 0
         if config.agent == "dqn":
@@ -203,7 +203,8 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
 
     config = service.config
     search_config = (expire if config.agent == "expire" else expi)(
-        nodes_per_move=config.nodes, rollout_weight=config.rollout_weight, rollout_policy=config.rollout_policy)
+        nodes_per_move=config.nodes, rollout_weight=config.rollout_weight, rollout_policy=config.rollout_policy,
+        root_selection=config.root_selection)
     links = [TatLink(address) for _ in range(config.games)]
     rng = np.random.default_rng(config.seed)
     try:

@@ -72,6 +72,7 @@ class RunConfig:
     nodes: int = default_of(ActorConfig, "nodes")
     rollout_weight: float = default_of(ActorConfig, "rollout_weight")
     rollout_policy: int = default_of(ActorConfig, "rollout_policy")
+    root_selection: str = default_of(ActorConfig, "root_selection")
     max_time: float = default_of(ActorConfig, "max_time")
     network: str = default_of(LearnerConfig, "network")
     schedule: str = default_of(LearnerConfig, "schedule")
@@ -177,6 +178,7 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("agent", ActorConfig, "agent"), ("agent", LearnerConfig, "agent"),
     ("games", ActorConfig, "games"), ("nodes", ActorConfig, "nodes"),
     ("rollout_weight", ActorConfig, "rollout_weight"), ("rollout_policy", ActorConfig, "rollout_policy"),
+    ("root_selection", ActorConfig, "root_selection"),
     ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
     ("replay_ratio", LearnerConfig, "replay_ratio"), ("publish_every", LearnerConfig, "publish_every"),
@@ -349,7 +351,7 @@ RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 --dashboard, which a resume may change, are `tat run`'s alone)."""
 RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
              "publish_every", "weights_average", "episodes_per_update", "rollout_weight", "rollout_policy",
-             "eval_episodes", "max_time", "seed", "secure")
+             "root_selection", "eval_episodes", "max_time", "seed", "secure")
 """Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})
 """Settings a resumed run may change; every other one is the run's, kept in run.json."""

@@ -6,6 +6,9 @@ import math
 import numpy as np
 import pytest
 
+from support.mdps import GAMBLE, run_search
+from support.toy import ModelEnvironment, OracleEvaluator, UniformEvaluator
+from tat.actor.config import expi, expire
 from tat.actor.gumbel import GumbelConfig, GumbelRoot, visit_schedule
 
 
@@ -71,3 +74,52 @@ def test_unvisited_actions_get_the_mixed_value_and_visits_count_from_the_move() 
     # of this move, action 0 has 0 visits and action 1 has 1: the schedule's next (visits 0) is 0 or 2
     assert root.select(n, w) in (0, 2)
     assert math.isclose(root.policy(n, w).sum(), 1.0)
+
+
+# --- in the expecti-max search ----------------------------------------------------------
+
+def gamble_env(seed: int) -> ModelEnvironment:
+    return ModelEnvironment(GAMBLE, np.random.default_rng(seed))
+
+
+GAMBLE_Q = np.array([2.4, 2.9375, 1.18])
+"""The gamble's exact Q at its root (support.mdps): action 1 is best, the lottery 2 worst."""
+
+
+def target_value(root_selection: str, evaluator: str, nodes: int, seeds: int = 20) -> float:
+    """The exact Q of the policy the search trains on, averaged over seeds."""
+    total = 0.0
+    for seed in range(seeds):
+        leaf = OracleEvaluator(GAMBLE, GAMBLE.decode) if evaluator == "oracle" else UniformEvaluator()
+        search = run_search(gamble_env(seed), expi(nodes_per_move=nodes, root_selection=root_selection), leaf,
+                            seed=seed)
+        assert search.root.N == nodes and (search.gumbel is not None) == (root_selection == "gumbel")
+        target = search.policy()
+        assert target.sum() == pytest.approx(1.0)
+        total += float(target @ GAMBLE_Q)
+    return total / seeds
+
+
+@pytest.mark.parametrize("evaluator", ["oracle", "uniform"])
+def test_the_gumbel_target_improves_on_the_visit_counts_with_few_simulations(evaluator: str) -> None:
+    # Measured (20 seeds): at M = 48 the completed-q target is worth 2.80 (oracle leaf values)
+    # and 2.53 (uniform) against the visit counts' 2.66 and 2.41; the uniform prior is worth 2.17.
+    gumbel, uct = target_value("gumbel", evaluator, 48), target_value("uct", evaluator, 48)
+    assert gumbel > uct > GAMBLE_Q.mean()
+
+
+def test_the_gumbel_root_gets_no_dirichlet_noise() -> None:
+    search = run_search(gamble_env(0), expire(nodes_per_move=24, root_selection="gumbel"), UniformEvaluator())
+    assert np.all(search.root.prior == pytest.approx(1 / 3))
+    uct = run_search(gamble_env(0), expire(nodes_per_move=24), UniformEvaluator())
+    assert not np.all(uct.root.prior == pytest.approx(1 / 3))
+
+
+def test_a_kept_root_gets_a_fresh_schedule_for_its_move() -> None:
+    config = expi(nodes_per_move=40, root_selection="gumbel")
+    search = run_search(gamble_env(3), config, UniformEvaluator())
+    first = search.gumbel
+    outcome = search.play(search.choose())
+    assert search.gumbel is not first and search.gumbel is not None
+    assert search.gumbel.base.tolist() == search.root.child_N.tolist()  # this move's visits start at 0
+    assert not outcome.terminal

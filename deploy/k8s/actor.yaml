@@ -49,6 +49,8 @@ spec:
               value: "0.5"
             - name: TAT_ROLLOUT_POLICY
               value: "0"
+            - name: TAT_ROOT_SELECTION
+              value: "uct"
             - name: TAT_MAX_TIME
               value: "1000.0"
             - name: TAT_SPOOL
