@@ -457,6 +457,23 @@ def pooled(values: list[tuple[float, float, int]]) -> tuple[float, float]:
     return mean, 1.96 * math.sqrt(var)
 
 
+SELFPLAY_VERSIONS = 3
+"""The table's self-play return is over the games of each leg's newest versions this many."""
+
+
+def newest_selfplay(games: dict[int, SelfPlay], versions: int = SELFPLAY_VERSIONS) -> list[SelfPlay]:
+    return [games[v] for v in sorted(games)[-versions:]]
+
+
+def selfplay_mean(games: list[SelfPlay]) -> tuple[float, float]:
+    """(mean, 95% half-width) over every episode of `games` (per-version means, counts and
+    standard deviations pooled into one sample)."""
+    n = sum(g.episodes for g in games)
+    mean = sum(g.mean_return * g.episodes for g in games) / n
+    second = sum((g.std_return ** 2 + g.mean_return ** 2) * g.episodes for g in games) / n
+    return mean, 1.96 * math.sqrt(max(0.0, second - mean * mean) / n)
+
+
 def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
     """One row of the table (Table 8.1's columns and more) over the seeds of an agent (or of
     one variant of it: `label`)."""
@@ -464,6 +481,8 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
     row: dict[str, Any] = {"agent": label, "seeds": len(legs), "episodes": sum(leg.episodes for leg in legs),
                            "wall_s": sum(leg.elapsed_s for leg in legs)}
     row["s_per_episode"] = row["wall_s"] / row["episodes"] if row["episodes"] else None
+    games = [g for leg in legs for g in newest_selfplay(leg.selfplay)]
+    row["selfplay"], row["selfplay_ci"] = selfplay_mean(games) if games else (None, None)
     updates = [(leg.records[-1].train_time, leg.records[-1].version) for leg in evaluated]
     row["train_s_per_version"] = (sum(t for t, _ in updates) / sum(v for _, v in updates)
                                   if updates and sum(v for _, v in updates) > 0 else None)
@@ -495,12 +514,14 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
         return " / ".join("not reached" if v is None else f"{v:.1f} min" for v in values)
 
     head = ("agent", "seeds", "episodes", "s per episode", "training s per version", "final return (s, 95%)",
-            "best return (s, 95%)", *(f"time to {m:g} s" for m in MARKS))
+            "best return (s, 95%)", f"self-play, last {SELFPLAY_VERSIONS} versions (s, 95%)",
+            *(f"time to {m:g} s" for m in MARKS))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = (r["agent"], str(r["seeds"]), str(r["episodes"]), seconds(r["s_per_episode"]),
                  seconds(r["train_s_per_version"]), seconds(r["final"], r["final_ci"]),
-                 seconds(r["best"], r["best_ci"]), *(minutes(r[f"minutes_to_{m:g}"]) for m in MARKS))
+                 seconds(r["best"], r["best_ci"]), seconds(r["selfplay"], r["selfplay_ci"]),
+                 *(minutes(r[f"minutes_to_{m:g}"]) for m in MARKS))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

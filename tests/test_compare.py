@@ -24,7 +24,7 @@ from tat.compare import (LEG_FILE, RESULTS_JSON, RESULTS_PLOT, RESULTS_TABLE, SE
                          LegResult, agent_row, check_resume, eval_records, format_rows, parse_duration, parse_variant,
                          pooled, seed_history)
 from tat.dashboard.evals import EvalBoard
-from tat.evaluator.curve import plot_seeds
+from tat.evaluator.curve import SelfPlay, plot_seeds
 from tat.evaluator.results import EvalRecord, ResultStore
 from tat.learner.checkpoint import published_version
 from tat.run import RunConfig, RunSettingsError
@@ -111,9 +111,10 @@ def test_pooled_interval_of_seeds() -> None:
 
 
 def test_a_row_from_known_evaluations() -> None:
+    games = {v: SelfPlay(v, n, m, 2.0) for v, n, m in ((0, 40, 26.0), (1, 30, 33.0), (2, 20, 39.0), (3, 10, 41.0))}
     legs = [LegResult("expire", 1, "expire-s1", "expire", 600.0, 100,
                       [record("expire-s1", 0, 26.0, 0.0), record("expire-s1", 1, 31.0, 4.0),
-                       record("expire-s1", 2, 38.0, 8.0), record("expire-s1", 3, 35.0, 9.0)], {}),
+                       record("expire-s1", 2, 38.0, 8.0), record("expire-s1", 3, 35.0, 9.0)], games),
             LegResult("expire", 2, "expire-s2", "expire", 600.0, 50,
                       [record("expire-s2", 0, 25.0, 0.0), record("expire-s2", 2, 29.0, 10.0)], {})]
     row = agent_row("expire", legs)
@@ -123,10 +124,14 @@ def test_a_row_from_known_evaluations() -> None:
     assert row["best"] == pytest.approx((38.0 + 29.0) / 2)         # each seed's best
     assert row["best_versions"] == [2, 2]
     assert row["minutes_to_30"] == [4.0, None] and row["minutes_to_37"] == [8.0, None]
+    # self-play: the 60 games of versions 1-3 of the one seed that has them
+    assert row["selfplay"] == pytest.approx((30 * 33.0 + 20 * 39.0 + 10 * 41.0) / 60)
+    spread = math.sqrt((30 * (4 + 33.0 ** 2) + 20 * (4 + 39.0 ** 2) + 10 * (4 + 41.0 ** 2)) / 60 - row["selfplay"] ** 2)
+    assert row["selfplay_ci"] == pytest.approx(1.96 * spread / math.sqrt(60))
     table = format_rows([row])
     assert "| expire | 2 | 150 |" in table and "4.0 min / not reached" in table and "32.0 ±" in table
     empty = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", "dqn", 60.0, 0, [], {})])
-    assert empty["final"] is None and "| dqn | 1 | 0 | - |" in format_rows([empty])
+    assert empty["final"] is None and empty["selfplay"] is None and "| dqn | 1 | 0 | - |" in format_rows([empty])
 
 
 def test_the_plot_draws_seeds_as_a_band(tmp_path: Path) -> None:
