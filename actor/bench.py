@@ -28,7 +28,7 @@ import numpy as np
 
 from tat.actor.config import SearchConfig, expi
 from tat.actor.leaf import NetworkEvaluator
-from tat.actor.link import open_links, serve_in_batches
+from tat.actor.link import TatLink, open_links, serve_in_batches
 from tat.actor.selfplay import BatchedSearch
 from tat.actor.simulator import TatEnvironment
 from tat.sim.client import TatClient
@@ -97,7 +97,10 @@ class Actor:
 
         self.server = TatServer(seed=cfg.seed, max_time=max_time).start()
         if batch_server:
-            serve_in_batches(self.server.pid)
+            pid = self.server.pid
+            assert pid is not None  # started above
+            serve_in_batches(pid)
+        self.envs: list[TatLink] | list[TatEnvironment]
         try:
             if link:
                 self.envs = open_links(self.server.address, k)

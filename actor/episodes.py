@@ -3,13 +3,21 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol, cast
 
 import numpy as np
 
 from tat.bus.schemas import Episode
 
 from tat.actor.game import Trajectory
+
+
+class Observed(Protocol):
+    """An outcome of a `tat.sim` server (TatOutcome, RawOutcome): it keeps the decoded
+    Observation it came from, which the episode ships."""
+
+    @property
+    def observation(self) -> Any: ...
 
 
 def state_arrays(observations: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -25,7 +33,9 @@ def state_arrays(observations: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, n
 def to_episode(trajectory: Trajectory, *, episode_id: str, actor: str, agent: str,
                weights_version: int, wall_time: float, timing: dict[str, float] | None = None) -> Episode:
     """The Episode of a trajectory whose `states` hold the T+1 outcomes s_0..s_T."""
-    observations = [state.observation for state in trajectory.states]
+    # The search sees its states as plain Outcomes; an actor's come from a tat.sim server.
+    states = cast("Sequence[Observed]", trajectory.states)
+    observations = [state.observation for state in states]
     maps, gold, target, valid = state_arrays(observations)
     policies = np.stack([s.policy for s in trajectory.samples]).astype(np.float32) if trajectory.samples \
         else np.zeros((0, valid.shape[1]), np.float32)

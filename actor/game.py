@@ -129,6 +129,7 @@ class Game:
     def _end_move(self, outcome: Outcome) -> None:
         """Lines 23-25: note r_{t+1} and move the search's root to s_{t+1}."""
         action, self._move = self._move, None
+        assert action is not None  # feed() ends a move only while one is being played
         self._rewards.append(float(outcome.reward))
         self._states.append(outcome)
         self.search.played(action, outcome)

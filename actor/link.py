@@ -22,6 +22,7 @@ import struct
 from collections import deque
 from collections.abc import Callable, Sequence
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 
@@ -95,7 +96,7 @@ def encode_raw(raws: Sequence[bytes]) -> np.ndarray:
     sparse = (heads["flags"] & FLAG_SPARSE) != 0
     rows = np.flatnonzero(sparse)
     if rows.size:
-        chosen = [raws[i] for i in rows]
+        chosen = [raws[i] for i in rows.tolist()]
         triplets = np.frombuffer(b"".join([r[SPARSE_PREFIX_LEN:] for r in chosen]), np.uint8).reshape(-1, 3)
         counts = [(len(r) - SPARSE_PREFIX_LEN) // 3 for r in chosen]
         x, y = triplets[:, 1].astype(np.intp), triplets[:, 2].astype(np.intp)
@@ -104,7 +105,7 @@ def encode_raw(raws: Sequence[bytes]) -> np.ndarray:
         flat[np.repeat(rows, counts), x + MAP_SIZE * y] = triplets[:, 0]
     rows = np.flatnonzero(~sparse)
     if rows.size:
-        dense = b"".join([raws[i][HEADER_LEN:] for i in rows])
+        dense = b"".join([raws[i][HEADER_LEN:] for i in rows.tolist()])
         flat[rows] = np.frombuffer(dense, np.uint8).reshape(-1, N_FIELDS)
     grid = flat.reshape(b, MAP_SIZE, MAP_SIZE).transpose(0, 2, 1)  # flat[x + 13y] -> [x, y]
     return encode_states(grid, heads["gold"], np.stack([heads["tx"], heads["ty"]], axis=1))
@@ -131,6 +132,7 @@ class TatLink:
 
     def _configure(self, timeout: float) -> None:
         sock = self._sock
+        assert sock is not None  # connected just before, in __init__
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(None)  # blocking: a Python timeout would poll() before every read
         seconds = int(timeout)
@@ -152,7 +154,7 @@ class TatLink:
     def send_call(self, call: Call) -> None:
         """Write the call's inputs in one syscall; its replies are read by `recv_call`."""
         try:
-            self._sock.sendall(call)
+            self._sock.sendall(call)  # type: ignore[union-attr]  # None once closed: see except
         except (OSError, AttributeError) as exc:
             self._broken()
             raise ConnectionError(f"sending to tat-server {self._where()} failed: {exc}") from exc
@@ -213,7 +215,7 @@ class TatLink:
             self._view[: len(rest)] = rest
             self._r, self._w = 0, len(rest)
         try:
-            got = self._sock.recv_into(self._view[self._w:])
+            got = self._sock.recv_into(self._view[self._w:])  # type: ignore[union-attr]  # None once closed: see except
         except BlockingIOError:  # SO_RCVTIMEO ran out
             raise TimeoutError(f"no reply from tat-server {self._where()}") from None
         except (OSError, AttributeError) as exc:
@@ -253,7 +255,7 @@ class TatLink:
         self.close()
 
 
-def open_links(address: tuple[str, int], k: int, **options: object) -> list[TatLink]:
+def open_links(address: tuple[str, int], k: int, **options: Any) -> list[TatLink]:
     """k connections - k independent worlds - to one server; all closed if one fails."""
     links: list[TatLink] = []
     try:

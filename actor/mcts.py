@@ -94,8 +94,9 @@ class Search:
         """Used only by the sequential `next_request()` and `play()`."""
         self.config = config
         self.rng = rng
-        self.root: DecisionNode | None = None
-        self.root_outcome: Outcome | None = None
+        self.root: DecisionNode
+        self.root_outcome: Outcome
+        """The tree's root and its state: set by `start()`, which comes before any other call."""
         self.index: RedundancyIndex | None = None
         self.simulations = 0
         self.evaluations = 0
@@ -141,6 +142,7 @@ class Search:
             raise RuntimeError("no environment call is pending")
         self._call = None
         sim = self._sim
+        assert sim is not None  # a call is pending only inside a simulation
         if sim.leaf_outcome is not None:
             sim.rollout_return = float(outcome.reward)
             self._request = Request(sim.leaf_outcome, sim.leaf.valid)
@@ -153,6 +155,7 @@ class Search:
         if self._request is None:
             raise RuntimeError("no evaluation is pending")
         sim, self._request = self._sim, None
+        assert sim is not None  # an evaluation is pending only inside a simulation
         sim.leaf.set_prior(prior)
         sim.leaf.evaluated = True
         self.evaluations += 1
@@ -184,6 +187,7 @@ class Search:
     def _descend(self, outcome: Outcome) -> None:
         """Follow the sampled outcome: into a known child (next call), or end at a leaf."""
         sim = self._sim
+        assert sim is not None  # called by feed(), inside a simulation
         node, action = sim.path[-1]
         key = (outcome.key, float(outcome.reward))
         child = node.child(action, key)

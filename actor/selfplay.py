@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -90,7 +91,9 @@ class BatchedSearch:
         self.evaluator = evaluator
         self.config = config
         self.rng = rng
-        self.executor: Executor = run_pipelined if can_pipeline and pipeline is not False else run_sequential
+        # run_pipelined takes PipelinedEnvironments only, which can_pipeline found every env to be.
+        pipelined = cast(Executor, run_pipelined)
+        self.executor: Executor = pipelined if can_pipeline and pipeline is not False else run_sequential
         self.stats = BatchStats()
         self.games: list[Game | None] = [None] * len(self.envs)
         self._to_start = 0
@@ -159,7 +162,9 @@ class BatchedSearch:
         slots = [slot for slot, _ in calls]
         calls.clear()
         for slot, outcome in zip(slots, outcomes):
-            self.games[slot].feed(outcome)
+            game = self.games[slot]
+            assert game is not None  # it asked for the call
+            game.feed(outcome)
             self._sort(slot, self._need(slot, finished), calls, leaves)
 
     @staticmethod
@@ -179,7 +184,9 @@ class BatchedSearch:
         self.stats.encode_s += encoded - began
         self.stats.network_s += time.perf_counter() - encoded
         for (slot, _), prior, value in zip(leaves, priors, values):
-            self.games[slot].incorporate(prior, value)
+            game = self.games[slot]
+            assert game is not None  # it asked for the leaf's evaluation
+            game.incorporate(prior, value)
         self.stats.rounds += 1
         self.stats.leaves += len(leaves)
 

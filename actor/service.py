@@ -14,6 +14,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,11 +26,16 @@ from tat.actor.link import TatLink, serve_in_batches
 from tat.actor.selfplay import BatchedSearch
 from tat.actor.spool import BusSender, Spool
 from tat.bus.lifecycle import AliveFile, process_values
-from tat.bus.schemas import Metrics, encode
+from tat.bus.schemas import Episode, Metrics, encode
 from tat.bus.session import Keys, put_lossy
 from tat.net.weights import Networks, WeightsFeed
 from tat.sim.client import parse_address
 from tat.sim.launcher import ServerConfig, TatServer
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from tat.net.network import Inference
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +73,7 @@ class ActorStats:
 class ActorService:
     """Everything an actor process holds: bus, weights, sender, stats."""
 
-    def __init__(self, config: ActorConfig, session: object) -> None:
+    def __init__(self, config: ActorConfig, session: zenoh.Session) -> None:
         self.alive = AliveFile(None)
         """Set by `tat actor --alive-file`; touched by every tick and while waiting."""
         self.config = config
@@ -79,7 +85,8 @@ class ActorService:
         self.sender = BusSender(session, self.keys, config.actor_id, Spool(config.spool_dir / config.actor_id),
                                 retry_after=config.retry_after_s)
         self.stats = ActorStats()
-        self.inference = None
+        self.inference: Inference | None = None
+        """The network of the newest weights: None until `wait_for_weights` has them."""
         self.global_episodes = 0
         self._last_beat = 0.0
         self._last_sims = (time.monotonic(), 0)
@@ -115,7 +122,7 @@ class ActorService:
 
     # --- episodes and heartbeats -------------------------------------------------------
 
-    def publish(self, episode: object, moves: int, total_return: float) -> None:
+    def publish(self, episode: Episode, moves: int, total_return: float) -> None:
         self.sender.send(episode)
         self.stats.episodes += 1
         self.stats.moves += moves
@@ -164,7 +171,8 @@ def limit_threads(threads: int) -> None:
         tf.config.threading.set_inter_op_parallelism_threads(threads)
 
 
-def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive_file: Path | None = None) -> int:
+def run_actor(config: ActorConfig, session: zenoh.Session, stop: threading.Event,
+              alive_file: Path | None = None) -> int:
     """Play until `stop`; the exit code."""
 
     limit_threads(config.tf_threads)
@@ -179,8 +187,10 @@ def run_actor(config: ActorConfig, session: object, stop: threading.Event, alive
         else:
             server = TatServer(ServerConfig(dt=config.dt, seed=config.seed, max_time=config.max_time)).start()
             address = server.address
-            service.children = (server.pid,)
-            serve_in_batches(server.pid)  # it shares our core: let it serve whole stages
+            pid = server.pid
+            assert pid is not None  # started above
+            service.children = (pid,)
+            serve_in_batches(pid)  # it shares our core: let it serve whole stages
         log.info("actor %s: %s, %d games, M = %d, simulator at %s:%d", config.actor_id, config.agent,
                  config.games, config.nodes, *address)
         if not service.wait_for_weights(stop):
@@ -207,11 +217,13 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
     links = [TatLink(address) for _ in range(config.games)]
     rng = np.random.default_rng(config.seed)
     try:
+        assert service.inference is not None  # run_actor waited for weights
         evaluator = NetworkEvaluator(service.inference)
         search = BatchedSearch(links, evaluator, search_config, rng)
         search.start(1 << 62)  # play until stopped
         while not stop.is_set():
             if service.swap_weights():
+                assert service.inference is not None  # just swapped in
                 evaluator.inference = service.inference
             for trajectory in search.round():
                 episode = to_episode(trajectory, episode_id=service.sender.new_id(), actor=config.actor_id,

@@ -25,6 +25,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -76,7 +77,7 @@ class LoopBenchConfig:
         return (self.window_s or {}).get(m, 40.0 if m >= 200 else 30.0)
 
 
-def wait_for(condition, timeout: float, what: str, bench: Bench | None = None) -> Any:  # type: ignore[no-untyped-def]
+def wait_for(condition: Callable[[], Any], timeout: float, what: str, bench: Bench | None = None) -> Any:
     """`tat.supervise.wait_for`, checking that the bench's processes are alive between polls."""
     return poll(condition, timeout, what, poll_s=0.25, check=None if bench is None else bench.check_alive)
 
@@ -135,7 +136,9 @@ class Bench:
                                "--nodes", str(m), "--tf-threads", str(threads),
                                "--spool", str(self.root / "spool"), "--heartbeat", str(self.cfg.heartbeat_s),
                                "--seed", str(self.cfg.seed + len(self.sup.children)), *self.bus)
-        wait_for(lambda: any(v.get("actor/moves_played", 0) > 0 for _, v in self.beats.of(name)), 180,
+        beats = self.beats
+        assert beats is not None  # listening since start_services
+        wait_for(lambda: any(v.get("actor/moves_played", 0) > 0 for _, v in beats.of(name)), 180,
                  f"{name}'s first move", self)
         return child
 
@@ -146,8 +149,10 @@ class Bench:
         t0, cpu0 = time.time(), cpu_jiffies()
         time.sleep(self.cfg.window(m))
         t1, cpu1 = time.time(), cpu_jiffies()
-        per = {a: {k: self.beats.rate(a, k, t0, t1) for k in ("actor/moves_played", "actor/simulations",
-                                                              "actor/episodes")} for a in actors}
+        beats = self.beats
+        assert beats is not None  # listening since start_services
+        per = {a: {k: beats.rate(a, k, t0, t1) for k in ("actor/moves_played", "actor/simulations",
+                                                         "actor/episodes")} for a in actors}
         return {"nodes": m, "actors": len(actors), "window_s": t1 - t0, "ids": actors,
                 "others_cores": others_cores(cpu0, cpu1, t1 - t0),
                 "positions_per_s": sum(p["actor/moves_played"][0] for p in per.values()),
@@ -243,6 +248,7 @@ def measure(cfg: LoopBenchConfig) -> dict:
             bench.start_services()
             rows = bench.sweep()
             weights = weights_latency(bench, rows[-1]["ids"])
+            assert bench.beats is not None  # listening since start_services
             acks = ack_latency(bench.beats)
         finally:
             bench.close()

@@ -59,6 +59,8 @@ class Message:
     """Base of the messages: a type tag, field-wise equality that understands arrays."""
 
     TAG: ClassVar[str]
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
+    """Every message is a dataclass; declared here so that `dataclasses.fields(self)` checks."""
     __hash__ = None  # type: ignore[assignment]  # arrays are mutable-typed; no hashing
 
     def __eq__(self, other: object) -> bool:
@@ -203,8 +205,9 @@ class Episode(Message):
 
     @classmethod
     def read(cls, f: Fields) -> Episode:
-        head = dict(id=f.str("id", EPISODE_ID), actor=f.str("actor", NAME), agent=f.str("agent", NAME),
-                    weights_version=f.int("weights_version", 0, MAX_VERSION))
+        head: dict[str, Any] = dict(id=f.str("id", EPISODE_ID), actor=f.str("actor", NAME),
+                                    agent=f.str("agent", NAME),
+                                    weights_version=f.int("weights_version", 0, MAX_VERSION))
         if head["agent"] not in AGENTS:
             raise f.fail("range", "agent", f"{head['agent']!r} not in {AGENTS}")
         actions = f.array("actions", U8, (None,))

@@ -14,6 +14,7 @@ is a short tag (counted in the replay's metrics) and whose message says what bro
 """
 from __future__ import annotations
 
+import builtins
 import math
 import re
 from collections.abc import Mapping
@@ -90,7 +91,10 @@ def unpack(payload: bytes | bytearray | memoryview, tag: str, max_size: int = MA
 
 
 class Fields:
-    """Reads the fields of one decoded msgpack map, validating each; `finish()` at the end."""
+    """Reads the fields of one decoded msgpack map, validating each; `finish()` at the end.
+
+    The readers are named after the types they return (`int`, `str`, ...), which hides the
+    builtins inside the class body, so the signatures after them spell out `builtins.`."""
 
     def __init__(self, doc: dict[str, Any], where: str) -> None:
         self.doc = doc
@@ -136,7 +140,7 @@ class Fields:
             raise self.fail("range", name, f"{v[:80]!r} does not match {pattern.pattern}")
         return v
 
-    def list(self, name: str, max_items: int) -> list[Any]:
+    def list(self, name: builtins.str, max_items: builtins.int) -> builtins.list[Any]:
         v = self.take(name)
         if not isinstance(v, list):
             raise self.fail("field_type", name, f"expected a list, got {type(v).__name__}")
@@ -144,14 +148,15 @@ class Fields:
             raise self.fail("range", name, f"{len(v)} items > limit {max_items}")
         return v
 
-    def floats(self, name: str, max_items: int, finite: bool = True) -> dict[str, float]:
+    def floats(self, name: builtins.str, max_items: builtins.int,
+               finite: builtins.bool = True) -> dict[builtins.str, builtins.float]:
         """A flat map of metric-style name -> float."""
         v = self.take(name)
         if not isinstance(v, dict):
             raise self.fail("field_type", name, f"expected a map, got {type(v).__name__}")
         if len(v) > max_items:
             raise self.fail("range", name, f"{len(v)} entries > limit {max_items}")
-        out: dict[str, float] = {}
+        out: dict[builtins.str, builtins.float] = {}
         for key, value in v.items():
             if not METRIC_NAME.fullmatch(key):
                 raise self.fail("range", name, f"key {key[:80]!r} does not match {METRIC_NAME.pattern}")
@@ -159,7 +164,7 @@ class Fields:
             out[key] = check_float(value, f"{self.where}.{name}[{key}]", -bound, bound, finite)
         return out
 
-    def array(self, name: str, dtype: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    def array(self, name: builtins.str, dtype: builtins.str, shape: tuple[builtins.int | None, ...]) -> np.ndarray:
         """An array of exactly `dtype` (numpy str, e.g. "<f4") and `shape` (None = any length)."""
         a = read_array(self.take(name), f"{self.where}.{name}", (dtype,))
         if a.ndim != len(shape) or any(want is not None and got != want for got, want in zip(a.shape, shape)):

@@ -23,7 +23,7 @@ from typing import Any
 from tat.bus.monitor import STALE_S, RunMonitor, Seen
 from tat.bus.schemas import AGENTS
 from tat.dashboard.board import EpisodeShelf, EpisodeSource
-from tat.dashboard.evals import BASELINES, EvalBoard
+from tat.dashboard.evals import BASELINES, EvalBoard, EvalPoint
 from tat.dashboard.series import Series, downsample, finite
 from tat.dashboard.summary import Summary
 
@@ -104,9 +104,9 @@ class DashboardData:
         hours = metrics.get("learner/train_time", 0.0) / 3600.0
         if updated > self._learner_updated:
             self._learner_updated = updated
-            for name, series in self._learner.items():
+            for name, points in self._learner.items():
                 if name in metrics:
-                    series.add(hours, metrics[name])
+                    points.add(hours, metrics[name])
         for record in self.summary.versions_since(self._newest_version):
             self._versions.add(record.train_time / 3600.0, record.version)
             self._newest_version = record.version
@@ -160,6 +160,7 @@ class DashboardData:
                 "_series": {k: _Frozen(s) for k, s in self._replay.items()}}
 
     def _refresh_episode(self, replay: dict[str, Any]) -> None:
+        assert self.episodes is not None  # refresh() calls this only with an episode source
         hint = replay["latest"].get("newest_seq")
         try:
             if self.shelf.refresh(self.episodes, None if hint is None else int(hint)):
@@ -231,7 +232,8 @@ FAR_BELOW_BEST = 0.7
 """The latest evaluation below this fraction of the best (30% or more under it) is worth a warning."""
 
 
-def eval_health(latest, best, newest_version: int, every: int = 1) -> list[tuple[int, str]]:  # type: ignore[no-untyped-def]
+def eval_health(latest: EvalPoint | None, best: EvalPoint | None, newest_version: int,
+                every: int = 1) -> list[tuple[int, str]]:
     """Warnings about the policy itself, from the newest and the best evaluation (EvalPoints);
     `every`: the evaluator scores every every-th version only (`tat eval --every`)."""
     out: list[tuple[int, str]] = []

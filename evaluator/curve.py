@@ -10,15 +10,19 @@ from __future__ import annotations
 
 import math
 import sqlite3
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tat.dashboard.evals import BASELINES, THESIS_RESULTS
 from tat.evaluator.results import EvalRecord
 from tat.replay.store import FILENAME as REPLAY_FILE
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 MARKS = (30.0, 37.0)
 """Returns whose first crossing the summary reports: the thesis's EXPI and EXPIRE."""
@@ -112,7 +116,7 @@ def selfplay_returns(replay_dir: Path) -> dict[int, SelfPlay]:
             for v, n, m, m2 in rows}
 
 
-def draw_references(ax) -> None:  # type: ignore[no-untyped-def]
+def draw_references(ax: Axes) -> None:
     """The thesis's final results and the baselines as horizontal lines on `ax`."""
     for agent, value in THESIS_RESULTS:
         ax.axhline(value, color="0.35", linestyle="--", linewidth=0.9)
@@ -168,7 +172,7 @@ def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, ti
     return path
 
 
-def plot(runs: dict[str, Sequence[EvalRecord]], path: Path, title: str = "",
+def plot(runs: Mapping[str, Sequence[EvalRecord]], path: Path, title: str = "",
          selfplay: dict[str, dict[int, SelfPlay]] | None = None) -> Path:
     """A PNG of evaluation return against training minutes, one line (and 95% band) per run;
     with `selfplay`, each run's self-play return per version (search included) dashed beside it."""

@@ -16,7 +16,7 @@ from tat.evaluator.config import EvalConfig
 from tat.evaluator.curve import ci95, format_summary, selfplay_returns, summarise
 from tat.evaluator.curve import plot as draw
 from tat.evaluator.kept import find_weights
-from tat.evaluator.results import COLUMNS, ResultStore, format_table
+from tat.evaluator.results import COLUMNS, EvalRecord, ResultStore, format_table
 from tat.net.weights import Networks
 from tat.sim.launcher import ServerConfig, TatServer
 
@@ -65,10 +65,10 @@ def store_label(store: Path) -> str:
     return store.parent.name if store.name == "eval" and store.parent.name else store.name
 
 
-def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) -> dict[str, list]:
+def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) -> dict[str, list[EvalRecord]]:
     """label -> records of `run` in each store; SystemExit with one line if one has none."""
 
-    runs: dict[str, list] = {}
+    runs: dict[str, list[EvalRecord]] = {}
     for store in stores:
         try:
             results = ResultStore(store, readonly=True)
@@ -126,7 +126,7 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
                 print(format_summary(label, summarise(rs)))
         sys.stdout.flush()
     except BrokenPipeError:  # `tat eval --report | head` closed the pipe: not an error
-        sys.stdout = None  # type: ignore[assignment]  # nothing more to flush at exit
+        sys.stdout = None  # nothing more to flush at exit
         return 0
     if plot is not None:
         print(f"plot: {draw(runs, plot, title=f'run {run!r}: evaluation return per weights version', selfplay=games)}",

@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 from tat.bus.schemas import Episode
 
@@ -67,7 +67,8 @@ class Progress:
         names = {f.name for f in dataclasses.fields(Progress)}
         if set(doc) != names:
             raise ValueError(f"progress fields {sorted(doc)} != {sorted(names)}")
-        return Progress(**{k: (float(v) if k == "train_time" else int(v)) for k, v in doc.items()})
+        counters: dict[str, Any] = {k: (float(v) if k == "train_time" else int(v)) for k, v in doc.items()}
+        return Progress(**counters)
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import fields
+from pathlib import Path
 
 import keras
 import numpy as np
@@ -28,7 +29,7 @@ from tat.actor.dqn_play import epsilon
 from tat.bus.lifecycle import AliveFile, process_values
 from tat.bus.schemas import Episode, Metrics, SchemaError, Weights, encode
 from tat.bus.session import Keys, put_lossy, reliable_publisher, serve_latest
-from tat.dashboard.server import open_dashboard
+from tat.dashboard.server import Dashboard, open_dashboard
 from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError, published_version, record_published, start_identity
@@ -163,27 +164,28 @@ class LearnerService:
             chunk=c.sample_chunk)
 
     def _restore(self) -> None:
-        if self.config.checkpoint_dir is None:
+        directory = self.config.checkpoint_dir
+        if directory is None:
             log.warning("no --checkpoint-dir: this learner's training is lost when it stops")
             return
-        self._restore_checkpoint()
-        self._continue_numbering()
+        self._restore_checkpoint(directory)
+        self._continue_numbering(directory)
 
-    def _continue_numbering(self) -> None:
+    def _continue_numbering(self, directory: Path) -> None:
         """A learner that crashed after its last checkpoint had published newer versions than
         the checkpoint holds; receivers take only versions above the highest they took, so the
         checkpoint's weights go out as the next new number (a step back in training, never in
         numbering). After a clean stop the checkpoint holds the last version: nothing to do."""
-        published = published_version(self.config.checkpoint_dir)
+        published = published_version(directory)
         if published > self.progress.version:
             log.info("versions up to %d were published before this start, the checkpoint holds %d: its weights "
                      "go out as version %d", published, self.progress.version, published + 1)
             self.progress.version = published + 1
 
-    def _restore_checkpoint(self) -> None:
-        found = checkpoint.load_latest(self.config.checkpoint_dir)
+    def _restore_checkpoint(self, directory: Path) -> None:
+        found = checkpoint.load_latest(directory)
         if found is None:
-            log.info("no checkpoint in %s: starting from random weights", self.config.checkpoint_dir)
+            log.info("no checkpoint in %s: starting from random weights", directory)
             return
         path, ckpt = found
         mine = {"agent": self.config.agent, "network": self.config.network, "fingerprint": self.fingerprint}
@@ -246,7 +248,7 @@ class LearnerService:
                     writer.close()
                 log.info("learner %s stopped at version %d", self.config.id, self.progress.version)
 
-    def _open_dashboard(self):  # type: ignore[no-untyped-def]
+    def _open_dashboard(self) -> Dashboard | None:
         """The dashboard on config.dashboard, or None (not asked for, or the address is taken:
         like all telemetry, it must not stop training)."""
         c = self.config

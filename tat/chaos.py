@@ -33,14 +33,19 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tat.actor.spool import LEDGER, SUFFIX
 from tat.bus.lifecycle import rss_mb, stop_on_signals
+from tat.bus.monitor import RunMonitor
 from tat.bus.schemas import SchemaError, Weights, decode
 from tat.bus.session import Keys, payload_of
 from tat.learner.checkpoint import published_version
 from tat.run import SMOKE, RunConfig, open_monitor, start_system
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, wait_for
+
+if TYPE_CHECKING:
+    import zenoh
 
 KINDS = ("kill-actor", "kill-server", "kill-replay", "kill-learner", "kill-router", "stall-learner", "cut-router")
 """Every fault the schedule draws from; each appears at least once when there are enough faults."""
@@ -211,7 +216,7 @@ class Chaos:
 
     # --- watching ---------------------------------------------------------------------
 
-    def on_weights(self, sample) -> None:  # type: ignore[no-untyped-def]
+    def on_weights(self, sample: zenoh.Sample) -> None:
         try:
             w = decode(payload_of(sample), Weights)
         except SchemaError:
@@ -219,7 +224,7 @@ class Chaos:
         with self._lock:
             self.versions.append((self.now(), w.learner, w.boot, w.version))
 
-    def watch(self, sup: Supervisor, monitor, frozen: set[str]) -> None:  # type: ignore[no-untyped-def]
+    def watch(self, sup: Supervisor, monitor: RunMonitor, frozen: set[str]) -> None:
         version = self.books.published()
         if not self.published or self.published[-1][1] != version:
             self.published.append((self.now(), version))
@@ -285,7 +290,7 @@ class Chaos:
 
     # --- the whole run ----------------------------------------------------------------
 
-    def run_faults(self, sup: Supervisor, keeper: Keeper, monitor,  # type: ignore[no-untyped-def]
+    def run_faults(self, sup: Supervisor, keeper: Keeper, monitor: RunMonitor,
                    stop: threading.Event) -> list[str]:
         """Warm up, inject, wait for recoveries and settle (or until `stop`); the problems found."""
         c = self.config
@@ -337,7 +342,7 @@ class Chaos:
         return problems
 
 
-def close_books(chaos: Chaos, sup: Supervisor, monitor) -> dict:  # type: ignore[no-untyped-def]
+def close_books(chaos: Chaos, sup: Supervisor, monitor: RunMonitor) -> dict:
     """Versions and actors first (while running), then stop the actors gracefully and count."""
     books, c = chaos.books, chaos.config
     latest = books.published()

@@ -463,13 +463,14 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
     """results.json, results.md and compare.png from the legs' stores."""
     results = [leg_result(leg) for leg in config.legs]
     rows = [agent_row(agent, [r for r in results if r.agent == agent]) for agent in config.agents]
-    doc = {"settings": config.to_dict(), "provenance": provenance(), "agents": rows,
-           "legs": [{"agent": r.agent, "seed": r.seed, "run": r.name, "elapsed_s": r.elapsed_s,
-                     "episodes": r.episodes,
-                     "summary": summarise(r.records).to_dict() if r.records else None,
-                     "evaluations": [dataclasses.asdict(e) for e in r.records],
-                     "selfplay": [dataclasses.asdict(g) for g in sorted(r.selfplay.values(), key=lambda g: g.version)]}
-                    for r in results]}
+    doc: dict[str, Any] = {
+        "settings": config.to_dict(), "provenance": provenance(), "agents": rows,
+        "legs": [{"agent": r.agent, "seed": r.seed, "run": r.name, "elapsed_s": r.elapsed_s,
+                  "episodes": r.episodes,
+                  "summary": summarise(r.records).to_dict() if r.records else None,
+                  "evaluations": [dataclasses.asdict(e) for e in r.records],
+                  "selfplay": [dataclasses.asdict(g) for g in sorted(r.selfplay.values(), key=lambda g: g.version)]}
+                 for r in results]}
     out = config.directory
     paths = {"json": out / RESULTS_JSON, "table": out / RESULTS_TABLE, "plot": out / RESULTS_PLOT}
     tmp = paths["json"].with_suffix(".tmp")

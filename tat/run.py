@@ -17,8 +17,10 @@ import sys
 import tempfile
 import time
 import urllib.request
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from tat.actor.config import ActorConfig, check_rollout_flags
 from tat.bus.access import AccessFiles, write_access
@@ -32,6 +34,9 @@ from tat.evaluator.config import EvalConfig
 from tat.learner.config import NETWORKS, SCHEDULES, LearnerConfig, check_address
 from tat.replay.config import ReplayConfig
 from tat.supervise import GiveUp, Keeper, Supervisor, free_port, port_open, wait_for
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger(__name__)
 
@@ -192,13 +197,16 @@ def forwarded(cls: type) -> tuple[str, ...]:
     return tuple(theirs for _, owner, theirs in FORWARDED if owner is cls)
 
 
-def service_config(c: RunConfig, cls: type, **extra: object):  # type: ignore[no-untyped-def]
+ServiceConfig = TypeVar("ServiceConfig")
+
+
+def service_config(c: RunConfig, cls: Callable[..., ServiceConfig], **extra: object) -> ServiceConfig:
     """The config of a service of run `c`: the forwarded settings, `extra` and the run name."""
     return cls(**{theirs: getattr(c, ours) for ours, owner, theirs in FORWARDED if owner is cls},
                run=c.run, **extra)
 
 
-def open_monitor(c: RunConfig):  # type: ignore[no-untyped-def]
+def open_monitor(c: RunConfig) -> tuple[zenoh.Session, RunMonitor]:
     import zenoh
 
     config = make_config([c.endpoint], [], mode="client")
@@ -287,7 +295,7 @@ def dashboard_answers(address: str, run: str) -> bool:
         return False
 
 
-def judge(monitor, actors: int, dashboard: str | None = None, run: str = "") -> SmokeVerdict:  # type: ignore[no-untyped-def]
+def judge(monitor: RunMonitor, actors: int, dashboard: str | None = None, run: str = "") -> SmokeVerdict:
     stored = monitor.value("replay", "replay/episodes")
     versions = monitor.versions()
     playing = {i: s.metrics.values.get("actor/weights_version", -1) for i, s in monitor.components("actor").items()}
@@ -367,7 +375,7 @@ def add_run_args(p: argparse.ArgumentParser, d: RunConfig, names: tuple[str, ...
                     shown_defaults={theirs: getattr(d, name)})
 
 
-def given(args: argparse.Namespace, names: tuple[str, ...] = RUN_FLAGS) -> dict[str, object]:
+def given(args: argparse.Namespace, names: tuple[str, ...] = RUN_FLAGS) -> dict[str, Any]:
     """The run settings `names` that the command line (or a TAT_* variable) asked for."""
     asked = {name: getattr(args, dest_of(RunConfig, name), None) for name in names}
     out = {name: value for name, value in asked.items() if value is not None}
