@@ -98,6 +98,12 @@ class Fault:
     baseline: dict = field(default_factory=dict)
 
     @property
+    def injected(self) -> float:
+        """When it was injected (asked only of injected faults)."""
+        assert self.injected_s is not None, f"{self.kind} {self.target} was not injected"
+        return self.injected_s
+
+    @property
     def recovery_s(self) -> float | None:
         start = self.resumed_s if self.resumed_s is not None else self.injected_s
         return None if self.recovered_s is None or start is None else self.recovered_s - start
@@ -269,7 +275,7 @@ class Chaos:
         fault.resumed_s = self.now()
         fault.baseline["published"] = self.books.published()
         fault.baseline["stored"] = self.books.stored()
-        self.say(f"{fault.kind} {fault.target}: let go after {fault.resumed_s - fault.injected_s:.0f} s")
+        self.say(f"{fault.kind} {fault.target}: let go after {fault.resumed_s - fault.injected:.0f} s")
 
     @staticmethod
     def ready(target: str, sup: Supervisor, frozen: set[str]) -> bool:
@@ -320,7 +326,7 @@ class Chaos:
             for fault in open_faults:
                 hold = c.stall_s if fault.kind == "stall-learner" else c.cut_s
                 if fault.target in frozen and fault.resumed_s is None and fault.kind in ("stall-learner", "cut-router") \
-                        and self.now() - fault.injected_s >= hold:
+                        and self.now() - fault.injected >= hold:
                     self.resume(fault, sup)
                     frozen.discard(fault.target)
             for fault in list(open_faults):
@@ -330,7 +336,8 @@ class Chaos:
                     fault.recovered_s = self.now()
                     open_faults.remove(fault)
                     self.say(f"{fault.kind} {fault.target}: recovered in {fault.recovery_s:.1f} s")
-                elif self.now() - (fault.resumed_s or fault.injected_s) > c.recovery_timeout_s:
+                elif self.now() - (fault.resumed_s if fault.resumed_s is not None else fault.injected) \
+                        > c.recovery_timeout_s:
                     open_faults.remove(fault)
                     problems.append(f"{fault.kind} {fault.target}: not recovered within {c.recovery_timeout_s:.0f} s")
                     self.say(problems[-1])
