@@ -49,6 +49,8 @@ class Trajectory:
     wall_time: float = 0.0
     """Seconds from the episode's reset to its end (shared with the other games of a
     BatchedSearch: this is elapsed time, not this game's share of the core)."""
+    root_values: tuple[float, ...] = ()
+    """The search's value of each s_t: its root's mean backed-up return when the move was chosen."""
 
     @property
     def total_return(self) -> float:
@@ -67,6 +69,7 @@ class Game:
         self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._rewards: list[float] = []
         self._actions: list[int] = []
+        self._root_values: list[float] = []
         self._states: list[Outcome] = []
         self._began: float | None = None  # monotonic time of the first need()
         self._ended: float | None = None
@@ -122,6 +125,7 @@ class Game:
         policy = self.search.policy()
         action = self.search.choose()
         self._steps.append((state.features(), np.array(state.valid, dtype=bool), policy))
+        self._root_values.append(self.search.root.value)
         self._actions.append(action)
         self._move = action
         return self.search.play_call(action)
@@ -141,4 +145,5 @@ class Game:
         samples = tuple(Sample(f, v, p, float(g)) for (f, v, p), g in zip(self._steps, to_go))
         began = self._began if self._began is not None else time.monotonic()
         ended = self._ended if self._ended is not None else time.monotonic()
-        return Trajectory(samples, tuple(self._rewards), tuple(self._actions), tuple(self._states), ended - began)
+        return Trajectory(samples, tuple(self._rewards), tuple(self._actions), tuple(self._states), ended - began,
+                          tuple(self._root_values))

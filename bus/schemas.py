@@ -178,6 +178,10 @@ class Episode(Message):
     """Seconds the actor spent playing it."""
     timing: Mapping[str, float] = field(default_factory=dict)
     """Optional breakdown of wall_time, e.g. {"search_s": .., "network_s": .., "env_s": ..}."""
+    root_values: np.ndarray | None = None
+    """float32[T]: the search's value of s_t (the root's mean backed-up return, seconds), a
+    second value target beside the return (LearnerConfig.value_mix); None for DQN and for
+    actors from before it was sent."""
 
     @property
     def moves(self) -> int:
@@ -201,6 +205,7 @@ class Episode(Message):
             "total_return": float(self.total_return), "terminal": bool(self.terminal),
             "created": float(self.created), "wall_time": float(self.wall_time),
             "timing": {k: float(v) for k, v in self.timing.items()},
+            **({} if self.root_values is None else {"root_values": pack_array(self.root_values, F32)}),
         }
 
     @classmethod
@@ -222,7 +227,9 @@ class Episode(Message):
         ep = cls(**head, maps=maps, gold=gold, target=target, valid=valid, actions=actions,
                  policies=policies, rewards=rewards, total_return=f.float("total_return", 0.0),
                  terminal=f.bool("terminal"), created=f.float("created", 0.0),
-                 wall_time=f.float("wall_time", 0.0), timing=f.floats("timing", 32))
+                 wall_time=f.float("wall_time", 0.0), timing=f.floats("timing", 32),
+                 root_values=read_bounded(f, "root_values", moves, -MAX_REWARD * MAX_MOVES, MAX_REWARD * MAX_MOVES)
+                 if f.has("root_values") else None)  # added later: optional
         _check_episode(ep, f)
         return ep
 

@@ -75,6 +75,10 @@ class LearnerConfig:
     """DQN: epochs over each training step's sampled batch (§8.2.1)."""
     target_sync: int = option(100, metavar="EPISODES")
     """DQN: copy the candidate into the target network every this many episodes (§8.2.1)."""
+    value_mix: float = option(0.0, metavar="BETA")
+    """The value target: (1 - BETA) x the return + BETA x the search's root value at that
+    position (0: the return alone, as the thesis; "Q+Z" averaging). Positions without a root
+    value (DQN, older actors) keep the return."""
     weights_average: float = option(0.0, metavar="DECAY")
     """Decay per gradient step of an exponential moving average of the weights that is
     published instead of the raw weights (e.g. 0.99; 0: the raw weights, as the thesis)."""
@@ -115,6 +119,8 @@ class LearnerConfig:
         check_positive(self, ("episodes_per_update", "replay_ratio", "batch_size", "learning_rate",
                                "dqn_epochs", "target_sync", "publish_every", "poll_interval",
                                "metrics_interval", "page", "sample_chunk", "query_timeout"))
+        if not 0.0 <= self.value_mix <= 1.0:
+            raise ValueError(f"value_mix must be in [0, 1], got {self.value_mix}")
         if not 0.0 <= self.weights_average < 1.0:
             raise ValueError(f"weights_average must be in [0, 1), got {self.weights_average}")
         if self.checkpoint_every < 0:

@@ -152,7 +152,7 @@ class LearnerService:
             self.target = build_model(self.net)
             trainer: PolicyValueTrainer | QTrainer = QTrainer(self.model, self.target, self.net, self.optimizer)
         else:
-            trainer = PolicyValueTrainer(self.model, self.net, self.optimizer)
+            trainer = PolicyValueTrainer(self.model, self.net, self.optimizer, value_mix=c.value_mix)
         self.trainer = ReplayTrainer(c, self.client, trainer, self.rng, self.totals)
         self._restore()
         self.average = WeightAverage(self.model, c.weights_average) if c.weights_average else None

@@ -83,7 +83,10 @@ class LossTotals:
 class PolicyValueTrainer:
     """Adam steps on the AlphaZero loss of a policy_value model."""
 
-    def __init__(self, model: keras.Model, config: NetworkConfig, optimizer: keras.optimizers.Optimizer) -> None:
+    def __init__(self, model: keras.Model, config: NetworkConfig, optimizer: keras.optimizers.Optimizer,
+                 value_mix: float = 0.0) -> None:
+        self.value_mix = value_mix
+        """LearnerConfig.value_mix: the share of the search's root value in the value target."""
         if config.head != "policy_value":
             raise ValueError("PolicyValueTrainer needs a policy_value network")
         self.model, self.config, self.optimizer = model, config, optimizer
@@ -110,7 +113,7 @@ class PolicyValueTrainer:
     def _tensors(self, batch: Positions) -> list[tf.Tensor]:
         return [tf.constant(batch.features()), tf.constant(batch.valid, tf.bool),
                 tf.constant(batch.policies, tf.float32),
-                tf.constant(batch.values / np.float32(self.config.value_scale), tf.float32)]
+                tf.constant(batch.value_targets(self.value_mix) / np.float32(self.config.value_scale), tf.float32)]
 
     def train_batch(self, batch: Positions) -> dict[str, float]:
         """One gradient step on `batch`; its losses (before the step)."""

@@ -165,9 +165,20 @@ class Positions(Message):
     actions: np.ndarray
     window: int
     """Positions the sample was drawn from."""
+    root_values: np.ndarray | None = None
+    """float32[n]: the search's value of s_t (Episode.root_values), NaN where the episode
+    has none; None from a replay that does not send them."""
 
     def __len__(self) -> int:
         return len(self.maps)
+
+    def value_targets(self, mix: float = 0.0) -> np.ndarray:
+        """float32[n]: what the value head learns, in seconds: the return z, or with `mix`
+        (LearnerConfig.value_mix) (1 - mix) z + mix q, q the search's root value, where known."""
+        if not mix or self.root_values is None:
+            return self.values
+        q = self.root_values
+        return np.where(np.isfinite(q), (1.0 - mix) * self.values + mix * q, self.values).astype(np.float32)
 
     @classmethod
     def from_episodes(cls, episodes: Sequence[Episode]) -> Positions:
@@ -179,13 +190,14 @@ class Positions(Message):
         maps = cat([e.maps[:-1] for e in episodes])
         return cls(maps, cat([e.gold[:-1] for e in episodes]), cat([e.target[:-1] for e in episodes]),
                    cat([e.valid[:-1] for e in episodes]), cat([e.policies for e in episodes]),
-                   cat([e.returns_to_go() for e in episodes]), cat([e.actions for e in episodes]), len(maps))
+                   cat([e.returns_to_go() for e in episodes]), cat([e.actions for e in episodes]), len(maps),
+                   cat([root_values_of(e) for e in episodes]))
 
     def take(self, rows: np.ndarray) -> Positions:
         """The positions at `rows` (a shuffle, a batch)."""
         return replace(self, maps=self.maps[rows], gold=self.gold[rows], target=self.target[rows],
                        valid=self.valid[rows], policies=self.policies[rows], values=self.values[rows],
-                       actions=self.actions[rows])
+                       actions=self.actions[rows], root_values=None if self.root_values is None else self.root_values[rows])
 
     def features(self) -> np.ndarray:
         return features(self.maps, self.gold, self.target)
@@ -193,7 +205,8 @@ class Positions(Message):
     def fields(self) -> dict[str, Any]:
         return {**state_fields(self.maps, self.gold, self.target), "valid": pack_array(self.valid, BOOL),
                 "policies": pack_array(self.policies, F32), "values": pack_array(self.values, F32),
-                "actions": pack_array(self.actions, U8), "window": int(self.window)}
+                "actions": pack_array(self.actions, U8), "window": int(self.window),
+                **({} if self.root_values is None else {"root_values": pack_array(self.root_values, F32)})}
 
     @classmethod
     def read(cls, f: Fields) -> Positions:
@@ -202,7 +215,23 @@ class Positions(Message):
         return cls(maps, gold, target, f.array("valid", BOOL, (n, N_ACTIONS)),
                    read_bounded(f, "policies", n, 0.0, 1.0 + POLICY_TOL, N_ACTIONS),
                    read_bounded(f, "values", n, 0.0, MAX_REWARD * MAX_MOVES), read_actions(f, "actions", n),
-                   f.int("window", 0, MAX_VERSION))
+                   f.int("window", 0, MAX_VERSION), _root_values(f, n) if f.has("root_values") else None)
+
+
+def _root_values(f: Fields, n: int) -> np.ndarray:
+    """float32[n] of search values: NaN (unknown) or finite within the longest episode's return."""
+    a = f.array("root_values", F32, (n,))
+    known = a[~np.isnan(a)]
+    if not np.all(np.isfinite(known) & (np.abs(known) <= MAX_REWARD * MAX_MOVES)):
+        raise f.fail("range", "root_values", "values beyond the longest episode's return or infinite")
+    return a
+
+
+def root_values_of(episode: Episode) -> np.ndarray:
+    """float32[T]: the episode's search values, NaN where it has none (DQN, older actors)."""
+    if episode.root_values is None:
+        return np.full(episode.moves, np.nan, np.float32)
+    return episode.root_values
 
 
 @dataclass(frozen=True, eq=False)

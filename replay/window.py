@@ -15,7 +15,7 @@ import numpy as np
 
 from tat.bus.schemas import Episode
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS
-from tat.replay.messages import Positions, Transitions
+from tat.replay.messages import Positions, Transitions, root_values_of
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,8 @@ class _Entry:
     """Global index of the episode's first move."""
     values: np.ndarray
     """float32[T] returns-to-go, computed once at arrival."""
+    root_values: np.ndarray
+    """float32[T] the search's values (NaN where the episode has none)."""
 
     @property
     def end(self) -> int:
@@ -51,7 +53,7 @@ class MoveWindow:
         return self._total - self._entries[0].start if self._entries else 0
 
     def add(self, episode: Episode) -> None:
-        self._entries.append(_Entry(episode, self._total, episode.returns_to_go()))
+        self._entries.append(_Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode)))
         self._total += episode.moves
         while self._entries and self._entries[0].end <= self._total - self.capacity:
             self._entries.popleft()
@@ -84,6 +86,7 @@ class MoveWindow:
             out["maps"][rows], out["gold"][rows], out["target"][rows] = ep.maps[t], ep.gold[t], ep.target[t]
             out["valid"][rows], out["policies"][rows] = ep.valid[t], ep.policies[t]
             out["values"][rows], out["actions"][rows] = entry.values[t], ep.actions[t]
+            out["root_values"][rows] = entry.root_values[t]
         return Positions(**out, window=self.available(last))
 
     def sample_transitions(self, n: int, last: int, rng: np.random.Generator) -> Transitions:
@@ -110,7 +113,8 @@ def _states(n: int, prefix: str = "") -> dict[str, np.ndarray]:
 
 def _empty_positions(n: int) -> dict[str, np.ndarray]:
     return {**_states(n), "valid": np.zeros((n, N_ACTIONS), bool), "policies": np.zeros((n, N_ACTIONS), np.float32),
-            "values": np.zeros(n, np.float32), "actions": np.zeros(n, np.uint8)}
+            "values": np.zeros(n, np.float32), "actions": np.zeros(n, np.uint8),
+            "root_values": np.full(n, np.nan, np.float32)}
 
 
 def _empty_transitions(n: int) -> dict[str, np.ndarray]:

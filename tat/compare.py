@@ -52,8 +52,8 @@ SETTINGS_FILE = "compare.json"
 LEG_FILE = "leg.json"
 RESULTS_JSON, RESULTS_TABLE, RESULTS_PLOT = "results.json", "results.md", "compare.png"
 SHARED_FLAGS = ("actors", "games", "nodes", "network", "schedule", "replay_ratio", "publish_every",
-                "weights_average", "episodes_per_update", "rollout_weight", "rollout_policy", "root_selection", "eval_episodes",
-                "max_time")
+                "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
+                "root_selection", "eval_episodes", "max_time")
 """The `tat run` settings every leg shares (each leg's agent, run name, directory and seed are its own)."""
 STATUS_EVERY_S = 10.0
 POLL_S = 1.0

@@ -84,6 +84,7 @@ class RunConfig:
     replay_ratio: float = default_of(LearnerConfig, "replay_ratio")
     publish_every: int = default_of(LearnerConfig, "publish_every")
     weights_average: float = default_of(LearnerConfig, "weights_average")
+    value_mix: float = default_of(LearnerConfig, "value_mix")
     episodes_per_update: int = default_of(LearnerConfig, "episodes_per_update")
     eval_episodes: int = default_of(EvalConfig, "episodes")
     eval_every: int = default_of(EvalConfig, "every")
@@ -187,7 +188,7 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
     ("replay_ratio", LearnerConfig, "replay_ratio"), ("publish_every", LearnerConfig, "publish_every"),
-    ("weights_average", LearnerConfig, "weights_average"),
+    ("weights_average", LearnerConfig, "weights_average"), ("value_mix", LearnerConfig, "value_mix"),
     ("episodes_per_update", LearnerConfig, "episodes_per_update"),
     ("eval_episodes", EvalConfig, "episodes"), ("eval_every", EvalConfig, "every"),
 )
@@ -358,7 +359,7 @@ RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 """RunConfig's own fields that are options of `tat run` and `tat smoke` (--port and
 --dashboard, which a resume may change, are `tat run`'s alone)."""
 RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
-             "publish_every", "weights_average", "episodes_per_update", "rollout_weight", "rollout_policy",
+             "publish_every", "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
              "root_selection", "eval_episodes", "max_time", "seed", "secure")
 """Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})

@@ -67,6 +67,8 @@ spec:
               value: "100"
             - name: TAT_WEIGHTS_AVERAGE
               value: "0.0"
+            - name: TAT_VALUE_MIX
+              value: "0.0"
             - name: TAT_EPISODES_PER_UPDATE
               value: "50"
             - name: TAT_CHECKPOINT_DIR
