@@ -142,9 +142,14 @@ class ActorConfig:
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
-            raise ValueError(f"--agent must be one of {AGENTS}, not {self.agent!r}")
-        if self.games < 1 or self.nodes < 1:
-            raise ValueError("--games and --nodes must be at least 1")
+            raise ValueError(f"--agent must be one of {', '.join(AGENTS)}, not {self.agent!r}")
+        for name in ("games", "nodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be at least 1, not {getattr(self, name)}")
+        if not self.max_time > 0:
+            raise ValueError(f"--max-time must be > 0, not {self.max_time}")
         check_rollout_flags(self.rollout_weight, self.rollout_policy)
+        if self.root_selection not in ROOTS:
+            raise ValueError(f"--root-selection must be one of {', '.join(ROOTS)}, not {self.root_selection!r}")
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")

@@ -109,11 +109,11 @@ class LearnerConfig:
         if self.dashboard is not None:
             check_address(self.dashboard)
         if self.agent not in AGENTS:
-            raise ValueError(f"agent {self.agent!r} not in {AGENTS}")
+            raise ValueError(f"agent must be one of {', '.join(AGENTS)}, not {self.agent!r}")
         if self.schedule not in SCHEDULES:
-            raise ValueError(f"schedule {self.schedule!r} not in {SCHEDULES}")
+            raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, not {self.schedule!r}")
         if self.network not in NETWORKS:
-            raise ValueError(f"network {self.network!r} not in {sorted(NETWORKS)}")
+            raise ValueError(f"network must be one of {', '.join(sorted(NETWORKS))}, not {self.network!r}")
         check_name(self.run, "run")
         check_name(self.id, "id")
         check_positive(self, ("episodes_per_update", "replay_ratio", "batch_size", "learning_rate",

@@ -13,6 +13,7 @@ import argparse
 import json
 import logging
 import os
+import re
 import sys
 import tempfile
 import time
@@ -22,16 +23,15 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from tat.actor.config import ActorConfig, check_rollout_flags
+from tat.actor.config import ActorConfig
 from tat.bus.access import AccessFiles, write_access
 from tat.bus.lifecycle import configure_logging, stop_on_signals
 from tat.bus.monitor import RunMonitor
 from tat.bus.options import add_options, argv, default_of, dest_of, flag_of, option
-from tat.bus.schemas import AGENTS
 from tat.bus.session import Keys, authenticate, make_config
 from tat.bus.wire import NAME
 from tat.evaluator.config import EvalConfig
-from tat.learner.config import NETWORKS, SCHEDULES, LearnerConfig, check_address
+from tat.learner.config import LearnerConfig, check_address
 from tat.replay.config import ReplayConfig
 from tat.supervise import GiveUp, Keeper, Supervisor, free_port, port_open, wait_for
 
@@ -90,27 +90,12 @@ class RunConfig:
     eval_every: int = default_of(EvalConfig, "every")
 
     def __post_init__(self) -> None:
-        """Every setting checked before anything starts: one line naming the option."""
-        problems = []
-        for name in ("actors", "games", "nodes", "publish_every", "episodes_per_update", "eval_episodes",
-                     "eval_every"):
-            if getattr(self, name) < 1:
-                problems.append(f"--{name.replace('_', '-')} must be at least 1, not {getattr(self, name)}")
-        for name in ("replay_ratio", "max_time"):
-            if not getattr(self, name) > 0:
-                problems.append(f"--{name.replace('_', '-')} must be > 0, not {getattr(self, name)}")
-        if not 0.0 <= self.weights_average < 1.0:
-            problems.append(f"--weights-average must be in [0, 1), not {self.weights_average}")
-        try:
-            check_rollout_flags(self.rollout_weight, self.rollout_policy)
-        except ValueError as exc:
-            problems.append(str(exc))
-        if self.agent not in AGENTS:
-            problems.append(f"--agent must be one of {', '.join(AGENTS)}, not {self.agent!r}")
-        if self.network not in NETWORKS:
-            problems.append(f"--network must be one of {', '.join(NETWORKS)}, not {self.network!r}")
-        if self.schedule not in SCHEDULES:
-            problems.append(f"--schedule must be one of {', '.join(SCHEDULES)}, not {self.schedule!r}")
+        """Every setting checked before anything starts: one line naming the options. The
+        services' settings are checked by the services' own configs (`service_problems`);
+        here only what is the run's own."""
+        problems = service_problems(self)
+        if self.actors < 1:
+            problems.append(f"--actors must be at least 1, not {self.actors}")
         if not NAME.fullmatch(self.run):
             problems.append(f"--run {self.run!r} must match {NAME.pattern}")
         if not 0 < self.port < 65536:
@@ -138,6 +123,33 @@ class RunConfig:
     def credentials(self, role: str) -> list[str]:
         """The --credentials arguments of a service of `role` (none without --secure)."""
         return ["--credentials", str(self.access.secret(role))] if self.secure else []
+
+
+def service_problems(c: RunConfig) -> list[str]:
+    """What each service's config says about the settings the run passes it, in the run's
+    flags (EvalConfig's "episodes" is `tat run --eval-episodes`); one problem per option."""
+    problems: list[str] = []
+    named: set[str] = set()
+    for cls in (ActorConfig, LearnerConfig, EvalConfig):
+        try:
+            service_config(c, cls)
+        except ValueError as exc:
+            text = in_run_flags(str(exc), cls)
+            flag = re.search(r"--[a-z][a-z-]*", text)
+            if flag is None or flag.group() not in named:
+                problems.append(text)
+            if flag is not None:
+                named.add(flag.group())
+    return problems
+
+
+def in_run_flags(text: str, cls: type) -> str:
+    """`text` (a service config's error) with its field names or flags spelt as `tat run`'s."""
+    for ours, owner, theirs in FORWARDED:
+        if owner is cls:
+            spelt = "|".join(re.escape(n) for n in (flag_of(cls, theirs), theirs))
+            text = re.sub(rf"(?<![\w-])(?:{spelt})(?![\w-])", flag_of(RunConfig, ours), text)
+    return text
 
 
 def start_system(sup: Supervisor, c: RunConfig) -> None:

@@ -53,3 +53,15 @@ def test_bad_settings_are_refused_before_anything_starts(tmp_path: Path) -> None
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
     assert "--games must be at least 1" in done.stderr and "--actors" in done.stderr and "--dashboard" in done.stderr
     assert not d.exists()  # nothing started, nothing written
+
+
+@pytest.mark.parametrize("field, value, flag", [
+    ("eval_episodes", 0, "--eval-episodes"), ("eval_every", 0, "--eval-every"), ("value_mix", 2.0, "--value-mix"),
+    ("network", "big", "--network"), ("schedule", "z", "--schedule"), ("max_time", 0.0, "--max-time"),
+    ("weights_average", 1.0, "--weights-average"), ("nodes", 0, "--nodes"), ("rollout_weight", 2.0, "--rollout-weight"),
+    ("root_selection", "puct", "--root-selection"), ("publish_every", 0, "--publish-every")])
+def test_the_services_check_their_settings_and_the_run_says_its_own_flag(field: str, value: object, flag: str) -> None:
+    with pytest.raises(RunSettingsError) as exc:  # the service config's own check, not a copy in RunConfig
+        RunConfig(**{field: value})
+    assert str(exc.value).startswith(flag + " "), str(exc.value)
+    assert str(exc.value).count(flag) == 1  # said once even when two services check it (agent, max_time)
