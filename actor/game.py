@@ -125,7 +125,7 @@ class Game:
         policy = self.search.policy()
         action = self.search.choose()
         self._steps.append((state.features(), np.array(state.valid, dtype=bool), policy))
-        self._root_values.append(self.search.root.value)
+        self._root_values.append(self.search.root_value())
         self._actions.append(action)
         self._move = action
         return self.search.play_call(action)

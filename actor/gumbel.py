@@ -20,7 +20,9 @@ little, and UCT need not improve on the prior. Here instead, at each move:
 sigma(q) = (c_visit + max_b N(b)) * c_scale * q, with q the root's chance values min-max
 normalised to [0, 1] (returns here are seconds survived, not in [-1, 1]). Visits count from
 the start of the move (`base`), so a root kept from the previous move (tree reuse) keeps its
-statistics but not its schedule. The root's Dirichlet noise is not used with this selection.
+statistics but not its schedule. The root's Dirichlet noise is not used with this selection,
+and with EXPIRE the redundancy check (eq. 7.1) applies below the root only: the considered
+actions are the Gumbel sample's, redundant or not.
 """
 from __future__ import annotations
 

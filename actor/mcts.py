@@ -163,16 +163,15 @@ class Search:
         sim.leaf.set_prior(prior)
         sim.leaf.evaluated = True
         self.evaluations += 1
-        if sim.leaf is self.root:
-            if self.config.root_selection == "gumbel":
-                self._begin_gumbel(float(value))
-            else:
-                add_dirichlet_noise(self.root, self.config.dirichlet_epsilon,
-                                    self.config.dirichlet_alpha, self.rng)
-        else:  # the root has no rollout: its value is never backed up into a choice
+        root = sim.leaf is self.root
+        if root and self.config.root_selection != "gumbel":
+            add_dirichlet_noise(self.root, self.config.dirichlet_epsilon, self.config.dirichlet_alpha, self.rng)
+        elif not root:  # the root has no rollout: its value is never backed up into a choice
             lam = self.config.rollout_weight
             value = (1.0 - lam) * float(value) + lam * sim.rollout_return if lam else value
         self._finish(sim, float(value))
+        if root and self.config.root_selection == "gumbel":
+            self._begin_gumbel(float(value))  # after the root's own backup: M - T(root) simulations are left
 
     def next_request(self) -> Request | None:
         """Run simulations on `self.env` until one needs the network; None when the budget is spent."""
@@ -236,6 +235,15 @@ class Search:
         if self.gumbel is not None:
             return self.gumbel.policy(self.root.child_N, self.root.child_W)
         return visit_policy(self.root)
+
+    def root_value(self) -> float:
+        """The search's value of the root state (seconds): the mean of its backed-up returns
+        (Gumbel: the improved policy's expected completed q, since sequential halving spends
+        most visits on actions it then drops)."""
+        if self.gumbel is not None:
+            q = self.gumbel.completed_q(self.root.child_N, self.root.child_W)
+            return float(np.dot(self.policy(), np.where(self.root.valid, q, 0.0)))
+        return self.root.value
 
     def choose(self) -> int:
         """a_t: argmax p_t, or a sample at the configured temperature (Gumbel: its survivor)."""

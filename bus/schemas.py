@@ -379,19 +379,21 @@ class EvalResult(Message):
     """Seconds the evaluation took."""
     train_time: float = 0.0
     """The learner's training wall time when it published this version (Weights.train_time)."""
-    std_return: float = 0.0
-    """Standard deviation of the episodes' returns (for the mean's confidence interval)."""
+    std_return: float | None = None
+    """Standard deviation of the episodes' returns (for the mean's confidence interval); None
+    from an evaluator that did not send it."""
 
     def fields(self) -> dict[str, Any]:
         return {"version": int(self.version), "mean_return": float(self.mean_return),
                 "episodes": int(self.episodes), "wall_time": float(self.wall_time),
-                "train_time": float(self.train_time), "std_return": float(self.std_return)}
+                "train_time": float(self.train_time),
+                **({} if self.std_return is None else {"std_return": float(self.std_return)})}
 
     @classmethod
     def read(cls, f: Fields) -> EvalResult:
         return cls(f.int("version", 0, MAX_VERSION), f.float("mean_return", 0.0),
                    f.int("episodes", 1, 10_000_000), f.float("wall_time", 0.0), f.float("train_time", 0.0),
-                   f.float("std_return", 0.0) if f.has("std_return") else 0.0)  # added later: optional
+                   f.float("std_return", 0.0) if f.has("std_return") else None)  # added later: optional
 
 
 __all__ = [

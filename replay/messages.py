@@ -206,7 +206,9 @@ class Positions(Message):
         return {**state_fields(self.maps, self.gold, self.target), "valid": pack_array(self.valid, BOOL),
                 "policies": pack_array(self.policies, F32), "values": pack_array(self.values, F32),
                 "actions": pack_array(self.actions, U8), "window": int(self.window),
-                **({} if self.root_values is None else {"root_values": pack_array(self.root_values, F32)})}
+                # sent only when some are known: a reader that predates them is not refused for nothing
+                **({} if self.root_values is None or not np.isfinite(self.root_values).any()
+                   else {"root_values": pack_array(self.root_values, F32)})}
 
     @classmethod
     def read(cls, f: Fields) -> Positions:

@@ -55,6 +55,8 @@ SHARED_FLAGS = ("actors", "games", "nodes", "network", "schedule", "replay_ratio
                 "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
                 "root_selection", "eval_episodes", "max_time")
 """The `tat run` settings every leg shares (each leg's agent, run name, directory and seed are its own)."""
+VARIANT_FLAGS = tuple(name for name in SHARED_FLAGS if name != "actors")
+"""What a variant may change: the actors are the machine's, the same for every leg."""
 STATUS_EVERY_S = 10.0
 POLL_S = 1.0
 
@@ -64,6 +66,15 @@ POLL_S = 1.0
 VARIANT_NAME = re.compile(r"[a-z0-9][a-z0-9.]{0,23}")
 """A variant's name: part of its legs' run names (tat/<agent>-<variant>-s<seed>/…)."""
 DURATION = re.compile(r"(?:(?P<h>\d+(?:\.\d+)?)h)?(?:(?P<m>\d+(?:\.\d+)?)m)?(?:(?P<s>\d+(?:\.\d+)?)s)?")
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """`text` into `path` through a temporary file and a rename: a crash leaves the old
+    file or the new one, never a torn one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def parse_duration(text: str) -> float:
@@ -170,15 +181,15 @@ def parse_variant(text: str) -> tuple[str, tuple[tuple[str, Any], ...]]:
         raise ValueError(f"--variant {text!r} is not NAME=FLAGS (e.g. m16=\"--nodes 16\", or base= for the shared "
                          "settings)")
     parser = argparse.ArgumentParser(prog=f"--variant {name}", add_help=False, exit_on_error=False)
-    add_run_args(parser, RunConfig(), SHARED_FLAGS)
+    add_run_args(parser, RunConfig(), VARIANT_FLAGS)
     try:
         args, extra = parser.parse_known_args(shlex.split(flags))
     except (argparse.ArgumentError, ValueError, SystemExit) as exc:  # SystemExit: argparse's usage errors
         raise ValueError(f"--variant {name}: {exc}") from None
     if extra:
         raise ValueError(f"--variant {name}: {' '.join(extra)} is not a setting a variant may change "
-                         f"({', '.join('--' + f.replace('_', '-') for f in SHARED_FLAGS)})")
-    settings = {k: v for k, v in given(args, SHARED_FLAGS).items() if k not in ("port", "dashboard")}
+                         f"({', '.join('--' + f.replace('_', '-') for f in VARIANT_FLAGS)})")
+    settings = {k: v for k, v in given(args, VARIANT_FLAGS).items() if k not in ("port", "dashboard")}
     return name.strip(), tuple(sorted(settings.items()))
 
 
@@ -199,10 +210,14 @@ def check_resume(config: CompareConfig) -> bool:
     if saved is None:
         return False
     mine = json.loads(json.dumps(config.to_dict()))  # the types JSON gives back
-    clash = {k: (saved.get(k), v) for k, v in mine.items() if saved.get(k) != v}
-    if "shared" in clash:
-        theirs, ours = clash.pop("shared")
-        clash.update({k: ((theirs or {}).get(k), v) for k, v in ours.items() if (theirs or {}).get(k) != v})
+    # A setting added since the comparison was started had its default then.
+    defaults = json.loads(json.dumps({name: getattr(RunConfig(), name) for name in SHARED_FLAGS if name != "actors"}))
+    theirs_shared = {**defaults, **(saved.get("shared") or {})}
+    ours_shared = mine.pop("shared")
+    saved = {k: v for k, v in saved.items() if k != "shared"}
+    clash = {k: (saved.get(k), mine.get(k)) for k in sorted(set(saved) | set(mine)) if saved.get(k) != mine.get(k)}
+    clash.update({k: (theirs_shared.get(k), ours_shared.get(k)) for k in sorted(set(theirs_shared) | set(ours_shared))
+                  if theirs_shared.get(k) != ours_shared.get(k)})
     if clash:
         said = "; ".join(f"{k}: it has {a!r}, this command asks for {b!r}" for k, (a, b) in clash.items())
         raise RunSettingsError(f"{config.directory} holds another comparison ({said}). Resume it with the same "
@@ -234,10 +249,7 @@ class Leg:
             return {"elapsed_s": 0.0, "done": False}
 
     def record(self, elapsed_s: float, done: bool) -> None:
-        self.directory.mkdir(parents=True, exist_ok=True)
-        tmp = self.directory / (LEG_FILE + ".tmp")
-        tmp.write_text(json.dumps({"elapsed_s": elapsed_s, "done": done}) + "\n")
-        tmp.replace(self.directory / LEG_FILE)
+        write_atomic(self.directory / LEG_FILE, json.dumps({"elapsed_s": elapsed_s, "done": done}) + "\n")
 
 
 def seed_history(leg: Leg, finished: list[Leg]) -> None:
@@ -246,12 +258,11 @@ def seed_history(leg: Leg, finished: list[Leg]) -> None:
     if path.exists():
         return
     lines = []
-    for other in finished:  # the agent field names the line: variants of one agent stay apart
+    for other in finished:  # one line per run (variants of one agent share its colour)
         for r in eval_records(other):
             lines.append(history_line(EvalPoint(r.run, r.version, r.mean_return, r.episodes, r.train_time,
                                                 r.wall_time, r.std_return), other.agent))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(lines))
+    write_atomic(path, "".join(lines))
 
 
 class LegRun:
@@ -487,7 +498,7 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
     row["train_s_per_version"] = (sum(t for t, _ in updates) / sum(v for _, v in updates)
                                   if updates and sum(v for _, v in updates) > 0 else None)
     if not evaluated:
-        row.update(final=None, final_ci=None, best=None, best_ci=None, versions=0,
+        row.update(final=None, final_ci=None, best=None, best_ci=None, best_versions=[], versions=0,
                    **{f"minutes_to_{m:g}": [None] * len(legs) for m in MARKS})
         return row
     finals = [max(leg.records, key=lambda r: r.version) for leg in evaluated]
@@ -561,15 +572,15 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
                  for r in results]}
     out = config.directory
     paths = {"json": out / RESULTS_JSON, "table": out / RESULTS_TABLE, "plot": out / RESULTS_PLOT}
-    tmp = paths["json"].with_suffix(".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    tmp.replace(paths["json"])
+    write_atomic(paths["json"], json.dumps(doc, indent=1) + "\n")
     budget = format_duration(config.budget_s)
-    paths["table"].write_text(f"`tat compare`, {budget} per leg, {config.seeds} seed(s) per agent "
+    write_atomic(paths["table"], f"`tat compare`, {budget} per leg, {config.seeds} seed(s) per agent "
                               f"(commit {doc['provenance']['commit']}, {doc['provenance']['cpu']}, "
                               f"{doc['provenance']['cores']} cores)\n\n{format_rows(rows)}\n")
-    plot_seeds({label: [r.records for r in results if r.label == label] for label in labels},
-               paths["plot"], title=f"tat compare: {budget} per leg, network-only evaluation per version")
+    drawn = plot_seeds({label: [r.records for r in results if r.label == label] for label in labels},
+                       paths["plot"].with_name("compare.tmp.png"),
+                       title=f"tat compare: {budget} per leg, network-only evaluation per version")
+    drawn.replace(paths["plot"])
     return paths
 
 
@@ -622,7 +633,7 @@ def _compare(args: argparse.Namespace) -> int:
         return 2
     config.directory.mkdir(parents=True, exist_ok=True)
     if not resumed:
-        (config.directory / SETTINGS_FILE).write_text(json.dumps(config.to_dict(), indent=1) + "\n")
+        write_atomic(config.directory / SETTINGS_FILE, json.dumps(config.to_dict(), indent=1) + "\n")
     legs = config.legs
     done = [leg.name for leg in legs if leg.progress().get("done")]
     variants = f" (variants {', '.join(n for n, _ in config.variants)})" if config.variants else ""

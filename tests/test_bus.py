@@ -127,7 +127,7 @@ def _mutated(mutate: Callable[[dict[str, Any]], None], message: Any = None) -> b
 
 def test_an_eval_result_sent_before_std_return_existed_still_decodes() -> None:
     older = _mutated(lambda d: d.pop("std_return"), EvalResult(1, 30.0, 50, 4.0, 60.0, std_return=2.5))
-    assert decode(older, EvalResult) == EvalResult(1, 30.0, 50, 4.0, 60.0, std_return=0.0)
+    assert decode(older, EvalResult) == EvalResult(1, 30.0, 50, 4.0, 60.0, std_return=None)
     assert decode(encode(EvalResult(1, 30.0, 50, 4.0, 60.0, std_return=2.5)), EvalResult).std_return == 2.5
 
 

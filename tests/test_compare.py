@@ -77,7 +77,8 @@ def test_variants_are_run_settings_with_a_name(tmp_path: Path) -> None:
     assert parse_variant("m16=--nodes 16 --rollout-weight 0") == ("m16", (("nodes", 16), ("rollout_weight", 0.0)))
     assert parse_variant("base=") == ("base", ())
     for bad, says in (("m16", "is not NAME=FLAGS"), ("m16=--nodes sixteen", "invalid int"),
-                      ("m16=--agent dqn", "not a setting a variant may change"), ("m16=--port 1", "not a setting")):
+                      ("m16=--agent dqn", "not a setting a variant may change"), ("m16=--port 1", "not a setting"),
+                      ("a2=--actors 2", "not a setting")):
         with pytest.raises(ValueError, match=says):
             parse_variant(bad)
     c = CompareConfig(budget_s=60, agents=("expire",), directory=tmp_path, shared=RunConfig(dashboard=None),
@@ -101,6 +102,17 @@ def test_a_directory_with_another_comparison_is_refused(tmp_path: Path) -> None:
     with pytest.raises(RunSettingsError) as exc:
         check_resume(other)
     assert "budget_s: it has 60" in str(exc.value) and "nodes: it has 500" in str(exc.value)
+    with_variants = CompareConfig(budget_s=60, agents=("dqn",), directory=tmp_path, shared=RunConfig(dashboard=None),
+                                  variants=(parse_variant("m16=--nodes 16"),))
+    with pytest.raises(RunSettingsError, match="variants: it has None"):
+        check_resume(with_variants)  # a key only the new command has
+    (tmp_path / SETTINGS_FILE).write_text(json.dumps(with_variants.to_dict()))
+    with pytest.raises(RunSettingsError, match="variants: it has"):
+        check_resume(c)  # and one only the saved comparison has
+    older = c.to_dict()
+    del older["shared"]["value_mix"]  # a comparison started before --value-mix existed
+    (tmp_path / SETTINGS_FILE).write_text(json.dumps(older))
+    assert check_resume(c) is True
 
 
 def test_pooled_interval_of_seeds() -> None:
@@ -194,7 +206,8 @@ def check_results(directory: Path, agents: tuple[str, ...], budget_s: float) -> 
         assert times == sorted(times) and times[-1] <= leg["elapsed_s"]
         assert leg["summary"]["best_return"] == max(r.mean_return for r in stored)
     for row in doc["agents"]:
-        legs = [leg for leg in doc["legs"] if leg["agent"] == row["agent"]]
+        legs = [leg for leg in doc["legs"] if leg["label"] == row["agent"]]
+        assert legs
         finals = [leg["evaluations"][-1]["mean_return"] for leg in legs]
         assert row["final"] == pytest.approx(sum(finals) / len(finals))
         assert row["best"] >= row["final"] - 1e-9

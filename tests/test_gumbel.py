@@ -94,6 +94,7 @@ def target_value(root_selection: str, evaluator: str, nodes: int, seeds: int = 2
         search = run_search(gamble_env(seed), expi(nodes_per_move=nodes, root_selection=root_selection), leaf,
                             seed=seed)
         assert search.root.N == nodes and (search.gumbel is not None) == (root_selection == "gumbel")
+        assert search.gumbel is None or len(search.gumbel.schedule) == nodes - 1
         target = search.policy()
         assert target.sum() == pytest.approx(1.0)
         total += float(target @ GAMBLE_Q)
@@ -102,8 +103,8 @@ def target_value(root_selection: str, evaluator: str, nodes: int, seeds: int = 2
 
 @pytest.mark.parametrize("evaluator", ["oracle", "uniform"])
 def test_the_gumbel_target_improves_on_the_visit_counts_with_few_simulations(evaluator: str) -> None:
-    # Measured (20 seeds): at M = 48 the completed-q target is worth 2.80 (oracle leaf values)
-    # and 2.53 (uniform) against the visit counts' 2.66 and 2.41; the uniform prior is worth 2.17.
+    # Measured (20 seeds): at M = 48 the completed-q target is worth 2.81 (oracle leaf values)
+    # and 2.52 (uniform) against the visit counts' 2.66 and 2.41; the uniform prior is worth 2.17.
     gumbel, uct = target_value("gumbel", evaluator, 48), target_value("uct", evaluator, 48)
     assert gumbel > uct > GAMBLE_Q.mean()
 
@@ -115,11 +116,32 @@ def test_the_gumbel_root_gets_no_dirichlet_noise() -> None:
     assert not np.all(uct.root.prior == pytest.approx(1 / 3))
 
 
-def test_a_kept_root_gets_a_fresh_schedule_for_its_move() -> None:
+def test_each_move_schedules_exactly_the_simulations_it_has_left() -> None:
     config = expi(nodes_per_move=40, root_selection="gumbel")
     search = run_search(gamble_env(3), config, UniformEvaluator())
     first = search.gumbel
+    assert first is not None and len(first.schedule) == search.simulations == 39  # M less the root's evaluation
     outcome = search.play(search.choose())
-    assert search.gumbel is not first and search.gumbel is not None
-    assert search.gumbel.base.tolist() == search.root.child_N.tolist()  # this move's visits start at 0
-    assert not outcome.terminal
+    assert not outcome.terminal and search.root.N > 1  # a kept root, with visits of the last move
+    kept = search.gumbel
+    assert kept is not first and kept is not None and len(kept.schedule) == 40 - search.root.N
+    visits = search.root.child_N.copy()
+    action = kept.select(search.root.child_N, search.root.child_W)
+    assert action in kept.considered.tolist()
+    assert search.root.child_N[action] - visits[action] == 0  # its first visit of this move, whatever it had before
+    before = search.simulations
+    evaluator = UniformEvaluator()
+    while (request := search.next_request()) is not None:
+        prior, value = evaluator.evaluate(request.features[None], request.valid[None])
+        search.incorporate(prior[0], value[0])
+    assert search.simulations - before == len(kept.schedule) and search.root.N == 40
+
+
+def test_the_root_value_of_a_gumbel_search_is_its_improved_policys() -> None:
+    search = run_search(gamble_env(0), expi(nodes_per_move=48, root_selection="gumbel"),
+                        OracleEvaluator(GAMBLE, GAMBLE.decode))
+    assert search.gumbel is not None
+    q = search.gumbel.completed_q(search.root.child_N, search.root.child_W)
+    assert search.root_value() == pytest.approx(float(search.policy() @ q))
+    uct = run_search(gamble_env(0), expi(nodes_per_move=48), OracleEvaluator(GAMBLE, GAMBLE.decode))
+    assert uct.root_value() == uct.root.value

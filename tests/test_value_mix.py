@@ -56,6 +56,11 @@ def test_the_window_samples_root_values_and_nan_where_an_episode_has_none() -> N
     from_known = np.isin(batch.root_values, [9.0, 8.0, 7.0, 6.0])
     assert from_known.any() and np.isnan(batch.root_values[~from_known]).all() and (~from_known).any()
     assert decode(encode(batch), Positions).root_values.tobytes() == batch.root_values.tobytes()  # NaN survive
+    unknown = MoveWindow(1000)
+    unknown.add(make_episode("a", 3, moves=4))
+    none_known = unknown.sample_positions(8, 1000, np.random.default_rng(0))
+    assert np.isnan(none_known.root_values).all()
+    assert decode(encode(none_known), Positions).root_values is None  # not sent: an older learner reads it
     rows = np.flatnonzero(from_known)
     move = (9.0 - batch.root_values[rows]).astype(int)  # 9, 8, 7, 6 are moves 0..3
     np.testing.assert_allclose(batch.values[rows], known.returns_to_go()[move])
