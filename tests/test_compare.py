@@ -257,7 +257,7 @@ def test_compare_two_agents_one_after_the_other(tmp_path: Path) -> None:
 @pytest.mark.timeout(420)
 def test_compare_variants_side_by_side_stopped_and_resumed(tmp_path: Path) -> None:
     directory = tmp_path / "cmp"
-    command = tat("compare", "--budget", "40s", "--agents", "expire", "--variant", "m4=--nodes 4", "--variant", "m8=",
+    command = tat("compare", "--budget", "60s", "--agents", "expire", "--variant", "m4=--nodes 4", "--variant", "m8=",
                   "--side-by-side", "--actors", "2", *TINY, "--dir", str(directory), "--port", str(free_port()),
                   "--dashboard", "off")
     names = ("expire-m4-s1", "expire-m8-s1")
@@ -265,7 +265,7 @@ def test_compare_variants_side_by_side_stopped_and_resumed(tmp_path: Path) -> No
     legs = [directory / name / LEG_FILE for name in names]
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and proc.poll() is None:
-        if all(p.exists() and json.loads(p.read_text())["elapsed_s"] >= 15 for p in legs):
+        if all(p.exists() and json.loads(p.read_text())["elapsed_s"] >= 20 for p in legs):
             break
         time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
@@ -273,7 +273,7 @@ def test_compare_variants_side_by_side_stopped_and_resumed(tmp_path: Path) -> No
     assert proc.returncode == 1, out
     assert "resumes" in out
     cut = [json.loads(p.read_text()) for p in legs]
-    assert all(not c["done"] and 15 <= c["elapsed_s"] < 40 for c in cut), cut
+    assert all(not c["done"] and 20 <= c["elapsed_s"] < 60 for c in cut), cut
     assert not (directory / RESULTS_JSON).exists()
     before = {name: max((r.version for r in eval_records(Leg("expire", 1, directory / name, name.split("-")[1]))),
                         default=-1) for name in names}
@@ -281,7 +281,7 @@ def test_compare_variants_side_by_side_stopped_and_resumed(tmp_path: Path) -> No
     resumed = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert all(f"{name}: resumed" in resumed.stdout for name in names), resumed.stdout
-    doc = check_results(directory, ("expire m4", "expire m8"), 40.0)
+    doc = check_results(directory, ("expire m4", "expire m8"), 60.0)
     for leg in doc["legs"]:  # the learner went on from its checkpoint: versions never went back
         versions = [e["version"] for e in leg["evaluations"]]
         assert versions == sorted(set(versions)) and versions[-1] >= before[leg["run"]]
