@@ -591,8 +591,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                               description="The thesis's comparison (Table 8.1, Figure 8.3) on one budget. Runs each agent (and seed) as a whole "
                                           "system for --budget, then writes results.json, results.md and "
                                           "compare.png into --dir and prints the table; run it again to resume.")
-    p.add_argument("--budget", required=True, type=str, metavar="DURATION",
-                   help="wall-clock time of each leg: 90s, 30m, 2h or 1h30m")
+    p.add_argument("--budget", type=str, metavar="DURATION",
+                   help="wall-clock time of each leg: 90s, 30m, 2h or 1h30m (required unless --report)")
+    p.add_argument("--report", action="store_true",
+                   help="write and print the results of the comparison in --dir as they stand (legs still "
+                        "running or cut short included) and exit; nothing is started")
     p.add_argument("--agents", default="dqn,expi,expire", metavar="A,B",
                    help=f"comma-separated agents among {', '.join(AGENTS)} (default %(default)s)")
     p.add_argument("--seeds", type=int, default=1, help="runs per agent, seeded 1..N (default %(default)s)")
@@ -623,8 +626,44 @@ def config_from_args(args: argparse.Namespace) -> CompareConfig:
                          variants=tuple(parse_variant(v) for v in args.variant))
 
 
+def saved_config(directory: Path) -> CompareConfig:
+    """The comparison in `directory`, from its compare.json (RunSettingsError if none)."""
+    doc = load_settings(directory)
+    if doc is None:
+        raise RunSettingsError(f"no comparison in {directory} (no {SETTINGS_FILE})")
+    try:
+        shared = replace(RunConfig(dashboard=None), **doc["shared"])
+        variants = tuple((name, tuple(sorted(settings.items()))) for name, settings in doc.get("variants", {}).items())
+        return CompareConfig(budget_s=float(doc["budget_s"]), agents=tuple(doc["agents"]), seeds=int(doc["seeds"]),
+                             side_by_side=bool(doc["side_by_side"]), shared=shared, directory=directory,
+                             variants=variants)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RunSettingsError(f"{directory / SETTINGS_FILE} cannot be used ({exc})") from None
+
+
+def report(directory: Path) -> int:
+    """`tat compare --report`: the results as they stand, written and printed."""
+    try:
+        config = saved_config(directory)
+    except RunSettingsError as exc:
+        print(f"tat compare --report: {exc}", file=sys.stderr)
+        return 2
+    done = [leg.name for leg in config.legs if leg.progress().get("done")]
+    print(f"{len(done)} of {len(config.legs)} legs done" + (f" ({', '.join(done)})" if done else ""))
+    paths = write_results(config)
+    print(paths["table"].read_text())
+    for kind, path in paths.items():
+        print(f"{kind}: {path}")
+    return 0
+
+
 def _compare(args: argparse.Namespace) -> int:
     configure_logging()
+    if args.report:
+        return report(args.compare_dir)
+    if args.budget is None:
+        print("tat compare: --budget is required (e.g. --budget 30m), unless --report", file=sys.stderr)
+        return 2
     try:
         config = config_from_args(args)
         resumed = check_resume(config)

@@ -22,7 +22,7 @@ import pytest
 
 from tat.compare import (LEG_FILE, RESULTS_JSON, RESULTS_PLOT, RESULTS_TABLE, SETTINGS_FILE, CompareConfig, Leg,
                          LegResult, agent_row, check_resume, eval_records, format_rows, parse_duration, parse_variant,
-                         pooled, seed_history)
+                         pooled, saved_config, seed_history)
 from tat.dashboard.evals import EvalBoard
 from tat.evaluator.curve import SelfPlay, plot_seeds
 from tat.evaluator.results import EvalRecord, ResultStore
@@ -113,6 +113,17 @@ def test_a_directory_with_another_comparison_is_refused(tmp_path: Path) -> None:
     del older["shared"]["value_mix"]  # a comparison started before --value-mix existed
     (tmp_path / SETTINGS_FILE).write_text(json.dumps(older))
     assert check_resume(c) is True
+
+
+def test_a_saved_comparison_reads_back_as_it_was_asked(tmp_path: Path) -> None:
+    c = CompareConfig(budget_s=90, agents=("expi", "expire"), seeds=2, side_by_side=True, directory=tmp_path,
+                      shared=RunConfig(nodes=64, games=4, dashboard=None),
+                      variants=(parse_variant("g=--root-selection gumbel"), parse_variant("base=")))
+    (tmp_path / SETTINGS_FILE).write_text(json.dumps(c.to_dict()))
+    back = saved_config(tmp_path)
+    assert back.to_dict() == c.to_dict() and [leg.name for leg in back.legs] == [leg.name for leg in c.legs]
+    with pytest.raises(RunSettingsError, match="no comparison"):
+        saved_config(tmp_path / "elsewhere")
 
 
 def test_pooled_interval_of_seeds() -> None:
@@ -247,6 +258,14 @@ def test_compare_two_agents_one_after_the_other(tmp_path: Path) -> None:
     assert "resuming, done: dqn-s1, expire-s1" in again.stdout and "started" not in again.stdout
     redo = json.loads((directory / RESULTS_JSON).read_text())
     assert redo["legs"] == doc["legs"] and redo["agents"] == doc["agents"]
+
+    shown = subprocess.run(tat("compare", "--report", "--dir", str(directory)), capture_output=True, text=True,
+                           timeout=120)
+    assert shown.returncode == 0 and "2 of 2 legs done" in shown.stdout, shown.stdout + shown.stderr
+    assert json.loads((directory / RESULTS_JSON).read_text())["agents"] == doc["agents"]
+    missing = subprocess.run(tat("compare", "--report", "--dir", str(tmp_path / "none")), capture_output=True,
+                             text=True, timeout=60)
+    assert missing.returncode == 2 and "no comparison in" in missing.stderr
 
     other = subprocess.run(tat("compare", "--budget", "30s", "--agents", "dqn,expire", "--dir", str(directory),
                                "--dashboard", "off"), capture_output=True, text=True, timeout=60)
