@@ -146,6 +146,8 @@ services:
       TAT_ROLLOUT_WEIGHT: ${TAT_ROLLOUT_WEIGHT:-0.5}
       TAT_ROLLOUT_POLICY: ${TAT_ROLLOUT_POLICY:-0}
       TAT_ROOT_SELECTION: ${TAT_ROOT_SELECTION:-uct}
+      TAT_FAST_FRACTION: ${TAT_FAST_FRACTION:-0.0}
+      TAT_FAST_NODES: ${TAT_FAST_NODES:-50}
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_ALIVE_FILE: /tmp/tat-alive
       # One volume for every replica: each holds a folder of its own (flock-ed while it runs),

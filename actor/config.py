@@ -53,12 +53,22 @@ class SearchConfig:
     halving over Gumbel-sampled actions, trained on the completed-q policy)."""
     gumbel_considered: int = 16
     """m: actions the Gumbel root considers."""
+    fast_fraction: float = 0.0
+    """Playout-cap randomisation (KataGo, Wu 2019): the share of moves searched with only
+    `fast_nodes` simulations, without root noise, played but not trained on; 0: every move
+    is a full search of M and a training position (the thesis)."""
+    fast_nodes: int = 50
+    """Simulations of a fast move."""
 
     def __post_init__(self) -> None:
         if self.root_selection not in ROOTS:
             raise ValueError(f"root_selection must be one of {', '.join(ROOTS)}, not {self.root_selection!r}")
         if self.gumbel_considered < 1:
             raise ValueError("gumbel_considered must be >= 1")
+        if not 0.0 <= self.fast_fraction < 1.0:
+            raise ValueError(f"--fast-fraction must be in [0, 1), not {self.fast_fraction}")
+        if self.fast_nodes < 1:
+            raise ValueError(f"--fast-nodes must be at least 1, not {self.fast_nodes}")
         if self.nodes_per_move < 1:
             raise ValueError("nodes_per_move must be >= 1")
         if not 0.0 <= self.dirichlet_epsilon <= 1.0:
@@ -114,6 +124,11 @@ class ActorConfig:
     without rollouts it had not reached 36 s at 50 (docs/results.md)."""
     rollout_policy: int = option(SearchConfig.rollout_policy, choices=tuple(sorted(ROLLOUT_POLICIES)))
     """The rollouts' default policy: 0 idle, 1 uniformly random."""
+    fast_fraction: float = option(SearchConfig.fast_fraction, metavar="P")
+    """Playout-cap randomisation: this share of moves gets only --fast-nodes simulations, no
+    root noise, and no training position (0: every move searched at M, as the thesis)."""
+    fast_nodes: int = option(SearchConfig.fast_nodes, metavar="N")
+    """Simulations of a fast move."""
     root_selection: str = option(SearchConfig.root_selection, choices=ROOTS)
     """Root selection: uct (the thesis: UCT, Dirichlet noise, visit-count targets) or gumbel
     (sequential halving over Gumbel-sampled actions, completed-q targets; Danihelka et al. 2022)."""
@@ -149,6 +164,10 @@ class ActorConfig:
         if not self.max_time > 0:
             raise ValueError(f"--max-time must be > 0, not {self.max_time}")
         check_rollout_flags(self.rollout_weight, self.rollout_policy)
+        if not 0.0 <= self.fast_fraction < 1.0:
+            raise ValueError(f"--fast-fraction must be in [0, 1), not {self.fast_fraction}")
+        if self.fast_nodes < 1:
+            raise ValueError(f"--fast-nodes must be at least 1, not {self.fast_nodes}")
         if self.root_selection not in ROOTS:
             raise ValueError(f"--root-selection must be one of {', '.join(ROOTS)}, not {self.root_selection!r}")
         if self.tf_threads < 0:

@@ -49,4 +49,5 @@ def to_episode(trajectory: Trajectory, *, episode_id: str, actor: str, agent: st
         total_return=float(np.asarray(trajectory.rewards, dtype=np.float32).sum(dtype=np.float64)),
         terminal=bool(final.terminal), created=time.time(), wall_time=float(wall_time),
         timing=dict(timing or {}),
-        root_values=np.asarray(trajectory.root_values, dtype=np.float32) if trajectory.root_values else None)
+        root_values=np.asarray(trajectory.root_values, dtype=np.float32) if trajectory.root_values else None,
+        trained=None if all(trajectory.trained) else np.asarray(trajectory.trained, dtype=bool))

@@ -51,6 +51,8 @@ class Trajectory:
     BatchedSearch: this is elapsed time, not this game's share of the core)."""
     root_values: tuple[float, ...] = ()
     """The search's value of each s_t: its root's mean backed-up return when the move was chosen."""
+    trained: tuple[bool, ...] = ()
+    """Per move, whether it was a full search, a training position (playout-cap randomisation)."""
 
     @property
     def total_return(self) -> float:
@@ -70,6 +72,7 @@ class Game:
         self._rewards: list[float] = []
         self._actions: list[int] = []
         self._root_values: list[float] = []
+        self._trained: list[bool] = []
         self._states: list[Outcome] = []
         self._began: float | None = None  # monotonic time of the first need()
         self._ended: float | None = None
@@ -126,6 +129,7 @@ class Game:
         action = self.search.choose()
         self._steps.append((state.features(), np.array(state.valid, dtype=bool), policy))
         self._root_values.append(self.search.root_value())
+        self._trained.append(self.search.full)
         self._actions.append(action)
         self._move = action
         return self.search.play_call(action)
@@ -146,4 +150,4 @@ class Game:
         began = self._began if self._began is not None else time.monotonic()
         ended = self._ended if self._ended is not None else time.monotonic()
         return Trajectory(samples, tuple(self._rewards), tuple(self._actions), tuple(self._states), ended - began,
-                          tuple(self._root_values))
+                          tuple(self._root_values), tuple(self._trained))

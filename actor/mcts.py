@@ -101,6 +101,10 @@ class Search:
         self.index: RedundancyIndex | None = None
         self.gumbel: GumbelRoot | None = None
         """The move's Gumbel root selection (config.root_selection == "gumbel"), made once the root is evaluated."""
+        self.budget = config.nodes_per_move
+        """T(root) at which this move's search stops: M, or fast_nodes on a fast move."""
+        self.full = True
+        """This move is a full search (a training position), not a fast one (playout-cap randomisation)."""
         self.simulations = 0
         self.evaluations = 0
         self._sim: _Simulation | None = None
@@ -119,11 +123,19 @@ class Search:
         self.gumbel = None
         self.index = RedundancyIndex(self.rng) if self.config.redundancy else None
         self._fresh = True
+        self._draw_budget()
+
+    def _draw_budget(self) -> None:
+        """Full or fast, for the move about to be searched (no draw, no random number, when
+        playout caps are off: the thesis's search stays bit for bit the same)."""
+        c = self.config
+        self.full = not (c.fast_fraction > 0 and self.rng.random() < c.fast_fraction)
+        self.budget = c.nodes_per_move if self.full else min(c.fast_nodes, c.nodes_per_move)
 
     @property
     def done(self) -> bool:
-        """The move's budget is spent: T(root) >= M."""
-        return self.root.evaluated and self.root.N >= self.config.nodes_per_move
+        """The move's budget is spent: T(root) >= M (or the fast move's budget)."""
+        return self.root.evaluated and self.root.N >= self.budget
 
     def need(self) -> Need:
         """What the search waits for; asking again before answering returns the same."""
@@ -135,7 +147,7 @@ class Search:
             self._sim = _Simulation(self.root)
             self._request = Request(self.root_outcome, self.root.valid)
             return self._request
-        if self.root.N >= self.config.nodes_per_move:
+        if self.root.N >= self.budget:
             return None
         return self._begin_simulation()
 
@@ -164,7 +176,7 @@ class Search:
         sim.leaf.evaluated = True
         self.evaluations += 1
         root = sim.leaf is self.root
-        if root and self.config.root_selection != "gumbel":
+        if root and self.config.root_selection != "gumbel" and self.full:  # a fast move explores nothing
             add_dirichlet_noise(self.root, self.config.dirichlet_epsilon, self.config.dirichlet_alpha, self.rng)
         elif not root:  # the root has no rollout: its value is never backed up into a choice
             lam = self.config.rollout_weight
@@ -255,7 +267,7 @@ class Search:
         """The move's Gumbel selection over the evaluated root: its prior and value, the
         simulations left of M, and its visits so far (a kept root's do not count as this move's)."""
         root = self.root
-        self.gumbel = GumbelRoot(root.prior, root.valid, value, max(self.config.nodes_per_move - root.N, 1),
+        self.gumbel = GumbelRoot(root.prior, root.valid, value, max(self.budget - root.N, 1),
                                  root.child_N, self.rng, GumbelConfig(considered=self.config.gumbel_considered))
 
     def play_call(self, action: int) -> Call:
@@ -286,9 +298,10 @@ class Search:
         """The reached state is in the tree: keep its subtree, only M - T(child) to add."""
         child.parent, child.action = None, -1
         self.root, self.root_outcome = child, outcome
+        self._draw_budget()
         if self.config.root_selection == "gumbel":
             self._begin_gumbel(child.value)
-        else:
+        elif self.full:
             add_dirichlet_noise(child, self.config.dirichlet_epsilon, self.config.dirichlet_alpha, self.rng)
         if self.index is not None:
             self.index.prune(child)

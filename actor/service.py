@@ -214,7 +214,7 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
     config = service.config
     search_config = (expire if config.agent == "expire" else expi)(
         nodes_per_move=config.nodes, rollout_weight=config.rollout_weight, rollout_policy=config.rollout_policy,
-        root_selection=config.root_selection)
+        root_selection=config.root_selection, fast_fraction=config.fast_fraction, fast_nodes=config.fast_nodes)
     links = [TatLink(address) for _ in range(config.games)]
     rng = np.random.default_rng(config.seed)
     try:

@@ -182,6 +182,9 @@ class Episode(Message):
     """float32[T]: the search's value of s_t (the root's mean backed-up return, seconds), a
     second value target beside the return (LearnerConfig.value_mix); None for DQN and for
     actors from before it was sent."""
+    trained: np.ndarray | None = None
+    """bool[T]: the moves that are training positions: full searches, not the fast ones of
+    playout-cap randomisation (SearchConfig.fast_fraction); None: every move."""
 
     @property
     def moves(self) -> int:
@@ -206,6 +209,7 @@ class Episode(Message):
             "created": float(self.created), "wall_time": float(self.wall_time),
             "timing": {k: float(v) for k, v in self.timing.items()},
             **({} if self.root_values is None else {"root_values": pack_array(self.root_values, F32)}),
+            **({} if self.trained is None else {"trained": pack_array(self.trained, BOOL)}),
         }
 
     @classmethod
@@ -229,7 +233,8 @@ class Episode(Message):
                  terminal=f.bool("terminal"), created=f.float("created", 0.0),
                  wall_time=f.float("wall_time", 0.0), timing=f.floats("timing", 32),
                  root_values=read_bounded(f, "root_values", moves, -MAX_REWARD * MAX_MOVES, MAX_REWARD * MAX_MOVES)
-                 if f.has("root_values") else None)  # added later: optional
+                 if f.has("root_values") else None,  # added later: optional
+                 trained=f.array("trained", BOOL, (moves,)) if f.has("trained") else None)
         _check_episode(ep, f)
         return ep
 

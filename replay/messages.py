@@ -187,11 +187,13 @@ class Positions(Message):
         if not episodes:
             raise ValueError("no episodes to train on")
         cat = np.concatenate
-        maps = cat([e.maps[:-1] for e in episodes])
-        return cls(maps, cat([e.gold[:-1] for e in episodes]), cat([e.target[:-1] for e in episodes]),
-                   cat([e.valid[:-1] for e in episodes]), cat([e.policies for e in episodes]),
-                   cat([e.returns_to_go() for e in episodes]), cat([e.actions for e in episodes]), len(maps),
-                   cat([root_values_of(e) for e in episodes]))
+        at = [training_moves(e) for e in episodes]  # the fast moves of playout-cap randomisation are left out
+        maps = cat([e.maps[t] for e, t in zip(episodes, at)])
+        return cls(maps, cat([e.gold[t] for e, t in zip(episodes, at)]), cat([e.target[t] for e, t in zip(episodes, at)]),
+                   cat([e.valid[t] for e, t in zip(episodes, at)]), cat([e.policies[t] for e, t in zip(episodes, at)]),
+                   cat([e.returns_to_go()[t] for e, t in zip(episodes, at)]),
+                   cat([e.actions[t] for e, t in zip(episodes, at)]), len(maps),
+                   cat([root_values_of(e)[t] for e, t in zip(episodes, at)]))
 
     def take(self, rows: np.ndarray) -> Positions:
         """The positions at `rows` (a shuffle, a batch)."""
@@ -227,6 +229,13 @@ def _root_values(f: Fields, n: int) -> np.ndarray:
     if not np.all(np.isfinite(known) & (np.abs(known) <= MAX_REWARD * MAX_MOVES)):
         raise f.fail("range", "root_values", "values beyond the longest episode's return or infinite")
     return a
+
+
+def training_moves(episode: Episode) -> np.ndarray:
+    """int64[P]: the moves of `episode` that are training positions (all but fast ones)."""
+    if episode.trained is None:
+        return np.arange(episode.moves, dtype=np.int64)
+    return np.flatnonzero(episode.trained).astype(np.int64)
 
 
 def root_values_of(episode: Episode) -> np.ndarray:

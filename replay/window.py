@@ -4,7 +4,9 @@ Moves are numbered globally in arrival order: episode k holds the moves
 [start_k, start_k + T_k). Sampling "uniform over the last N moves" draws global indices in
 [total - N, total) and finds each one's episode with one searchsorted, so an episode that
 straddles the window's edge contributes only its newest moves. Whole episodes are kept
-while any of their moves lies in the last `capacity` moves.
+while any of their moves lies in the last `capacity` moves. Only training positions are
+numbered: the fast moves of playout-cap randomisation (Episode.trained False) are not
+positions of the window at all.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import numpy as np
 
 from tat.bus.schemas import Episode
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS
-from tat.replay.messages import Positions, Transitions, root_values_of
+from tat.replay.messages import Positions, Transitions, root_values_of, training_moves
 
 
 @dataclass(frozen=True)
@@ -27,10 +29,12 @@ class _Entry:
     """float32[T] returns-to-go, computed once at arrival."""
     root_values: np.ndarray
     """float32[T] the search's values (NaN where the episode has none)."""
+    moves: np.ndarray
+    """int64[P]: the episode's training positions (every move, but for fast ones), ascending."""
 
     @property
     def end(self) -> int:
-        return self.start + self.episode.moves
+        return self.start + len(self.moves)
 
 
 class MoveWindow:
@@ -53,8 +57,11 @@ class MoveWindow:
         return self._total - self._entries[0].start if self._entries else 0
 
     def add(self, episode: Episode) -> None:
-        self._entries.append(_Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode)))
-        self._total += episode.moves
+        entry = _Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode), training_moves(episode))
+        if not len(entry.moves):
+            return  # fast moves only: nothing to train on
+        self._entries.append(entry)
+        self._total += len(entry.moves)
         while self._entries and self._entries[0].end <= self._total - self.capacity:
             self._entries.popleft()
         self._starts = None
@@ -73,7 +80,7 @@ class MoveWindow:
         for k in np.unique(which):
             rows = np.flatnonzero(which == k)
             entry = self._entries[int(k)]
-            groups.append((entry, rows, g[rows] - entry.start))
+            groups.append((entry, rows, entry.moves[g[rows] - entry.start]))
         return groups
 
     def sample_positions(self, n: int, last: int, rng: np.random.Generator) -> Positions:

@@ -78,6 +78,8 @@ class RunConfig:
     rollout_weight: float = default_of(ActorConfig, "rollout_weight")
     rollout_policy: int = default_of(ActorConfig, "rollout_policy")
     root_selection: str = default_of(ActorConfig, "root_selection")
+    fast_fraction: float = default_of(ActorConfig, "fast_fraction")
+    fast_nodes: int = default_of(ActorConfig, "fast_nodes")
     max_time: float = default_of(ActorConfig, "max_time")
     network: str = default_of(LearnerConfig, "network")
     schedule: str = default_of(LearnerConfig, "schedule")
@@ -196,7 +198,8 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("agent", ActorConfig, "agent"), ("agent", LearnerConfig, "agent"),
     ("games", ActorConfig, "games"), ("nodes", ActorConfig, "nodes"),
     ("rollout_weight", ActorConfig, "rollout_weight"), ("rollout_policy", ActorConfig, "rollout_policy"),
-    ("root_selection", ActorConfig, "root_selection"),
+    ("root_selection", ActorConfig, "root_selection"), ("fast_fraction", ActorConfig, "fast_fraction"),
+    ("fast_nodes", ActorConfig, "fast_nodes"),
     ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
     ("replay_ratio", LearnerConfig, "replay_ratio"), ("publish_every", LearnerConfig, "publish_every"),
@@ -372,7 +375,7 @@ RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 --dashboard, which a resume may change, are `tat run`'s alone)."""
 RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
              "publish_every", "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
-             "root_selection", "eval_episodes", "max_time", "seed", "secure")
+             "root_selection", "fast_fraction", "fast_nodes", "eval_episodes", "max_time", "seed", "secure")
 """Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})
 """Settings a resumed run may change; every other one is the run's, kept in run.json."""

@@ -51,6 +51,10 @@ spec:
               value: "0"
             - name: TAT_ROOT_SELECTION
               value: "uct"
+            - name: TAT_FAST_FRACTION
+              value: "0.0"
+            - name: TAT_FAST_NODES
+              value: "50"
             - name: TAT_MAX_TIME
               value: "1000.0"
             - name: TAT_SPOOL
