@@ -128,11 +128,13 @@ def draw_references(ax: Axes) -> None:
                     fontsize=7, color="0.45", ha="right", xycoords=("axes fraction", "data"))
 
 
-def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, title: str = "") -> Path:
+def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, title: str = "",
+               selfplay: dict[str, Sequence[dict[int, SelfPlay]]] | None = None) -> Path:
     """A PNG like the thesis's Figure 8.3: one line per agent against training minutes. One
     seed: its evaluations with the 95% band over the episodes; several: their mean on a common
     time grid (up to the shortest seed's last evaluation) with the band from the lowest to the
-    highest seed, each seed drawn thin."""
+    highest seed, each seed drawn thin. With `selfplay` (per agent, per seed: version ->
+    SelfPlay), the self-play return (search included) of the evaluated versions, dashed."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -149,6 +151,11 @@ def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, ti
             h = np.array([half_width(r) for r in rs])
             (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.4, label=f"{agent} (95% band, episodes)")
             ax.fill_between(x, y - h, y + h, color=line.get_color(), alpha=0.18, linewidth=0)
+            games = next(iter((selfplay or {}).get(agent, ())), None)
+            at = [(r.train_time / 60, games[r.version].mean_return) for r in rs if games and r.version in games]
+            if at:
+                ax.plot([t for t, _ in at], [m for _, m in at], linestyle="--", linewidth=1.0, color=line.get_color(),
+                        alpha=0.8, label=f"{agent}: self-play, as played (search or ε-greedy)")
             continue
         end = min(rs[-1].train_time for rs in curves) / 60
         grid = np.linspace(0.0, end, 60) if end > 0 else np.zeros(1)

@@ -579,7 +579,8 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
                               f"{doc['provenance']['cores']} cores)\n\n{format_rows(rows)}\n")
     drawn = plot_seeds({label: [r.records for r in results if r.label == label] for label in labels},
                        paths["plot"].with_name("compare.tmp.png"),
-                       title=f"tat compare: {budget} per leg, network-only evaluation per version")
+                       title=f"tat compare: {budget} per leg, network-only evaluation per version",
+                       selfplay={label: [r.selfplay for r in results if r.label == label] for label in labels})
     drawn.replace(paths["plot"])
     return paths
 

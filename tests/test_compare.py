@@ -161,7 +161,8 @@ def test_the_plot_draws_seeds_as_a_band(tmp_path: Path) -> None:
     seeds = [[record("expi-s1", v, 25 + v, 2.0 * v) for v in range(6)],
              [record("expi-s2", v, 24 + 1.5 * v, 2.5 * v) for v in range(5)]]
     one = [[record("dqn-s1", v, 26 + 0.2 * v, 3.0 * v) for v in range(4)]]
-    path = plot_seeds({"expi": seeds, "dqn": one, "expire": []}, tmp_path / "plot.png")
+    games = {"dqn": [{v: SelfPlay(v, 10, 27.0 + v, 2.0) for v in range(4)}]}
+    path = plot_seeds({"expi": seeds, "dqn": one, "expire": []}, tmp_path / "plot.png", selfplay=games)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
 
 
