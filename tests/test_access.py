@@ -142,24 +142,28 @@ def test_only_actors_publish_episodes_and_only_the_replay_acknowledges(router: i
         assert acks.payloads() == [b"ack 1"]
 
 
-def test_replay_queries_answer_the_learner_and_not_an_actor(router: int, access: AccessFiles) -> None:
+@pytest.mark.parametrize("key", [KEYS.replay_sample, KEYS.replay_returns])
+def test_replay_queries_answer_the_learner_and_not_an_actor(router: int, access: AccessFiles, key: str) -> None:
     with login(router, access.secret("replay")) as replay, \
             login(router, access.secret("learner")) as learner, \
+            login(router, access.secret("observer")) as observer, \
             login(router, access.secret("actor")) as actor:
         def on_query(q: zenoh.Query) -> None:
             with q:
                 q.reply(q.key_expr, b"positions")
 
-        replay.declare_queryable(KEYS.replay_sample, on_query)
+        replay.declare_queryable(key, on_query)
         time.sleep(SETTLE_S)
 
         def ask(session: zenoh.Session) -> list[bytes]:
-            return [r.ok.payload.to_bytes() for r in session.get(KEYS.replay_sample, timeout=3.0) if r.ok]
+            return [r.ok.payload.to_bytes() for r in session.get(key, timeout=3.0) if r.ok]
 
         assert ask(learner) == [b"positions"]
         assert ask(actor) == []
+        # the self-play returns are for a dashboard to read; samples only for the learner
+        assert ask(observer) == ([b"positions"] if key == KEYS.replay_returns else [])
         with login(router, access.secret("actor")) as forger:  # nor can an actor serve the replay's keys
-            forger.declare_queryable(KEYS.replay_sample, lambda q: q.reply(q.key_expr, b"forged"))
+            forger.declare_queryable(key, lambda q: q.reply(q.key_expr, b"forged"))
             time.sleep(SETTLE_S)
             assert ask(learner) == [b"positions"]
 
