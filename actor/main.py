@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
 
 
     configure_logging(args.verbose)
+    stop = stop_on_signals()  # first: a stop while TensorFlow loads (seconds) still ends in order, exit 0
     import_tensorflow(args.verbose)
     try:
         claim = claim_spool(args.spool, args.actor_id, default_actor_id)  # held until the process ends
@@ -52,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"tat actor: {exc}", file=sys.stderr)
         return 2
-    stop = stop_on_signals()
+    if stop.is_set():
+        return 0
     with open_session(config_from_args(args), "actor") as session:
         return run_actor(config, session, stop, args.alive_file)

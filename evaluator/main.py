@@ -176,12 +176,14 @@ def run(args: argparse.Namespace) -> int:
     args.store = args.store[0]
 
     configure_logging(args.verbose)
+    stop = stop_on_signals()  # first: a stop while TensorFlow loads (seconds) still ends in order, exit 0
     import_tensorflow(args.verbose)
     try:
         config = EvalConfig(**values(args, EvalConfig, OPTIONS), store=args.store, run=args.run)
     except ValueError as exc:
         raise SystemExit(f"tat eval: {exc}") from None
-    stop = stop_on_signals()
+    if stop.is_set():
+        return 0
 
     from tat.evaluator.service import EvalService
 

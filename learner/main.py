@@ -40,12 +40,14 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
 def run(args: argparse.Namespace) -> int:
 
     configure_logging(args.verbose)
+    stop = stop_on_signals()  # first: a stop while TensorFlow loads (seconds) still ends in order, exit 0
     import_tensorflow(args.verbose)
     try:
         config = config_from_args(args)
     except ValueError as exc:
         raise SystemExit(f"tat learner: {exc}") from None
-    stop = stop_on_signals()
+    if stop.is_set():
+        return 0
 
     from tat.learner.service import LearnerService
 
