@@ -81,13 +81,13 @@ class SearchConfig:
             raise ValueError("dirichlet_alpha must be > 0, exploration and temperature >= 0")
 
 
-def check_rollout_flags(rollout_weight: float, rollout_policy: int) -> None:
-    """SearchConfig's checks of --rollout-weight/--rollout-policy, with the flags' names."""
+def check_search_flags(**settings: object) -> None:
+    """SearchConfig's checks of the search settings an actor passes on, with the flags' names."""
     try:
-        SearchConfig(rollout_weight=rollout_weight, rollout_policy=rollout_policy)
+        SearchConfig(**settings)  # type: ignore[arg-type]  # the fields' own types, checked there
     except ValueError as exc:  # "rollout_weight must be ..." -> "--rollout-weight must be ..."
         name, _, rest = str(exc).partition(" ")
-        raise ValueError(f"--{name.replace('_', '-')} {rest}") from None
+        raise ValueError(f"--{name.lstrip('-').replace('_', '-')} {rest}") from None
 
 
 def expi(**overrides) -> SearchConfig:
@@ -163,12 +163,8 @@ class ActorConfig:
                 raise ValueError(f"--{name} must be at least 1, not {getattr(self, name)}")
         if not self.max_time > 0:
             raise ValueError(f"--max-time must be > 0, not {self.max_time}")
-        check_rollout_flags(self.rollout_weight, self.rollout_policy)
-        if not 0.0 <= self.fast_fraction < 1.0:
-            raise ValueError(f"--fast-fraction must be in [0, 1), not {self.fast_fraction}")
-        if self.fast_nodes < 1:
-            raise ValueError(f"--fast-nodes must be at least 1, not {self.fast_nodes}")
-        if self.root_selection not in ROOTS:
-            raise ValueError(f"--root-selection must be one of {', '.join(ROOTS)}, not {self.root_selection!r}")
+        check_search_flags(rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
+                           root_selection=self.root_selection, fast_fraction=self.fast_fraction,
+                           fast_nodes=self.fast_nodes)
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")

@@ -66,7 +66,13 @@ def select(node: DecisionNode, config: SearchConfig, check: bool) -> tuple[int, 
     """The chance node to descend into (eq. 4.8, or 7.1 while `check`) and whether the
     redundancy check still applies below it: not after a redundant node won anyway (§7.2.2)."""
     action = uct_action(node, config.exploration, node.child_R if check else None)
-    return action, bool(check and node.child_R[action] < config.redundant_threshold)
+    return action, still_checked(node, action, config, check)
+
+
+def still_checked(node: DecisionNode, action: int, config: SearchConfig, check: bool) -> bool:
+    """Whether the redundancy check applies below `action` of `node`: not after a redundant
+    chance node was chosen anyway (§7.2.2)."""
+    return bool(check and node.child_R[action] < config.redundant_threshold)
 
 
 @dataclass
@@ -197,7 +203,7 @@ class Search:
         sim = _Simulation(self.root, check=self.index is not None)
         if self.gumbel is not None:  # below the root, the thesis's selection (and check) as ever
             action = self.gumbel.select(self.root.child_N, self.root.child_W)
-            sim.check = bool(sim.check and self.root.child_R[action] < self.config.redundant_threshold)
+            sim.check = still_checked(self.root, action, self.config, sim.check)
         else:
             action, sim.check = select(self.root, self.config, sim.check)
         sim.path.append((self.root, action))

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from tat.actor.config import ActorConfig
-from tat.bench.machine import machine_description
+from tat.machine import machine_description
 from tat.bench.watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
 from tat.bus.options import default_of
 from tat.bus.schemas import Episode, decode

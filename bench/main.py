@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tat.bench.loop import loop_markdown as section
-from tat.bench.machine import machine_description
+from tat.machine import machine_description
 
 REPO = Path(__file__).resolve().parent.parent
 SIM_BUILD = REPO / "sim" / "build"

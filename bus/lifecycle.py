@@ -21,6 +21,18 @@ from pathlib import Path
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s"
 
 
+def write_atomically(path: Path, data: bytes | str) -> None:
+    """`data` into `path` through a synced temporary file and a rename: a crash leaves the
+    old file or the new one, never a torn one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as out:
+        out.write(data.encode() if isinstance(data, str) else data)
+        out.flush()
+        os.fsync(out.fileno())
+    os.replace(tmp, path)
+
+
 def configure_logging(verbose: int = 0) -> None:
     """INFO by default, DEBUG with -v; a no-op if the root logger is already configured."""
     logging.basicConfig(level=logging.DEBUG if verbose > 0 else logging.INFO, format=LOG_FORMAT)

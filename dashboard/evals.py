@@ -235,9 +235,15 @@ def history_line(point: EvalPoint, agent: str) -> str:
     return json.dumps({**asdict(point), "agent": agent}) + "\n"
 
 
+def ci95(std: float, n: int) -> float:
+    """Half-width of the 95% interval of a mean of n samples with this standard deviation
+    (normal approximation); the one formula of every interval the project shows."""
+    return 1.96 * std / math.sqrt(max(n, 1))
+
+
 def half_width(std: float | None, n: int) -> float | None:
-    """Half-width of the 95% interval of a mean of n returns with this standard deviation."""
-    return None if std is None else finite(1.96 * std / math.sqrt(max(n, 1)))
+    """ci95, or None where the spread is not known."""
+    return None if std is None else finite(ci95(std, n))
 
 
 def _point_json(p: EvalPoint) -> dict:

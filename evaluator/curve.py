@@ -8,21 +8,24 @@ imported only when a plot is asked for.
 """
 from __future__ import annotations
 
-import math
 import sqlite3
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from tat.dashboard.evals import BASELINES, THESIS_RESULTS
+from tat.dashboard.evals import BASELINES, THESIS_RESULTS, ci95
 from tat.evaluator.results import EvalRecord
+from tat.replay.returns import ReturnsByVersion
 from tat.replay.store import FILENAME as REPLAY_FILE
+from tat.replay.store import returns_by_version
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
 MARKS = (30.0, 37.0)
 """Returns whose first crossing the summary reports: the thesis's EXPI and EXPIRE."""
@@ -31,11 +34,6 @@ MARKS = (30.0, 37.0)
 def half_width(record: EvalRecord) -> float:
     """Half-width of the 95% confidence interval of the mean return (normal approximation)."""
     return ci95(record.std_return, record.episodes)
-
-
-def ci95(std: float, n: int) -> float:
-    """Half-width of the 95% interval of a mean of n samples with this standard deviation."""
-    return 1.96 * std / math.sqrt(max(n, 1))
 
 
 @dataclass(frozen=True)
@@ -101,19 +99,16 @@ class SelfPlay:
 
 def selfplay_returns(replay_dir: Path) -> dict[int, SelfPlay]:
     """Per weights version, the returns of the episodes stored in a replay's store (read-only)."""
-
-
     path = Path(replay_dir) / REPLAY_FILE
     if not path.is_file():
         raise FileNotFoundError(f"no replay store at {path}")
     db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
     try:
-        rows = db.execute("SELECT weights_version, COUNT(*), AVG(total_return), "
-                          "AVG(total_return * total_return) FROM episodes GROUP BY weights_version").fetchall()
+        rows = ReturnsByVersion(returns_by_version(db)).message()
     finally:
         db.close()
-    return {int(v): SelfPlay(int(v), int(n), float(m), math.sqrt(max(0.0, float(m2) - float(m) ** 2)))
-            for v, n, m, m2 in rows}
+    return {int(v): SelfPlay(int(v), int(n), float(m), float(sd))
+            for v, n, m, sd in zip(rows.versions, rows.episodes, rows.mean, rows.std)}
 
 
 def draw_references(ax: Axes) -> None:
@@ -128,6 +123,48 @@ def draw_references(ax: Axes) -> None:
                     fontsize=7, color="0.45", ha="right", xycoords=("axes fraction", "data"))
 
 
+def _figure() -> tuple[Any, Figure, Axes]:
+    """matplotlib (imported only when a plot is asked for), a figure and its axes."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
+    return plt, fig, ax
+
+
+def _draw_run(ax: Axes, records: Sequence[EvalRecord], label: str, games: dict[int, SelfPlay] | None,
+              games_label: str) -> Line2D:
+    """One run's evaluations with their 95% band over the episodes, and where `games` has
+    them its versions' self-play returns dashed in the same colour; the line."""
+    rs = sorted(records, key=lambda r: r.version)
+    x = np.array([r.train_time / 60 for r in rs])
+    y = np.array([r.mean_return for r in rs])
+    h = np.array([half_width(r) for r in rs])
+    (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.4, label=label)
+    ax.fill_between(x, y - h, y + h, color=line.get_color(), alpha=0.18, linewidth=0)
+    at = [(r.train_time / 60, games[r.version].mean_return) for r in rs if games and r.version in games]
+    if at:
+        ax.plot([t for t, _ in at], [m for _, m in at], linestyle="--", linewidth=1.0, color=line.get_color(),
+                alpha=0.8, label=games_label)
+    return line
+
+
+def _save(plt: Any, fig: Figure, ax: Axes, path: Path, ylabel: str, title: str) -> Path:
+    """The references, axes and legend, then the PNG at `path`."""
+    draw_references(ax)
+    ax.set_xlabel("training time (minutes)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(0.0, 0.93))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, title: str = "",
                selfplay: dict[str, Sequence[dict[int, SelfPlay]]] | None = None) -> Path:
     """A PNG like the thesis's Figure 8.3: one line per agent against training minutes. One
@@ -135,27 +172,14 @@ def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, ti
     time grid (up to the shortest seed's last evaluation) with the band from the lowest to the
     highest seed, each seed drawn thin. With `selfplay` (per agent, per seed: version ->
     SelfPlay), the self-play return (search included) of the evaluated versions, dashed."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
+    plt, fig, ax = _figure()
     for agent, seeds in agents.items():
         curves = [sorted(rs, key=lambda r: r.version) for rs in seeds if rs]
         if not curves:
             continue
         if len(curves) == 1:
-            rs = curves[0]
-            x = np.array([r.train_time / 60 for r in rs])
-            y = np.array([r.mean_return for r in rs])
-            h = np.array([half_width(r) for r in rs])
-            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.4, label=f"{agent} (95% band, episodes)")
-            ax.fill_between(x, y - h, y + h, color=line.get_color(), alpha=0.18, linewidth=0)
-            games = next(iter((selfplay or {}).get(agent, ())), None)
-            at = [(r.train_time / 60, games[r.version].mean_return) for r in rs if games and r.version in games]
-            if at:
-                ax.plot([t for t, _ in at], [m for _, m in at], linestyle="--", linewidth=1.0, color=line.get_color(),
-                        alpha=0.8, label=f"{agent}: self-play, as played (search or ε-greedy)")
+            _draw_run(ax, curves[0], f"{agent} (95% band, episodes)", next(iter((selfplay or {}).get(agent, ())), None),
+                      f"{agent}: self-play, as played (search or ε-greedy)")
             continue
         end = min(rs[-1].train_time for rs in curves) / 60
         grid = np.linspace(0.0, end, 60) if end > 0 else np.zeros(1)
@@ -166,49 +190,17 @@ def plot_seeds(agents: dict[str, Sequence[Sequence[EvalRecord]]], path: Path, ti
         for rs in curves:
             ax.plot([r.train_time / 60 for r in rs], [r.mean_return for r in rs], color=line.get_color(),
                     linewidth=0.7, alpha=0.4)
-    draw_references(ax)
-    ax.set_xlabel("training time (minutes)")
-    ax.set_ylabel("mean survival, network-only episodes (s)")
-    ax.set_title(title or "Evaluation return per weights version", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(0.0, 0.93))
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, ax, path, "mean survival, network-only episodes (s)",
+                 title or "Evaluation return per weights version")
 
 
 def plot(runs: Mapping[str, Sequence[EvalRecord]], path: Path, title: str = "",
          selfplay: dict[str, dict[int, SelfPlay]] | None = None) -> Path:
     """A PNG of evaluation return against training minutes, one line (and 95% band) per run;
     with `selfplay`, each run's self-play return per version (search included) dashed beside it."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
+    plt, fig, ax = _figure()
     for label, records in runs.items():
-        rs = sorted(records, key=lambda r: r.version)
-        x = [r.train_time / 60 for r in rs]
-        y = [r.mean_return for r in rs]
-        h = [half_width(r) for r in rs]
-        (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.4, label=f"{label}: network alone")
-        ax.fill_between(x, [a - b for a, b in zip(y, h)], [a + b for a, b in zip(y, h)],
-                        color=line.get_color(), alpha=0.18, linewidth=0)
-        games = (selfplay or {}).get(label)
-        if games:
-            at = [(t, games[r.version]) for t, r in zip(x, rs) if r.version in games]
-            ax.plot([t for t, _ in at], [g.mean_return for _, g in at], linestyle="--", linewidth=1.0,
-                    color=line.get_color(), alpha=0.8, label=f"{label}: self-play with search")
-    draw_references(ax)
-    ax.set_xlabel("training time (minutes)")
-    ax.set_ylabel("mean survival, 50 network-only episodes (s)")
-    ax.set_title(title or "Evaluation return per weights version (95% band over the episodes)", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(0.0, 0.93))
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+        _draw_run(ax, records, f"{label}: network alone", (selfplay or {}).get(label),
+                  f"{label}: self-play with search")
+    return _save(plt, fig, ax, path, "mean survival, 50 network-only episodes (s)",
+                 title or "Evaluation return per weights version (95% band over the episodes)")

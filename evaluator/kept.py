@@ -16,22 +16,13 @@ into a model that loads without this project.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
+from tat.bus.lifecycle import write_atomically
 from tat.bus.schemas import Weights, decode, encode
 
 FOLDER = "weights"
 BEST = "best"
-
-
-def _write_atomically(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as out:
-        out.write(data)
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, path)
 
 
 class KeptWeights:
@@ -66,7 +57,7 @@ class KeptWeights:
         payload = None
         if weights.version % self.keep_every == 0:
             payload = encode(weights)
-            _write_atomically(self.path(weights.version), payload)
+            write_atomically(self.path(weights.version), payload)
             written.append(self.path(weights.version))
         best = self.best()
         if best is None or mean_return > best["mean_return"]:
@@ -74,9 +65,9 @@ class KeptWeights:
             previous_nth = best is not None and "file" in best and best["version"] % self.keep_every == 0
             mine = self.path(weights.version)
             if not mine.is_file():
-                _write_atomically(mine, payload or encode(weights))
+                write_atomically(mine, payload or encode(weights))
             meta = {"version": weights.version, "mean_return": mean_return, "file": mine.name, **(record or {})}
-            _write_atomically(self.folder / f"{BEST}.json", json.dumps(meta, indent=1).encode())
+            write_atomically(self.folder / f"{BEST}.json", json.dumps(meta, indent=1).encode())
             if mine not in written:
                 written.append(mine)
             if previous is not None and previous != mine and not previous_nth:

@@ -13,7 +13,8 @@ from tat.bus.options import add_options, values
 from tat.bus.schemas import SchemaError
 from tat.bus.session import add_session_args, config_from_args, open_session
 from tat.evaluator.config import EvalConfig
-from tat.evaluator.curve import ci95, format_summary, selfplay_returns, summarise
+from tat.dashboard.evals import ci95
+from tat.evaluator.curve import format_summary, selfplay_returns, summarise
 from tat.evaluator.curve import plot as draw
 from tat.evaluator.kept import find_weights
 from tat.evaluator.results import COLUMNS, EvalRecord, ResultStore, format_table

@@ -11,7 +11,7 @@ Errors come back as zenoh error replies whose text starts with a reason ("empty:
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
@@ -186,14 +186,15 @@ class Positions(Message):
         thesis schedule trains on."""
         if not episodes:
             raise ValueError("no episodes to train on")
-        cat = np.concatenate
         at = [training_moves(e) for e in episodes]  # the fast moves of playout-cap randomisation are left out
-        maps = cat([e.maps[t] for e, t in zip(episodes, at)])
-        return cls(maps, cat([e.gold[t] for e, t in zip(episodes, at)]), cat([e.target[t] for e, t in zip(episodes, at)]),
-                   cat([e.valid[t] for e, t in zip(episodes, at)]), cat([e.policies[t] for e, t in zip(episodes, at)]),
-                   cat([e.returns_to_go()[t] for e, t in zip(episodes, at)]),
-                   cat([e.actions[t] for e, t in zip(episodes, at)]), len(maps),
-                   cat([root_values_of(e)[t] for e, t in zip(episodes, at)]))
+
+        def rows(of: Callable[[Episode], np.ndarray]) -> np.ndarray:
+            return np.concatenate([of(e)[t] for e, t in zip(episodes, at)])
+
+        maps = rows(lambda e: e.maps)
+        return cls(maps, rows(lambda e: e.gold), rows(lambda e: e.target), rows(lambda e: e.valid),
+                   rows(lambda e: e.policies), rows(Episode.returns_to_go), rows(lambda e: e.actions), len(maps),
+                   rows(root_values_of))
 
     def take(self, rows: np.ndarray) -> Positions:
         """The positions at `rows` (a shuffle, a batch)."""

@@ -37,6 +37,14 @@ CREATE TABLE IF NOT EXISTS episodes (
 """
 
 
+def returns_by_version(db: sqlite3.Connection) -> list[tuple[int, int, float, float]]:
+    """(weights version, episodes, sum of returns, sum of squared returns) per version, of a
+    store's database (the replay's own, or a reader's read-only connection)."""
+    return [(int(v), int(n), float(t), float(q)) for v, n, t, q in db.execute(
+        "SELECT weights_version, COUNT(*), SUM(total_return), SUM(total_return * total_return) "
+        "FROM episodes GROUP BY weights_version")]
+
+
 class Store:
     """Episodes by id and by sequence number, durable at every `add`."""
 
@@ -114,10 +122,7 @@ class Store:
         return out
 
     def returns_by_version(self) -> list[tuple[int, int, float, float]]:
-        """(weights version, episodes, sum of returns, sum of squared returns) per version."""
-        return [(int(v), int(n), float(t), float(q)) for v, n, t, q in self.db.execute(
-            "SELECT weights_version, COUNT(*), SUM(total_return), SUM(total_return * total_return) "
-            "FROM episodes GROUP BY weights_version")]
+        return returns_by_version(self.db)
 
     def size_bytes(self) -> float:
         """Bytes on disk: the database and its write-ahead log."""

@@ -37,13 +37,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from tat.bus.lifecycle import configure_logging, stop_on_signals
+from tat.bus.lifecycle import configure_logging, stop_on_signals, write_atomically
 from tat.bus.schemas import AGENTS
-from tat.dashboard.evals import HISTORY_FILE, EvalPoint, history_line
+from tat.dashboard.evals import HISTORY_FILE, EvalPoint, ci95, history_line
 from tat.evaluator.curve import MARKS, SelfPlay, plot_seeds, selfplay_returns, summarise
 from tat.evaluator.results import EvalRecord, ResultStore
 from tat.learner.checkpoint import published_version
-from tat.replay.store import FILENAME as REPLAY_FILE
+from tat.machine import cpu_model
 from tat.run import (RUN_FILE, RunConfig, RunSettingsError, add_run_args, dashboard_url, given, save_settings,
                      start_router, start_services)
 from tat.supervise import Child, GiveUp, Keeper, Supervisor
@@ -66,15 +66,6 @@ POLL_S = 1.0
 VARIANT_NAME = re.compile(r"[a-z0-9][a-z0-9.]{0,23}")
 """A variant's name: part of its legs' run names (tat/<agent>-<variant>-s<seed>/…)."""
 DURATION = re.compile(r"(?:(?P<h>\d+(?:\.\d+)?)h)?(?:(?P<m>\d+(?:\.\d+)?)m)?(?:(?P<s>\d+(?:\.\d+)?)s)?")
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """`text` into `path` through a temporary file and a rename: a crash leaves the old
-    file or the new one, never a torn one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def parse_duration(text: str) -> float:
@@ -249,7 +240,7 @@ class Leg:
             return {"elapsed_s": 0.0, "done": False}
 
     def record(self, elapsed_s: float, done: bool) -> None:
-        write_atomic(self.directory / LEG_FILE, json.dumps({"elapsed_s": elapsed_s, "done": done}) + "\n")
+        write_atomically(self.directory / LEG_FILE, json.dumps({"elapsed_s": elapsed_s, "done": done}) + "\n")
 
 
 def seed_history(leg: Leg, finished: list[Leg]) -> None:
@@ -262,7 +253,7 @@ def seed_history(leg: Leg, finished: list[Leg]) -> None:
         for r in eval_records(other):
             lines.append(history_line(EvalPoint(r.run, r.version, r.mean_return, r.episodes, r.train_time,
                                                 r.wall_time, r.std_return), other.agent))
-    write_atomic(path, "".join(lines))
+    write_atomically(path, "".join(lines))
 
 
 class LegRun:
@@ -443,20 +434,12 @@ class LegResult:
 
 
 def leg_result(leg: Leg) -> LegResult:
-    path = leg.directory / "replay" / REPLAY_FILE
-    episodes = 0
-    if path.is_file():
-        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-        try:
-            episodes = int(db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0])
-        finally:
-            db.close()
     try:
         games = selfplay_returns(leg.directory / "replay")
     except FileNotFoundError:
         games = {}
-    return LegResult(leg.agent, leg.seed, leg.name, leg.label, float(leg.progress().get("elapsed_s", 0.0)), episodes,
-                     eval_records(leg), games)
+    return LegResult(leg.agent, leg.seed, leg.name, leg.label, float(leg.progress().get("elapsed_s", 0.0)),
+                     sum(g.episodes for g in games.values()), eval_records(leg), games)
 
 
 def pooled(values: list[tuple[float, float, int]]) -> tuple[float, float]:
@@ -482,7 +465,7 @@ def selfplay_mean(games: list[SelfPlay]) -> tuple[float, float]:
     n = sum(g.episodes for g in games)
     mean = sum(g.mean_return * g.episodes for g in games) / n
     second = sum((g.std_return ** 2 + g.mean_return ** 2) * g.episodes for g in games) / n
-    return mean, 1.96 * math.sqrt(max(0.0, second - mean * mean) / n)
+    return mean, ci95(math.sqrt(max(0.0, second - mean * mean)), n)
 
 
 def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
@@ -545,15 +528,7 @@ def provenance() -> dict[str, Any]:
                                 text=True, timeout=10, check=True).stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
         commit = None
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"commit": commit, "cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
+    return {"commit": commit, "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
             "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
@@ -572,9 +547,9 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
                  for r in results]}
     out = config.directory
     paths = {"json": out / RESULTS_JSON, "table": out / RESULTS_TABLE, "plot": out / RESULTS_PLOT}
-    write_atomic(paths["json"], json.dumps(doc, indent=1) + "\n")
+    write_atomically(paths["json"], json.dumps(doc, indent=1) + "\n")
     budget = format_duration(config.budget_s)
-    write_atomic(paths["table"], f"`tat compare`, {budget} per leg, {config.seeds} seed(s) per agent "
+    write_atomically(paths["table"], f"`tat compare`, {budget} per leg, {config.seeds} seed(s) per agent "
                               f"(commit {doc['provenance']['commit']}, {doc['provenance']['cpu']}, "
                               f"{doc['provenance']['cores']} cores)\n\n{format_rows(rows)}\n")
     drawn = plot_seeds({label: [r.records for r in results if r.label == label] for label in labels},
@@ -673,7 +648,7 @@ def _compare(args: argparse.Namespace) -> int:
         return 2
     config.directory.mkdir(parents=True, exist_ok=True)
     if not resumed:
-        write_atomic(config.directory / SETTINGS_FILE, json.dumps(config.to_dict(), indent=1) + "\n")
+        write_atomically(config.directory / SETTINGS_FILE, json.dumps(config.to_dict(), indent=1) + "\n")
     legs = config.legs
     done = [leg.name for leg in legs if leg.progress().get("done")]
     variants = f" (variants {', '.join(n for n, _ in config.variants)})" if config.variants else ""

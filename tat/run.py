@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 from tat.actor.config import ActorConfig
 from tat.bus.access import AccessFiles, write_access
-from tat.bus.lifecycle import configure_logging, stop_on_signals
+from tat.bus.lifecycle import configure_logging, stop_on_signals, write_atomically
 from tat.bus.monitor import RunMonitor
 from tat.bus.options import add_options, argv, default_of, dest_of, flag_of, option
 from tat.bus.session import Keys, authenticate, make_config
@@ -432,10 +432,7 @@ def save_settings(c: RunConfig) -> Path:
     doc = {f.name: getattr(c, f.name) for f in fields(RunConfig)}
     doc["directory"] = str(c.root)
     path = c.root / RUN_FILE
-    c.root.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    tmp.replace(path)
+    write_atomically(path, json.dumps(doc, indent=1) + "\n")
     return path
 
 
