@@ -1,18 +1,19 @@
 """`make test-compose`: `docker compose up --scale actor=8`, for real, on this machine.
 
 Run as root (it installs Debian packages and starts a Docker engine). In order:
-1. installs what is missing: docker.io (the engine), debootstrap, docker-compose (Compose v1,
-   Debian's; deploy/README.md says why not v2 here);
+1. installs what is missing: docker.io (the engine) and debootstrap, and Compose v2, the
+   `docker compose` plugin the README names (`compose_plugin`: Debian's next release packages it,
+   bookworm only v1);
 2. starts a private engine: its own data root, exec root and socket under build/compose-test,
    overlay2, no iptables, no default bridge (compose makes its own network);
 3. builds a Python 3.11 base image by debootstrap (no image can be pulled here) and the
    project's image from deploy/Dockerfile unchanged, with the locked wheels downloaded on the
    host first (`PIP_OFFLINE_ARGS`, deploy/wheels/README.md), in a build context of its own;
-4. `docker-compose up -d --scale actor=8` with small settings (tiny network, M = 8, 2 games,
+4. `docker compose up -d --scale actor=8` with small settings (tiny network, M = 8, 2 games,
    60 s episodes), and passes only when: eight actors are live with distinct ids on the
    dashboard API, episodes from eight distinct actors are stored, the learner publishes a new
-   version and every actor plays it, `docker-compose restart replay` loses nothing (every
-   episode an actor finished is stored or still in its spool), and `docker-compose stop` stops
+   version and every actor plays it, `docker compose restart replay` loses nothing (every
+   episode an actor finished is stored or still in its spool), and `docker compose stop` stops
    every service with exit 0 and the learner writes a final checkpoint;
 5. removes every container, volume, image and the engine's data root, whatever happened.
 
@@ -45,8 +46,15 @@ ACTORS = 8
 BUDGET_S = 1500
 """Everything, from installing packages to the clean-up (the issue asks for at most 15 minutes
 of the test itself; the first run on a machine also downloads ~1 GB of wheels and packages)."""
-PACKAGES = {"dockerd": "docker.io", "debootstrap": "debootstrap", "docker-compose": "docker-compose"}
+PACKAGES = {"dockerd": "docker.io", "debootstrap": "debootstrap"}
 """Command -> the Debian package that brings it."""
+COMPOSE_PACKAGE, COMPOSE_VERSION, COMPOSE_SUITE = "docker-compose", "2.26.1-4", "trixie"
+"""Compose v2, the `docker compose` CLI plugin: bookworm packages only the standalone v1
+(1.29), so the plugin comes from Debian's next release, whose binary needs glibc >= 2.34
+(bookworm has 2.36) and talks to bookworm's engine (20.10, API 1.41)."""
+PLUGIN_CONFIG = REPO / "build" / "compose-plugin"
+"""The DOCKER_CONFIG the test's `docker` runs with: `cli-plugins/docker-compose` (kept between
+runs; the engine and images are what the clean-up removes)."""
 BASE_PACKAGES = "python3,python3-venv,python-is-python3,ca-certificates"
 PLATFORMS = [f"manylinux_2_{minor}_x86_64" for minor in range(36, 4, -1)] + [
     "manylinux2014_x86_64", "manylinux2010_x86_64", "manylinux1_x86_64", "linux_x86_64"]
@@ -100,7 +108,7 @@ class Steps:
             log.write(f"\n$ {' '.join(args)}\n")
             log.flush()
             try:
-                proc = subprocess.run(args, env=self.env, stdin=stdin, stdout=subprocess.PIPE, stderr=log, text=True,
+                proc = subprocess.run(args, env=kwargs.pop("env", self.env), stdin=stdin, stdout=subprocess.PIPE, stderr=log, text=True,
                                       timeout=timeout, **kwargs)
             except subprocess.TimeoutExpired:
                 raise Failed(f"{what}: no answer within {timeout:.0f} s (see {self.log})") from None
@@ -134,6 +142,44 @@ def debian_mirror() -> str:
             if found:
                 return found.group(1)
     raise Failed("no Debian bookworm mirror in /etc/apt/sources.list(.d): debootstrap needs one")
+
+
+def compose_plugin(steps: Steps) -> Path:
+    """A DOCKER_CONFIG folder whose `docker compose` is Compose v2: the machine's own plugin if
+    it has one, else Debian's package of it, fetched by apt with a state of its own (this
+    machine's sources, lists and packages stay as they are; the archive's signature is checked
+    with the keyring bookworm ships) and unpacked, not installed."""
+    home = Path(os.environ.get("DOCKER_CONFIG", Path.home() / ".docker"))
+    for config in (home, PLUGIN_CONFIG):
+        if steps.run(["docker", "compose", "version"], 60, "docker compose version", check=False,
+                     env={**steps.env, "DOCKER_CONFIG": str(config)}).returncode == 0:
+            return config
+    apt = WORK / "apt"
+    shutil.rmtree(apt, ignore_errors=True)
+    for folder in ("sources", "lists/partial", "cache/archives/partial", "deb"):
+        (apt / folder).mkdir(parents=True)
+    (apt / "sources.list").write_text("")
+    (apt / "sources" / "next.sources").write_text(
+        f"Types: deb\nURIs: {debian_mirror()}\nSuites: {COMPOSE_SUITE}\nComponents: main\n"
+        "Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg\n")
+    options = [f"-o{key}={apt / value}" for key, value in (
+        ("Dir::Etc::SourceList", "sources.list"), ("Dir::Etc::SourceParts", "sources"),
+        ("Dir::State::Lists", "lists"), ("Dir::Cache", "cache"))]
+    steps.run(["apt-get", "-qq", *options, "update"], 600, f"apt-get update ({COMPOSE_SUITE}'s lists, private)")
+    fetched = steps.run(["apt-get", "-qq", *options, "download", f"{COMPOSE_PACKAGE}={COMPOSE_VERSION}"], 600,
+                        "apt-get download", check=False, cwd=apt / "deb")
+    if fetched.returncode != 0:  # the suite moved on (a stable update): its current build, said in the log
+        say(f"{COMPOSE_PACKAGE} {COMPOSE_VERSION} is no longer served; taking {COMPOSE_SUITE}'s current one")
+        steps.run(["apt-get", "-qq", *options, "download", COMPOSE_PACKAGE], 600, "apt-get download", cwd=apt / "deb")
+    deb = next((apt / "deb").glob("*.deb"))
+    steps.run(["dpkg-deb", "-x", str(deb), str(apt / "unpacked")], 120, "dpkg-deb -x")
+    plugins = PLUGIN_CONFIG / "cli-plugins"
+    plugins.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(apt / "unpacked" / "usr" / "libexec" / "docker" / "cli-plugins" / "docker-compose", plugins)
+    shutil.rmtree(apt, ignore_errors=True)
+    steps.run(["docker", "compose", "version"], 60, "docker compose version (the unpacked plugin)",
+              env={**steps.env, "DOCKER_CONFIG": str(PLUGIN_CONFIG)})
+    return PLUGIN_CONFIG
 
 
 class Engine:
@@ -289,13 +335,16 @@ def main(argv: list[str] | None = None) -> int:
         raise Failed(f"over the budget of {args.budget} s")
     signal.signal(signal.SIGALRM, over_budget)
     signal.alarm(args.budget)
-    compose = ["docker-compose", "-p", PROJECT, "-f", str(WORK / "context" / "docker-compose.yml")]
+    compose = ["docker", "compose", "-p", PROJECT, "-f", str(WORK / "context" / "docker-compose.yml")]
     try:
         install_missing(steps)
+        steps.env["DOCKER_CONFIG"] = str(compose_plugin(steps))
+        report["compose"] = steps.run(["docker", "compose", "version", "--short"], 60, "docker compose version").stdout.strip()
+        say(f"Compose {report['compose']} (docker compose), config in {steps.env['DOCKER_CONFIG']}")
         engine.start(reuse=args.reuse)
         say(f"engine up: {engine.socket} (overlay2)")
         if args.reuse:
-            steps.run([*compose, "down", "-v", "--timeout", "10"], 300, "docker-compose down (a previous run's)",
+            steps.run([*compose, "down", "-v", "--timeout", "10"], 300, "docker compose down (a previous run's)",
                       check=False)
 
         t0 = time.monotonic()
@@ -325,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         dashboard, router = free_port(), free_port()
         steps.env.update(SETTINGS, TAT_IMAGE=IMAGE, DASHBOARD_PORT=str(dashboard), ROUTER_PORT=str(router))
         t0 = time.monotonic()
-        steps.run([*compose, "up", "-d", "--no-build", "--scale", f"actor={ACTORS}"], 900, "docker-compose up")
+        steps.run([*compose, "up", "-d", "--no-build", "--scale", f"actor={ACTORS}"], 900, "docker compose up")
         live = wait(f"{ACTORS} live actors with distinct ids on the dashboard", 420, lambda: (
             lambda ids: ids if len(ids) >= ACTORS else None)(
             sorted({a["id"] for a in api(dashboard, "actors")["actors"] if not a["stale"]})))
@@ -351,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         say(f"every actor plays a new version: {sorted(versions)}")
 
         before = books()
-        steps.run([*compose, "restart", "replay"], 300, "docker-compose restart replay")
+        steps.run([*compose, "restart", "replay"], 300, "docker compose restart replay")
         say("replay restarted; letting the actors resend")
         wait("episodes stored after the replay's restart", 300,
              lambda: sum(books()["stored"].values()) > sum(before["stored"].values()))
@@ -359,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
         report["actors_ended_on"] = sorted(a["weights_version"] for a in api(dashboard, "actors")["actors"]
                                            if not a["stale"])
         report["learner_version"] = api(dashboard, "summary")["learner_state"]["version"]
-        steps.run([*compose, "stop", "actor"], 300, "docker-compose stop actor")
+        steps.run([*compose, "stop", "actor"], 300, "docker compose stop actor")
         after = books()
         report.update(stored_per_actor=after["stored"], finished=after["finished"], pending=after["pending"],
                       lost_in_replay_restart=after["lost_count"])
@@ -369,12 +418,12 @@ def main(argv: list[str] | None = None) -> int:
             raise Failed(f"the replay's restart lost {after['lost_count']} episodes: {after['lost'][:5]}")
 
         t0 = time.monotonic()
-        steps.run([*compose, "stop"], 300, "docker-compose stop")
+        steps.run([*compose, "stop"], 300, "docker compose stop")
         report["stop_s"] = round(time.monotonic() - t0, 1)
         states = steps.run(["docker", "ps", "-a", "--filter", f"label=com.docker.compose.project={PROJECT}",
                             "--format", "{{.Names}} {{.Status}}"], 60, "docker ps").stdout.split("\n")
         bad = [s for s in states if s and "Exited (0)" not in s]
-        learner_log = steps.run([*compose, "logs", "--no-color", "learner"], 60, "docker-compose logs").stdout
+        learner_log = steps.run([*compose, "logs", "--no-color", "learner"], 60, "docker compose logs").stdout
         if bad:
             raise Failed(f"not every service stopped with exit 0: {bad}")
         if not re.search(r"checkpoint /data/checkpoints/\S+", learner_log.split("stopping")[-1] if "stopping" in
