@@ -148,8 +148,8 @@ class ActorConfig:
     """Seeds the server and the search (default: fresh entropy)."""
     heartbeat_s: float = option(5.0, flag="--heartbeat", metavar="SECONDS")
     """Seconds between heartbeats."""
-    retry_after_s: float = 10.0
-    """Resend an unacknowledged episode after this long."""
+    retry_after_s: float = option(10.0, flag="--resend-after", metavar="SECONDS")
+    """Seconds after which an unacknowledged episode is published again."""
     tf_threads: int = option(1, metavar="N")
     """TensorFlow's intra- and inter-op threads, 0 = one per core. One is faster
     for the actor's K-row network calls even with idle cores, and N actors then share the
@@ -163,6 +163,8 @@ class ActorConfig:
                 raise ValueError(f"--{name} must be at least 1, not {getattr(self, name)}")
         if not self.max_time > 0:
             raise ValueError(f"--max-time must be > 0, not {self.max_time}")
+        if not self.retry_after_s > 0:
+            raise ValueError(f"--resend-after must be > 0, not {self.retry_after_s}")
         check_search_flags(rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
                            root_selection=self.root_selection, fast_fraction=self.fast_fraction,
                            fast_nodes=self.fast_nodes)

@@ -138,6 +138,9 @@ class Spool:
 
 OWNER_LOCK = "owner.lock"
 """In a spool directory: flock-ed by the actor process that uses it, for as long as it runs."""
+NAMED = "named"
+"""In a spool directory: its actor was given its id (`--id`), so it comes back for it; an
+actor without an id never takes this spool over, even while its owner is down (restarting)."""
 
 
 class SpoolBusy(RuntimeError):
@@ -168,10 +171,11 @@ def _try_lock(directory: Path) -> int | None:
 def claim_spool(root: Path, actor_id: str | None, new_id: Callable[[], str]) -> SpoolClaim:
     """The spool directory `root/<id>` this actor process will use, locked.
 
-    With an id (`tat actor --id`, as `tat run` gives): that directory, or SpoolBusy if another
-    live process holds it. Without: the first directory under `root` that no live process
-    holds (an actor that died, a container that was recreated, with whatever it left
-    unacknowledged), so that its id and its episodes live on; else a new id from `new_id`.
+    With an id (`tat actor --id`, as `tat run` gives): that directory, marked NAMED, or
+    SpoolBusy if another live process holds it. Without: the first directory under `root`
+    that no live process holds and no named actor owns (an id-less actor that died, a
+    container that was recreated, with whatever it left unacknowledged), so that its id and
+    its episodes live on; else a new id from `new_id`.
     Replicas sharing one spool volume (`docker compose --scale`) so never collide and never
     strand a spool. Needs a filesystem whose flock is seen by every claimant (one host)."""
     root = Path(root)
@@ -180,9 +184,11 @@ def claim_spool(root: Path, actor_id: str | None, new_id: Callable[[], str]) -> 
         if fd is None:
             raise SpoolBusy(f"actor id {actor_id!r} is in use: another live process holds {root / actor_id} "
                             "(give this actor another --id, or none to take a free spool)")
+        (root / actor_id / NAMED).touch()
         return SpoolClaim(actor_id, root / actor_id, fd)
     root.mkdir(parents=True, exist_ok=True)
-    for directory in sorted(p for p in root.iterdir() if p.is_dir() and NAME.fullmatch(p.name)):
+    for directory in sorted(p for p in root.iterdir()
+                            if p.is_dir() and NAME.fullmatch(p.name) and not (p / NAMED).exists()):
         fd = _try_lock(directory)
         if fd is not None:
             log.info("took over the free spool %s (its id and what it holds unacknowledged)", directory)

@@ -2,19 +2,22 @@
 
 It starts what `tat smoke` starts (router with access control, replay, learner, evaluator and
 two actors, tiny network), waits until the loop runs, and then, at seeded random moments,
-kills an actor mid-episode, an actor's tat-server, the replay, the learner or the router
-(kill -9, each restarted by `tat run`'s keeper), freezes the learner for a while (SIGSTOP: a
-slow consumer), or freezes the router (a network cut: every link goes silent, then comes back).
+kills an actor mid-episode, an actor's tat-server, the replay, the learner, the evaluator or
+the router (kill -9, each restarted by `tat run`'s keeper), freezes the learner for a while
+(SIGSTOP: a slow consumer), freezes the replay for longer than the actors wait for an
+acknowledgement (so they send copies, which it must drop), or freezes the router (a network
+cut: every link goes silent, then comes back).
 
 Progress is read from disk, not from the bus under test: the replay's SQLite store, the
 actors' ledgers (`finished.ledger`, one line per episode spooled) and the learner's record of
 the version it published. A fault has recovered when the part it hit makes progress again:
 an episode of the killed actor's new process is stored, the replay stores a new episode, the
-learner publishes a new version, both after a router fault.
+learner publishes a new version, the evaluator stores a new evaluation, both of the first
+after a router fault.
 
 The books, after a quiet settling time and a graceful stop of the actors: every episode an
 actor finished is stored exactly once or still in its spool (lost must be 0); duplicates the
-replay dropped; the published versions never went backwards and came from one learner
+replay dropped (and there are some after a replay freeze); the published versions never went backwards and came from one learner
 identity; every actor ended on a recent version; the actors' memory stayed bounded while the
 learner was frozen; no process was left running. Written to <dir>/chaos.json.
 """
@@ -40,6 +43,7 @@ from tat.bus.lifecycle import rss_mb, stop_on_signals
 from tat.bus.monitor import RunMonitor
 from tat.bus.schemas import SchemaError, Weights, decode
 from tat.bus.session import Keys, payload_of
+from tat.evaluator.results import FILENAME as EVALS_FILENAME
 from tat.learner.checkpoint import published_version
 from tat.run import SMOKE, RunConfig, open_monitor, start_system
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, wait_for
@@ -47,8 +51,20 @@ from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, 
 if TYPE_CHECKING:
     import zenoh
 
-KINDS = ("kill-actor", "kill-server", "kill-replay", "kill-learner", "kill-router", "stall-learner", "cut-router")
+KINDS = ("kill-actor", "kill-server", "kill-replay", "kill-learner", "kill-evaluator", "kill-router", "stall-learner",
+         "stall-replay", "cut-router")
 """Every fault the schedule draws from; each appears at least once when there are enough faults."""
+
+TARGETS = {"kill-replay": "replay", "stall-replay": "replay", "kill-evaluator": "eval", "kill-router": "router",
+           "cut-router": "router"}
+"""The child a fault hits, by kind (the actors' are drawn; the learner's is the rest)."""
+
+
+def freeze_s(config: ChaosConfig, kind: str) -> float | None:
+    """How long a freeze (SIGSTOP, then SIGCONT) holds its target; None for a kill."""
+    return {"stall-learner": config.stall_s, "cut-router": config.cut_s,
+            "stall-replay": config.replay_stall_s}.get(kind)
+
 
 POLL_S = 0.5
 
@@ -66,6 +82,11 @@ class ChaosConfig:
     """How long the learner stays frozen (stall-learner)."""
     cut_s: float = 30.0
     """How long the router stays frozen (cut-router)."""
+    replay_stall_s: float = 8.0
+    """How long the replay stays frozen (stall-replay): less than the sessions' 10 s lease, so
+    its session lives on and what was sent to it waits, and more than the run's resend time
+    (`CHAOS_RUN.resend_after`), so the actors send again what it has not acknowledged: copies
+    it must drop."""
     settle_s: float = 60.0
     """Quiet time after the last fault before the books are closed."""
     recovery_timeout_s: float = 180.0
@@ -78,7 +99,7 @@ class ChaosConfig:
         if self.min_gap_s <= 0 or self.duration_s < self.min_gap_s * (self.faults - 1):
             raise ValueError(f"--duration {self.duration_s:g} s cannot hold {self.faults} faults "
                              f"{self.min_gap_s:g} s apart")
-        for name in ("stall_s", "cut_s", "settle_s", "recovery_timeout_s", "warmup_timeout_s"):
+        for name in ("stall_s", "cut_s", "replay_stall_s", "settle_s", "recovery_timeout_s", "warmup_timeout_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.removesuffix('_s').replace('_', '-')} must be > 0")
 
@@ -122,7 +143,7 @@ def schedule(config: ChaosConfig, actors: list[str]) -> list[Fault]:
     offsets = sorted(rng.uniform(0, spare) for _ in range(config.faults))
     faults = []
     for i, (kind, offset) in enumerate(zip(kinds, offsets)):
-        target = {"kill-replay": "replay", "kill-router": "router", "cut-router": "router"}.get(kind, "learner")
+        target = TARGETS.get(kind, "learner")
         if kind in ("kill-actor", "kill-server"):
             target = rng.choice(actors)
         faults.append(Fault(round(offset + i * config.min_gap_s, 1), kind, target))
@@ -138,6 +159,7 @@ class Books:
         self.run, self.actors = run, actors
         self.store_path = run.root / "replay" / "replay.sqlite3"
         self.checkpoints = run.root / "learner"
+        self.evals_path = run.root / "eval" / EVALS_FILENAME
 
     def stored_ids(self) -> list[str]:
         if not self.store_path.exists():
@@ -153,6 +175,19 @@ class Books:
 
     def stored(self) -> int:
         return len(self.stored_ids())
+
+    def evaluated(self) -> int:
+        """Evaluations the evaluator has stored (`evaluator.results`)."""
+        if not self.evals_path.exists():
+            return 0
+        try:
+            db = sqlite3.connect(f"file:{self.evals_path}?mode=ro", uri=True, timeout=5)
+            try:
+                return int(db.execute("SELECT COUNT(*) FROM evals").fetchone()[0])
+            finally:
+                db.close()
+        except sqlite3.Error:
+            return 0
 
     def finished(self, actor: str) -> list[str]:
         """The actor's ledger, read from outside (a `Spool` would clean up its half-written
@@ -252,7 +287,7 @@ class Chaos:
     def inject(self, fault: Fault, sup: Supervisor) -> None:
         child = next(c for c in sup.children if c.name == fault.target)
         ids = self.books.stored_ids()
-        fault.baseline = {"stored": len(ids), "published": self.books.published()}
+        fault.baseline = {"stored": len(ids), "published": self.books.published(), "evaluated": self.books.evaluated()}
         if fault.kind in ("kill-actor", "kill-server"):
             fault.baseline["boots"] = sorted(self.books.boots(fault.target, self.books.finished(fault.target)))
         if fault.kind == "kill-server":
@@ -264,7 +299,7 @@ class Chaos:
                 os.kill(servers[0], signal.SIGKILL)
         elif fault.kind.startswith("kill-"):
             os.kill(child.proc.pid, signal.SIGKILL)
-        else:  # stall-learner, cut-router
+        else:  # a freeze: stall-learner, stall-replay, cut-router
             os.kill(child.proc.pid, signal.SIGSTOP)
         fault.injected_s = self.now()
         self.say(f"{fault.kind} {fault.target} (pid {child.proc.pid})")
@@ -288,8 +323,10 @@ class Chaos:
         if fault.kind in ("kill-actor", "kill-server"):
             boots = self.books.boots(fault.target, self.books.stored_ids())
             return bool(boots - set(b["boots"]))
-        if fault.kind == "kill-replay":
+        if fault.kind in ("kill-replay", "stall-replay"):
             return self.books.stored() > b["stored"]
+        if fault.kind == "kill-evaluator":
+            return self.books.evaluated() > b["evaluated"]
         if fault.kind in ("kill-learner", "stall-learner"):
             return self.books.published() > b["published"]
         return self.books.stored() > b["stored"] and self.books.published() > b["published"]  # the router
@@ -321,16 +358,16 @@ class Chaos:
                 fault = pending.pop(0)
                 self.inject(fault, sup)
                 open_faults.append(fault)
-                if fault.kind in ("stall-learner", "cut-router"):
+                if freeze_s(c, fault.kind) is not None:
                     frozen.add(fault.target)
             for fault in open_faults:
-                hold = c.stall_s if fault.kind == "stall-learner" else c.cut_s
-                if fault.target in frozen and fault.resumed_s is None and fault.kind in ("stall-learner", "cut-router") \
+                hold = freeze_s(c, fault.kind)
+                if hold is not None and fault.target in frozen and fault.resumed_s is None \
                         and self.now() - fault.injected >= hold:
                     self.resume(fault, sup)
                     frozen.discard(fault.target)
             for fault in list(open_faults):
-                if fault.kind in ("stall-learner", "cut-router") and fault.resumed_s is None:
+                if freeze_s(c, fault.kind) is not None and fault.resumed_s is None:
                     continue
                 if self.recovered(fault):
                     fault.recovered_s = self.now()
@@ -403,6 +440,8 @@ def judge(report: dict, chaos: Chaos) -> dict[str, bool]:
         "every kind of fault was injected": kinds_done == set(KINDS) or len(report["faults"]) < len(KINDS),
         "no episode was lost": b["lost"] == 0 and b["episodes_finished"] > 0,
         "no episode was stored twice": b["stored_twice"] == 0,
+        "the replay dropped the copies its freeze provoked": b["duplicates_dropped_by_the_replay"] > 0 or not any(
+            f["kind"] == "stall-replay" and f["injected_s"] is not None for f in report["faults"]),
         "versions never went backwards": not b["versions_backwards"],
         "one learner identity": len(b["learner_identities"]) == 1,
         "every actor ended on a recent version": len(b["actors_playing"]) == len(chaos.actors) and all(
@@ -495,7 +534,9 @@ def print_report(report: dict) -> None:
 
 # === CLI ==============================================================================
 
-CHAOS_RUN = replace(SMOKE, run="chaos", eval_episodes=2, secure=True)
+CHAOS_RUN = replace(SMOKE, run="chaos", eval_episodes=2, secure=True, resend_after=3.0)
+"""The smoke run, with access control, and actors that resend after 3 s instead of 10 (see
+`ChaosConfig.replay_stall_s`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -512,6 +553,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="how long the learner stays frozen (default %(default)s)")
     p.add_argument("--cut", type=float, default=d.cut_s, metavar="S",
                    help="how long the router stays frozen (default %(default)s)")
+    p.add_argument("--replay-stall", type=float, default=d.replay_stall_s, metavar="S",
+                   help="how long the replay stays frozen (default %(default)s; keep it between the actors' "
+                        f"resend time, {CHAOS_RUN.resend_after:g} s, and the sessions' 10 s lease)")
     p.add_argument("--settle", type=float, default=d.settle_s, metavar="S",
                    help="quiet seconds after the last fault before the books (default %(default)s)")
     p.add_argument("--dir", type=Path, default=None, help="where the run lives (default: a new temporary folder)")
@@ -521,7 +565,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def _chaos(args: argparse.Namespace) -> int:
     try:
         config = ChaosConfig(seed=args.seed, faults=args.faults, duration_s=args.duration, min_gap_s=args.min_gap,
-                             stall_s=args.stall, cut_s=args.cut, settle_s=args.settle)
+                             stall_s=args.stall, cut_s=args.cut,
+                             replay_stall_s=args.replay_stall, settle_s=args.settle)
     except ValueError as exc:
         print(f"tat chaos: {exc}", file=sys.stderr)
         return 2

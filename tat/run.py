@@ -81,6 +81,7 @@ class RunConfig:
     fast_fraction: float = default_of(ActorConfig, "fast_fraction")
     fast_nodes: int = default_of(ActorConfig, "fast_nodes")
     max_time: float = default_of(ActorConfig, "max_time")
+    resend_after: float = default_of(ActorConfig, "retry_after_s")
     network: str = default_of(LearnerConfig, "network")
     schedule: str = default_of(LearnerConfig, "schedule")
     replay_ratio: float = default_of(LearnerConfig, "replay_ratio")
@@ -201,6 +202,7 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("root_selection", ActorConfig, "root_selection"), ("fast_fraction", ActorConfig, "fast_fraction"),
     ("fast_nodes", ActorConfig, "fast_nodes"),
     ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
+    ("resend_after", ActorConfig, "retry_after_s"),
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
     ("replay_ratio", LearnerConfig, "replay_ratio"), ("publish_every", LearnerConfig, "publish_every"),
     ("weights_average", LearnerConfig, "weights_average"), ("value_mix", LearnerConfig, "value_mix"),

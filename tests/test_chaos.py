@@ -1,7 +1,7 @@
 """The chaos suite, short: `tat chaos` with one fault of every kind, on the real system.
 
 `make chaos` runs the long schedule (docs/reliability.md); this is the bounded version that
-`make test` runs: seven faults over two minutes, and the books must balance."""
+`make test` runs: nine faults over two minutes, and the books must balance."""
 from __future__ import annotations
 
 import json
@@ -42,6 +42,7 @@ def test_the_system_survives_one_fault_of_every_kind_and_loses_nothing(tmp_path:
     assert all(f["recovery_s"] is not None and f["recovery_s"] >= 0 for f in report["faults"])
     books = report["books"]
     assert books["lost"] == 0 and books["stored_twice"] == 0 and books["episodes_finished"] > 10
+    assert books["duplicates_dropped_by_the_replay"] > 0  # the replay's freeze made the actors send copies
     assert books["stored_from_the_ledgers"] + books["still_spooled"] >= books["episodes_finished"]
     assert len(books["learner_identities"]) == 1 and books["learner_starts"] >= 2  # killed once, so started twice
     assert not report["left_running"]

@@ -150,6 +150,53 @@ def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> No
     assert set(ids) == {f"spooler.{report['boot']}.{i}" for i in range(1, count + 1)}
 
 
+@pytest.mark.slow
+def test_a_frozen_replay_drops_the_copies_it_is_sent_meanwhile(tmp_path: Path) -> None:
+    """SIGSTOP of the replay for 3 s, under the sessions' 10 s lease: what the actor sends
+    waits, and it sends copies of what is unacknowledged (resend after 0.5 s). Once let go,
+    the replay stores each episode once and counts the copies it dropped."""
+    import zenoh
+
+    from tat.bus.monitor import RunMonitor
+    from tat.bus.session import Keys, make_config
+
+    count = 120
+    port = free_port()
+    router = start_router(port, tmp_path / "router.log")
+    store = tmp_path / "store"
+    replay = _replay(store, port, tmp_path / "replay.log")
+    session = zenoh.open(make_config([endpoint(port)], [], mode="client"))
+    monitor = RunMonitor(session, Keys("crash"))
+    publisher = None
+    try:
+        wait_until(lambda: "ready" in (tmp_path / "replay.log").read_text(), 15, "the replay")
+        publisher = subprocess.Popen(
+            [PYTHON, str(HERE / "support" / "bus.py"), "publish", "--connect", endpoint(port), "--run", "crash",
+             "--actor", "spooler", "--spool", str(tmp_path / "spool"), "--count", str(count),
+             "--interval", "0.02", "--retry-after", "0.5", "--timeout", "40"],
+            stdout=subprocess.PIPE, stderr=open(tmp_path / "publisher.log", "wb"))
+        wait_until(lambda: _count(store) >= 20, 20, "20 episodes stored")
+        replay.send_signal(signal.SIGSTOP)
+        time.sleep(3.0)
+        assert _count(store) < count, "the freeze must happen mid-stream"
+        replay.send_signal(signal.SIGCONT)
+        out, _ = publisher.communicate(timeout=45)
+        assert publisher.returncode == 0, (tmp_path / "publisher.log").read_text()
+        assert json.loads(out)["pending"] == 0
+        wait_until(lambda: monitor.value("replay", "replay/duplicates", 0.0) > 0, 10, "the copies counted")
+    finally:
+        if publisher and publisher.poll() is None:
+            publisher.kill()
+        replay.send_signal(signal.SIGCONT)
+        monitor.close()
+        session.close()
+        assert stop(replay) == 0
+        stop(router)
+    with sqlite3.connect(store / FILENAME) as db:
+        ids = [r[0] for r in db.execute("SELECT id FROM episodes ORDER BY seq")]
+    assert len(ids) == count == len(set(ids))
+
+
 def test_a_full_spool_pauses_the_sender_until_acks_make_room(tmp_path: Path) -> None:
     import threading
 
@@ -205,7 +252,7 @@ def test_an_actor_claims_its_spool_and_a_free_one_lives_on(tmp_path: Path) -> No
     Spool(tmp_path / "host-1").write("host-1.b.1", b"left unacknowledged")
     proc = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom pathlib import Path\n"
                              "from tat.actor.spool import claim_spool\n"
-                             "claim_spool(Path(sys.argv[1]), 'host-1', str)\nprint('held', flush=True)\n"
+                             "claim_spool(Path(sys.argv[1]), None, str)\nprint('held', flush=True)\n"
                              "time.sleep(60)", str(tmp_path)], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "held"
@@ -220,3 +267,15 @@ def test_an_actor_claims_its_spool_and_a_free_one_lives_on(tmp_path: Path) -> No
     assert claim_spool(tmp_path, None, lambda: "host-4").actor_id == "host-2"
     os.close(held.fd)
     assert claim_spool(tmp_path, "actor-0", lambda: "unused").directory == tmp_path / "actor-0"
+
+
+def test_an_actor_without_an_id_never_takes_a_named_actors_spool(tmp_path: Path) -> None:
+    """`tat run`'s actor-0 is down (being restarted) with episodes unacknowledged: an id-less
+    actor on the same spool root makes a new spool instead of taking actor-0's."""
+    named = claim_spool(tmp_path, "actor-0", lambda: "unused")
+    Spool(named.directory).write("actor-0.b.1", b"left unacknowledged")
+    os.close(named.fd)  # the process ended: the lock is free
+    idless = claim_spool(tmp_path, None, lambda: "host-1")
+    assert idless.actor_id == "host-1" and Spool(idless.directory).ids() == []
+    back = claim_spool(tmp_path, "actor-0", lambda: "unused")
+    assert Spool(back.directory).ids() == ["actor-0.b.1"]
