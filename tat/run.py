@@ -377,7 +377,8 @@ RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 --dashboard, which a resume may change, are `tat run`'s alone)."""
 RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
              "publish_every", "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
-             "root_selection", "fast_fraction", "fast_nodes", "eval_episodes", "max_time", "seed", "secure")
+             "root_selection", "fast_fraction", "fast_nodes", "eval_episodes", "max_time", "resend_after", "seed",
+             "secure")
 """Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})
 """Settings a resumed run may change; every other one is the run's, kept in run.json."""
