@@ -131,7 +131,7 @@ class ActorConfig:
     """Simulations of a fast move."""
     root_selection: str = option(SearchConfig.root_selection, choices=ROOTS)
     """Root selection: uct (the thesis: UCT, Dirichlet noise, visit-count targets) or gumbel
-    (sequential halving over Gumbel-sampled actions, completed-q targets; Danihelka et al. 2022)."""
+    (sequential halving over Gumbel-sampled actions, completed-q targets: Gumbel AlphaZero, ICLR 2022)."""
     actor_id: str = field(default_factory=default_actor_id)
     """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
     run: str = "default"
@@ -170,3 +170,9 @@ class ActorConfig:
                            fast_nodes=self.fast_nodes)
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")
+
+    def search_config(self) -> SearchConfig:
+        """The search this actor's agent plays with (EXPI or EXPIRE, at its settings)."""
+        return (expire if self.agent == "expire" else expi)(
+            nodes_per_move=self.nodes, rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
+            root_selection=self.root_selection, fast_fraction=self.fast_fraction, fast_nodes=self.fast_nodes)

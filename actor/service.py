@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tat.actor.config import ActorConfig, expi, expire
+from tat.actor.config import ActorConfig
 from tat.actor.episodes import to_episode
 from tat.actor.leaf import NetworkEvaluator
 from tat.actor.dqn_play import play_dqn
@@ -212,9 +212,7 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
     """EXPI/EXPIRE self-play: K searches, one network call per round."""
 
     config = service.config
-    search_config = (expire if config.agent == "expire" else expi)(
-        nodes_per_move=config.nodes, rollout_weight=config.rollout_weight, rollout_policy=config.rollout_policy,
-        root_selection=config.root_selection, fast_fraction=config.fast_fraction, fast_nodes=config.fast_nodes)
+    search_config = config.search_config()
     links = [TatLink(address) for _ in range(config.games)]
     rng = np.random.default_rng(config.seed)
     try:

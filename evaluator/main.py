@@ -7,7 +7,9 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from tat.actor.config import ActorConfig
 from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 from tat.bus.options import add_options, values
 from tat.bus.schemas import SchemaError
@@ -21,9 +23,15 @@ from tat.evaluator.results import COLUMNS, EvalRecord, ResultStore, format_table
 from tat.net.weights import Networks
 from tat.sim.launcher import ServerConfig, TatServer
 
+if TYPE_CHECKING:
+    from tat.net.network import Inference
+
 OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "heartbeat_s", "id")
 """The EvalConfig fields that are `tat eval`'s options (`tat.bus.options`); --store, which
 --report takes several of, is its own."""
+SEARCH_OPTIONS = ("agent", "nodes", "rollout_weight", "rollout_policy", "root_selection")
+"""The ActorConfig fields that say, with `--weights X --with-search`, which search to add
+(the actor's own options and defaults: the agent as `tat run` plays it)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -54,6 +62,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="--report: print JSON (records and summary) instead")
     p.add_argument("--csv", action="store_true", help="--report: print CSV (one row per version) instead")
     add_options(p, EvalConfig, OPTIONS)
+    searched = p.add_argument_group(
+        "the agent as it is played (with --weights)",
+        "--with-search also plays the network plus the actor's search on the same episodes' seeds "
+        "(`tat.evaluator.searched`: two fresh servers with one --seed, root noise off); the options below "
+        "are the actor's, with its defaults")
+    searched.add_argument("--with-search", action="store_true",
+                          help="--weights: also play the same seeds with the search and print both")
+    add_options(searched, ActorConfig, SEARCH_OPTIONS)
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     p.set_defaults(func=run)
@@ -136,8 +152,9 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
 
 
 def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_time: float | None,
-                  seed: int | None) -> int:
-    """`tat eval --weights`: one kept version (or a weights file), played greedily on a private server."""
+                  seed: int | None, search: ActorConfig | None = None, as_json: bool = False) -> int:
+    """`tat eval --weights`: one kept version (or a weights file), played greedily on a private
+    server; with `search`, also with the search on the same episodes' seeds."""
 
 
     try:
@@ -157,11 +174,42 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
     except WeightsMismatch as exc:
         print(f"tat eval --weights: {exc}", file=sys.stderr)
         return 1
+    heading = f"version {weights.version} ({name}, {weights.train_time / 60:.0f} training minutes)"
+    if search is not None:
+        return evaluate_with_search(inference, search, heading, weights.version, episodes, dt, max_time, seed, as_json)
     with TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time)) as server:
         returns, moves = play_greedy(inference, server.address, episodes)
     half = ci95(float(returns.std()), len(returns))
-    print(f"version {weights.version} ({name}, {weights.train_time / 60:.0f} training minutes): mean return "
-          f"{returns.mean():.2f} s ± {half:.2f} (95%) over {len(returns)} network-only episodes, {moves} moves")
+    if as_json:
+        print(json.dumps({"version": weights.version, "network": {
+            "mean": float(returns.mean()), "std": float(returns.std()), "ci95": half, "episodes": len(returns),
+            "moves": moves}}))
+        return 0
+    print(f"{heading}: mean return {returns.mean():.2f} s ± {half:.2f} (95%) over {len(returns)} network-only "
+          f"episodes, {moves} moves")
+    return 0
+
+
+def evaluate_with_search(inference: Inference, search: ActorConfig, heading: str, version: int, episodes: int,
+                         dt: float | None, max_time: float | None, seed: int | None, as_json: bool) -> int:
+    """Both metrics on the same seeds (`tat.evaluator.searched.same_seeds`), printed."""
+    import secrets
+
+    from tat.evaluator.searched import same_seeds
+
+    seed = secrets.randbits(63) if seed is None else seed  # one seed for both servers, said below
+    if not as_json:
+        print(f"{heading}: {episodes} episodes each, network alone then with {search.agent} at M = {search.nodes} "
+              f"(rollout weight {search.rollout_weight:g}, {search.root_selection} root), seed {seed} ...",
+              file=sys.stderr, flush=True)
+    result = same_seeds(inference, search.search_config(), episodes, seed, dt, max_time)
+    if as_json:
+        print(json.dumps({"version": version, "agent": search.agent, **result.to_dict()}))
+        return 0
+    for label, r in (("network alone", result.network), (f"with search, M = {result.nodes}", result.searched)):
+        print(f"  {label:24} {r.mean:6.2f} s ± {r.ci95:.2f} (95%, std {r.std:.2f}) over {r.episodes} episodes, "
+              f"{r.moves} moves")
+    print(f"  the search adds {result.searched.mean - result.network.mean:+.2f} s on the same seeds (seed {seed})")
     return 0
 
 
@@ -171,9 +219,20 @@ def run(args: argparse.Namespace) -> int:
     if args.weights is not None:
         if len(args.store) != 1:
             raise SystemExit("tat eval --weights: one --store")
-        return evaluate_once(args.store[0], args.weights, args.episodes, args.dt, args.max_time, args.seed)
+        search = None
+        if args.with_search:
+            try:
+                search = ActorConfig(**values(args, ActorConfig, SEARCH_OPTIONS))
+            except ValueError as exc:
+                raise SystemExit(f"tat eval --with-search: {exc}") from None
+            if search.agent == "dqn":
+                raise SystemExit("tat eval --with-search: the search needs --agent expi or expire (DQN has none)")
+        return evaluate_once(args.store[0], args.weights, args.episodes, args.dt, args.max_time, args.seed,
+                             search, args.json)
+    if args.with_search:
+        raise SystemExit("tat eval: --with-search only with --weights")
     if len(args.store) != 1 or args.plot or args.json or args.csv:
-        raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report")
+        raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report or --weights")
     args.store = args.store[0]
 
     configure_logging(args.verbose)

@@ -113,3 +113,30 @@ def test_eval_plays_a_kept_version_once(tmp_path: Path) -> None:
     assert "over 4 network-only episodes" in done.stdout
     missing = subprocess.run([*cli, "9"], capture_output=True, text=True, timeout=60)
     assert missing.returncode == 1 and missing.stderr.startswith("tat eval --weights: no kept weights")
+
+
+def test_eval_with_search_plays_both_agents_on_the_same_seeds(tmp_path: Path) -> None:
+    """`tat eval --weights best --with-search`: the network alone and with the actor's search,
+    each on a fresh server with one seed. Its network-alone half is exactly the thesis's metric
+    on that seed (`tat eval --weights best --seed 3`), and the whole is reproducible."""
+    store = tmp_path / "eval"
+    KeptWeights(store).consider(_weights(2, 7), 30.0)
+    base = [sys.executable, "-m", "tat.cli", "eval", "--store", str(store), "--episodes", "3", "--max-time", "120",
+            "--weights", "best", "--json"]
+    search = ["--with-search", "--nodes", "6", "--rollout-weight", "0.5"]
+
+    def run(*extra: str) -> dict:
+        done = subprocess.run([*base, *extra], capture_output=True, text=True, timeout=150)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return json.loads(done.stdout)
+
+    alone = run("--seed", "3")
+    both = run("--seed", "3", *search)
+    assert both["seed"] == 3 and both["nodes"] == 6 and both["agent"] == "expire" and both["version"] == 2
+    assert both["network"] == alone["network"]  # the same worlds as the thesis's metric
+    searched = both["searched"]
+    assert searched["episodes"] == 3 and 0 < searched["mean"] < 120.0 and searched["moves"] >= 3  # the base fell
+    assert searched["std"] > 0 and both["network"]["std"] > 0  # three different worlds, each played out
+    assert run("--seed", "3", *search) == both  # one seed, the same games
+    refused = subprocess.run([*base[:-3], "--with-search"], capture_output=True, text=True, timeout=60)
+    assert refused.returncode != 0 and "--with-search only with --weights" in refused.stderr

@@ -1,0 +1,90 @@
+"""The agent as it is played beside the thesis's metric, on the same episodes' seeds.
+
+The thesis's metric (§8.3, `tat.evaluator.service.play_greedy`) plays the network alone.
+Self-play adds the search, so its returns tell what the agent is worth as it plays, but its
+episodes are other worlds with root noise on. `same_seeds` plays both on two fresh
+tat-servers given one seed: connection k of a seeded server always gets the k-th random
+stream (docs/protocol.md, "Streams"), and both open their N connections in the same order,
+so episode k of each starts from the same stream. The worlds then part as the two agents
+act differently (and the search draws from its connection's stream as it simulates), which
+is what a comparison on common seeds means here. The search is the actor's
+(`tat.actor.selfplay.BatchedSearch`, one batched network call per round for the N games),
+with the root's Dirichlet noise off and every move searched fully: the agent at its best,
+not at its most exploratory.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from tat.actor.config import SearchConfig
+from tat.actor.leaf import NetworkEvaluator
+from tat.actor.link import TatLink
+from tat.actor.selfplay import BatchedSearch
+from tat.dashboard.evals import ci95
+from tat.evaluator.service import play_greedy
+from tat.net.network import Inference
+from tat.sim.launcher import ServerConfig, TatServer
+
+
+def as_evaluated(search: SearchConfig) -> SearchConfig:
+    """The self-play search without its exploration: no root noise, no fast moves."""
+    return replace(search, dirichlet_epsilon=0.0, temperature=0.0, fast_fraction=0.0)
+
+
+def play_searched(inference: Inference, address: tuple[str, int], episodes: int, search: SearchConfig,
+                  rng_seed: int) -> tuple[np.ndarray, int]:
+    """(return of each of `episodes` episodes played with the search on the server at
+    `address`, one game per connection, opened in order; moves played)."""
+    links = [TatLink(address) for _ in range(episodes)]
+    try:
+        batched = BatchedSearch(links, NetworkEvaluator(inference), search, np.random.default_rng(rng_seed))
+        trajectories = batched.play(episodes)
+    finally:
+        for link in links:
+            link.close()
+    return np.array([t.total_return for t in trajectories]), sum(len(t.actions) for t in trajectories)
+
+
+@dataclass(frozen=True)
+class Returns:
+    """One agent's episodes: mean, standard deviation and 95% interval of the returns."""
+
+    mean: float
+    std: float
+    ci95: float
+    episodes: int
+    moves: int
+
+    @classmethod
+    def of(cls, returns: np.ndarray, moves: int) -> Returns:
+        std = float(returns.std())
+        return cls(float(returns.mean()), std, ci95(std, len(returns)), len(returns), moves)
+
+
+@dataclass(frozen=True)
+class SameSeeds:
+    seed: int
+    network: Returns
+    """The network alone, greedy (the thesis's metric)."""
+    searched: Returns
+    """The network plus the search (`as_evaluated`)."""
+    nodes: int
+
+    def to_dict(self) -> dict:
+        return {"seed": self.seed, "nodes": self.nodes, "network": vars(self.network), "searched": vars(self.searched)}
+
+
+def same_seeds(inference: Inference, search: SearchConfig, episodes: int, seed: int,
+               dt: float | None = None, max_time: float | None = None) -> SameSeeds:
+    """Both metrics of one network, each on a fresh tat-server seeded with `seed`."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, not {episodes}")
+    server = ServerConfig(dt=dt, seed=seed, max_time=max_time)
+    with TatServer(server) as greedy_server:
+        greedy, greedy_moves = play_greedy(inference, greedy_server.address, episodes)
+    with TatServer(server) as search_server:
+        searched, searched_moves = play_searched(inference, search_server.address, episodes, as_evaluated(search), seed)
+    return SameSeeds(seed, Returns.of(greedy, greedy_moves), Returns.of(searched, searched_moves),
+                     search.nodes_per_move)
