@@ -16,6 +16,11 @@ leg.json: the wall-clock seconds spent and whether it is done), and at the end r
 (every number), results.md (the table) and compare.png (the plot). An interrupted
 comparison continues where it stopped: done legs are kept, a leg cut short resumes from its
 checkpoint and store for the rest of its budget.
+
+After the legs, each search agent's best version (the one its evaluator kept) is also played
+as the agent plays it, network plus search at the leg's settings, on the same episodes' seeds
+as the network alone (`tat eval --with-search`, `tat.evaluator.searched`): the table shows
+what the search adds. Each leg's answer is kept in its searched.json.
 """
 from __future__ import annotations
 
@@ -50,6 +55,7 @@ from tat.supervise import Child, GiveUp, Keeper, Supervisor
 
 SETTINGS_FILE = "compare.json"
 LEG_FILE = "leg.json"
+SEARCHED_FILE = "searched.json"
 RESULTS_JSON, RESULTS_TABLE, RESULTS_PLOT = "results.json", "results.md", "compare.png"
 SHARED_FLAGS = ("actors", "games", "nodes", "network", "schedule", "replay_ratio", "publish_every",
                 "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
@@ -99,6 +105,9 @@ class CompareConfig:
     """Seconds the evaluator may take, after a leg's budget, to evaluate its newest version."""
     variants: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
     """(name, the RunConfig settings it changes) of each variant; none: every agent as `shared`."""
+    search_episodes: int | None = None
+    """Episodes of each search leg's best version played with and without its search on the
+    same seeds (None: as many as --eval-episodes; 0: none)."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -125,6 +134,8 @@ class CompareConfig:
             problems.append(f"--seeds must be at least 1, not {self.seeds}")
         if self.drain_s < 0:
             problems.append(f"--drain must be at least 0, not {self.drain_s:g}")
+        if self.search_episodes is not None and self.search_episodes < 0:
+            problems.append(f"--search-episodes must be at least 0, not {self.search_episodes}")
         if problems:
             raise RunSettingsError("; ".join(problems))
 
@@ -147,12 +158,18 @@ class CompareConfig:
         return replace(self.shared, **settings, agent=leg.agent, run=leg.name, directory=leg.directory,
                        seed=leg.seed, actors=actors, dashboard=dashboard, secure=False)
 
+    @property
+    def searched_episodes(self) -> int:
+        return self.shared.eval_episodes if self.search_episodes is None else self.search_episodes
+
     def to_dict(self) -> dict[str, Any]:
         shared = {name: getattr(self.shared, name) for name in SHARED_FLAGS}
         doc: dict[str, Any] = {"budget_s": self.budget_s, "agents": list(self.agents), "seeds": self.seeds,
                                "side_by_side": self.side_by_side, "shared": shared}
         if self.variants:
             doc["variants"] = {name: dict(settings) for name, settings in self.variants}
+        if self.search_episodes is not None:  # absent: the default (and comparisons from before it existed)
+            doc["search_episodes"] = self.search_episodes
         return doc
 
 
@@ -416,7 +433,53 @@ def run_comparison(config: CompareConfig, stop: threading.Event) -> int:
                 for r in runs:
                     if not r.finished:
                         r.stop()
+    for leg in legs:
+        if not search_best(config, leg, stop):
+            print(f"{stamp()}stopped while {leg.name}'s best version was played with its search", flush=True)
+            return 1
     return 0
+
+
+def search_best(config: CompareConfig, leg: Leg, stop: threading.Event) -> bool:
+    """Play `leg`'s best version with and without its search on the same seeds, once (its
+    searched.json); False if `stop` came first. A leg without a kept version, or whose
+    play fails, is said and left out of that column."""
+    path = leg.directory / SEARCHED_FILE
+    episodes = config.searched_episodes
+    if leg.agent == "dqn" or episodes == 0 or path.exists():
+        return True
+    run = config.leg_config(leg, None)
+    command = [sys.executable, "-m", "tat.cli", "eval", "--store", str(leg.directory / "eval"), "--weights", "best",
+               "--episodes", str(episodes), "--max-time", str(run.max_time), "--seed", str(leg.seed), "--json",
+               "--with-search", "--agent", leg.agent, "--nodes", str(run.nodes),
+               "--rollout-weight", str(run.rollout_weight), "--rollout-policy", str(run.rollout_policy),
+               "--root-selection", run.root_selection]
+    print(f"{stamp()}{leg.name}: its best version, {episodes} episodes with its search (M = {run.nodes}) and "
+          "without, on the same seeds …", flush=True)
+    began = time.monotonic()
+    log = leg.directory / "logs" / "searched.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as err:
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=err, text=True)
+        while proc.poll() is None:
+            if stop.wait(POLL_S):
+                proc.terminate()
+                proc.wait(30)
+                return False
+        out = proc.stdout.read() if proc.stdout else ""
+    try:
+        result = json.loads(out.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        result = None
+    if proc.returncode != 0 or result is None:
+        tail = log.read_text().strip().splitlines()[-1:] or ["(no output)"]
+        print(f"{stamp()}{leg.name}: not played with its search (exit {proc.returncode}): {tail[0]}",
+              file=sys.stderr, flush=True)
+        return True
+    write_atomically(path, json.dumps(result, indent=1) + "\n")
+    print(f"{stamp()}{leg.name}: version {result['version']}: {result['network']['mean']:.1f} s alone, "
+          f"{result['searched']['mean']:.1f} s with its search ({time.monotonic() - began:.0f} s)", flush=True)
+    return True
 
 
 # === Results ============================================================================
@@ -431,6 +494,8 @@ class LegResult:
     episodes: int
     records: list[EvalRecord]
     selfplay: dict[int, SelfPlay]
+    searched: dict[str, Any] | None = None
+    """The best version with and without its search on the same seeds (`search_best`)."""
 
 
 def leg_result(leg: Leg) -> LegResult:
@@ -438,8 +503,12 @@ def leg_result(leg: Leg) -> LegResult:
         games = selfplay_returns(leg.directory / "replay")
     except FileNotFoundError:
         games = {}
+    try:
+        searched = json.loads((leg.directory / SEARCHED_FILE).read_text())
+    except (OSError, ValueError):
+        searched = None
     return LegResult(leg.agent, leg.seed, leg.name, leg.label, float(leg.progress().get("elapsed_s", 0.0)),
-                     sum(g.episodes for g in games.values()), eval_records(leg), games)
+                     sum(g.episodes for g in games.values()), eval_records(leg), games, searched)
 
 
 def pooled(values: list[tuple[float, float, int]]) -> tuple[float, float]:
@@ -480,6 +549,10 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
     updates = [(leg.records[-1].train_time, leg.records[-1].version) for leg in evaluated]
     row["train_s_per_version"] = (sum(t for t, _ in updates) / sum(v for _, v in updates)
                                   if updates and sum(v for _, v in updates) > 0 else None)
+    searched = [leg.searched for leg in legs if leg.searched]
+    for key in ("network", "searched"):
+        row[f"same_seeds_{key}"], row[f"same_seeds_{key}_ci"] = pooled(
+            [(s[key]["mean"], s[key]["std"], s[key]["episodes"]) for s in searched]) if searched else (None, None)
     if not evaluated:
         row.update(final=None, final_ci=None, best=None, best_ci=None, best_versions=[], versions=0,
                    **{f"minutes_to_{m:g}": [None] * len(legs) for m in MARKS})
@@ -504,17 +577,24 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
             return "-"
         return f"{value:.1f} ± {ci:.1f}" if ci is not None else f"{value:.1f}"
 
+    def same_seeds(r: dict[str, Any]) -> str:
+        if r.get("same_seeds_searched") is None:
+            return "-"
+        return (f"{seconds(r['same_seeds_network'], r['same_seeds_network_ci'])} / "
+                f"{seconds(r['same_seeds_searched'], r['same_seeds_searched_ci'])}")
+
     def minutes(values: list[float | None]) -> str:
         return " / ".join("not reached" if v is None else f"{v:.1f} min" for v in values)
 
     head = ("agent", "seeds", "episodes", "s per episode", "training s per version", "final return (s, 95%)",
-            "best return (s, 95%)", f"self-play, last {SELFPLAY_VERSIONS} versions (s, 95%)",
+            "best return (s, 95%)", "best version, same seeds: network alone / with search (s, 95%)",
+            f"self-play, last {SELFPLAY_VERSIONS} versions (s, 95%)",
             *(f"time to {m:g} s" for m in MARKS))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = (r["agent"], str(r["seeds"]), str(r["episodes"]), seconds(r["s_per_episode"]),
                  seconds(r["train_s_per_version"]), seconds(r["final"], r["final_ci"]),
-                 seconds(r["best"], r["best_ci"]), seconds(r["selfplay"], r["selfplay_ci"]),
+                 seconds(r["best"], r["best_ci"]), same_seeds(r), seconds(r["selfplay"], r["selfplay_ci"]),
                  *(minutes(r[f"minutes_to_{m:g}"]) for m in MARKS))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -543,7 +623,8 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
                   "episodes": r.episodes,
                   "summary": summarise(r.records).to_dict() if r.records else None,
                   "evaluations": [dataclasses.asdict(e) for e in r.records],
-                  "selfplay": [dataclasses.asdict(g) for g in sorted(r.selfplay.values(), key=lambda g: g.version)]}
+                  "selfplay": [dataclasses.asdict(g) for g in sorted(r.selfplay.values(), key=lambda g: g.version)],
+                  "same_seeds": r.searched}
                  for r in results]}
     out = config.directory
     paths = {"json": out / RESULTS_JSON, "table": out / RESULTS_TABLE, "plot": out / RESULTS_PLOT}
@@ -585,6 +666,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--drain", type=float, default=CompareConfig.drain_s, metavar="SECONDS",
                    help="after a leg's budget, how long its evaluator may take for the newest version "
                         "(default %(default)s)")
+    p.add_argument("--search-episodes", type=int, default=None, metavar="N",
+                   help="after the legs, each search leg's best version plays N episodes with its search and "
+                        "N without, on the same seeds (default: --eval-episodes; 0: not)")
     p.add_argument("--port", type=int, default=RunConfig.port,
                    help="the shared router's port on 127.0.0.1 (default %(default)s)")
     p.add_argument("--dashboard", default=RunConfig.dashboard, metavar="HOST:PORT",
@@ -599,7 +683,7 @@ def config_from_args(args: argparse.Namespace) -> CompareConfig:
                          agents=tuple(a.strip() for a in args.agents.split(",") if a.strip()),
                          seeds=args.seeds, side_by_side=args.side_by_side, shared=shared,
                          directory=args.compare_dir, drain_s=args.drain,
-                         variants=tuple(parse_variant(v) for v in args.variant))
+                         variants=tuple(parse_variant(v) for v in args.variant), search_episodes=args.search_episodes)
 
 
 def saved_config(directory: Path) -> CompareConfig:
@@ -612,7 +696,7 @@ def saved_config(directory: Path) -> CompareConfig:
         variants = tuple((name, tuple(sorted(settings.items()))) for name, settings in doc.get("variants", {}).items())
         return CompareConfig(budget_s=float(doc["budget_s"]), agents=tuple(doc["agents"]), seeds=int(doc["seeds"]),
                              side_by_side=bool(doc["side_by_side"]), shared=shared, directory=directory,
-                             variants=variants)
+                             variants=variants, search_episodes=doc.get("search_episodes"))
     except (KeyError, TypeError, ValueError) as exc:
         raise RunSettingsError(f"{directory / SETTINGS_FILE} cannot be used ({exc})") from None
 

@@ -137,7 +137,9 @@ def test_a_row_from_known_evaluations() -> None:
     games = {v: SelfPlay(v, n, m, 2.0) for v, n, m in ((0, 40, 26.0), (1, 30, 33.0), (2, 20, 39.0), (3, 10, 41.0))}
     legs = [LegResult("expire", 1, "expire-s1", "expire", 600.0, 100,
                       [record("expire-s1", 0, 26.0, 0.0), record("expire-s1", 1, 31.0, 4.0),
-                       record("expire-s1", 2, 38.0, 8.0), record("expire-s1", 3, 35.0, 9.0)], games),
+                       record("expire-s1", 2, 38.0, 8.0), record("expire-s1", 3, 35.0, 9.0)], games,
+                      {"version": 2, "network": {"mean": 37.0, "std": 4.0, "episodes": 50},
+                       "searched": {"mean": 45.0, "std": 6.0, "episodes": 50}}),
             LegResult("expire", 2, "expire-s2", "expire", 600.0, 50,
                       [record("expire-s2", 0, 25.0, 0.0), record("expire-s2", 2, 29.0, 10.0)], {})]
     row = agent_row("expire", legs)
@@ -151,8 +153,12 @@ def test_a_row_from_known_evaluations() -> None:
     assert row["selfplay"] == pytest.approx((30 * 33.0 + 20 * 39.0 + 10 * 41.0) / 60)
     spread = math.sqrt((30 * (4 + 33.0 ** 2) + 20 * (4 + 39.0 ** 2) + 10 * (4 + 41.0 ** 2)) / 60 - row["selfplay"] ** 2)
     assert row["selfplay_ci"] == pytest.approx(1.96 * spread / math.sqrt(60))
+    # the best version with and without its search on the same seeds: only seed 1 was played so
+    assert row["same_seeds_network"] == 37.0 and row["same_seeds_searched"] == 45.0
+    assert row["same_seeds_searched_ci"] == pytest.approx(1.96 * 6.0 / math.sqrt(50))
     table = format_rows([row])
     assert "| expire | 2 | 150 |" in table and "4.0 min / not reached" in table and "32.0 ±" in table
+    assert "37.0 ± 1.1 / 45.0 ± 1.7" in table
     empty = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", "dqn", 60.0, 0, [], {})])
     assert empty["final"] is None and empty["selfplay"] is None and "| dqn | 1 | 0 | - |" in format_rows([empty])
 
@@ -217,9 +223,20 @@ def check_results(directory: Path, agents: tuple[str, ...], budget_s: float) -> 
         times = [r.train_time for r in stored]
         assert times == sorted(times) and times[-1] <= leg["elapsed_s"]
         assert leg["summary"]["best_return"] == max(r.mean_return for r in stored)
+        if leg["agent"] != "dqn":  # the best version, with and without its search, on one seed
+            same = leg["same_seeds"]
+            assert same["version"] == leg["summary"]["best_version"] and same["seed"] == leg["seed"]
+            assert same["network"]["episodes"] == same["searched"]["episodes"] == 4
+            kept = [r for r in stored if r.version == same["version"]]
+            assert kept and 0 < same["searched"]["mean"] <= 30.0 + 1e-6
+        else:
+            assert leg["same_seeds"] is None
     for row in doc["agents"]:
         legs = [leg for leg in doc["legs"] if leg["label"] == row["agent"]]
         assert legs
+        if row["agent"] != "dqn":
+            assert row["same_seeds_searched"] == pytest.approx(
+                sum(leg["same_seeds"]["searched"]["mean"] for leg in legs) / len(legs))
         finals = [leg["evaluations"][-1]["mean_return"] for leg in legs]
         assert row["final"] == pytest.approx(sum(finals) / len(finals))
         assert row["best"] >= row["final"] - 1e-9
