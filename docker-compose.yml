@@ -148,6 +148,7 @@ services:
       TAT_ROOT_SELECTION: ${TAT_ROOT_SELECTION:-uct}
       TAT_FAST_FRACTION: ${TAT_FAST_FRACTION:-0.0}
       TAT_FAST_NODES: ${TAT_FAST_NODES:-50}
+      TAT_GRAPH_SEARCH: ${TAT_GRAPH_SEARCH:-false}
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_ALIVE_FILE: /tmp/tat-alive
       # One volume for every replica: each holds a folder of its own (flock-ed while it runs),

@@ -59,8 +59,16 @@ class SearchConfig:
     is a full search of M and a training position (the thesis)."""
     fast_nodes: int = 50
     """Simulations of a fast move."""
+    graph: bool = False
+    """Graph search: one decision node per (depth, state) however the search reached it, so
+    transposed paths share their statistics, subtree and network call (the simplest
+    Monte-Carlo graph search of Czech et al. 2021: values per edge, updates along the path
+    taken). EXPI's alternative to the redundancy check, which propagates along one parent
+    link per node and so stays a tree search."""
 
     def __post_init__(self) -> None:
+        if self.graph and self.redundancy:
+            raise ValueError("graph search is EXPI's (agent expi): EXPIRE's redundancy check needs a tree")
         if self.root_selection not in ROOTS:
             raise ValueError(f"root_selection must be one of {', '.join(ROOTS)}, not {self.root_selection!r}")
         if self.gumbel_considered < 1:
@@ -129,6 +137,9 @@ class ActorConfig:
     root noise, and no training position (0: every move searched at M, as the thesis)."""
     fast_nodes: int = option(SearchConfig.fast_nodes, metavar="N")
     """Simulations of a fast move."""
+    graph_search: bool = SearchConfig.graph
+    """EXPI: share the decision node of a state reached by several paths (a transposition
+    table; `SearchConfig.graph`) instead of the tree's copies."""
     root_selection: str = option(SearchConfig.root_selection, choices=ROOTS)
     """Root selection: uct (the thesis: UCT, Dirichlet noise, visit-count targets) or gumbel
     (sequential halving over Gumbel-sampled actions, completed-q targets: Gumbel AlphaZero, ICLR 2022)."""
@@ -165,6 +176,8 @@ class ActorConfig:
             raise ValueError(f"--max-time must be > 0, not {self.max_time}")
         if not self.retry_after_s > 0:
             raise ValueError(f"--resend-after must be > 0, not {self.retry_after_s}")
+        if self.graph_search and self.agent == "expire":
+            raise ValueError("--graph-search is EXPI's (--agent expi): EXPIRE's redundancy check needs a tree")
         check_search_flags(rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
                            root_selection=self.root_selection, fast_fraction=self.fast_fraction,
                            fast_nodes=self.fast_nodes)
@@ -175,4 +188,5 @@ class ActorConfig:
         """The search this actor's agent plays with (EXPI or EXPIRE, at its settings)."""
         return (expire if self.agent == "expire" else expi)(
             nodes_per_move=self.nodes, rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
-            root_selection=self.root_selection, fast_fraction=self.fast_fraction, fast_nodes=self.fast_nodes)
+            root_selection=self.root_selection, fast_fraction=self.fast_fraction, fast_nodes=self.fast_nodes,
+            graph=self.graph_search and self.agent == "expi")

@@ -11,7 +11,8 @@ from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_sign
 from tat.bus.options import add_options, values
 from tat.bus.session import add_session_args, config_from_args, name_type, open_session
 
-OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "sim", "spool_dir", "dt", "max_time",
+OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "root_selection", "fast_fraction", "fast_nodes",
+           "graph_search", "sim", "spool_dir", "dt", "max_time",
            "seed", "heartbeat_s", "retry_after_s", "tf_threads")
 """The ActorConfig fields that are `tat actor`'s options (`tat.bus.options`); --id is its own."""
 

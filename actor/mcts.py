@@ -33,8 +33,8 @@ from tat.actor.gumbel import GumbelConfig, GumbelRoot
 from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
 from tat.actor.leaf import Request
 from tat.actor.redundancy import ChanceRef, RedundancyIndex
-from tat.actor.tree import (DecisionNode, add_dirichlet_noise, backup, choose_action, uct_action,
-                   visit_policy)
+from tat.actor.tree import (DecisionNode, Key, add_dirichlet_noise, backup, choose_action, uct_action,
+                            visit_policy)
 
 Need = Call | Request | None
 """What a search or a game waits for: an environment call, an evaluation, or nothing."""
@@ -105,6 +105,9 @@ class Search:
         self.root_outcome: Outcome
         """The tree's root and its state: set by `start()`, which comes before any other call."""
         self.index: RedundancyIndex | None = None
+        self.table: dict[tuple[int, Key], DecisionNode] | None = {} if config.graph else None
+        """Graph search: the decision node of each (depth below the root, state) seen this move;
+        a path that reaches one again shares it instead of growing a copy."""
         self.gumbel: GumbelRoot | None = None
         """The move's Gumbel root selection (config.root_selection == "gumbel"), made once the root is evaluated."""
         self.budget = config.nodes_per_move
@@ -127,6 +130,8 @@ class Search:
         self.root = DecisionNode((outcome.key, 0.0), outcome.valid, False)  # (s_t, 0), line 9
         self.root_outcome = outcome
         self.gumbel = None
+        if self.table is not None:
+            self.table = {}
         self.index = RedundancyIndex(self.rng) if self.config.redundancy else None
         self._fresh = True
         self._draw_budget()
@@ -219,8 +224,14 @@ class Search:
         node, action = sim.path[-1]
         key = (outcome.key, float(outcome.reward))
         child = node.child(action, key)
+        if child is None and self.table is not None:
+            child = self.table.get((len(sim.path), key))
+            if child is not None:  # a transposition: reached before by another path
+                node.link_child(action, child)
         if child is None:
             child = node.add_child(action, key, outcome.valid, outcome.terminal)
+            if self.table is not None:
+                self.table[(len(sim.path), key)] = child
             if self.index is not None:
                 sim.touched |= self.index.move((node, action))
             sim.leaf = child
@@ -242,7 +253,7 @@ class Search:
 
     def _finish(self, sim: _Simulation, value: float) -> None:
         self._sim = None
-        backup(sim.leaf, value)
+        backup(sim.path, sim.leaf, value)
         if self.index is not None:
             self.index.after_simulation(sim.path, sim.touched)
 
@@ -311,4 +322,19 @@ class Search:
             add_dirichlet_noise(child, self.config.dirichlet_epsilon, self.config.dirichlet_alpha, self.rng)
         if self.index is not None:
             self.index.prune(child)
+        if self.table is not None:  # one level up: what was at depth d + 1 is at d now
+            self.table = {}
+            self._index_depths(child)
         self._fresh = True
+
+    def _index_depths(self, root: DecisionNode) -> None:
+        """The graph's table for a kept subtree: every node under its (shortest) depth."""
+        assert self.table is not None
+        level, depth = [root], 0
+        while level:
+            following = []
+            for node in level:
+                if (depth, node.key) not in self.table:
+                    self.table[(depth, node.key)] = node
+                    following.extend(c for outcomes in node.children.values() for c in outcomes.values())
+            level, depth = following, depth + 1

@@ -76,6 +76,11 @@ class DecisionNode:
         self.children.setdefault(action, {})[key] = node
         return node
 
+    def link_child(self, action: int, node: DecisionNode) -> None:
+        """Make `node`, reached before by another path, this chance node's outcome too (a
+        transposition: its statistics and subtree are shared; its parent link stays the first)."""
+        self.children.setdefault(action, {})[node.key] = node
+
     def set_prior(self, prior: np.ndarray) -> None:
         """Network prior restricted to the valid actions and renormalised over them."""
         prior = np.where(self.valid, np.asarray(prior, dtype=np.float64), 0.0)
@@ -111,13 +116,15 @@ def uct_action(node: DecisionNode, exploration: float, redundancy: np.ndarray | 
     return best
 
 
-def backup(leaf: DecisionNode, value: float) -> None:
-    """Equation 4.7 from `leaf` to the root: each parent sees reward + its child's sample."""
+def backup(path: list[tuple[DecisionNode, int]], leaf: DecisionNode, value: float) -> None:
+    """Equation 4.7 from `leaf` back along `path` (the (node, action) pairs the simulation
+    took, root first): each node sees reward + its child's sample. Along the path, not the
+    parent links, so that a node shared by several paths (a graph search) is backed up into
+    the one this simulation came by."""
     node, sample = leaf, float(value)
     node.N += 1
     node.W += sample
-    while node.parent is not None:
-        parent, action = node.parent, node.action
+    for parent, action in reversed(path):
         sample = node.reward + sample
         parent.child_N[action] += 1
         parent.child_W[action] += sample
@@ -154,11 +161,15 @@ def choose_action(node: DecisionNode, temperature: float, rng: np.random.Generat
 
 
 def subtree(node: DecisionNode) -> Iterator[DecisionNode]:
-    """Every decision node of `node`'s subtree, parents before children."""
-    stack = [node]
+    """Every decision node below `node` once (a graph search shares some), a parent before
+    its children in a tree."""
+    stack, seen = [node], {id(node)}
     while stack:
         current = stack.pop()
         yield current
         for outcomes in current.children.values():
-            stack.extend(outcomes.values())
+            for child in outcomes.values():
+                if id(child) not in seen:
+                    seen.add(id(child))
+                    stack.append(child)
 

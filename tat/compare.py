@@ -59,7 +59,7 @@ SEARCHED_FILE = "searched.json"
 RESULTS_JSON, RESULTS_TABLE, RESULTS_PLOT = "results.json", "results.md", "compare.png"
 SHARED_FLAGS = ("actors", "games", "nodes", "network", "schedule", "replay_ratio", "publish_every",
                 "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
-                "root_selection", "fast_fraction", "fast_nodes", "eval_episodes", "max_time")
+                "root_selection", "fast_fraction", "fast_nodes", "graph_search", "eval_episodes", "max_time")
 """The `tat run` settings every leg shares (each leg's agent, run name, directory and seed are its own)."""
 VARIANT_FLAGS = tuple(name for name in SHARED_FLAGS if name != "actors")
 """What a variant may change: the actors are the machine's, the same for every leg."""
@@ -118,10 +118,11 @@ class CompareConfig:
         if len(set(names)) != len(names):
             problems.append(f"--variant names one variant twice: {', '.join(names)}")
         for name, settings in self.variants:
-            try:
-                replace(self.shared, **dict(settings))
-            except RunSettingsError as exc:
-                problems.append(f"--variant {name}: {exc}")
+            for agent in self.agents:  # each leg's settings are the variant's with its agent
+                try:
+                    replace(self.shared, **dict(settings), agent=agent)
+                except RunSettingsError as exc:
+                    problems.append(f"--variant {name} ({agent}): {exc}")
         if not self.budget_s > 0:
             problems.append(f"--budget must be positive, not {self.budget_s:g} s")
         unknown = [a for a in self.agents if a not in AGENTS]

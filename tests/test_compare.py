@@ -90,7 +90,11 @@ def test_variants_are_run_settings_with_a_name(tmp_path: Path) -> None:
         CompareConfig(budget_s=60, agents=("expire",), shared=RunConfig(dashboard=None),
                       variants=(("M 16", ()), ("a", (("nodes", 0),)), ("a", ())))
     assert "must match" in str(exc.value) and "one variant twice" in str(exc.value)
-    assert "--variant a: --nodes must be at least 1" in str(exc.value)
+    assert "--variant a (expire): --nodes must be at least 1" in str(exc.value)
+    graph = parse_variant("graph=--graph-search")  # EXPI's: a variant is checked with each agent of the comparison
+    assert CompareConfig(budget_s=60, agents=("expi",), shared=RunConfig(dashboard=None), variants=(graph,)).legs
+    with pytest.raises(RunSettingsError, match=r"--variant graph \(expire\): --graph-search is EXPI's"):
+        CompareConfig(budget_s=60, agents=("expi", "expire"), shared=RunConfig(dashboard=None), variants=(graph,))
 
 
 def test_a_directory_with_another_comparison_is_refused(tmp_path: Path) -> None:

@@ -142,7 +142,8 @@ def test_the_services_read_the_deployed_environment(services, monkeypatch):
             continue
         for key, value in env.items():
             got = args.get(key[len("TAT_"):].lower())
-            ok = got == value or str(got) == str(value) or (isinstance(got, list) and list(map(str, got)) == [value])
+            ok = got == value or str(got) == str(value) or (isinstance(got, list) and list(map(str, got)) == [value]) \
+                or (isinstance(got, bool) and got == (str(value).lower() in ("1", "true", "yes", "on")))
             seen, missing = seen + ok, missing + (not ok)
     if seen == 0:
         pytest.skip("tat.cli reads no TAT_<FLAG> variables yet: docker-compose.yml and deploy/k8s need it")
@@ -326,6 +327,9 @@ def test_compose_defaults_are_tat_runs() -> None:
                 continue
             dest = key[len("TAT_"):].lower()
             expected = from_run.get((command, dest), actions[dest].default)
-            assert (actions[dest].type or str)(found.group(1)) == expected, (name, key, found.group(1), expected)
+            text = found.group(1)
+            value = (text.lower() in ("1", "true", "yes", "on")) if isinstance(expected, bool) else \
+                (actions[dest].type or str)(text)
+            assert value == expected, (name, key, text, expected)
             checked += 1
     assert checked >= 12
