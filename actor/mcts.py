@@ -332,7 +332,7 @@ class Search:
         assert self.table is not None
         level, depth = [root], 0
         while level:
-            following = []
+            following: list[DecisionNode] = []
             for node in level:
                 if (depth, node.key) not in self.table:
                     self.table[(depth, node.key)] = node
