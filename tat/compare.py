@@ -462,11 +462,15 @@ def search_best(config: CompareConfig, leg: Leg, stop: threading.Event) -> bool:
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "w") as err:
         proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=err, text=True)
+        said = began
         while proc.poll() is None:
             if stop.wait(POLL_S):
                 proc.terminate()
                 proc.wait(30)
                 return False
+            if time.monotonic() - said >= STATUS_EVERY_S * 6:
+                said = time.monotonic()
+                print(f"{stamp()}{leg.name}: still playing its best version ({said - began:.0f} s)", flush=True)
         out = proc.stdout.read() if proc.stdout else ""
     try:
         result = json.loads(out.strip().splitlines()[-1])
