@@ -60,7 +60,7 @@ class SearchConfig:
     fast_nodes: int = 50
     """Simulations of a fast move."""
     graph: bool = False
-    """Graph search: one decision node per (depth, state) however the search reached it, so
+    """Graph search: one decision node per (depth, state and reward) however the search reached it, so
     transposed paths share their statistics, subtree and network call (the simplest
     Monte-Carlo graph search of Czech et al. 2021: values per edge, updates along the path
     taken). EXPI's alternative to the redundancy check, which propagates along one parent
@@ -176,8 +176,9 @@ class ActorConfig:
             raise ValueError(f"--max-time must be > 0, not {self.max_time}")
         if not self.retry_after_s > 0:
             raise ValueError(f"--resend-after must be > 0, not {self.retry_after_s}")
-        if self.graph_search and self.agent == "expire":
-            raise ValueError("--graph-search is EXPI's (--agent expi): EXPIRE's redundancy check needs a tree")
+        if self.graph_search and self.agent != "expi":
+            raise ValueError(f"--graph-search is EXPI's (--agent expi), not {self.agent}'s: EXPIRE's redundancy "
+                             "check needs a tree, DQN has no search")
         check_search_flags(rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
                            root_selection=self.root_selection, fast_fraction=self.fast_fraction,
                            fast_nodes=self.fast_nodes)
@@ -189,4 +190,4 @@ class ActorConfig:
         return (expire if self.agent == "expire" else expi)(
             nodes_per_move=self.nodes, rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
             root_selection=self.root_selection, fast_fraction=self.fast_fraction, fast_nodes=self.fast_nodes,
-            graph=self.graph_search and self.agent == "expi")
+            graph=self.graph_search)

@@ -106,8 +106,8 @@ class Search:
         """The tree's root and its state: set by `start()`, which comes before any other call."""
         self.index: RedundancyIndex | None = None
         self.table: dict[tuple[int, Key], DecisionNode] | None = {} if config.graph else None
-        """Graph search: the decision node of each (depth below the root, state) seen this move;
-        a path that reaches one again shares it instead of growing a copy."""
+        """Graph search: the decision node of each (depth below the root, (state, reward)) in
+        the kept graph; a path that reaches one again shares it instead of growing a copy."""
         self.gumbel: GumbelRoot | None = None
         """The move's Gumbel root selection (config.root_selection == "gumbel"), made once the root is evaluated."""
         self.budget = config.nodes_per_move
@@ -231,6 +231,7 @@ class Search:
         if child is None:
             child = node.add_child(action, key, outcome.valid, outcome.terminal)
             if self.table is not None:
+                child.parent = None  # a graph node has several parents: a link to one would keep dropped trees alive
                 self.table[(len(sim.path), key)] = child
             if self.index is not None:
                 sim.touched |= self.index.move((node, action))

@@ -180,16 +180,20 @@ def claim_spool(root: Path, actor_id: str | None, new_id: Callable[[], str]) -> 
     strand a spool. Needs a filesystem whose flock is seen by every claimant (one host)."""
     root = Path(root)
     if actor_id is not None:
+        (root / actor_id).mkdir(parents=True, exist_ok=True)
+        (root / actor_id / NAMED).touch()  # before the lock: an id-less actor never holds it even for a moment
         fd = _try_lock(root / actor_id)
         if fd is None:
             raise SpoolBusy(f"actor id {actor_id!r} is in use: another live process holds {root / actor_id} "
                             "(give this actor another --id, or none to take a free spool)")
-        (root / actor_id / NAMED).touch()
         return SpoolClaim(actor_id, root / actor_id, fd)
     root.mkdir(parents=True, exist_ok=True)
     for directory in sorted(p for p in root.iterdir()
                             if p.is_dir() and NAME.fullmatch(p.name) and not (p / NAMED).exists()):
         fd = _try_lock(directory)
+        if fd is not None and (directory / NAMED).exists():  # named between the look and the lock
+            os.close(fd)
+            continue
         if fd is not None:
             log.info("took over the free spool %s (its id and what it holds unacknowledged)", directory)
             return SpoolClaim(directory.name, directory, fd)

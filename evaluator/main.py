@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "heartbeat_s", "id")
 """The EvalConfig fields that are `tat eval`'s options (`tat.bus.options`); --store, which
 --report takes several of, is its own."""
-SEARCH_OPTIONS = ("agent", "nodes", "rollout_weight", "rollout_policy", "root_selection")
+SEARCH_OPTIONS = ("agent", "nodes", "rollout_weight", "rollout_policy", "root_selection", "graph_search")
 """The ActorConfig fields that say, with `--weights X --with-search`, which search to add
 (the actor's own options and defaults: the agent as `tat run` plays it)."""
 
@@ -217,8 +217,8 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         return report(args.store, args.run, args.plot, args.json, args.csv, args.selfplay, args.until)
     if args.weights is not None:
-        if len(args.store) != 1:
-            raise SystemExit("tat eval --weights: one --store")
+        if len(args.store) != 1 or args.plot or args.csv:
+            raise SystemExit("tat eval --weights: one --store, and no --plot or --csv (they are --report's)")
         search = None
         if args.with_search:
             try:
@@ -232,7 +232,8 @@ def run(args: argparse.Namespace) -> int:
     if args.with_search:
         raise SystemExit("tat eval: --with-search only with --weights")
     if len(args.store) != 1 or args.plot or args.json or args.csv:
-        raise SystemExit("tat eval: one --store, and --plot/--json/--csv only with --report or --weights")
+        raise SystemExit("tat eval: one --store; --plot and --csv only with --report, --json with --report or "
+                         "--weights")
     args.store = args.store[0]
 
     configure_logging(args.verbose)

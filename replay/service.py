@@ -142,6 +142,7 @@ class ReplayService:
 
     def _loop(self, stop: threading.Event) -> None:
         next_metrics = time.monotonic()
+        told_duplicates = 0
         while not stop.is_set():
             self.alive.beat()
             items = self._take(timeout=max(0.0, min(POLL_S, next_metrics - time.monotonic())))
@@ -149,8 +150,12 @@ class ReplayService:
             for item in items:
                 if item[0] == "query":
                     self._answer(item[1], item[2])
-            if time.monotonic() >= next_metrics:
+            # Copies dropped are told at once, not at the next heartbeat: they come in bursts
+            # after an outage, which is when this replay may be the next to go.
+            duplicates = self.stats.counts["duplicates"]
+            if time.monotonic() >= next_metrics or duplicates != told_duplicates:
                 self._publish_metrics()
+                told_duplicates = duplicates
                 next_metrics = time.monotonic() + self.config.metrics_interval
 
     def _take(self, timeout: float) -> list[tuple[Any, ...]]:

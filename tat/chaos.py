@@ -115,6 +115,11 @@ class Fault:
     resumed_s: float | None = None
     """For a freeze: when it was let go (recovery counts from here)."""
     recovered_s: float | None = None
+    resendable: int | None = None
+    """stall-replay: episodes the actors finished while the replay was frozen early enough to
+    be sent again before it was let go (so copies must follow)."""
+    copies: int | None = None
+    """stall-replay: copies the replay dropped from its freeze until the next fault (or the books)."""
     note: str = ""
     baseline: dict = field(default_factory=dict)
 
@@ -175,6 +180,10 @@ class Books:
 
     def stored(self) -> int:
         return len(self.stored_ids())
+
+    def finished_total(self) -> int:
+        """Episodes every actor's ledger names."""
+        return sum(len(self.finished(actor)) for actor in self.actors)
 
     def evaluated(self) -> int:
         """Evaluations the evaluator has stored (`evaluator.results`)."""
@@ -287,7 +296,9 @@ class Chaos:
     def inject(self, fault: Fault, sup: Supervisor) -> None:
         child = next(c for c in sup.children if c.name == fault.target)
         ids = self.books.stored_ids()
-        fault.baseline = {"stored": len(ids), "published": self.books.published(), "evaluated": self.books.evaluated()}
+        self.count_copies()  # the previous freeze's copies end here
+        fault.baseline = {"stored": len(ids), "published": self.books.published(), "evaluated": self.books.evaluated(),
+                          "duplicates": self.duplicates, "finished": self.books.finished_total()}
         if fault.kind in ("kill-actor", "kill-server"):
             fault.baseline["boots"] = sorted(self.books.boots(fault.target, self.books.finished(fault.target)))
         if fault.kind == "kill-server":
@@ -303,6 +314,20 @@ class Chaos:
             os.kill(child.proc.pid, signal.SIGSTOP)
         fault.injected_s = self.now()
         self.say(f"{fault.kind} {fault.target} (pid {child.proc.pid})")
+
+    def count_copies(self) -> None:
+        """Close the count of every replay freeze still open: the copies dropped since it began."""
+        for fault in self.faults:
+            if fault.kind == "stall-replay" and fault.injected_s is not None and fault.copies is None:
+                fault.copies = int(self.duplicates - fault.baseline["duplicates"])
+
+    def note_resendable(self, fault: Fault) -> None:
+        """Once a frozen replay has been silent for the actors' resend time short of its
+        release, what they finished meanwhile will be sent twice."""
+        resend = self.run.resend_after
+        if fault.kind == "stall-replay" and fault.resendable is None and \
+                self.now() - fault.injected >= self.config.replay_stall_s - resend:
+            fault.resendable = self.books.finished_total() - fault.baseline["finished"]
 
     def resume(self, fault: Fault, sup: Supervisor) -> None:
         child = next(c for c in sup.children if c.name == fault.target)
@@ -361,6 +386,7 @@ class Chaos:
                 if freeze_s(c, fault.kind) is not None:
                     frozen.add(fault.target)
             for fault in open_faults:
+                self.note_resendable(fault)
                 hold = freeze_s(c, fault.kind)
                 if hold is not None and fault.target in frozen and fault.resumed_s is None \
                         and self.now() - fault.injected >= hold:
@@ -381,6 +407,7 @@ class Chaos:
             if not pending and not open_faults:
                 last_fault_end = last_fault_end or self.now()
                 if self.now() - last_fault_end >= c.settle_s:
+                    self.count_copies()
                     break
             time.sleep(POLL_S)
         return problems
@@ -440,8 +467,9 @@ def judge(report: dict, chaos: Chaos) -> dict[str, bool]:
         "every kind of fault was injected": kinds_done == set(KINDS) or len(report["faults"]) < len(KINDS),
         "no episode was lost": b["lost"] == 0 and b["episodes_finished"] > 0,
         "no episode was stored twice": b["stored_twice"] == 0,
-        "the replay dropped the copies its freeze provoked": b["duplicates_dropped_by_the_replay"] > 0 or not any(
-            f["kind"] == "stall-replay" and f["injected_s"] is not None for f in report["faults"]),
+        "the replay dropped the copies each freeze provoked": all(
+            f["copies"] is not None and f["copies"] > 0 for f in report["faults"]
+            if f["kind"] == "stall-replay" and f["resendable"]),
         "versions never went backwards": not b["versions_backwards"],
         "one learner identity": len(b["learner_identities"]) == 1,
         "every actor ended on a recent version": len(b["actors_playing"]) == len(chaos.actors) and all(
@@ -513,7 +541,9 @@ def print_report(report: dict) -> None:
     print("\nfaults:")
     for f in report["faults"]:
         rec = "not recovered" if f["recovery_s"] is None else f"recovered in {f['recovery_s']:.1f} s"
-        print(f"  {f['kind']:13} {f['target']:8} at {f['injected_s'] or 0:6.1f} s: {rec} {f['note']}")
+        copies = f" ({f['resendable']} episodes finished early in the freeze; the replay dropped {f['copies']} " \
+            "copies)" if f["kind"] == "stall-replay" and f["resendable"] is not None else ""
+        print(f"  {f['kind']:13} {f['target']:8} at {f['injected_s'] or 0:6.1f} s: {rec}{copies} {f['note']}")
     b = report["books"]
     if b:
         print(f"books: {b['episodes_finished']} episodes finished, {b['stored_from_the_ledgers']} of them stored, "

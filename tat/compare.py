@@ -448,13 +448,13 @@ def search_best(config: CompareConfig, leg: Leg, stop: threading.Event) -> bool:
     path = leg.directory / SEARCHED_FILE
     episodes = config.searched_episodes
     if leg.agent == "dqn" or episodes == 0 or path.exists():
-        return True
+        return True  # (a failed play is recorded too, so that a resume does not retry it for ever)
     run = config.leg_config(leg, None)
     command = [sys.executable, "-m", "tat.cli", "eval", "--store", str(leg.directory / "eval"), "--weights", "best",
                "--episodes", str(episodes), "--max-time", str(run.max_time), "--seed", str(leg.seed), "--json",
                "--with-search", "--agent", leg.agent, "--nodes", str(run.nodes),
                "--rollout-weight", str(run.rollout_weight), "--rollout-policy", str(run.rollout_policy),
-               "--root-selection", run.root_selection]
+               "--root-selection", run.root_selection, *(["--graph-search"] if run.graph_search else [])]
     print(f"{stamp()}{leg.name}: its best version, {episodes} episodes with its search (M = {run.nodes}) and "
           "without, on the same seeds …", flush=True)
     began = time.monotonic()
@@ -465,8 +465,12 @@ def search_best(config: CompareConfig, leg: Leg, stop: threading.Event) -> bool:
         said = began
         while proc.poll() is None:
             if stop.wait(POLL_S):
-                proc.terminate()
-                proc.wait(30)
+                proc.send_signal(signal.SIGINT)  # its servers are stopped on the way out
+                try:
+                    proc.wait(30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(10)
                 return False
             if time.monotonic() - said >= STATUS_EVERY_S * 6:
                 said = time.monotonic()
@@ -480,6 +484,7 @@ def search_best(config: CompareConfig, leg: Leg, stop: threading.Event) -> bool:
         tail = log.read_text().strip().splitlines()[-1:] or ["(no output)"]
         print(f"{stamp()}{leg.name}: not played with its search (exit {proc.returncode}): {tail[0]}",
               file=sys.stderr, flush=True)
+        write_atomically(path, json.dumps({"failed": f"exit {proc.returncode}: {tail[0]}"}) + "\n")
         return True
     write_atomically(path, json.dumps(result, indent=1) + "\n")
     print(f"{stamp()}{leg.name}: version {result['version']}: {result['network']['mean']:.1f} s alone, "
@@ -511,6 +516,8 @@ def leg_result(leg: Leg) -> LegResult:
     try:
         searched = json.loads((leg.directory / SEARCHED_FILE).read_text())
     except (OSError, ValueError):
+        searched = None
+    if searched is not None and "failed" in searched:  # said when it happened; no figures
         searched = None
     return LegResult(leg.agent, leg.seed, leg.name, leg.label, float(leg.progress().get("elapsed_s", 0.0)),
                      sum(g.episodes for g in games.values()), eval_records(leg), games, searched)

@@ -42,7 +42,9 @@ def test_the_system_survives_one_fault_of_every_kind_and_loses_nothing(tmp_path:
     assert all(f["recovery_s"] is not None and f["recovery_s"] >= 0 for f in report["faults"])
     books = report["books"]
     assert books["lost"] == 0 and books["stored_twice"] == 0 and books["episodes_finished"] > 10
-    assert books["duplicates_dropped_by_the_replay"] > 0  # the replay's freeze made the actors send copies
+    freeze = next(f for f in report["faults"] if f["kind"] == "stall-replay")
+    assert freeze["resendable"] > 0 and freeze["copies"] > 0  # episodes sent during the freeze came twice, once kept
+    assert books["duplicates_dropped_by_the_replay"] >= freeze["copies"]
     assert books["stored_from_the_ledgers"] + books["still_spooled"] >= books["episodes_finished"]
     assert len(books["learner_identities"]) == 1 and books["learner_starts"] >= 2  # killed once, so started twice
     assert not report["left_running"]

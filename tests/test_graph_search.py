@@ -52,6 +52,7 @@ def test_the_kept_subtree_is_the_graph_one_level_down() -> None:
     root, table = graph.root, graph.table
     assert table is not None and table[(0, root.key)] is root
     assert {id(node) for node in table.values()} == {id(node) for node in subtree(root)}
+    assert all(node.parent is None for node in subtree(root))  # no link out to the dropped part of the graph
     for (depth, key), node in table.items():
         assert node.key == key and (depth > 0) == (node is not root)
     while (request := graph.next_request()) is not None:  # the next move's search goes on from it
@@ -66,6 +67,8 @@ def test_the_graph_is_expis_alone() -> None:
         expire(graph=True)
     with pytest.raises(ValueError, match="--graph-search is EXPI's"):
         ActorConfig(agent="expire", graph_search=True)
+    with pytest.raises(ValueError, match="not dqn's"):
+        ActorConfig(agent="dqn", graph_search=True)
     assert ActorConfig(agent="expi", graph_search=True).search_config().graph
     assert not ActorConfig(agent="expi").search_config().graph
 
