@@ -5,6 +5,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import secrets
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -193,8 +194,6 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
 def evaluate_with_search(inference: Inference, search: ActorConfig, heading: str, version: int, episodes: int,
                          dt: float | None, max_time: float | None, seed: int | None, as_json: bool) -> int:
     """Both metrics on the same seeds (`tat.evaluator.searched.same_seeds`), printed."""
-    import secrets
-
     from tat.evaluator.searched import same_seeds
 
     seed = secrets.randbits(63) if seed is None else seed  # one seed for both servers, said below
