@@ -108,7 +108,7 @@ class Steps:
             log.write(f"\n$ {' '.join(args)}\n")
             log.flush()
             try:
-                proc = subprocess.run(args, env=kwargs.pop("env", self.env), stdin=stdin, stdout=subprocess.PIPE, stderr=log, text=True,
+                proc = subprocess.run(args, env=kwargs.pop("env", self.env), stdin=stdin, stdout=subprocess.PIPE, stderr=kwargs.pop("stderr", log), text=True,
                                       timeout=timeout, **kwargs)
             except subprocess.TimeoutExpired:
                 raise Failed(f"{what}: no answer within {timeout:.0f} s (see {self.log})") from None
@@ -307,6 +307,21 @@ def build_context(steps: Steps, context: Path) -> None:
                "setuptools>=69", "wheel"], 600, "pip download (setuptools, wheel)")
 
 
+def keep_restarted_logs(steps: Steps, containers: list[str]) -> dict[str, int]:
+    """Container -> restarts, for those the engine restarted (`restart: on-failure`); their
+    logs, which the clean-up would take with them, are kept in WORK/restarted-<name>.log."""
+    restarted = {}
+    for name in containers:
+        count = steps.run(["docker", "inspect", "--format", "{{.RestartCount}}", name], 60, "docker inspect",
+                          check=False).stdout.strip()
+        if count.isdigit() and int(count) > 0:
+            restarted[name] = int(count)
+            logs = steps.run(["docker", "logs", name], 60, "docker logs", check=False, stderr=subprocess.STDOUT)
+            (WORK / f"restarted-{name}.log").write_text(logs.stdout)
+            say(f"{name} was restarted {count} time(s) by the engine; its log: {WORK / f'restarted-{name}.log'}")
+    return restarted
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="compose_test", description=__doc__.split("\n\n")[0])
     parser.add_argument("--keep", action="store_true", help="leave the engine, containers and images (debugging)")
@@ -423,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
         states = steps.run(["docker", "ps", "-a", "--filter", f"label=com.docker.compose.project={PROJECT}",
                             "--format", "{{.Names}} {{.Status}}"], 60, "docker ps").stdout.split("\n")
         bad = [s for s in states if s and "Exited (0)" not in s]
+        report["restarted"] = keep_restarted_logs(steps, [s.split()[0] for s in states if s])
         learner_log = steps.run([*compose, "logs", "--no-color", "learner"], 60, "docker compose logs").stdout
         if bad:
             raise Failed(f"not every service stopped with exit 0: {bad}")
