@@ -451,6 +451,10 @@ def main(argv: list[str] | None = None) -> int:
     except Failed as exc:
         report["passed"] = False
         report["failure"] = str(exc)
+        if "restarted" not in report and engine.proc is not None and engine.proc.poll() is None:
+            names = steps.run(["docker", "ps", "-a", "--filter", f"label=com.docker.compose.project={PROJECT}",
+                               "--format", "{{.Names}}"], 60, "docker ps", check=False).stdout.split()
+            report["restarted"] = keep_restarted_logs(steps, names)
         print(f"test-compose: FAILED: {exc}", file=sys.stderr)
         return 1
     finally:
