@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from tat.actor.bench import SearchBenchConfig
 from tat.bench.loop import loop_markdown as section
 from tat.machine import machine_description
 
@@ -29,9 +30,9 @@ class BenchConfig:
     """One-at-a-time requests per TCP measurement (pipelined runs send more)."""
     repeats: int = 5
     """TCP measurements per server; the median is reported."""
-    search_seconds: float = 8.0
+    search_seconds: float = SearchBenchConfig.seconds
     """Repetitions of a search sweep configuration stop at 3 or after this many seconds."""
-    episode_games: int = 64
+    episode_games: int = SearchBenchConfig.episode_games
     """K of the search section's whole-episode run (the longest part, ~2-3 min)."""
     output: Path = REPO / "docs" / "benchmarks.md"
 

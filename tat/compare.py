@@ -665,9 +665,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--report", action="store_true",
                    help="write and print the results of the comparison in --dir as they stand (legs still "
                         "running or cut short included) and exit; nothing is started")
-    p.add_argument("--agents", default="dqn,expi,expire", metavar="A,B",
+    p.add_argument("--agents", default=",".join(CompareConfig.agents), metavar="A,B",
                    help=f"comma-separated agents among {', '.join(AGENTS)} (default %(default)s)")
-    p.add_argument("--seeds", type=int, default=1, help="runs per agent, seeded 1..N (default %(default)s)")
+    p.add_argument("--seeds", type=int, default=CompareConfig.seeds, help="runs per agent, seeded 1..N (default %(default)s)")
     p.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS",
                    help="an ablation: each agent also (or, given several times, only) with these `tat run` "
                         "settings, e.g. --variant m16=\"--nodes 16\" --variant m500= (repeatable)")

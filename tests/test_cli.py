@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from tat.cli import COMMANDS, apply_environment, build_parser
+from tat.supervise import free_port
 
 
 def test_help_lists_every_command() -> None:
@@ -66,9 +67,7 @@ def test_no_router_is_one_clear_line_without_tensorflow_noise(tmp_path) -> None:
     TensorFlow start-up lines) and exits non-zero; a taken port likewise for the router."""
     import socket
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # closed again: nobody listens there
+    port = free_port()  # closed again: nobody listens there
     nowhere = ["--connect", f"tcp/127.0.0.1:{port}"]
     for command in (["actor", "--spool", str(tmp_path / "spool")], ["learner", "--dashboard", "off"],
                     ["eval", "--store", str(tmp_path / "evals")], ["replay", "--store", str(tmp_path / "replay")]):

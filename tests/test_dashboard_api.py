@@ -30,6 +30,7 @@ from tat.learner.main import config_from_args
 from tat.dashboard.summary import Summary
 from tat.bus.monitor import Seen
 from tat.bus.schemas import EvalResult, Metrics, encode
+from tat.supervise import free_port
 
 STATIC = Path(__file__).resolve().parent.parent / "dashboard" / "static"
 
@@ -335,12 +336,8 @@ def test_the_learner_serves_loopback_by_default_and_off_turns_it_off() -> None:
 
 
 def test_open_dashboard_serves_then_frees_its_port_and_a_taken_port_is_an_oserror(tmp_path: Path) -> None:
-    import socket
-
     from tat.dashboard.server import open_dashboard
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     with zenoh.open(make_config([], [], "peer")) as session:
         dash = open_dashboard(f"127.0.0.1:{port}", session, Keys("open"), "dqn", Summary(), history_dir=tmp_path)
         try:

@@ -32,6 +32,7 @@ from tat.evaluator.config import EvalConfig
 from tat.learner.config import LearnerConfig
 from tat.run import FORWARDED, RunConfig
 from tat.sim.launcher import ENV_BINARY
+from tat.supervise import free_port
 
 HEALTHCHECK = DEPLOY / "healthcheck.py"
 
@@ -249,8 +250,7 @@ def listener():
 
 
 def closed_port() -> int:
-    with socket.create_server(("127.0.0.1", 0)) as sock:
-        return sock.getsockname()[1]
+    return free_port()
 
 
 def test_healthcheck_tcp(listener):

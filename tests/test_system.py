@@ -34,7 +34,7 @@ from tat.learner import checkpoint
 from tat.evaluator.results import ResultStore
 from tat.replay.store import FILENAME
 from tat.run import RunConfig, open_monitor, start_system
-from tat.supervise import free_port
+from tat.supervise import free_port, wait_for
 from tat.bus.schemas import Weights, decode
 from tat.supervise import Child, Supervisor
 from tat.bus.wire import MAX_PAYLOAD
@@ -80,15 +80,7 @@ class System:
 
     def wait(self, condition: Callable[[], Any], what: str, timeout: float = WAIT) -> Any:
         """Poll `condition` until truthy; fails if it takes too long or a process died."""
-        deadline = time.monotonic() + timeout
-        while True:
-            self.check_alive()
-            value = condition()
-            if value:
-                return value
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-            time.sleep(0.2)
+        return wait_for(condition, timeout, what, poll_s=0.2, check=self.check_alive)
 
     def restart(self, name: str, *extra: str) -> Child:
         """Start `name` again with its arguments (and `extra`), logging to the same file."""
