@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from tat.bus.schemas import Episode
-from tat.sim.client import TatClient
+from tat.sim.client import TatClient, step_all
 from tat.sim.observation import to_batch
 from tat.sim.protocol import INPUT_RESET
 
@@ -71,10 +71,7 @@ def play_dqn(service: Any, address: tuple[str, int], stop: threading.Event) -> N
             valid = np.stack([o.valid for o in observations])
             _, greedy = service.inference(to_batch(observations), valid)
             actions = epsilon_greedy(greedy, valid, epsilon(service.global_episodes + local_since_weights), rng)
-            for client, action in zip(clients, actions):
-                client.send((int(action),))  # every game's move written before any reply is read
-            for i, (client, action) in enumerate(zip(clients, actions)):
-                obs = client.recv(1)[0]
+            for i, (client, action, obs) in enumerate(zip(clients, actions, step_all(clients, actions))):
                 record = records[i]
                 record.actions.append(int(action))
                 record.rewards.append(float(obs.reward))

@@ -23,7 +23,7 @@ import zenoh
 from tat.bus.session import Keys, put_lossy, put_reliable
 from tat.net.network import Inference, WeightsMismatch
 from tat.bus.schemas import EvalResult, Metrics, Weights, encode
-from tat.sim.client import TatClient
+from tat.sim.client import TatClient, step_all
 from tat.sim.observation import to_batch
 from tat.sim.protocol import INPUT_RESET
 from tat.sim.launcher import ServerConfig, TatServer
@@ -53,19 +53,14 @@ def play_greedy(inference: Inference, address: tuple[str, int], episodes: int) -
     """(return of each of `episodes` lockstep episodes on the server at `address`, moves played)."""
     clients = [TatClient(*address) for _ in range(episodes)]
     try:
-        for c in clients:
-            c.send((INPUT_RESET,))  # all written before any is read
-        state = [c.recv(1)[0] for c in clients]
+        state = step_all(clients, [INPUT_RESET] * episodes)
         returns = np.zeros(episodes)
         active = [i for i, o in enumerate(state) if not (o.terminal or o.truncated)]
         moves = 0
         while active:
             valid = np.stack([state[i].valid for i in active])
             actions = greedy_actions(inference, to_batch([state[i] for i in active]), valid)
-            for i, a in zip(active, actions):
-                clients[i].send((int(a),))
-            for i, a in zip(active, actions):
-                o = clients[i].recv(1)[0]
+            for i, a, o in zip(active, actions, step_all([clients[i] for i in active], actions)):
                 if o.rejected:
                     raise RuntimeError(f"the server rejected action {a}, which its mask called valid")
                 returns[i] += o.reward

@@ -353,3 +353,12 @@ class TatClient:
                 self.close(timeout=0.2)
             except Exception:  # noqa: BLE001 - never raise from a finaliser
                 pass
+
+
+def step_all(clients: Sequence[TatClient], inputs: Sequence[int]) -> list[Observation]:
+    """One input to each of K clients, every one written before any reply is read (so the
+    server steps the other worlds while the first reply is awaited), and the K replies: one
+    lockstep round of K games (`tat eval`'s greedy episodes, DQN self-play)."""
+    for client, value in zip(clients, inputs, strict=True):
+        client.send((int(value),))
+    return [client.recv(1)[0] for client in clients]
