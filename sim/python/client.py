@@ -23,7 +23,7 @@ import socket
 import struct
 import time as _time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from types import TracebackType
 
 from tat.sim.protocol import (
@@ -355,7 +355,7 @@ class TatClient:
                 pass
 
 
-def step_all(clients: Sequence[TatClient], inputs: Sequence[int]) -> list[Observation]:
+def step_all(clients: Sequence[TatClient], inputs: Iterable[int]) -> list[Observation]:
     """One input to each of K clients, every one written before any reply is read (so the
     server steps the other worlds while the first reply is awaited), and the K replies: one
     lockstep round of K games (`tat eval`'s greedy episodes, DQN self-play)."""
