@@ -79,9 +79,11 @@ class LearnerConfig:
     """The value target: (1 - BETA) x the return + BETA x the search's root value at that
     position (0: the return alone, as the thesis; "Q+Z" averaging). Positions without a root
     value (DQN, older actors) keep the return."""
-    weights_average: float = option(0.0, metavar="DECAY")
+    weights_average: float = option(0.995, metavar="DECAY")
     """Decay per gradient step of an exponential moving average of the weights that is
-    published instead of the raw weights (e.g. 0.99; 0: the raw weights, as the thesis)."""
+    published instead of the raw weights (0: the raw weights, as the thesis). 0.995 (a time
+    constant of 200 steps, two versions) by default: on the 2-core AMD machine it removed the
+    single-version collapses of the raw weights in a 2-hour run (docs/results.md)."""
     publish_every: int = option(100, metavar="STEPS")
     """Continuous schedule: gradient steps (DQN: training steps) between weight publications."""
     run: str = "default"

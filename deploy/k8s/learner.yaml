@@ -66,7 +66,7 @@ spec:
             - name: TAT_PUBLISH_EVERY
               value: "100"
             - name: TAT_WEIGHTS_AVERAGE
-              value: "0.0"
+              value: "0.995"
             - name: TAT_VALUE_MIX
               value: "0.0"
             - name: TAT_EPISODES_PER_UPDATE
