@@ -112,6 +112,21 @@ def _replay(store: Path, port: int, log: Path) -> subprocess.Popen:
                         "--id", "r0", "--metrics-interval", "1"], log)
 
 
+def _publisher(tmp_path: Path, port: int, count: int) -> subprocess.Popen:
+    """Once the replay is ready: an actor's spooled sender publishing `count` episodes, resending after 0.5 s."""
+    wait_until(lambda: "ready" in (tmp_path / "replay.log").read_text(), 15, "the replay")
+    return subprocess.Popen(
+        [PYTHON, str(HERE / "support" / "bus.py"), "publish", "--connect", endpoint(port), "--run", "crash",
+         "--actor", "spooler", "--spool", str(tmp_path / "spool"), "--count", str(count),
+         "--interval", "0.02", "--retry-after", "0.5", "--timeout", "40"],
+        stdout=subprocess.PIPE, stderr=open(tmp_path / "publisher.log", "wb"))
+
+
+def _stored_ids(store: Path) -> list[str]:
+    with sqlite3.connect(store / FILENAME) as db:
+        return [r[0] for r in db.execute("SELECT id FROM episodes ORDER BY seq")]
+
+
 @pytest.mark.slow
 def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> None:
     count = 150
@@ -121,12 +136,7 @@ def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> No
     replay = _replay(store, port, tmp_path / "replay.log")
     publisher = None
     try:
-        wait_until(lambda: "ready" in (tmp_path / "replay.log").read_text(), 15, "the replay")
-        publisher = subprocess.Popen(
-            [PYTHON, str(HERE / "support" / "bus.py"), "publish", "--connect", endpoint(port), "--run", "crash",
-             "--actor", "spooler", "--spool", str(tmp_path / "spool"), "--count", str(count),
-             "--interval", "0.02", "--retry-after", "0.5", "--timeout", "40"],
-            stdout=subprocess.PIPE, stderr=open(tmp_path / "publisher.log", "wb"))
+        publisher = _publisher(tmp_path, port, count)
         wait_until(lambda: _count(store) >= 30, 20, "30 episodes stored")
         replay.send_signal(signal.SIGKILL)
         replay.wait(5)
@@ -144,8 +154,7 @@ def test_kill_9_of_the_replay_loses_and_duplicates_nothing(tmp_path: Path) -> No
             publisher.kill()
         assert stop(replay) == 0
         stop(router)
-    with sqlite3.connect(store / FILENAME) as db:
-        ids = [r[0] for r in db.execute("SELECT id FROM episodes ORDER BY seq")]
+    ids = _stored_ids(store)
     assert len(ids) == count == len(set(ids))
     assert set(ids) == {f"spooler.{report['boot']}.{i}" for i in range(1, count + 1)}
 
@@ -169,12 +178,7 @@ def test_a_frozen_replay_drops_the_copies_it_is_sent_meanwhile(tmp_path: Path) -
     monitor = RunMonitor(session, Keys("crash"))
     publisher = None
     try:
-        wait_until(lambda: "ready" in (tmp_path / "replay.log").read_text(), 15, "the replay")
-        publisher = subprocess.Popen(
-            [PYTHON, str(HERE / "support" / "bus.py"), "publish", "--connect", endpoint(port), "--run", "crash",
-             "--actor", "spooler", "--spool", str(tmp_path / "spool"), "--count", str(count),
-             "--interval", "0.02", "--retry-after", "0.5", "--timeout", "40"],
-            stdout=subprocess.PIPE, stderr=open(tmp_path / "publisher.log", "wb"))
+        publisher = _publisher(tmp_path, port, count)
         wait_until(lambda: _count(store) >= 20, 20, "20 episodes stored")
         replay.send_signal(signal.SIGSTOP)
         time.sleep(3.0)
@@ -192,8 +196,7 @@ def test_a_frozen_replay_drops_the_copies_it_is_sent_meanwhile(tmp_path: Path) -
         session.close()
         assert stop(replay) == 0
         stop(router)
-    with sqlite3.connect(store / FILENAME) as db:
-        ids = [r[0] for r in db.execute("SELECT id FROM episodes ORDER BY seq")]
+    ids = _stored_ids(store)
     assert len(ids) == count == len(set(ids))
 
 
