@@ -42,15 +42,18 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from tat.actor.config import ActorConfig
 from tat.bus.lifecycle import configure_logging, stop_on_signals, write_atomically
+from tat.bus.options import argv
 from tat.bus.schemas import AGENTS
 from tat.dashboard.evals import HISTORY_FILE, EvalPoint, ci95, history_line
 from tat.evaluator.curve import MARKS, SelfPlay, plot_seeds, selfplay_returns, summarise
+from tat.evaluator.main import SEARCH_OPTIONS
 from tat.evaluator.results import EvalRecord, ResultStore
 from tat.learner.checkpoint import published_version
 from tat.machine import cpu_model
 from tat.run import (RUN_FILE, RunConfig, RunSettingsError, add_run_args, dashboard_url, given, save_settings,
-                     start_router, start_services)
+                     service_config, start_router, start_services)
 from tat.supervise import Child, GiveUp, Keeper, Supervisor
 
 SETTINGS_FILE = "compare.json"
@@ -452,9 +455,7 @@ def search_best(config: CompareConfig, leg: Leg, stop: threading.Event) -> bool:
     run = config.leg_config(leg, None)
     command = [sys.executable, "-m", "tat.cli", "eval", "--store", str(leg.directory / "eval"), "--weights", "best",
                "--episodes", str(episodes), "--max-time", str(run.max_time), "--seed", str(leg.seed), "--json",
-               "--with-search", "--agent", leg.agent, "--nodes", str(run.nodes),
-               "--rollout-weight", str(run.rollout_weight), "--rollout-policy", str(run.rollout_policy),
-               "--root-selection", run.root_selection, *(["--graph-search"] if run.graph_search else [])]
+               "--with-search", *argv(service_config(run, ActorConfig), SEARCH_OPTIONS)]
     print(f"{stamp()}{leg.name}: its best version, {episodes} episodes with its search (M = {run.nodes}) and "
           "without, on the same seeds …", flush=True)
     began = time.monotonic()
