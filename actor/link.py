@@ -81,7 +81,7 @@ class RawOutcome:
         return np.stack([o.features() for o in outcomes])
 
 
-_HEAD = np.dtype([("reward", ">f4"), ("gold", ">f4"), ("tx", "u1"), ("ty", "u1"),
+_HEAD = np.dtype([("reward", ">f4"), ("gold", ">f4"), ("target", "u1", (2,)),
                   ("valid", ">u2"), ("flags", "u1")])
 """The 13-byte header of a regular output as a numpy record (docs/protocol.md)."""
 
@@ -108,7 +108,7 @@ def encode_raw(raws: Sequence[bytes]) -> np.ndarray:
         dense = b"".join([raws[i][HEADER_LEN:] for i in rows.tolist()])
         flat[rows] = np.frombuffer(dense, np.uint8).reshape(-1, N_FIELDS)
     grid = flat.reshape(b, MAP_SIZE, MAP_SIZE).transpose(0, 2, 1)  # flat[x + 13y] -> [x, y]
-    return encode_states(grid, heads["gold"], np.stack([heads["tx"], heads["ty"]], axis=1))
+    return encode_states(grid, heads["gold"], heads["target"])
 
 
 class TatLink:

@@ -66,10 +66,12 @@ def encode_states(maps: np.ndarray, gold: ArrayLike, target: ArrayLike,
     """float32[B, 13, 13, 8] of B states: field bytes uint8[B, 13, 13] indexed [x, y], gold [B]
     (floored here, in float64 as the wire's float32 converts exactly) and target [B, 2]."""
     b = len(maps)
-    out = field_table(tuple(max_health))[maps]
-    target = np.asarray(target, dtype=np.intp).reshape(b, 2)
+    # The search encodes one small batch per simulation, so per-call overhead counts: no
+    # copy of the target (any integer dtype indexes) and the gold cast on [B], not [B, 13, 13].
+    out = field_table(max_health if type(max_health) is tuple else tuple(max_health))[maps]
+    target = np.asarray(target).reshape(b, 2)
     out[np.arange(b), target[:, 0], target[:, 1], CH_TARGET] = 1.0
-    out[:, :, :, CH_GOLD] = np.floor(np.asarray(gold, dtype=np.float64))[:, None, None]
+    out[:, :, :, CH_GOLD] = np.floor(np.asarray(gold, dtype=np.float64)).astype(np.float32)[:, None, None]
     return out
 
 
