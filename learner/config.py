@@ -79,6 +79,12 @@ class LearnerConfig:
     """The value target: (1 - BETA) x the return + BETA x the search's root value at that
     position (0: the return alone, as the thesis; "Q+Z" averaging). Positions without a root
     value (DQN, older actors) keep the return."""
+    value_bootstrap: int = option(0, metavar="K")
+    """The value target of s_t: the rewards of the next K moves plus the newest published
+    weights' value of s_{t+K}, where the episode goes on that long (the value half of MuZero
+    Reanalyse: old games' targets follow the network as it learns); 0: the return, as the
+    thesis. EXPI/EXPIRE on the continuous schedule; --value-mix then mixes the search's root
+    value with this target."""
     weights_average: float = option(0.995, metavar="DECAY")
     """Decay per gradient step of an exponential moving average of the weights that is
     published instead of the raw weights (0: the raw weights, as the thesis). 0.995 (a time
@@ -123,6 +129,11 @@ class LearnerConfig:
                                "metrics_interval", "page", "sample_chunk", "query_timeout"))
         if not 0.0 <= self.value_mix <= 1.0:
             raise ValueError(f"value_mix must be in [0, 1], got {self.value_mix}")
+        if self.value_bootstrap < 0:
+            raise ValueError(f"value_bootstrap must be >= 0, got {self.value_bootstrap}")
+        if self.value_bootstrap and (self.dqn or self.schedule != "continuous"):
+            raise ValueError("value_bootstrap needs agent expi or expire and the continuous schedule "
+                             "(DQN's Q targets bootstrap already)")
         if not 0.0 <= self.weights_average < 1.0:
             raise ValueError(f"weights_average must be in [0, 1), got {self.weights_average}")
         if self.checkpoint_every < 0:

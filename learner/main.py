@@ -12,7 +12,8 @@ from tat.learner.config import LearnerConfig
 
 DEFAULT_DASHBOARD = "127.0.0.1:8080"
 """Loopback only: serving other machines takes an explicit --dashboard."""
-OPTIONS = ("agent", "schedule", "episodes_per_update", "replay_ratio", "publish_every", "weights_average", "value_mix", "network",
+OPTIONS = ("agent", "schedule", "episodes_per_update", "replay_ratio", "publish_every", "weights_average", "value_mix",
+           "value_bootstrap", "network",
            "batch_size", "checkpoint_dir", "checkpoint_every", "log_dir", "dqn_epochs", "target_sync", "dashboard",
            "id", "seed")
 """The LearnerConfig fields that are `tat learner`'s options (`tat.bus.options`)."""

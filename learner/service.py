@@ -36,7 +36,7 @@ from tat.learner.checkpoint import Checkpoint, CheckpointError, published_versio
 from tat.learner.config import LearnerConfig
 from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, make_schedule
 from tat.learner.summary import ScalarWriter
-from tat.learner.training import LossTotals, PolicyValueTrainer, QTrainer, WeightAverage, make_optimizer
+from tat.learner.training import LossTotals, PolicyValueTrainer, QTrainer, ValueBootstrap, WeightAverage, make_optimizer
 from tat.net.network import build_model, get_weights, model_fingerprint
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.messages import Positions, Transitions
@@ -56,9 +56,12 @@ class ReplayTrainer:
     """`schedule.Trainer` over the TensorFlow trainers and the replay's queries."""
 
     def __init__(self, config: LearnerConfig, client: ReplayClient, trainer: PolicyValueTrainer | QTrainer,
-                 rng: np.random.Generator, totals: LossTotals) -> None:
+                 rng: np.random.Generator, totals: LossTotals, bootstrap: ValueBootstrap | None = None) -> None:
         self.config, self.client, self.trainer, self.rng, self.totals = config, client, trainer, rng, totals
+        self.bootstrap = bootstrap
+        """n-step value targets (LearnerConfig.value_bootstrap), or None."""
         self._warned = float("-inf")  # monotonic time of the last replay warning
+        self._told_no_bootstrap = False
 
     @property
     def samples_per_batch(self) -> int:
@@ -81,13 +84,19 @@ class ReplayTrainer:
                 steps = sum(self.trainer.step(_rows(t, slice(i, i + b)), epochs, self.totals)
                             for i in range(0, batches * b, b))
                 return Trained(batches * b * epochs, steps)
-            p = self.client.sample(batches * b)
+            p = self.client.sample(batches * b, self.config.value_bootstrap)
         except ReplayError as exc:
             self._replay_trouble(exc)
             return Trained()
         if p is None:
             return Trained()
         data = p
+        if self.bootstrap is not None:
+            if p.bootstrap is None and not self._told_no_bootstrap:
+                log.warning("the replay sent no states to bootstrap from (a replay older than "
+                            "--value-bootstrap?): training on the returns")
+                self._told_no_bootstrap = True
+            data = self.bootstrap.targets(p)
         for i in range(0, batches * b, b):
             self.totals.add(self.trainer.train_batch(data.take(np.arange(i, i + b))), b)
         return Trained(batches * b, batches)
@@ -153,10 +162,13 @@ class LearnerService:
             trainer: PolicyValueTrainer | QTrainer = QTrainer(self.model, self.target, self.net, self.optimizer)
         else:
             trainer = PolicyValueTrainer(self.model, self.net, self.optimizer, value_mix=c.value_mix)
-        self.trainer = ReplayTrainer(c, self.client, trainer, self.rng, self.totals)
+        self.bootstrap = ValueBootstrap(build_model(self.net), self.net) if c.value_bootstrap else None
+        self.trainer = ReplayTrainer(c, self.client, trainer, self.rng, self.totals, self.bootstrap)
         self._restore()
         self.average = WeightAverage(self.model, c.weights_average) if c.weights_average else None
         """Starts at the model's weights, also after a restore (checkpoints keep the raw ones)."""
+        if self.bootstrap is not None:
+            self.bootstrap.load(self.model.get_weights())
         feed = EpisodeFeed(self.trainer.fetch, self.progress.cursor, c.page)
         self.schedule: Schedule = make_schedule(
             c.schedule, c.dqn, self.progress, feed, self.trainer, episodes_per_update=c.episodes_per_update,
@@ -312,6 +324,8 @@ class LearnerService:
                 log.warning("could not record the published version %d: %s", p.version, exc)
         self._latest = payload  # first, so a query racing the put already gets this version
         self.publisher.put(payload)
+        if self.bootstrap is not None:
+            self.bootstrap.load(arrays)
         self.summary.record_version(VersionRecord(p.version, time.time(), p.train_time, p.steps, p.episodes))
         log.info("published weights v%d (%d steps, %d episodes, %.0f s of training)",
                  p.version, p.steps, p.episodes, p.train_time)
@@ -332,6 +346,10 @@ class LearnerService:
                   # is waiting for data (the replay ratio) or for the replay's answers.
                   "learner/busy_fraction": self._busy / max(time.monotonic() - self._window_began, 1e-9),
                   **process_values(data=(self.config.checkpoint_dir, self.config.log_dir))}
+        if self.bootstrap is not None and self.bootstrap.rows:
+            b = self.bootstrap
+            values["learner/bootstrapped_fraction"] = b.bootstrapped / b.rows
+            values["learner/bootstrap_shift_s"] = b.shift / max(b.bootstrapped, 1)
         if self.config.dqn:
             values["learner/target_syncs"] = float(p.target_syncs)
             values["learner/epsilon"] = epsilon(p.episodes)

@@ -15,13 +15,13 @@ short batch of a pass) reuse one graph.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import keras
 import numpy as np
 import tensorflow as tf
 
-from tat.net.network import NetworkConfig
+from tat.net.network import Inference, NetworkConfig
 from tat.bus.schemas import features
 from tat.replay.messages import Positions, Transitions
 
@@ -133,6 +133,49 @@ class PolicyValueTrainer:
             totals.add(self.train_batch(data.take(rows)), len(rows))
             steps += 1
         return steps
+
+
+# === n-step value targets ===========================================================
+
+class ValueBootstrap:
+    """n-step value targets from the newest published weights (LearnerConfig.value_bootstrap).
+
+    A copy of the network holds what was last published (the moving average when that is
+    on, as MuZero's target network is the weights the actors play) and values the states k
+    moves after the sampled ones, so that a stored episode's targets keep up with the
+    network instead of staying the return of the version that played it. One forward pass
+    per sample query, not per batch; values below 0 are clipped (a return never is)."""
+
+    def __init__(self, model: keras.Model, config: NetworkConfig) -> None:
+        self.inference = Inference(model, config)
+        self.rows = 0
+        """Positions given targets so far."""
+        self.bootstrapped = 0
+        """Of them, those whose target was bootstrapped (the others' episodes end within k)."""
+        self.shift = 0.0
+        """Sum over the bootstrapped of (n-step target - return), seconds: where the network
+        stands against the games it is trained on."""
+
+    def load(self, arrays: list[np.ndarray] | tuple[np.ndarray, ...]) -> None:
+        """Value with these weights from now on (every publication)."""
+        self.inference.model.set_weights(list(arrays))
+
+    def targets(self, p: Positions) -> Positions:
+        """`p` with values = the n-step targets where the episode goes on k moves (the return
+        elsewhere) and no bootstrap states left; `p` as it is if it came without them."""
+        b = p.bootstrap
+        if b is None:
+            return p
+        values = p.values.copy()
+        known = b.known
+        if known.any():
+            rows = b.take(np.flatnonzero(known))
+            _, later = self.inference(rows.features(), np.ones((len(rows.rewards), self.inference.config.actions), bool))
+            values[known] = rows.rewards + np.maximum(later, 0.0)
+            self.shift += float(np.sum(values[known].astype(np.float64) - p.values[known]))
+        self.rows += len(values)
+        self.bootstrapped += int(known.sum())
+        return replace(p, values=values.astype(np.float32), bootstrap=None)
 
 
 # === Averaged weights ===============================================================

@@ -45,9 +45,10 @@ class ReplayClient:
                 return None
             raise ReplayError(str(exc)) from None
 
-    def sample(self, n: int) -> Positions | None:
-        """n positions uniform over the replay's window (None: no episode stored yet)."""
-        reply = self._ask(self.keys.replay_sample, SampleRequest(n))
+    def sample(self, n: int, bootstrap: int = 0) -> Positions | None:
+        """n positions uniform over the replay's window (None: no episode stored yet), with
+        each one's state `bootstrap` moves later if > 0 (Positions.bootstrap)."""
+        reply = self._ask(self.keys.replay_sample, SampleRequest(n, bootstrap))
         return None if reply is None else decode(reply, Positions, self.max_reply)
 
     def transitions(self, n: int) -> Transitions | None:

@@ -1,7 +1,7 @@
 """What the learner asks the replay and what it gets back (the replay's queryables).
 
     key (tat.bus.session.Keys)        request              reply
-    replay/sample             SampleRequest(n)     Positions     uniform over the last `window` positions
+    replay/sample             SampleRequest(n, k)  Positions     uniform over the last `window` positions
     replay/transitions        TransitionsRequest   Transitions   uniform over the last 5000 moves (DQN)
     replay/episodes           EpisodesRequest      EpisodeBatch  whole episodes after a sequence number
     replay/returns            ReturnsRequest       Returns       self-play returns per weights version
@@ -47,17 +47,21 @@ MAX_EPISODES = 10_000
 
 @dataclass(frozen=True, eq=False)
 class SampleRequest(Message):
-    """Ask for `n` positions drawn uniformly (with replacement) from the replay's window."""
+    """Ask for `n` positions drawn uniformly (with replacement) from the replay's window;
+    with `bootstrap` = k > 0, also each position's state k moves later and the rewards
+    between (Positions.bootstrap_*), for n-step value targets (LearnerConfig.value_bootstrap)."""
 
     TAG: ClassVar[str] = "sample_request"
     n: int
+    bootstrap: int = 0
 
     def fields(self) -> dict[str, Any]:
-        return {"n": int(self.n)}
+        # sent only when asked for: a replay that predates it still answers plain samples
+        return {"n": int(self.n), **({"bootstrap": int(self.bootstrap)} if self.bootstrap else {})}
 
     @classmethod
     def read(cls, f: Fields) -> SampleRequest:
-        return cls(f.int("n", 1, MAX_BATCH))
+        return cls(f.int("n", 1, MAX_BATCH), f.int("bootstrap", 1, MAX_MOVES) if f.has("bootstrap") else 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,6 +172,8 @@ class Positions(Message):
     root_values: np.ndarray | None = None
     """float32[n]: the search's value of s_t (Episode.root_values), NaN where the episode
     has none; None from a replay that does not send them."""
+    bootstrap: Bootstrap | None = None
+    """The states k moves later, when the request asked for them (SampleRequest.bootstrap)."""
 
     def __len__(self) -> int:
         return len(self.maps)
@@ -200,7 +206,8 @@ class Positions(Message):
         """The positions at `rows` (a shuffle, a batch)."""
         return replace(self, maps=self.maps[rows], gold=self.gold[rows], target=self.target[rows],
                        valid=self.valid[rows], policies=self.policies[rows], values=self.values[rows],
-                       actions=self.actions[rows], root_values=None if self.root_values is None else self.root_values[rows])
+                       actions=self.actions[rows], root_values=None if self.root_values is None else self.root_values[rows],
+                       bootstrap=None if self.bootstrap is None else self.bootstrap.take(rows))
 
     def features(self) -> np.ndarray:
         return features(self.maps, self.gold, self.target)
@@ -211,16 +218,61 @@ class Positions(Message):
                 "actions": pack_array(self.actions, U8), "window": int(self.window),
                 # sent only when some are known: a reader that predates them is not refused for nothing
                 **({} if self.root_values is None or not np.isfinite(self.root_values).any()
-                   else {"root_values": pack_array(self.root_values, F32)})}
+                   else {"root_values": pack_array(self.root_values, F32)}),
+                **({} if self.bootstrap is None else self.bootstrap.fields())}
 
     @classmethod
     def read(cls, f: Fields) -> Positions:
         maps, gold, target = read_states(f, None)
         n = len(maps)
+        values = read_bounded(f, "values", n, 0.0, MAX_REWARD * MAX_MOVES)
         return cls(maps, gold, target, f.array("valid", BOOL, (n, N_ACTIONS)),
                    read_bounded(f, "policies", n, 0.0, 1.0 + POLICY_TOL, N_ACTIONS),
-                   read_bounded(f, "values", n, 0.0, MAX_REWARD * MAX_MOVES), read_actions(f, "actions", n),
-                   f.int("window", 0, MAX_VERSION), _root_values(f, n) if f.has("root_values") else None)
+                   values, read_actions(f, "actions", n),
+                   f.int("window", 0, MAX_VERSION), _root_values(f, n) if f.has("root_values") else None,
+                   Bootstrap.read(f, values) if f.has("bootstrap_moves") else None)
+
+
+@dataclass(frozen=True, eq=False)
+class Bootstrap:
+    """For each position s_t of a sample, s_{t+k} and r_t + ... + r_{t+k-1}, so that the
+    learner can form the n-step value target rewards + V(s_{t+k}) with its newest weights
+    (the value half of MuZero Reanalyse). Where the episode ends within k moves the return
+    is already exact: `rewards` is NaN there and the state is a placeholder."""
+
+    moves: int
+    """k."""
+    maps: np.ndarray
+    gold: np.ndarray
+    target: np.ndarray
+    rewards: np.ndarray
+    """float32[n]: the rewards of the k moves from s_t, NaN where t + k reaches the end."""
+
+    @property
+    def known(self) -> np.ndarray:
+        """bool[n]: the rows with a state to bootstrap from."""
+        return np.isfinite(self.rewards)
+
+    def take(self, rows: np.ndarray) -> Bootstrap:
+        return Bootstrap(self.moves, self.maps[rows], self.gold[rows], self.target[rows], self.rewards[rows])
+
+    def features(self) -> np.ndarray:
+        return features(self.maps, self.gold, self.target)
+
+    def fields(self) -> dict[str, Any]:
+        return {"bootstrap_moves": int(self.moves), **state_fields(self.maps, self.gold, self.target, "bootstrap_"),
+                "bootstrap_rewards": pack_array(self.rewards, F32)}
+
+    @classmethod
+    def read(cls, f: Fields, values: np.ndarray) -> Bootstrap:
+        n = len(values)
+        moves = f.int("bootstrap_moves", 1, MAX_MOVES)
+        maps, gold, target = read_states(f, n, "bootstrap_")
+        rewards = f.array("bootstrap_rewards", F32, (n,))
+        known = rewards[~np.isnan(rewards)]
+        if not np.all(np.isfinite(known) & (known >= 0) & (known <= MAX_REWARD * moves)):
+            raise f.fail("range", "bootstrap_rewards", f"values outside [0, {MAX_REWARD} x {moves}] or infinite")
+        return cls(moves, maps, gold, target, rewards)
 
 
 def _root_values(f: Fields, n: int) -> np.ndarray:

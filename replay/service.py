@@ -257,7 +257,7 @@ class ReplayService:
 
     def _sample(self, payload: bytes) -> bytes:
         req = decode(payload, SampleRequest, REQUEST_MAX)
-        return encode(self.window.sample_positions(req.n, self.config.window, self.rng))
+        return encode(self.window.sample_positions(req.n, self.config.window, self.rng, req.bootstrap))
 
     def _transitions(self, payload: bytes) -> bytes:
         req = decode(payload, TransitionsRequest, REQUEST_MAX)

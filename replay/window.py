@@ -17,7 +17,7 @@ import numpy as np
 
 from tat.bus.schemas import Episode
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS
-from tat.replay.messages import Positions, Transitions, root_values_of, training_moves
+from tat.replay.messages import Bootstrap, Positions, Transitions, root_values_of, training_moves
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,8 @@ class _Entry:
     """float32[T] the search's values (NaN where the episode has none)."""
     moves: np.ndarray
     """int64[P]: the episode's training positions (every move, but for fast ones), ascending."""
+    reward_sums: np.ndarray
+    """float64[T+1]: the rewards of moves 0..t-1 at index t, for the rewards between two moves."""
 
     @property
     def end(self) -> int:
@@ -57,7 +59,8 @@ class MoveWindow:
         return self._total - self._entries[0].start if self._entries else 0
 
     def add(self, episode: Episode) -> None:
-        entry = _Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode), training_moves(episode))
+        entry = _Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode), training_moves(episode),
+                       np.concatenate([[0.0], np.cumsum(episode.rewards, dtype=np.float64)]))
         if not len(entry.moves):
             return  # fast moves only: nothing to train on
         self._entries.append(entry)
@@ -83,18 +86,28 @@ class MoveWindow:
             groups.append((entry, rows, entry.moves[g[rows] - entry.start]))
         return groups
 
-    def sample_positions(self, n: int, last: int, rng: np.random.Generator) -> Positions:
-        """n positions (s_t, valid_t, p_t, return-to-go_t, a_t) uniform over the last `last` moves."""
+    def sample_positions(self, n: int, last: int, rng: np.random.Generator, bootstrap: int = 0) -> Positions:
+        """n positions (s_t, valid_t, p_t, return-to-go_t, a_t) uniform over the last `last`
+        moves; with `bootstrap` = k > 0 also s_{t+k} and the rewards of moves t..t+k-1
+        (Positions.bootstrap; NaN rewards where t + k reaches the episode's end)."""
         if self.held == 0:
             raise LookupError("no positions yet")
         out = _empty_positions(n)
+        later = {**_states(n), "rewards": np.full(n, np.nan, np.float32)}
         for entry, rows, t in self._draw(n, last, rng):
             ep = entry.episode
             out["maps"][rows], out["gold"][rows], out["target"][rows] = ep.maps[t], ep.gold[t], ep.target[t]
             out["valid"][rows], out["policies"][rows] = ep.valid[t], ep.policies[t]
             out["values"][rows], out["actions"][rows] = entry.values[t], ep.actions[t]
             out["root_values"][rows] = entry.root_values[t]
-        return Positions(**out, window=self.available(last))
+            if bootstrap:
+                inside = t + bootstrap < ep.moves
+                rows, t = rows[inside], t[inside]
+                u = t + bootstrap
+                later["maps"][rows], later["gold"][rows], later["target"][rows] = ep.maps[u], ep.gold[u], ep.target[u]
+                later["rewards"][rows] = entry.reward_sums[u] - entry.reward_sums[t]
+        return Positions(**out, window=self.available(last),
+                         bootstrap=Bootstrap(bootstrap, **later) if bootstrap else None)
 
     def sample_transitions(self, n: int, last: int, rng: np.random.Generator) -> Transitions:
         """n transitions (s_t, a_t, r_t, s_t+1, done) uniform over the last `last` moves."""

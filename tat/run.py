@@ -89,6 +89,7 @@ class RunConfig:
     publish_every: int = default_of(LearnerConfig, "publish_every")
     weights_average: float = default_of(LearnerConfig, "weights_average")
     value_mix: float = default_of(LearnerConfig, "value_mix")
+    value_bootstrap: int = default_of(LearnerConfig, "value_bootstrap")
     episodes_per_update: int = default_of(LearnerConfig, "episodes_per_update")
     eval_episodes: int = default_of(EvalConfig, "episodes")
     eval_every: int = default_of(EvalConfig, "every")
@@ -207,6 +208,7 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
     ("replay_ratio", LearnerConfig, "replay_ratio"), ("publish_every", LearnerConfig, "publish_every"),
     ("weights_average", LearnerConfig, "weights_average"), ("value_mix", LearnerConfig, "value_mix"),
+    ("value_bootstrap", LearnerConfig, "value_bootstrap"),
     ("episodes_per_update", LearnerConfig, "episodes_per_update"),
     ("eval_episodes", EvalConfig, "episodes"), ("eval_every", EvalConfig, "every"),
 )
@@ -377,8 +379,8 @@ RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 """RunConfig's own fields that are options of `tat run` and `tat smoke` (--port and
 --dashboard, which a resume may change, are `tat run`'s alone)."""
 RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
-             "publish_every", "weights_average", "value_mix", "episodes_per_update", "rollout_weight", "rollout_policy",
-             "root_selection", "fast_fraction", "fast_nodes", "graph_search", "eval_episodes", "max_time", "resend_after", "seed",
+             "publish_every", "weights_average", "value_mix", "value_bootstrap", "episodes_per_update", "rollout_weight",
+             "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "graph_search", "eval_episodes", "max_time", "resend_after", "seed",
              "secure")
 """Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})

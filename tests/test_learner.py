@@ -323,7 +323,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> It
     tmp = tmp_path_factory.mktemp("learner")
     port = free_port()
     router = start_router(port, tmp / "router.log")
-    replays = [start_replay(tmp / f"store-{run}", port, run, tmp / f"replay-{run}.log") for run in ("pv", "dqn", "cont")]
+    replays = [start_replay(tmp / f"store-{run}", port, run, tmp / f"replay-{run}.log") for run in ("pv", "dqn", "cont", "boot")]
     try:
         with zenoh.open(make_config([endpoint(port)], [], "client")) as session, \
                 TatServer(binary=server_binary, seed=5, max_time=20) as server:
@@ -434,6 +434,29 @@ def test_a_continuous_learner_stays_within_its_replay_ratio(cluster: Cluster) ->
     finally:
         assert stop(proc) == 0, log.read_text()
         sub.undeclare()
+
+
+@pytest.mark.slow
+def test_a_learner_bootstraps_its_value_targets_from_the_replays_later_states(cluster: Cluster) -> None:
+    keys, log = Keys("boot"), cluster.tmp / "learner-boot.log"
+    metrics: list[Metrics] = []
+    sub = cluster.session.declare_subscriber(keys.metrics("learner", "0"),
+                                             lambda s: metrics.append(decode(payload_of(s), Metrics)))
+    proc = start_learner(cluster.port, "boot", log, "--value-bootstrap", "4", "--replay-ratio", "2",
+                         "--batch-size", "8", "--publish-every", "2")
+    try:
+        wait_version(cluster.session, keys, 0, proc, log)
+        publish_episodes(cluster.session, keys, cluster.episodes("boot", 2))
+        wait_version(cluster.session, keys, 2, proc, log)
+        wait_until(lambda: any("learner/bootstrapped_fraction" in m.values for m in metrics), 10, "bootstrap metrics")
+        last = [m.values for m in metrics if "learner/bootstrapped_fraction" in m.values][-1]
+        # 12-move episodes, k = 4: 8 of 12 moves have a state 4 moves later (uniform draws: roughly)
+        assert 0.3 < last["learner/bootstrapped_fraction"] < 0.95
+        assert np.isfinite(last["learner/bootstrap_shift_s"]) and "losses/value" in last
+    finally:
+        assert stop(proc) == 0, log.read_text()
+        sub.undeclare()
+    assert "sent no states to bootstrap from" not in log.read_text()
 
 
 @pytest.mark.slow

@@ -69,6 +69,8 @@ spec:
               value: "0.995"
             - name: TAT_VALUE_MIX
               value: "0.0"
+            - name: TAT_VALUE_BOOTSTRAP
+              value: "0"
             - name: TAT_EPISODES_PER_UPDATE
               value: "50"
             - name: TAT_CHECKPOINT_DIR
