@@ -61,7 +61,6 @@ class ReplayTrainer:
         self.bootstrap = bootstrap
         """n-step value targets (LearnerConfig.value_bootstrap), or None."""
         self._warned = float("-inf")  # monotonic time of the last replay warning
-        self._told_no_bootstrap = False
 
     @property
     def samples_per_batch(self) -> int:
@@ -92,10 +91,6 @@ class ReplayTrainer:
             return Trained()
         data = p
         if self.bootstrap is not None:
-            if p.bootstrap is None and not self._told_no_bootstrap:
-                log.warning("the replay sent no states to bootstrap from (a replay older than "
-                            "--value-bootstrap?): training on the returns")
-                self._told_no_bootstrap = True
             data = self.bootstrap.targets(p)
         for i in range(0, batches * b, b):
             self.totals.add(self.trainer.train_batch(data.take(np.arange(i, i + b))), b)

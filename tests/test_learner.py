@@ -456,7 +456,6 @@ def test_a_learner_bootstraps_its_value_targets_from_the_replays_later_states(cl
     finally:
         assert stop(proc) == 0, log.read_text()
         sub.undeclare()
-    assert "sent no states to bootstrap from" not in log.read_text()
 
 
 @pytest.mark.slow
