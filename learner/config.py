@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from tat.bus.schemas import AGENTS
+from tat.bus.schemas import AGENTS, MAX_MOVES
 from tat.bus.options import option
 from tat.bus.session import check_name
 from tat.net.architecture import PRESETS, NetworkConfig, preset
@@ -84,7 +84,8 @@ class LearnerConfig:
     weights' value of s_{t+K}, where the episode goes on that long (the value half of MuZero
     Reanalyse: old games' targets follow the network as it learns); 0: the return, as the
     thesis. EXPI/EXPIRE on the continuous schedule; --value-mix then mixes the search's root
-    value with this target."""
+    value with this target. DQN ignores it (its Q targets bootstrap already), as it ignores
+    --value-mix, so that one comparison can set it for every agent."""
     weights_average: float = option(0.995, metavar="DECAY")
     """Decay per gradient step of an exponential moving average of the weights that is
     published instead of the raw weights (0: the raw weights, as the thesis). 0.995 (a time
@@ -129,11 +130,10 @@ class LearnerConfig:
                                "metrics_interval", "page", "sample_chunk", "query_timeout"))
         if not 0.0 <= self.value_mix <= 1.0:
             raise ValueError(f"value_mix must be in [0, 1], got {self.value_mix}")
-        if self.value_bootstrap < 0:
-            raise ValueError(f"value_bootstrap must be >= 0, got {self.value_bootstrap}")
-        if self.value_bootstrap and (self.dqn or self.schedule != "continuous"):
-            raise ValueError("value_bootstrap needs agent expi or expire and the continuous schedule "
-                             "(DQN's Q targets bootstrap already)")
+        if not 0 <= self.value_bootstrap <= MAX_MOVES:
+            raise ValueError(f"value_bootstrap must be in [0, {MAX_MOVES}], got {self.value_bootstrap}")
+        if self.value_bootstrap and not self.dqn and self.schedule != "continuous":
+            raise ValueError("value_bootstrap needs the continuous schedule")
         if not 0.0 <= self.weights_average < 1.0:
             raise ValueError(f"weights_average must be in [0, 1), got {self.weights_average}")
         if self.checkpoint_every < 0:

@@ -83,7 +83,7 @@ class ReplayTrainer:
                 steps = sum(self.trainer.step(_rows(t, slice(i, i + b)), epochs, self.totals)
                             for i in range(0, batches * b, b))
                 return Trained(batches * b * epochs, steps)
-            p = self.client.sample(batches * b, self.config.value_bootstrap)
+            p = self.client.sample(batches * b, 0 if self.bootstrap is None else self.config.value_bootstrap)
         except ReplayError as exc:
             self._replay_trouble(exc)
             return Trained()
@@ -157,13 +157,11 @@ class LearnerService:
             trainer: PolicyValueTrainer | QTrainer = QTrainer(self.model, self.target, self.net, self.optimizer)
         else:
             trainer = PolicyValueTrainer(self.model, self.net, self.optimizer, value_mix=c.value_mix)
-        self.bootstrap = ValueBootstrap(build_model(self.net), self.net) if c.value_bootstrap else None
+        self.bootstrap = ValueBootstrap(build_model(self.net), self.net) if c.value_bootstrap and not c.dqn else None
         self.trainer = ReplayTrainer(c, self.client, trainer, self.rng, self.totals, self.bootstrap)
         self._restore()
         self.average = WeightAverage(self.model, c.weights_average) if c.weights_average else None
         """Starts at the model's weights, also after a restore (checkpoints keep the raw ones)."""
-        if self.bootstrap is not None:
-            self.bootstrap.load(self.model.get_weights())
         feed = EpisodeFeed(self.trainer.fetch, self.progress.cursor, c.page)
         self.schedule: Schedule = make_schedule(
             c.schedule, c.dqn, self.progress, feed, self.trainer, episodes_per_update=c.episodes_per_update,
@@ -359,6 +357,8 @@ class LearnerService:
             log.info("v%d: %s", self.progress.version,
                      ", ".join(f"{k} {v:.4g}" for k, v in values.items() if k.startswith("losses/")))
             self.totals.reset()
+            if self.bootstrap is not None:
+                self.bootstrap.reset()
             self._busy, self._samples = 0.0, 0
             self._window_began = time.monotonic()
         self.summary.record_metrics(values)

@@ -148,8 +148,12 @@ class ValueBootstrap:
 
     def __init__(self, model: keras.Model, config: NetworkConfig) -> None:
         self.inference = Inference(model, config)
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the counts (at every report, as the losses are)."""
         self.rows = 0
-        """Positions given targets so far."""
+        """Positions given targets since the last reset."""
         self.bootstrapped = 0
         """Of them, those whose target was bootstrapped (the others' episodes end within k)."""
         self.shift = 0.0
@@ -162,7 +166,8 @@ class ValueBootstrap:
 
     def targets(self, p: Positions) -> Positions:
         """`p` with values = the n-step targets where the episode goes on k moves (the return
-        elsewhere) and no bootstrap states left; `p` as it is if it came without them."""
+        elsewhere) and no bootstrap states left; `p` as it is if it came without them (a
+        sample not asked for them: a replay asked always sends them or refuses the request)."""
         b = p.bootstrap
         if b is None:
             return p

@@ -49,7 +49,7 @@ MAX_EPISODES = 10_000
 class SampleRequest(Message):
     """Ask for `n` positions drawn uniformly (with replacement) from the replay's window;
     with `bootstrap` = k > 0, also each position's state k moves later and the rewards
-    between (Positions.bootstrap_*), for n-step value targets (LearnerConfig.value_bootstrap)."""
+    between (Positions.bootstrap), for n-step value targets (LearnerConfig.value_bootstrap)."""
 
     TAG: ClassVar[str] = "sample_request"
     n: int
@@ -165,7 +165,8 @@ class Positions(Message):
     valid: np.ndarray
     policies: np.ndarray
     values: np.ndarray
-    """float32[n]: return-to-go in seconds (scale with `tat.net.network.value_target`)."""
+    """float32[n]: return-to-go in seconds (scale with `tat.net.network.value_target`); the
+    n-step target once the learner's ValueBootstrap has formed it."""
     actions: np.ndarray
     window: int
     """Positions the sample was drawn from."""
@@ -237,8 +238,9 @@ class Positions(Message):
 class Bootstrap:
     """For each position s_t of a sample, s_{t+k} and r_t + ... + r_{t+k-1}, so that the
     learner can form the n-step value target rewards + V(s_{t+k}) with its newest weights
-    (the value half of MuZero Reanalyse). Where the episode ends within k moves the return
-    is already exact: `rewards` is NaN there and the state is a placeholder."""
+    (the value half of MuZero Reanalyse). Where the main building falls within k moves the
+    return is already exact: `rewards` is NaN there and the state a placeholder; an episode
+    cut at the time limit within k moves gives its last state s_T and the rewards up to it."""
 
     moves: int
     """k."""

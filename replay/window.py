@@ -89,7 +89,9 @@ class MoveWindow:
     def sample_positions(self, n: int, last: int, rng: np.random.Generator, bootstrap: int = 0) -> Positions:
         """n positions (s_t, valid_t, p_t, return-to-go_t, a_t) uniform over the last `last`
         moves; with `bootstrap` = k > 0 also s_{t+k} and the rewards of moves t..t+k-1
-        (Positions.bootstrap; NaN rewards where t + k reaches the episode's end)."""
+        (Positions.bootstrap). Where t + k reaches the end of an episode the main building's
+        fall ended, the return is exact (NaN rewards); one cut at the time limit bootstraps
+        from its last state s_T instead, as DQN's transitions do."""
         if self.held == 0:
             raise LookupError("no positions yet")
         out = _empty_positions(n)
@@ -101,9 +103,9 @@ class MoveWindow:
             out["values"][rows], out["actions"][rows] = entry.values[t], ep.actions[t]
             out["root_values"][rows] = entry.root_values[t]
             if bootstrap:
-                inside = t + bootstrap < ep.moves
+                inside = (t + bootstrap < ep.moves) | (not ep.terminal)
                 rows, t = rows[inside], t[inside]
-                u = t + bootstrap
+                u = np.minimum(t + bootstrap, ep.moves)
                 later["maps"][rows], later["gold"][rows], later["target"][rows] = ep.maps[u], ep.gold[u], ep.target[u]
                 later["rewards"][rows] = entry.reward_sums[u] - entry.reward_sums[t]
         return Positions(**out, window=self.available(last),

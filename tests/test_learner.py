@@ -127,8 +127,8 @@ class FakeReplay:
     def transitions(self, n: int):
         return self.window.sample_transitions(n, 5000, self.rng)
 
-    def sample(self, n: int):
-        return self.window.sample_positions(n, 5000, self.rng)
+    def sample(self, n: int, bootstrap: int = 0):
+        return self.window.sample_positions(n, 5000, self.rng, bootstrap)
 
     def episodes(self, after: int, limit: int):
         from tat.replay.messages import EpisodeBatch

@@ -59,7 +59,8 @@ def test_bad_settings_are_refused_before_anything_starts(tmp_path: Path) -> None
     ("eval_episodes", 0, "--eval-episodes"), ("eval_every", 0, "--eval-every"), ("value_mix", 2.0, "--value-mix"),
     ("network", "big", "--network"), ("schedule", "z", "--schedule"), ("max_time", 0.0, "--max-time"),
     ("weights_average", 1.0, "--weights-average"), ("nodes", 0, "--nodes"), ("rollout_weight", 2.0, "--rollout-weight"),
-    ("root_selection", "puct", "--root-selection"), ("publish_every", 0, "--publish-every")])
+    ("root_selection", "puct", "--root-selection"), ("publish_every", 0, "--publish-every"),
+    ("value_bootstrap", -1, "--value-bootstrap")])
 def test_the_services_check_their_settings_and_the_run_says_its_own_flag(field: str, value: object, flag: str) -> None:
     with pytest.raises(RunSettingsError) as exc:  # the service config's own check, not a copy in RunConfig
         RunConfig(**{field: value})

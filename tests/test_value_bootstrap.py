@@ -41,10 +41,47 @@ def test_the_window_sends_the_state_k_moves_later_and_the_rewards_between() -> N
     assert window.sample_positions(8, 1000, np.random.default_rng(0)).bootstrap is None  # not asked: not sent
 
 
+def _moves_of(batch: Positions, ep) -> np.ndarray:  # type: ignore[no-untyped-def]
+    returns = ep.returns_to_go()
+    return np.array([int(np.flatnonzero(returns == v)[0]) for v in batch.values])
+
+
+def test_an_episode_cut_at_the_time_limit_bootstraps_from_its_last_state() -> None:
+    moves, k = 5, 3
+    ep = _rising_rewards(make_episode("b", 4, moves=moves, terminal=False), moves)
+    window = MoveWindow(1000)
+    window.add(ep)
+    batch = window.sample_positions(200, 1000, np.random.default_rng(3), bootstrap=k)
+    assert batch.bootstrap is not None and batch.bootstrap.known.all()  # no fall: nothing is exact
+    t = _moves_of(batch, ep)
+    later = np.minimum(t + k, moves)
+    assert (t + k > moves).any() and (t + k < moves).any()
+    np.testing.assert_array_equal(batch.bootstrap.maps, ep.maps[later])
+    cumulative = np.concatenate([[0.0], np.cumsum(ep.rewards)])
+    np.testing.assert_allclose(batch.bootstrap.rewards, cumulative[later] - cumulative[t])
+
+
+def test_fast_moves_are_never_sampled_but_count_as_moves_to_the_later_state() -> None:
+    moves, k = 8, 2
+    trained = np.array([True, False, True, False, True, False, True, False])
+    ep = dataclasses.replace(_rising_rewards(make_episode("b", 5, moves=moves), moves), trained=trained)
+    window = MoveWindow(1000)
+    window.add(ep)
+    batch = window.sample_positions(200, 1000, np.random.default_rng(4), bootstrap=k)
+    assert batch.bootstrap is not None
+    t = _moves_of(batch, ep)
+    assert set(t.tolist()) == {0, 2, 4, 6}  # the trained moves only
+    known = batch.bootstrap.known
+    np.testing.assert_array_equal(known, t + k < moves)
+    np.testing.assert_array_equal(batch.bootstrap.maps[known], ep.maps[t[known] + k])  # a fast move in between
+    np.testing.assert_allclose(batch.bootstrap.rewards[known], 2 * t[known] + 3)  # r_t + r_t+1 = (t+1) + (t+2)
+
+
 def test_bootstrap_states_survive_the_wire_and_bad_ones_are_refused() -> None:
     window = MoveWindow(1000)
     window.add(make_episode("b", 2, moves=5))
     batch = window.sample_positions(40, 1000, np.random.default_rng(1), bootstrap=3)
+    assert batch.bootstrap is not None and batch.bootstrap.known.any() and not batch.bootstrap.known.all()
     got = decode(encode(batch), Positions)
     assert got.bootstrap is not None and got.bootstrap.moves == 3
     for name in ("maps", "gold", "target", "rewards"):
@@ -71,13 +108,13 @@ def test_a_sample_request_asks_for_bootstrap_states_only_when_it_wants_them() ->
 
 
 def test_bad_settings_fail_with_a_clear_message() -> None:
-    with pytest.raises(ValueError, match="value_bootstrap must be >= 0"):
-        LearnerConfig(value_bootstrap=-1)
-    with pytest.raises(ValueError, match="value_bootstrap needs"):
-        LearnerConfig(value_bootstrap=3, agent="dqn")
-    with pytest.raises(ValueError, match="value_bootstrap needs"):
+    for bad in (-1, 10 ** 6):
+        with pytest.raises(ValueError, match="value_bootstrap must be in"):
+            LearnerConfig(value_bootstrap=bad)
+    with pytest.raises(ValueError, match="value_bootstrap needs the continuous schedule"):
         LearnerConfig(value_bootstrap=3, schedule="thesis")
     assert LearnerConfig(value_bootstrap=3).value_bootstrap == 3
+    LearnerConfig(value_bootstrap=3, agent="dqn")  # ignored, as value_mix is: one comparison sets it for all
 
 
 @pytest.mark.slow
@@ -108,10 +145,16 @@ def test_targets_are_rewards_plus_the_published_weights_value_where_the_episode_
     # Other weights published, other targets: rewards + their value, clipped at 0.
     rng = np.random.default_rng(5)
     trained = build_model(config)
-    trained.set_weights([w + rng.normal(0.0, 0.3, w.shape).astype(np.float32) for w in untrained.get_weights()])
+    start = np.float32(config.initial_value / config.value_scale)  # the value head's bias
+    bias = next(i for i, w in enumerate(untrained.get_weights()) if w.shape == (1,) and w[0] == start)
+    weights = [w + rng.normal(0.0, 0.3, w.shape).astype(np.float32) for w in untrained.get_weights()]
+    trained.set_weights(weights)
+    features, valid = batch.bootstrap.features()[known], np.ones((int(known.sum()), 10), bool)
+    weights[bias] -= np.float32(np.median(Inference(trained, config)(features, valid)[1]) / config.value_scale)
+    trained.set_weights(weights)  # the value head's output centred: some states valued below 0
     bootstrap.load(trained.get_weights())
     again = bootstrap.targets(batch)
-    _, v = Inference(trained, config)(batch.bootstrap.features()[known], np.ones((int(known.sum()), 10), bool))
-    assert np.ptp(v) > 0.1  # no longer one constant
+    _, v = Inference(trained, config)(features, valid)
+    assert (v < 0).any() and (v > 0).any()  # no longer one constant, and some clipped
     np.testing.assert_allclose(again.values[known], batch.bootstrap.rewards[known] + np.maximum(v, 0.0), rtol=1e-5)
     assert bootstrap.targets(dataclasses.replace(batch, bootstrap=None)).values is batch.values
