@@ -450,8 +450,9 @@ def test_a_learner_bootstraps_its_value_targets_from_the_replays_later_states(cl
         wait_version(cluster.session, keys, 2, proc, log)
         wait_until(lambda: any("learner/bootstrapped_fraction" in m.values for m in metrics), 10, "bootstrap metrics")
         last = [m.values for m in metrics if "learner/bootstrapped_fraction" in m.values][-1]
-        # 12-move episodes, k = 4: 8 of 12 moves have a state 4 moves later (uniform draws: roughly)
-        assert 0.3 < last["learner/bootstrapped_fraction"] < 0.95
+        # 12-move episodes stopped before the main building fell: cut ones, so every target
+        # bootstraps (from s_12 near the end); which rows do is tests/test_value_bootstrap.py's
+        assert last["learner/bootstrapped_fraction"] == 1.0
         assert np.isfinite(last["learner/bootstrap_shift_s"]) and "losses/value" in last
     finally:
         assert stop(proc) == 0, log.read_text()
