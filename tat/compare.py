@@ -590,6 +590,9 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
             return "-"
         return f"{value:.1f} ± {ci:.1f}" if ci is not None else f"{value:.1f}"
 
+    def duration(value: float | None) -> str:  # DQN's episodes take hundredths of a second
+        return "-" if value is None else f"{value:.2g}" if value < 1 else f"{value:.1f}"
+
     def same_seeds(r: dict[str, Any]) -> str:
         if r.get("same_seeds_searched") is None:
             return "-"
@@ -605,7 +608,7 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
             *(f"time to {m:g} s" for m in MARKS))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = (r["agent"], str(r["seeds"]), str(r["episodes"]), seconds(r["s_per_episode"]),
+        cells = (r["agent"], str(r["seeds"]), str(r["episodes"]), duration(r["s_per_episode"]),
                  seconds(r["train_s_per_version"]), seconds(r["final"], r["final_ci"]),
                  seconds(r["best"], r["best_ci"]), same_seeds(r), seconds(r["selfplay"], r["selfplay_ci"]),
                  *(minutes(r[f"minutes_to_{m:g}"]) for m in MARKS))

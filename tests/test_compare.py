@@ -161,10 +161,12 @@ def test_a_row_from_known_evaluations() -> None:
     assert row["same_seeds_network"] == 37.0 and row["same_seeds_searched"] == 45.0
     assert row["same_seeds_searched_ci"] == pytest.approx(1.96 * 6.0 / math.sqrt(50))
     table = format_rows([row])
-    assert "| expire | 2 | 150 |" in table and "4.0 min / not reached" in table and "32.0 ±" in table
+    assert "| expire | 2 | 150 | 8.0 |" in table and "4.0 min / not reached" in table and "32.0 ±" in table
     assert "37.0 ± 1.1 / 45.0 ± 1.7" in table
     empty = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", "dqn", 60.0, 0, [], {})])
     assert empty["final"] is None and empty["selfplay"] is None and "| dqn | 1 | 0 | - |" in format_rows([empty])
+    fast = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", "dqn", 1800.0, 74205, [], {})])
+    assert "| dqn | 1 | 74205 | 0.024 |" in format_rows([fast])  # DQN's episodes: hundredths of a second
 
 
 def test_the_plot_draws_seeds_as_a_band(tmp_path: Path) -> None:
