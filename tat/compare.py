@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -261,7 +262,14 @@ class Leg:
             return {"elapsed_s": 0.0, "done": False}
 
     def record(self, elapsed_s: float, done: bool) -> None:
-        write_atomically(self.directory / LEG_FILE, json.dumps({"elapsed_s": elapsed_s, "done": done}) + "\n")
+        """Time spent and whether done, and which code ran the leg: every distinct commit,
+        Python and machine that played part of it (a resume may bring other code)."""
+        ran = self.progress().get("ran", [])
+        here = code_provenance()
+        if here not in ran:
+            ran = [*ran, here]
+        write_atomically(self.directory / LEG_FILE,
+                         json.dumps({"elapsed_s": elapsed_s, "done": done, "ran": ran}) + "\n")
 
 
 def seed_history(leg: Leg, finished: list[Leg]) -> None:
@@ -616,16 +624,36 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def provenance() -> dict[str, Any]:
-    """Where the numbers come from: the commit (if a git checkout), the machine, the date."""
+def code_provenance() -> dict[str, Any]:
+    """What runs: the commit (if a git checkout), the Python, the machine."""
+    return dict(_code_provenance())
+
+
+@functools.cache
+def _code_provenance() -> dict[str, Any]:
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "-C", str(here), "describe", "--always", "--dirty"], capture_output=True,
                                 text=True, timeout=10, check=True).stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
         commit = None
-    return {"commit": commit, "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-            "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    return {"commit": commit, "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version()}
+
+
+def provenance(legs: list[Leg] | None = None) -> dict[str, Any]:
+    """Where the numbers come from: the code that ran the legs (`ran`: each distinct one, as
+    the legs recorded it) and the code and date that wrote the results."""
+    ran: list[dict[str, Any]] = []
+    for leg in legs or []:
+        ran += [r for r in leg.progress().get("ran", []) if r not in ran]
+    return {**code_provenance(), "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "ran": ran}
+
+
+def ran_by(doc: dict[str, Any]) -> str:
+    """'commit X, Python Y, CPU, N cores' of the code that ran the legs (the writer's when
+    the legs recorded none), several joined by '; ' when a resume changed it."""
+    runs = doc["provenance"]["ran"] or [doc["provenance"]]
+    return "; ".join(f"commit {r['commit']}, Python {r['python']}, {r['cpu']}, {r['cores']} cores" for r in runs)
 
 
 def write_results(config: CompareConfig) -> dict[str, Path]:
@@ -634,7 +662,7 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
     labels = [entry_label(agent, variant) for agent, variant in config.entries]
     rows = [agent_row(label, [r for r in results if r.label == label]) for label in labels]
     doc: dict[str, Any] = {
-        "settings": config.to_dict(), "provenance": provenance(), "agents": rows,
+        "settings": config.to_dict(), "provenance": provenance(config.legs), "agents": rows,
         "legs": [{"agent": r.agent, "label": r.label, "seed": r.seed, "run": r.name, "elapsed_s": r.elapsed_s,
                   "episodes": r.episodes,
                   "summary": summarise(r.records).to_dict() if r.records else None,
@@ -647,8 +675,7 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
     write_atomically(paths["json"], json.dumps(doc, indent=1) + "\n")
     budget = format_duration(config.budget_s)
     write_atomically(paths["table"], f"`tat compare`, {budget} per leg, {config.seeds} seed(s) per agent "
-                              f"(commit {doc['provenance']['commit']}, {doc['provenance']['cpu']}, "
-                              f"{doc['provenance']['cores']} cores)\n\n{format_rows(rows)}\n")
+                              f"({ran_by(doc)})\n\n{format_rows(rows)}\n")
     drawn = plot_seeds({label: [r.records for r in results if r.label == label] for label in labels},
                        paths["plot"].with_name("compare.tmp.png"),
                        title=f"tat compare: {budget} per leg, network-only evaluation per version",

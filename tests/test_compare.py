@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import platform
 import signal
 import subprocess
 import sys
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from tat.compare import (LEG_FILE, RESULTS_JSON, RESULTS_PLOT, RESULTS_TABLE, SETTINGS_FILE, CompareConfig, Leg,
+from tat.compare import (LEG_FILE, code_provenance, RESULTS_JSON, RESULTS_PLOT, RESULTS_TABLE, SETTINGS_FILE, CompareConfig, Leg,
                          LegResult, agent_row, check_resume, eval_records, format_rows, parse_duration, parse_variant,
                          pooled, saved_config, seed_history)
 from tat.dashboard.evals import EvalBoard
@@ -216,9 +217,13 @@ def check_results(directory: Path, agents: tuple[str, ...], budget_s: float) -> 
     table = (directory / RESULTS_TABLE).read_text()
     assert [row["agent"] for row in doc["agents"]] == list(agents)
     assert doc["provenance"]["cores"] and doc["settings"]["budget_s"] == budget_s
+    # the code that ran the legs, recorded by the legs (one commit and Python here), heads the table
+    assert doc["provenance"]["ran"] == [code_provenance()]
+    assert f"Python {platform.python_version()}" in table.splitlines()[0]
     for leg in doc["legs"]:
         run_dir = directory / leg["run"]
         assert json.loads((run_dir / LEG_FILE).read_text())["done"] is True
+        assert json.loads((run_dir / LEG_FILE).read_text())["ran"] == [code_provenance()]
         assert budget_s <= leg["elapsed_s"] < budget_s + 5
         assert leg["episodes"] >= 1
         store = ResultStore(run_dir / "eval", readonly=True)
