@@ -338,10 +338,20 @@ class Chaos:
         self.say(f"{fault.kind} {fault.target}: let go after {fault.resumed_s - fault.injected:.0f} s")
 
     @staticmethod
-    def ready(target: str, sup: Supervisor, frozen: set[str]) -> bool:
-        """A fault waits while its target is frozen, down or only just restarted."""
-        child = next(c for c in sup.children if c.name == target)
-        return target not in frozen and child.alive and time.monotonic() - child.started >= 3.0
+    def ready(fault: Fault, sup: Supervisor, frozen: set[str], overdue: bool = False) -> bool:
+        """A fault waits while its target is frozen, down or only just restarted, and a
+        kill-server until its actor has a tat-server again (a loaded machine can take tens of
+        seconds to restart an actor killed just before); once `overdue` (by the recovery
+        timeout) only for a running, unfrozen target, and a kill-server then says in its note
+        that it found no server."""
+        child = next(c for c in sup.children if c.name == fault.target)
+        if fault.target in frozen or not child.alive:
+            return False
+        if overdue:
+            return True
+        if time.monotonic() - child.started < 3.0:
+            return False
+        return fault.kind != "kill-server" or any(name == "tat-server" for _, name in process_group(child.proc.pid))
 
     def recovered(self, fault: Fault) -> bool:
         b = fault.baseline
@@ -379,7 +389,8 @@ class Chaos:
                 self.say(event)
             self.watch(sup, monitor, frozen)
             t = self.now() - start
-            if pending and t >= pending[0].at_s and self.ready(pending[0].target, sup, frozen):
+            if pending and t >= pending[0].at_s and \
+                    self.ready(pending[0], sup, frozen, overdue=t - pending[0].at_s > c.recovery_timeout_s):
                 fault = pending.pop(0)
                 self.inject(fault, sup)
                 open_faults.append(fault)
