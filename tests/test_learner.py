@@ -317,6 +317,13 @@ class Cluster:
         seq0 = int(self.rng.integers(1 << 30))
         return [play_uniform(self.server.address, actor, seq0 + i, 12, self.rng, agent) for i in range(n)]
 
+    def learner_metrics(self, keys: Keys) -> tuple[list[Metrics], zenoh.Subscriber]:
+        """Every Metrics the run's learner publishes from now on, and the subscriber to undeclare."""
+        metrics: list[Metrics] = []
+        sub = self.session.declare_subscriber(keys.metrics("learner", "0"),
+                                              lambda s: metrics.append(decode(payload_of(s), Metrics)))
+        return metrics, sub
+
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> Iterator[Cluster]:
@@ -343,9 +350,7 @@ def _checkpointed_version(directory: Path) -> int | None:
 def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) -> None:
     keys, tmp, log = Keys("pv"), cluster.tmp, cluster.tmp / "learner-pv.log"
     ckpt, tb = tmp / "ckpt-pv", tmp / "tb-pv"
-    metrics: list[Metrics] = []
-    sub = cluster.session.declare_subscriber(keys.metrics("learner", "0"),
-                                             lambda s: metrics.append(decode(payload_of(s), Metrics)))
+    metrics, sub = cluster.learner_metrics(keys)
     args = ("--schedule", "thesis", "--episodes-per-update", "2", "--checkpoint-dir", str(ckpt), "--log-dir", str(tb))
     proc = start_learner(cluster.port, "pv", log, *args)
     try:
@@ -392,9 +397,7 @@ def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) 
 @pytest.mark.slow
 def test_a_dqn_learner_trains_on_transitions_and_syncs_its_target(cluster: Cluster) -> None:
     keys, log = Keys("dqn"), cluster.tmp / "learner-dqn.log"
-    metrics: list[Metrics] = []
-    sub = cluster.session.declare_subscriber(keys.metrics("learner", "0"),
-                                             lambda s: metrics.append(decode(payload_of(s), Metrics)))
+    metrics, sub = cluster.learner_metrics(keys)
     proc = start_learner(cluster.port, "dqn", log, "--agent", "dqn", "--schedule", "thesis", "--target-sync", "2", "--dqn-epochs", "2")
     try:
         v0 = wait_version(cluster.session, keys, 0, proc, log)
@@ -414,9 +417,7 @@ def test_a_dqn_learner_trains_on_transitions_and_syncs_its_target(cluster: Clust
 @pytest.mark.slow
 def test_a_continuous_learner_stays_within_its_replay_ratio(cluster: Cluster) -> None:
     keys, log = Keys("cont"), cluster.tmp / "learner-cont.log"
-    metrics: list[Metrics] = []
-    sub = cluster.session.declare_subscriber(keys.metrics("learner", "0"),
-                                             lambda s: metrics.append(decode(payload_of(s), Metrics)))
+    metrics, sub = cluster.learner_metrics(keys)
     proc = start_learner(cluster.port, "cont", log, "--schedule", "continuous", "--replay-ratio", "2",
                          "--batch-size", "8", "--publish-every", "2")
     try:
@@ -439,9 +440,7 @@ def test_a_continuous_learner_stays_within_its_replay_ratio(cluster: Cluster) ->
 @pytest.mark.slow
 def test_a_learner_bootstraps_its_value_targets_from_the_replays_later_states(cluster: Cluster) -> None:
     keys, log = Keys("boot"), cluster.tmp / "learner-boot.log"
-    metrics: list[Metrics] = []
-    sub = cluster.session.declare_subscriber(keys.metrics("learner", "0"),
-                                             lambda s: metrics.append(decode(payload_of(s), Metrics)))
+    metrics, sub = cluster.learner_metrics(keys)
     proc = start_learner(cluster.port, "boot", log, "--value-bootstrap", "4", "--replay-ratio", "2",
                          "--batch-size", "8", "--publish-every", "2")
     try:
