@@ -180,7 +180,7 @@ class ValueBootstrap:
             self.shift += float(np.sum(values[known].astype(np.float64) - p.values[known]))
         self.rows += len(values)
         self.bootstrapped += int(known.sum())
-        return replace(p, values=values.astype(np.float32), bootstrap=None)
+        return replace(p, values=values, bootstrap=None)
 
 
 # === Averaged weights ===============================================================

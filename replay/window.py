@@ -31,8 +31,6 @@ class _Entry:
     """float32[T] the search's values (NaN where the episode has none)."""
     moves: np.ndarray
     """int64[P]: the episode's training positions (every move, but for fast ones), ascending."""
-    reward_sums: np.ndarray
-    """float64[T+1]: the rewards of moves 0..t-1 at index t, for the rewards between two moves."""
 
     @property
     def end(self) -> int:
@@ -59,8 +57,7 @@ class MoveWindow:
         return self._total - self._entries[0].start if self._entries else 0
 
     def add(self, episode: Episode) -> None:
-        entry = _Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode), training_moves(episode),
-                       np.concatenate([[0.0], np.cumsum(episode.rewards, dtype=np.float64)]))
+        entry = _Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode), training_moves(episode))
         if not len(entry.moves):
             return  # fast moves only: nothing to train on
         self._entries.append(entry)
@@ -95,7 +92,7 @@ class MoveWindow:
         if self.held == 0:
             raise LookupError("no positions yet")
         out = _empty_positions(n)
-        later = {**_states(n), "rewards": np.full(n, np.nan, np.float32)}
+        later = {**_states(n), "rewards": np.full(n, np.nan, np.float32)} if bootstrap else {}
         for entry, rows, t in self._draw(n, last, rng):
             ep = entry.episode
             out["maps"][rows], out["gold"][rows], out["target"][rows] = ep.maps[t], ep.gold[t], ep.target[t]
@@ -107,7 +104,8 @@ class MoveWindow:
                 rows, t = rows[inside], t[inside]
                 u = np.minimum(t + bootstrap, ep.moves)
                 later["maps"][rows], later["gold"][rows], later["target"][rows] = ep.maps[u], ep.gold[u], ep.target[u]
-                later["rewards"][rows] = entry.reward_sums[u] - entry.reward_sums[t]
+                # the rewards of moves t..u-1: the return from t less the return from u (0 at the end)
+                later["rewards"][rows] = entry.values[t] - np.where(u < ep.moves, entry.values[np.minimum(u, ep.moves - 1)], 0.0)
         return Positions(**out, window=self.available(last),
                          bootstrap=Bootstrap(bootstrap, **later) if bootstrap else None)
 
