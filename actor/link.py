@@ -6,8 +6,9 @@ most replies only for their key and reward, to find the known child it descends 
 needs the valid mask only for a new node and the map only for a leaf it evaluates. So a
 `TatLink` keeps each reply as raw bytes (`RawOutcome`): key, reward and flags come straight
 from the header, the mask from one table row, and the network inputs of a whole batch of
-leaves are built from the wire bytes in one vectorised pass (`encode_raw`); `observation`
-still gives the fully validated decode. `message_length` checks every header, so a
+leaves are built from the wire bytes in one vectorised pass (`tat.sim.observation.encode_raw`,
+which validates them as strictly as `observation`, the one-reply decode: both are
+`tat.sim.protocol.decode_replies`). `message_length` checks every header's framing, so a
 desynchronised stream fails at once. The socket blocks without a Python timeout (no poll
 per read); the kernel's SO_RCVTIMEO/SO_SNDTIMEO bound a dead server.
 
@@ -26,10 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from tat.sim.observation import encode_states, to_tensor
-from tat.sim.protocol import (FLAG_REJECTED, FLAG_SPARSE, FLAG_TERMINAL, FLAG_TRUNCATED,
-                              HEADER_LEN, INPUT_TERMINATE, MAP_SIZE, MAX_MESSAGE_LEN, N_ACTIONS,
-                              N_FIELDS, SPARSE_PREFIX_LEN, Observation, ProtocolError,
+from tat.sim.observation import encode_raw, to_tensor
+from tat.sim.protocol import (FLAG_REJECTED, FLAG_TERMINAL, FLAG_TRUNCATED, INPUT_TERMINATE,
+                              MAX_MESSAGE_LEN, N_ACTIONS, Observation,
                               decode_first_output, decode_observation, first_output_length,
                               message_length)
 
@@ -79,36 +79,6 @@ class RawOutcome:
         if all(o._encoder is to_tensor for o in outcomes):
             return encode_raw([o.raw for o in outcomes])
         return np.stack([o.features() for o in outcomes])
-
-
-_HEAD = np.dtype([("reward", ">f4"), ("gold", ">f4"), ("target", "u1", (2,)),
-                  ("valid", ">u2"), ("flags", "u1")])
-"""The 13-byte header of a regular output as a numpy record (docs/protocol.md)."""
-
-
-def encode_raw(raws: Sequence[bytes]) -> np.ndarray:
-    """float32[B, 13, 13, 8], `tat.sim.observation.to_batch` of the decoded replies, but
-    straight from the wire bytes: all headers in one frombuffer, every sparse triplet of
-    the batch in one scatter, every dense map in one copy - no per-reply numpy."""
-    b = len(raws)
-    heads = np.frombuffer(b"".join([r[:HEADER_LEN] for r in raws]), dtype=_HEAD)
-    flat = np.zeros((b, N_FIELDS), np.uint8)
-    sparse = (heads["flags"] & FLAG_SPARSE) != 0
-    rows = np.flatnonzero(sparse)
-    if rows.size:
-        chosen = [raws[i] for i in rows.tolist()]
-        triplets = np.frombuffer(b"".join([r[SPARSE_PREFIX_LEN:] for r in chosen]), np.uint8).reshape(-1, 3)
-        counts = [(len(r) - SPARSE_PREFIX_LEN) // 3 for r in chosen]
-        x, y = triplets[:, 1].astype(np.intp), triplets[:, 2].astype(np.intp)
-        if (x >= MAP_SIZE).any() or (y >= MAP_SIZE).any():
-            raise ProtocolError(f"sparse map has a coordinate outside 0-{MAP_SIZE - 1}")
-        flat[np.repeat(rows, counts), x + MAP_SIZE * y] = triplets[:, 0]
-    rows = np.flatnonzero(~sparse)
-    if rows.size:
-        dense = b"".join([raws[i][HEADER_LEN:] for i in rows.tolist()])
-        flat[rows] = np.frombuffer(dense, np.uint8).reshape(-1, N_FIELDS)
-    grid = flat.reshape(b, MAP_SIZE, MAP_SIZE).transpose(0, 2, 1)  # flat[x + 13y] -> [x, y]
-    return encode_states(grid, heads["gold"], heads["target"])
 
 
 class TatLink:

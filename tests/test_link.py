@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from tat.actor.simulator import RESTORE, SAVE, ActionRejected, TatEnvironment
-from tat.actor.link import RawOutcome, TatLink, encode_raw, open_links
+from tat.actor.link import RawOutcome, TatLink, open_links
 from tat.sim.client import TatClient
-from tat.sim.observation import to_batch, to_tensor
+from tat.sim.observation import encode_raw, to_batch, to_tensor
 from tat.sim.protocol import (Building, building_byte, decode_observation, encode_observation,
                               infected_byte)
 

@@ -6,8 +6,11 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tat.sim import protocol as p
+from tat.sim.observation import encode_raw, to_batch
 from support.decoder import Decoder
 from tat.sim.protocol import ProtocolError, decode_first_output, decode_observation, encode_input
 
@@ -174,6 +177,67 @@ MALFORMED = {
 def test_malformed(name: str) -> None:
     with pytest.raises(ProtocolError):
         decode_observation(MALFORMED[name])
+
+
+WELL_FORMED = [sparse([]), sparse([(3, 6, 0), (0x8F, 6, 11)]), header(gold=7.5, tx=0, ty=12) + bytes([1] * 169),
+               sparse([(1, 12, 12)], flags=1), sparse([(1, 0, 0), (0xC7, 1, 0)], mask=0x3FF)]
+"""Consecutive sparse replies whose indices go down from one reply to the next (12 + 13*12,
+then 0): each is in order, so the batch is too."""
+
+
+@pytest.mark.parametrize("name", MALFORMED)
+def test_malformed_in_a_batch_names_the_reply(name: str) -> None:
+    """The batched decode (the search's leaves, `encode_raw`) rejects all that the one-reply
+    decode rejects and says which reply of the batch broke the rule."""
+    batch = WELL_FORMED + [MALFORMED[name]] + WELL_FORMED
+    with pytest.raises(ProtocolError, match=f"^reply {len(WELL_FORMED)} of {len(batch)}: "):
+        p.decode_replies(batch)
+    with pytest.raises(ProtocolError):
+        encode_raw(batch)
+    with pytest.raises(ProtocolError) as one:
+        p.decode_replies([MALFORMED[name]])
+    assert not str(one.value).startswith("reply ")  # a single reply is not numbered
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(WELL_FORMED + list(MALFORMED.values())), st.integers(0, 190),
+                          st.integers(0, 255)), min_size=1, max_size=6))
+def test_batch_and_one_by_one_agree_on_any_bytes(picks: list[tuple[bytes, int, int]]) -> None:
+    """Replies with one byte overwritten (or none, past the end): the batch decodes iff every
+    reply does alone, to the same maps; else it names a reply that fails alone."""
+    batch = []
+    for base, position, byte in picks:
+        changed = bytearray(base)
+        if position < len(changed):
+            changed[position] = byte
+        batch.append(bytes(changed))
+    alone: list[p.Observation | None] = []
+    for raw in batch:
+        try:
+            alone.append(decode_observation(raw))
+        except ProtocolError:
+            alone.append(None)
+    if all(o is not None for o in alone):
+        grids = p.decode_replies(batch).grids
+        assert all(np.array_equal(o.map, grid) for o, grid in zip(alone, grids) if o is not None)
+        return
+    with pytest.raises(ProtocolError) as error:
+        p.decode_replies(batch)
+    named = 0 if len(batch) == 1 else int(str(error.value).split()[1])
+    assert alone[named] is None
+
+
+def test_batch_decodes_as_one_by_one() -> None:
+    replies = p.decode_replies(WELL_FORMED)
+    assert replies.maps.shape == (len(WELL_FORMED), 169) and replies.grids.shape == (len(WELL_FORMED), 13, 13)
+    for raw, grid, head in zip(WELL_FORMED, replies.grids, replies.heads):
+        o = decode_observation(raw)
+        assert np.array_equal(grid, o.map)
+        assert (float(head["reward"]), float(head["gold"]), tuple(head["target"].tolist())) == (o.reward, o.gold, o.target)
+        assert o.valid_actions == [a for a in range(10) if int(head["valid"]) >> (9 - a) & 1]
+        assert bool(head["flags"] & 2) == o.sparse
+    np.testing.assert_array_equal(encode_raw(WELL_FORMED), to_batch([decode_observation(r) for r in WELL_FORMED]))
+    assert p.decode_replies([]).maps.shape == (0, 169) and p.decode_replies([]).heads.shape == (0,)
 
 
 # --- incremental decoding -------------------------------------------------------------

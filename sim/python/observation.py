@@ -32,6 +32,7 @@ from tat.sim.protocol import (
     MAX_HEALTH,
     N_BUILDING_TYPES,
     Observation,
+    decode_replies,
 )
 
 N_CHANNELS = 8
@@ -86,3 +87,11 @@ def to_batch(observations: Sequence[Observation], max_health: tuple[float, ...] 
         return np.zeros((0, *SHAPE), dtype=np.float32)
     return encode_states(np.stack([o.map for o in observations]), [o.gold for o in observations],
                          [o.target for o in observations], max_health)
+
+
+def encode_raw(raws: Sequence[bytes], max_health: tuple[float, ...] = MAX_HEALTH) -> np.ndarray:
+    """float32[B, 13, 13, 8] of B regular outputs straight from their wire bytes, equal to
+    `to_batch` of their decoded observations and validated as strictly (`decode_replies`),
+    without an `Observation` per reply."""
+    replies = decode_replies(raws)
+    return encode_states(replies.grids, replies.heads["gold"], replies.heads["target"], max_health)

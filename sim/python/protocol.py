@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -295,66 +296,158 @@ _COORD_INDEX = _coord_index_table()
 _TRIPLET = np.dtype([("field", "u1"), ("xy", "<u2")])
 
 
-def _bad_field(values: np.ndarray, where: str) -> ProtocolError:
-    """The error for the first unacceptable field byte in `values`."""
-    i = int(np.flatnonzero(~_FIELD_OK_NONEMPTY[values])[0])
-    b = int(values[i])
-    why = "an empty field (byte 0)" if b == 0 else f"unused building type {(b >> FIELD_TYPE_SHIFT) & FIELD_TYPE_BITS}"
-    return ProtocolError(f"{where}: field byte 0x{b:02x} is {why}")
+_PREFIX = np.dtype([("reward", ">f4"), ("gold", ">f4"), ("target", "u1", (2,)), ("valid", ">u2"),
+                    ("flags", "u1"), ("count", ">u2")])
+"""The first 15 bytes of a regular output as a numpy record: the header, then a sparse map's
+count (for a dense map its first two field bytes, never read as a count)."""
+_PREFIX_FIELDS = struct.Struct(">ffBBHBH")
+_UNKNOWN_FLAGS = 0xFF & ~FLAGS_KNOWN
 
 
-def _decode_sparse(raw: bytes, count: int) -> np.ndarray:
-    """Scatter the sparse triplets into a flat 169-byte map, validating order and bounds."""
-    flat = np.zeros(N_FIELDS, dtype=np.uint8)
-    if count == 0:
-        return flat
-    trip = np.frombuffer(raw, dtype=_TRIPLET, count=count, offset=SPARSE_PREFIX_LEN)
-    values = trip["field"]
+class Replies:
+    """B regular outputs decoded and validated at once (`decode_replies`)."""
+
+    __slots__ = ("maps", "_prefixes")
+
+    def __init__(self, maps: np.ndarray, prefixes: bytes) -> None:
+        self.maps = maps
+        """uint8[B, 169]: the field bytes at x + 13y, dense or sparse on the wire alike."""
+        self._prefixes = prefixes
+
+    @property
+    def heads(self) -> np.ndarray:
+        """Records [B] of the header: reward, gold, target (x, y), valid (the u16 mask), flags."""
+        return np.frombuffer(self._prefixes, dtype=_PREFIX)
+
+    @property
+    def grids(self) -> np.ndarray:
+        """uint8[B, 13, 13] field bytes indexed [x, y] (a view of `maps`)."""
+        return self.maps.reshape(-1, MAP_SIZE, MAP_SIZE).transpose(0, 2, 1)
+
+
+def _header_fault(length: int, reward: float, gold: float, tx: int, ty: int, mask: int, flags: int,
+                  count: int) -> str | None:
+    """The first rule a regular output's header (and length) breaks, or None."""
+    if flags & _UNKNOWN_FLAGS:
+        return f"flags byte 0x{flags:02x} sets unknown bits (known: 0x{FLAGS_KNOWN:02x})"
+    sparse = flags & FLAG_SPARSE
+    if sparse and count > SPARSE_MAX_FIELDS:
+        return f"sparse count {count} > {SPARSE_MAX_FIELDS}: such a map must be dense"
+    want = SPARSE_PREFIX_LEN + 3 * count if sparse else DENSE_LEN
+    if length != want:
+        return f"regular output is {length} bytes but announces {want}"
+    if not (0 <= reward < math.inf and 0 <= gold < math.inf):  # NaN fails both
+        return f"reward {reward} / gold {gold} must be finite and non-negative"
+    if tx >= MAP_SIZE or ty >= MAP_SIZE:
+        return f"target ({tx}, {ty}) outside the {MAP_SIZE}x{MAP_SIZE} map"
+    if mask & ~VALID_MASK_BITS:
+        return f"valid mask 0x{mask:04x} sets bits above bit {N_ACTIONS - 1}"
+    return None
+
+
+def _field_fault(values: np.ndarray) -> str:
+    """What is wrong with the first unacceptable field byte of a map's `values`."""
+    byte = int(values[~_FIELD_OK_NONEMPTY[values]][0])
+    kind = (byte >> FIELD_TYPE_SHIFT) & FIELD_TYPE_BITS
+    return f"field byte 0x{byte:02x} is " + ("an empty field (byte 0)" if byte == 0 else f"unused building type {kind}")
+
+
+class _Fault(ProtocolError):
+    """A broken rule found in reply `reply` of a batch (the batch's size says how to name it)."""
+
+    def __init__(self, reply: int, message: str) -> None:
+        super().__init__(message)
+        self.reply, self.message = reply, message
+
+    def named(self, b: int) -> ProtocolError:
+        return ProtocolError(self.message if b == 1 else f"reply {self.reply} of {b}: {self.message}")
+
+
+def _scatter_sparse(maps: np.ndarray, raws: Sequence[bytes], rows: list[int], counts: list[int]) -> None:
+    """Scatter the triplets of the sparse `rows` into `maps`, validating bounds, order and bytes."""
+    if not rows:
+        return
+    trip = np.frombuffer(b"".join([raws[i][SPARSE_PREFIX_LEN:] for i in rows]), dtype=_TRIPLET)
+    owner = np.repeat(np.array(rows, dtype=np.intp), counts) if len(rows) > 1 else np.full(counts[0], rows[0])
     index = _COORD_INDEX[trip["xy"]]
+    values = trip["field"]
+    # One key per triplet across the batch: it increases strictly iff every reply's indices do,
+    # since a reply's indices (0-168) all lie below the next reply's.
+    key = owner * N_FIELDS + index
     if index.min() < 0:
-        raise ProtocolError(f"sparse map has a coordinate outside 0-{MAP_SIZE - 1}")
-    if count > 1 and not (index[1:] > index[:-1]).all():
-        raise ProtocolError("sparse triplets are not in strictly increasing field index x + 13*y")
-    if not _FIELD_OK_NONEMPTY[values].all():
-        raise _bad_field(values, "sparse map")
-    flat[index] = values
-    return flat
+        raise _Fault(int(owner[np.argmin(index)]), f"sparse map has a coordinate outside 0-{MAP_SIZE - 1}")
+    if len(key) > 1 and not (key[1:] > key[:-1]).all():
+        j = int(np.flatnonzero(key[1:] <= key[:-1])[0]) + 1
+        raise _Fault(int(owner[j]), "sparse triplets are not in strictly increasing field index x + 13*y")
+    good = _FIELD_OK_NONEMPTY[values]
+    if not good.all():
+        j = int(np.flatnonzero(~good)[0])
+        raise _Fault(int(owner[j]), f"sparse map: {_field_fault(values[j:j + 1])}")
+    maps.reshape(-1)[key] = values
+
+
+def _copy_dense(maps: np.ndarray, raws: Sequence[bytes], rows: list[int]) -> None:
+    """Copy the 169 field bytes of the dense `rows` into `maps`, validating bytes and density."""
+    if not rows:
+        return
+    dense = np.frombuffer(b"".join([raws[i][HEADER_LEN:] for i in rows]), np.uint8).reshape(-1, N_FIELDS)
+    good = _FIELD_OK[dense].all(axis=1)
+    if not good.all():
+        r = int(np.flatnonzero(~good)[0])
+        raise _Fault(rows[r], f"dense map: {_field_fault(dense[r][dense[r] != 0])}")
+    few = np.count_nonzero(dense, axis=1) <= SPARSE_MAX_FIELDS
+    if few.any():
+        raise _Fault(rows[int(np.flatnonzero(few)[0])],
+                     f"dense map with <= {SPARSE_MAX_FIELDS} non-empty fields must be sparse")
+    maps[rows] = dense
+
+
+def decode_replies(raws: Sequence[bytes]) -> Replies:
+    """Decode B regular outputs, each exactly one message, with every check the contract pins
+    down, in a few numpy calls for the whole batch: the headers in one frombuffer, every sparse
+    triplet in one scatter, every dense map in one copy (the search decodes a batch of leaves
+    per simulation). A broken rule raises a `ProtocolError` naming it and, in a batch of
+    several, which reply broke it."""
+    b = len(raws)
+    try:
+        lengths = [len(r) for r in raws]
+        if b and min(lengths) < SPARSE_PREFIX_LEN:
+            i = min(range(b), key=lengths.__getitem__)
+            raise _Fault(i, f"regular output too short: {lengths[i]} bytes")
+        prefixes = b"".join([r[:SPARSE_PREFIX_LEN] for r in raws])
+        sparse_rows: list[int] = []
+        counts: list[int] = []
+        dense_rows: list[int] = []
+        for i, fields in enumerate(_PREFIX_FIELDS.iter_unpack(prefixes)):
+            fault = _header_fault(lengths[i], *fields)
+            if fault is not None:
+                raise _Fault(i, fault)
+            if not fields[5] & FLAG_SPARSE:
+                dense_rows.append(i)
+            elif fields[6]:
+                sparse_rows.append(i)
+                counts.append(fields[6])
+        maps = np.zeros((b, N_FIELDS), dtype=np.uint8)
+        _scatter_sparse(maps, raws, sparse_rows, counts)
+        _copy_dense(maps, raws, dense_rows)
+    except _Fault as fault:
+        raise fault.named(b) from None
+    return Replies(maps, prefixes if b else b"")
 
 
 def decode_observation(data: bytes | bytearray | memoryview) -> Observation:
     """Decode exactly one regular output (its length must match what it announces)."""
     raw = bytes(data)
-    want = message_length(raw)
-    if want is None:
-        raise ProtocolError(f"regular output too short: {len(raw)} bytes")
-    if len(raw) != want:
-        raise ProtocolError(f"regular output is {len(raw)} bytes but announces {want}")
-    reward, gold, tx, ty, mask, flags = _HEADER.unpack_from(raw)
-    if not (math.isfinite(reward) and math.isfinite(gold)) or reward < 0 or gold < 0:
-        raise ProtocolError(f"reward {reward} / gold {gold} must be finite and non-negative")
-    if tx >= MAP_SIZE or ty >= MAP_SIZE:
-        raise ProtocolError(f"target ({tx}, {ty}) outside the {MAP_SIZE}x{MAP_SIZE} map")
-    if mask & ~VALID_MASK_BITS:
-        raise ProtocolError(f"valid mask 0x{mask:04x} sets bits above bit {N_ACTIONS - 1}")
-    sparse = bool(flags & FLAG_SPARSE)
-    if sparse:
-        flat = _decode_sparse(raw, (len(raw) - SPARSE_PREFIX_LEN) // 3)
-    else:
-        flat = np.frombuffer(raw, dtype=np.uint8, count=N_FIELDS, offset=HEADER_LEN)
-        if not _FIELD_OK[flat].all():
-            raise _bad_field(flat[flat != 0], "dense map")
-        if np.count_nonzero(flat) <= SPARSE_MAX_FIELDS:
-            raise ProtocolError(f"dense map with <= {SPARSE_MAX_FIELDS} non-empty fields must be sparse")
-    grid = flat.reshape(MAP_SIZE, MAP_SIZE).T  # flat[x + 13y] -> grid[x, y]
+    grid = decode_replies((raw,)).grids[0]
     grid.flags.writeable = False
-    valid = _VALID[mask]  # a read-only row, shared by equal masks
+    reward, gold, tx, ty, mask, flags = _HEADER.unpack_from(raw)
     return Observation(
         reward=reward,
         gold=gold,
         target=(tx, ty),
-        valid=valid,
+        valid=_VALID[mask],  # a read-only row, shared by equal masks
         terminal=bool(flags & FLAG_TERMINAL),
-        sparse=sparse,
+        sparse=bool(flags & FLAG_SPARSE),
         truncated=bool(flags & FLAG_TRUNCATED),
         rejected=bool(flags & FLAG_REJECTED),
         map=grid,
