@@ -50,6 +50,9 @@ class Summary:
     """Mean of the last three evaluations (fewer if there are fewer)."""
     first_at: dict[str, float | None]
     """Training minutes of the first evaluation at or above each mark; None if never."""
+    held_from: dict[str, float | None]
+    """Training minutes of the first evaluation from which every later one is at or above each
+    mark (the mark held to the end of the run); None if the last is below it."""
     lowest_after_first_37: float | None
     """The lowest evaluation after the first one at or above 37 s (None if never reached)."""
 
@@ -64,23 +67,30 @@ def summarise(records: Sequence[EvalRecord]) -> Summary:
     rs = sorted(records, key=lambda r: r.version)
     best = max(rs, key=lambda r: r.mean_return)
     first_at: dict[str, float | None] = {}
+    held_from: dict[str, float | None] = {}
     for mark in MARKS:
         hit = next((r for r in rs if r.mean_return >= mark), None)
         first_at[f"{mark:g}"] = None if hit is None else hit.train_time / 60
+        below = [i for i, r in enumerate(rs) if r.mean_return < mark]
+        held = 0 if not below else below[-1] + 1
+        held_from[f"{mark:g}"] = rs[held].train_time / 60 if held < len(rs) else None
     first37 = next((i for i, r in enumerate(rs) if r.mean_return >= 37.0), None)
     after = rs[first37 + 1:] if first37 is not None else []
     return Summary(versions=len(rs), minutes=rs[-1].train_time / 60, best_version=best.version,
                    best_return=best.mean_return, best_minutes=best.train_time / 60,
                    last3_return=sum(r.mean_return for r in rs[-3:]) / len(rs[-3:]),
-                   first_at=first_at,
+                   first_at=first_at, held_from=held_from,
                    lowest_after_first_37=min((r.mean_return for r in after), default=None))
 
 
 def format_summary(label: str, s: Summary) -> str:
     """Two lines a reader takes in at a glance."""
-    def when(m: float | None) -> str:
-        return "not reached" if m is None else f"first at {m:.0f} min"
-    marks = ", ".join(f">= {k} s: {when(v)}" for k, v in s.first_at.items())
+    def when(mark: str) -> str:
+        first, held = s.first_at[mark], s.held_from[mark]
+        if first is None:
+            return "not reached"
+        return f"first at {first:.0f} min" + ("" if held is None else f", held from {held:.0f} min")
+    marks = ", ".join(f">= {k} s: {when(k)}" for k in s.first_at)
     low = "" if s.lowest_after_first_37 is None else f"; lowest after the first >= 37 s: {s.lowest_after_first_37:.1f} s"
     return (f"{label}: {s.versions} versions over {s.minutes:.0f} training minutes; best {s.best_return:.1f} s "
             f"(v{s.best_version} at {s.best_minutes:.0f} min); mean of the last three {s.last3_return:.1f} s\n"

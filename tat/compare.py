@@ -576,7 +576,8 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
             [(s[key]["mean"], s[key]["std"], s[key]["episodes"]) for s in searched]) if searched else (None, None)
     if not evaluated:
         row.update(final=None, final_ci=None, best=None, best_ci=None, best_versions=[], versions=0,
-                   **{f"minutes_to_{m:g}": [None] * len(legs) for m in MARKS})
+                   **{f"minutes_to_{m:g}": [None] * len(legs) for m in MARKS},
+                   **{f"minutes_held_{m:g}": [None] * len(legs) for m in MARKS})
         return row
     finals = [max(leg.records, key=lambda r: r.version) for leg in evaluated]
     bests = [max(leg.records, key=lambda r: r.mean_return) for leg in evaluated]
@@ -586,8 +587,9 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
     row["versions"] = sum(len(leg.records) for leg in evaluated)
     summaries = {leg.name: summarise(leg.records) for leg in evaluated}
     for m in MARKS:
-        row[f"minutes_to_{m:g}"] = [summaries[leg.name].first_at[f"{m:g}"] if leg.name in summaries else None
-                                    for leg in legs]
+        for key, minutes in (("to", lambda s: s.first_at), ("held", lambda s: s.held_from)):
+            row[f"minutes_{key}_{m:g}"] = [minutes(summaries[leg.name])[f"{m:g}"] if leg.name in summaries else None
+                                           for leg in legs]
     return row
 
 
@@ -607,19 +609,24 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
         return (f"{seconds(r['same_seeds_network'], r['same_seeds_network_ci'])} / "
                 f"{seconds(r['same_seeds_searched'], r['same_seeds_searched_ci'])}")
 
-    def minutes(values: list[float | None]) -> str:
-        return " / ".join("not reached" if v is None else f"{v:.1f} min" for v in values)
+    def minutes(first: list[float | None], held: list[float | None]) -> str:
+        """Each seed's first evaluation at the mark, and from when it held to the end."""
+        def one(f: float | None, h: float | None) -> str:
+            if f is None:
+                return "not reached"
+            return f"{f:.1f} min" + (" (not held)" if h is None else "" if h == f else f" (held from {h:.1f})")
+        return " / ".join(one(f, h) for f, h in zip(first, held))
 
     head = ("agent", "seeds", "episodes", "s per episode", "training s per version", "final return (s, 95%)",
             "best return (s, 95%)", "best version, same seeds: network alone / with search (s, 95%)",
             f"self-play, last {SELFPLAY_VERSIONS} versions (s, 95%)",
-            *(f"time to {m:g} s" for m in MARKS))
+            *(f"time to {m:g} s (held to the end from)" for m in MARKS))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = (r["agent"], str(r["seeds"]), str(r["episodes"]), duration(r["s_per_episode"]),
                  seconds(r["train_s_per_version"]), seconds(r["final"], r["final_ci"]),
                  seconds(r["best"], r["best_ci"]), same_seeds(r), seconds(r["selfplay"], r["selfplay_ci"]),
-                 *(minutes(r[f"minutes_to_{m:g}"]) for m in MARKS))
+                 *(minutes(r[f"minutes_to_{m:g}"], r[f"minutes_held_{m:g}"]) for m in MARKS))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

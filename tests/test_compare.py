@@ -154,6 +154,7 @@ def test_a_row_from_known_evaluations() -> None:
     assert row["best"] == pytest.approx((38.0 + 29.0) / 2)         # each seed's best
     assert row["best_versions"] == [2, 2]
     assert row["minutes_to_30"] == [4.0, None] and row["minutes_to_37"] == [8.0, None]
+    assert row["minutes_held_30"] == [4.0, None] and row["minutes_held_37"] == [None, None]  # 35 s at 9 min
     # self-play: the 60 games of versions 1-3 of the one seed that has them
     assert row["selfplay"] == pytest.approx((30 * 33.0 + 20 * 39.0 + 10 * 41.0) / 60)
     spread = math.sqrt((30 * (4 + 33.0 ** 2) + 20 * (4 + 39.0 ** 2) + 10 * (4 + 41.0 ** 2)) / 60 - row["selfplay"] ** 2)
@@ -162,7 +163,8 @@ def test_a_row_from_known_evaluations() -> None:
     assert row["same_seeds_network"] == 37.0 and row["same_seeds_searched"] == 45.0
     assert row["same_seeds_searched_ci"] == pytest.approx(1.96 * 6.0 / math.sqrt(50))
     table = format_rows([row])
-    assert "| expire | 2 | 150 | 8.0 |" in table and "4.0 min / not reached" in table and "32.0 ±" in table
+    assert "| expire | 2 | 150 | 8.0 |" in table and "4.0 min / not reached" in table
+    assert "8.0 min (not held) / not reached" in table and "32.0 ±" in table
     assert "37.0 ± 1.1 / 45.0 ± 1.7" in table
     empty = agent_row("dqn", [LegResult("dqn", 1, "dqn-s1", "dqn", 60.0, 0, [], {})])
     assert empty["final"] is None and empty["selfplay"] is None and "| dqn | 1 | 0 | - |" in format_rows([empty])

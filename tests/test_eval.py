@@ -84,8 +84,11 @@ def test_the_summary_of_a_curve() -> None:
     assert (s.versions, s.best_version, s.best_return, s.best_minutes) == (7, 5, 40.0, 20.0)
     assert s.last3_return == pytest.approx((35.5 + 40.0 + 39.0) / 3)
     assert s.first_at == {"30": 4.0, "37": 12.0} and s.lowest_after_first_37 == 35.5
+    assert s.held_from == {"30": 12.0, "37": 20.0}  # 29 s at 8 min, 35.5 s at 16 min
+    assert "first at 12 min, held from 20 min" in format_summary("r", s)
     never = summarise(records[:3])
     assert never.first_at["37"] is None and never.lowest_after_first_37 is None
+    assert never.held_from == {"30": None, "37": None}  # the last, 29 s, is below 30 s
     assert "not reached" in format_summary("r", never)
     assert half_width(records[0]) == pytest.approx(1.96 * 3.5 / np.sqrt(50))
 
