@@ -345,9 +345,15 @@ def _header_fault(length: int, reward: float, gold: float, tx: int, ty: int, mas
     return None
 
 
-def _field_fault(values: np.ndarray) -> str:
-    """What is wrong with the first unacceptable field byte of a map's `values`."""
-    byte = int(values[~_FIELD_OK_NONEMPTY[values]][0])
+_FIELD_BYTES_OK = bytes(np.flatnonzero(_FIELD_OK).tolist())
+"""The bytes a field may carry, to delete with `bytes.translate`: what remains is wrong."""
+_NONEMPTY_FIELD_BYTES_OK = bytes(np.flatnonzero(_FIELD_OK_NONEMPTY).tolist())
+_COORDINATES = bytes(range(MAP_SIZE))
+
+
+def _field_fault(wrong: bytes) -> str:
+    """What is wrong with the first of the unacceptable field bytes `wrong`."""
+    byte = wrong[0]
     kind = (byte >> FIELD_TYPE_SHIFT) & FIELD_TYPE_BITS
     return f"field byte 0x{byte:02x} is " + ("an empty field (byte 0)" if byte == 0 else f"unused building type {kind}")
 
@@ -363,51 +369,58 @@ class _Fault(ProtocolError):
         return ProtocolError(self.message if b == 1 else f"reply {self.reply} of {b}: {self.message}")
 
 
+# The map checks run on the bytes themselves where they can (`bytes.translate` deleting the
+# acceptable bytes leaves the wrong ones, at C speed): a numpy call costs ~1 µs whatever its
+# size, and the search decodes a small batch per simulation. Which reply broke a rule is
+# worked out only once one did.
+
 def _scatter_sparse(maps: np.ndarray, raws: Sequence[bytes], rows: list[int], counts: list[int]) -> None:
     """Scatter the triplets of the sparse `rows` into `maps`, validating bounds, order and bytes."""
     if not rows:
         return
-    trip = np.frombuffer(b"".join([raws[i][SPARSE_PREFIX_LEN:] for i in rows]), dtype=_TRIPLET)
-    owner = np.repeat(np.array(rows, dtype=np.intp), counts) if len(rows) > 1 else np.full(counts[0], rows[0])
-    index = _COORD_INDEX[trip["xy"]]
-    values = trip["field"]
+    triplets = b"".join([raws[i][SPARSE_PREFIX_LEN:] for i in rows])
+
+    def owner(j: int) -> int:  # the reply of triplet j
+        return rows[int(np.searchsorted(np.cumsum(counts), j, side="right"))]
+
+    if (triplets[1::3] + triplets[2::3]).translate(None, _COORDINATES):
+        bad = [j for j in range(len(triplets) // 3) if max(triplets[3 * j + 1], triplets[3 * j + 2]) >= MAP_SIZE]
+        raise _Fault(owner(bad[0]), f"sparse map has a coordinate outside 0-{MAP_SIZE - 1}")
+    values = triplets[0::3]
+    if wrong := values.translate(None, _NONEMPTY_FIELD_BYTES_OK):
+        j = next(j for j, v in enumerate(values) if v == wrong[0])
+        raise _Fault(owner(j), f"sparse map: {_field_fault(wrong)}")
+    index = _COORD_INDEX[np.frombuffer(triplets, dtype=_TRIPLET)["xy"]]
     # One key per triplet across the batch: it increases strictly iff every reply's indices do,
     # since a reply's indices (0-168) all lie below the next reply's.
-    key = owner * N_FIELDS + index
-    if index.min() < 0:
-        raise _Fault(int(owner[np.argmin(index)]), f"sparse map has a coordinate outside 0-{MAP_SIZE - 1}")
+    key = index + (rows[0] * N_FIELDS if len(rows) == 1 else np.repeat(np.array(rows) * N_FIELDS, counts))
     if len(key) > 1 and not (key[1:] > key[:-1]).all():
-        j = int(np.flatnonzero(key[1:] <= key[:-1])[0]) + 1
-        raise _Fault(int(owner[j]), "sparse triplets are not in strictly increasing field index x + 13*y")
-    good = _FIELD_OK_NONEMPTY[values]
-    if not good.all():
-        j = int(np.flatnonzero(~good)[0])
-        raise _Fault(int(owner[j]), f"sparse map: {_field_fault(values[j:j + 1])}")
-    maps.reshape(-1)[key] = values
+        raise _Fault(owner(int(np.flatnonzero(key[1:] <= key[:-1])[0]) + 1),
+                     "sparse triplets are not in strictly increasing field index x + 13*y")
+    maps.reshape(-1)[key] = np.frombuffer(values, dtype=np.uint8)
 
 
 def _copy_dense(maps: np.ndarray, raws: Sequence[bytes], rows: list[int]) -> None:
     """Copy the 169 field bytes of the dense `rows` into `maps`, validating bytes and density."""
     if not rows:
         return
-    dense = np.frombuffer(b"".join([raws[i][HEADER_LEN:] for i in rows]), np.uint8).reshape(-1, N_FIELDS)
-    good = _FIELD_OK[dense].all(axis=1)
-    if not good.all():
-        r = int(np.flatnonzero(~good)[0])
-        raise _Fault(rows[r], f"dense map: {_field_fault(dense[r][dense[r] != 0])}")
-    few = np.count_nonzero(dense, axis=1) <= SPARSE_MAX_FIELDS
-    if few.any():
-        raise _Fault(rows[int(np.flatnonzero(few)[0])],
-                     f"dense map with <= {SPARSE_MAX_FIELDS} non-empty fields must be sparse")
-    maps[rows] = dense
+    dense = b"".join([raws[i][HEADER_LEN:] for i in rows])
+    if dense.translate(None, _FIELD_BYTES_OK):
+        for i in rows:
+            if wrong := raws[i][HEADER_LEN:].translate(None, _FIELD_BYTES_OK):
+                raise _Fault(i, f"dense map: {_field_fault(wrong)}")
+    for i in rows:
+        if raws[i].count(0, HEADER_LEN) >= N_FIELDS - SPARSE_MAX_FIELDS:
+            raise _Fault(i, f"dense map with <= {SPARSE_MAX_FIELDS} non-empty fields must be sparse")
+    maps[rows] = np.frombuffer(dense, dtype=np.uint8).reshape(-1, N_FIELDS)
 
 
 def decode_replies(raws: Sequence[bytes]) -> Replies:
     """Decode B regular outputs, each exactly one message, with every check the contract pins
-    down, in a few numpy calls for the whole batch: the headers in one frombuffer, every sparse
-    triplet in one scatter, every dense map in one copy (the search decodes a batch of leaves
-    per simulation). A broken rule raises a `ProtocolError` naming it and, in a batch of
-    several, which reply broke it."""
+    down: the headers in one struct pass (for the search's batches of 1-64 leaves a Python
+    check per header costs less than the dozen numpy calls a vectorised one takes), every
+    sparse triplet of the batch in one scatter, every dense map in one copy. A broken rule
+    raises a `ProtocolError` naming it and, in a batch of several, which reply broke it."""
     b = len(raws)
     try:
         lengths = [len(r) for r in raws]
