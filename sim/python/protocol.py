@@ -412,7 +412,7 @@ def _copy_dense(maps: np.ndarray, raws: Sequence[bytes], rows: list[int]) -> Non
     for i in rows:
         if raws[i].count(0, HEADER_LEN) >= N_FIELDS - SPARSE_MAX_FIELDS:
             raise _Fault(i, f"dense map with <= {SPARSE_MAX_FIELDS} non-empty fields must be sparse")
-    maps[rows] = np.frombuffer(dense, dtype=np.uint8).reshape(-1, N_FIELDS)
+    maps[rows[0] if len(rows) == 1 else rows] = np.frombuffer(dense, dtype=np.uint8).reshape(-1, N_FIELDS)
 
 
 def decode_replies(raws: Sequence[bytes]) -> Replies:
