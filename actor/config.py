@@ -59,6 +59,12 @@ class SearchConfig:
     is a full search of M and a training position (the thesis)."""
     fast_nodes: int = 50
     """Simulations of a fast move."""
+    forced_playouts: float = 0.0
+    """k of KataGo's forced playouts and policy target pruning (Wu 2019, §3.1; KataGo uses 2):
+    on a full move, a root action whose visits are below sqrt(k x P(a) x T(root)) (P with
+    the root noise) is selected before UCT is asked, and the policy target then takes back
+    the forced visits an action did not earn (those UCT would not have given it against the
+    most-visited action), dropping an action left with one visit. 0: off (the thesis)."""
     graph: bool = False
     """Graph search: one decision node per (depth, state and reward) however the search reached it, so
     transposed paths share their statistics, subtree and network call (the simplest
@@ -77,6 +83,11 @@ class SearchConfig:
             raise ValueError(f"--fast-fraction must be in [0, 1), not {self.fast_fraction}")
         if self.fast_nodes < 1:
             raise ValueError(f"--fast-nodes must be at least 1, not {self.fast_nodes}")
+        if not 0.0 <= self.forced_playouts < math.inf:
+            raise ValueError(f"--forced-playouts must be a finite k >= 0, not {self.forced_playouts}")
+        if self.forced_playouts and self.root_selection != "uct":
+            raise ValueError("--forced-playouts is for the UCT root (--root-selection uct): the Gumbel root "
+                             "chooses its own visits")
         if self.nodes_per_move < 1:
             raise ValueError("nodes_per_move must be >= 1")
         if not 0.0 <= self.dirichlet_epsilon <= 1.0:
@@ -137,6 +148,10 @@ class ActorConfig:
     root noise, and no training position (0: every move searched at M, as the thesis)."""
     fast_nodes: int = option(SearchConfig.fast_nodes, metavar="N")
     """Simulations of a fast move."""
+    forced_playouts: float = option(SearchConfig.forced_playouts, metavar="K")
+    """KataGo's forced playouts with policy target pruning: a root action gets at least
+    sqrt(K x prior x visits) visits, and the policy target drops the forced ones it did not
+    earn (0: off, as the thesis; KataGo uses 2)."""
     graph_search: bool = SearchConfig.graph
     """EXPI: share the decision node of a state reached by several paths (a transposition
     table; `SearchConfig.graph`) instead of the tree's copies."""
@@ -181,7 +196,7 @@ class ActorConfig:
                              "check needs a tree, DQN has no search")
         check_search_flags(rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
                            root_selection=self.root_selection, fast_fraction=self.fast_fraction,
-                           fast_nodes=self.fast_nodes)
+                           fast_nodes=self.fast_nodes, forced_playouts=self.forced_playouts)
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")
 
@@ -190,4 +205,4 @@ class ActorConfig:
         return (expire if self.agent == "expire" else expi)(
             nodes_per_move=self.nodes, rollout_weight=self.rollout_weight, rollout_policy=self.rollout_policy,
             root_selection=self.root_selection, fast_fraction=self.fast_fraction, fast_nodes=self.fast_nodes,
-            graph=self.graph_search)
+            forced_playouts=self.forced_playouts, graph=self.graph_search)

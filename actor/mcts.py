@@ -33,8 +33,8 @@ from tat.actor.gumbel import GumbelConfig, GumbelRoot
 from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
 from tat.actor.leaf import Request
 from tat.actor.redundancy import ChanceRef, RedundancyIndex
-from tat.actor.tree import (DecisionNode, Key, add_dirichlet_noise, backup, choose_action, uct_action,
-                            visit_policy)
+from tat.actor.tree import (DecisionNode, Key, add_dirichlet_noise, backup, choose_action, forced_action,
+                            pruned_policy, uct_action, visit_policy)
 
 Need = Call | Request | None
 """What a search or a game waits for: an environment call, an evaluation, or nothing."""
@@ -209,6 +209,10 @@ class Search:
         if self.gumbel is not None:  # below the root, the thesis's selection (and check) as ever
             action = self.gumbel.select(self.root.child_N, self.root.child_W)
             sim.check = still_checked(self.root, action, self.config, sim.check)
+        elif self.full and self.config.forced_playouts and (
+                forced := forced_action(self.root, self.config.forced_playouts)) is not None:
+            action = forced
+            sim.check = still_checked(self.root, action, self.config, sim.check)
         else:
             action, sim.check = select(self.root, self.config, sim.check)
         sim.path.append((self.root, action))
@@ -261,9 +265,12 @@ class Search:
     # --- the move -------------------------------------------------------------------
 
     def policy(self) -> np.ndarray:
-        """p_t: the root's chance-node visit counts, normalised (Gumbel: the completed-q policy)."""
+        """p_t: the root's chance-node visit counts, normalised (Gumbel: the completed-q policy;
+        forced playouts: the counts without the forced visits UCT would not have given)."""
         if self.gumbel is not None:
             return self.gumbel.policy(self.root.child_N, self.root.child_W)
+        if self.full and self.config.forced_playouts:
+            return pruned_policy(self.root, self.config.forced_playouts, self.config.exploration)
         return visit_policy(self.root)
 
     def root_value(self) -> float:

@@ -88,32 +88,78 @@ class DecisionNode:
         self.prior = prior / total if total > 0 else self.valid / self.valid.sum()
 
 
-def uct_action(node: DecisionNode, exploration: float, redundancy: np.ndarray | None = None) -> int:
-    """argmax over the valid actions of equation 4.8 (7.1 when `redundancy` R is given).
-
-    Score: V_r + P * (E * sqrt(T(d)) / (T(c) + 1) - R), with V_r the chance value min-max
-    normalised over the valid actions (0 for all when they are equal) and an unvisited chance
-    node valued as its parent. Ties go to the lowest action id, as np.argmax would.
-    """
-    n, w, prior = node.child_N.tolist(), node.child_W.tolist(), node.prior.tolist()
-    cost = redundancy.tolist() if redundancy is not None else None
+def normalised_values(node: DecisionNode, n: list[float], w: list[float]) -> list[float]:
+    """V_r of equation 4.8 for each of `node.actions`: the chance values min-max normalised
+    over the valid actions (0 for all when they are equal), an unvisited one valued as its
+    parent. `n` and `w` are the node's child_N and child_W as lists."""
     parent_value = node.W / node.N if node.N else 0.0
-    actions = node.actions
-    q = [w[a] / n[a] if n[a] > 0 else parent_value for a in actions]
+    q = [w[a] / n[a] if n[a] > 0 else parent_value for a in node.actions]
     lo, hi = min(q), max(q)
     spread = hi - lo
     if not spread > _TIE * max(1.0, abs(hi)):
-        spread = 0.0
+        return [0.0] * len(q)
+    return [(qa - lo) / spread for qa in q]
+
+
+def uct_action(node: DecisionNode, exploration: float, redundancy: np.ndarray | None = None) -> int:
+    """argmax over the valid actions of equation 4.8 (7.1 when `redundancy` R is given).
+
+    Score: V_r + P * (E * sqrt(T(d)) / (T(c) + 1) - R) (`normalised_values` for V_r). Ties
+    go to the lowest action id, as np.argmax would.
+    """
+    n, prior = node.child_N.tolist(), node.prior.tolist()
+    cost = redundancy.tolist() if redundancy is not None else None
     scale = exploration * math.sqrt(node.N)
+    actions = node.actions
     best, best_score = actions[0], -math.inf
-    for a, qa in zip(actions, q):
+    for a, va in zip(actions, normalised_values(node, n, node.child_W.tolist())):
         explore = scale / (n[a] + 1.0)
         if cost is not None:
             explore -= cost[a]
-        score = ((qa - lo) / spread if spread else 0.0) + prior[a] * explore
+        score = va + prior[a] * explore
         if score > best_score:
             best, best_score = a, score
     return best
+
+
+def forced_action(node: DecisionNode, k: float) -> int | None:
+    """KataGo's forced playouts: the valid action furthest below sqrt(k x P(a) x the node's
+    chance visits), or None when none is below (ties to the lowest id)."""
+    n, prior = node.child_N.tolist(), node.prior.tolist()
+    total = sum(n[a] for a in node.actions)
+    best, deficit = None, 0.0
+    for a in node.actions:
+        short = math.sqrt(k * prior[a] * total) - n[a]
+        if short > deficit:
+            best, deficit = a, short
+    return best
+
+
+def pruned_policy(node: DecisionNode, k: float, exploration: float) -> np.ndarray:
+    """KataGo's policy target pruning after forced playouts (k): every action but the most
+    visited gives back as many of its forced visits sqrt(k x P(a) x total) as it can while
+    its UCT score (4.8, `uct_action` without R) stays at most the most-visited one's, and an
+    action left with a single visit drops out; the rest normalised, as `visit_policy`."""
+    n, prior = node.child_N.tolist(), node.prior.tolist()
+    actions = node.actions
+    if sum(n[a] for a in actions) <= 0:
+        return visit_policy(node)
+    values = dict(zip(actions, normalised_values(node, n, node.child_W.tolist())))
+    scale = exploration * math.sqrt(node.N)
+    best = max(actions, key=lambda a: (n[a], -a))
+    ceiling = values[best] + prior[best] * scale / (n[best] + 1.0)
+    total = sum(n[a] for a in actions)
+    counts = np.zeros(node.valid.size)
+    for a in actions:
+        keep = n[a]
+        if a != best and keep > 0:
+            gap = ceiling - values[a]
+            earned = prior[a] * scale / gap - 1.0 if gap > 0 else math.inf  # fewest visits UCT gives it
+            keep = min(n[a], max(n[a] - math.sqrt(k * prior[a] * total), earned, 0.0))
+            if keep < n[a] and keep <= 1.0:
+                keep = 0.0
+        counts[a] = keep
+    return counts / counts.sum()
 
 
 def backup(path: list[tuple[DecisionNode, int]], leaf: DecisionNode, value: float) -> None:

@@ -63,7 +63,8 @@ SEARCHED_FILE = "searched.json"
 RESULTS_JSON, RESULTS_TABLE, RESULTS_PLOT = "results.json", "results.md", "compare.png"
 SHARED_FLAGS = ("actors", "games", "nodes", "network", "schedule", "replay_ratio", "publish_every",
                 "weights_average", "value_mix", "value_bootstrap", "episodes_per_update", "rollout_weight", "rollout_policy",
-                "root_selection", "fast_fraction", "fast_nodes", "graph_search", "eval_episodes", "max_time")
+                "root_selection", "fast_fraction", "fast_nodes", "forced_playouts", "graph_search", "eval_episodes",
+                "max_time")
 """The `tat run` settings every leg shares (each leg's agent, run name, directory and seed are its own)."""
 VARIANT_FLAGS = tuple(name for name in SHARED_FLAGS if name != "actors")
 """What a variant may change: the actors are the machine's, the same for every leg."""
@@ -575,7 +576,8 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
         row[f"same_seeds_{key}"], row[f"same_seeds_{key}_ci"] = pooled(
             [(s[key]["mean"], s[key]["std"], s[key]["episodes"]) for s in searched]) if searched else (None, None)
     if not evaluated:
-        row.update(final=None, final_ci=None, best=None, best_ci=None, best_versions=[], versions=0,
+        row.update(final=None, final_ci=None, best=None, best_ci=None, second_half=None, second_half_ci=None,
+                   best_versions=[], versions=0,
                    **{f"minutes_to_{m:g}": [None] * len(legs) for m in MARKS},
                    **{f"minutes_held_{m:g}": [None] * len(legs) for m in MARKS})
         return row
@@ -586,6 +588,10 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
     row["best_versions"] = [r.version for r in bests]
     row["versions"] = sum(len(leg.records) for leg in evaluated)
     summaries = {leg.name: summarise(leg.records) for leg in evaluated}
+    # each seed's versions of its second half as samples of its level (their spread, not the
+    # 50 episodes', is what separates two runs of the same settings)
+    row["second_half"], row["second_half_ci"] = pooled(
+        [(s.second_half_return, s.second_half_std, s.second_half_versions) for s in summaries.values()])
     for m in MARKS:
         for key, minutes in (("to", lambda s: s.first_at), ("held", lambda s: s.held_from)):
             row[f"minutes_{key}_{m:g}"] = [minutes(summaries[leg.name])[f"{m:g}"] if leg.name in summaries else None
@@ -618,14 +624,14 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
         return " / ".join(one(f, h) for f, h in zip(first, held))
 
     head = ("agent", "seeds", "episodes", "s per episode", "training s per version", "final return (s, 95%)",
-            "best return (s, 95%)", "best version, same seeds: network alone / with search (s, 95%)",
+            "best return (s, 95%)", "mean of the second half's versions (s, 95%)", "best version, same seeds: network alone / with search (s, 95%)",
             f"self-play, last {SELFPLAY_VERSIONS} versions (s, 95%)",
             *(f"time to {m:g} s (held to the end from)" for m in MARKS))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = (r["agent"], str(r["seeds"]), str(r["episodes"]), duration(r["s_per_episode"]),
                  seconds(r["train_s_per_version"]), seconds(r["final"], r["final_ci"]),
-                 seconds(r["best"], r["best_ci"]), same_seeds(r), seconds(r["selfplay"], r["selfplay_ci"]),
+                 seconds(r["best"], r["best_ci"]), seconds(r["second_half"], r["second_half_ci"]), same_seeds(r), seconds(r["selfplay"], r["selfplay_ci"]),
                  *(minutes(r[f"minutes_to_{m:g}"], r[f"minutes_held_{m:g}"]) for m in MARKS))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -80,6 +80,7 @@ class RunConfig:
     root_selection: str = default_of(ActorConfig, "root_selection")
     fast_fraction: float = default_of(ActorConfig, "fast_fraction")
     fast_nodes: int = default_of(ActorConfig, "fast_nodes")
+    forced_playouts: float = default_of(ActorConfig, "forced_playouts")
     graph_search: bool = default_of(ActorConfig, "graph_search")
     max_time: float = default_of(ActorConfig, "max_time")
     resend_after: float = default_of(ActorConfig, "retry_after_s")
@@ -202,7 +203,8 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("games", ActorConfig, "games"), ("nodes", ActorConfig, "nodes"),
     ("rollout_weight", ActorConfig, "rollout_weight"), ("rollout_policy", ActorConfig, "rollout_policy"),
     ("root_selection", ActorConfig, "root_selection"), ("fast_fraction", ActorConfig, "fast_fraction"),
-    ("fast_nodes", ActorConfig, "fast_nodes"), ("graph_search", ActorConfig, "graph_search"),
+    ("fast_nodes", ActorConfig, "fast_nodes"), ("forced_playouts", ActorConfig, "forced_playouts"),
+    ("graph_search", ActorConfig, "graph_search"),
     ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
     ("resend_after", ActorConfig, "retry_after_s"),
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
@@ -380,7 +382,8 @@ RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 --dashboard, which a resume may change, are `tat run`'s alone)."""
 RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
              "publish_every", "weights_average", "value_mix", "value_bootstrap", "episodes_per_update", "rollout_weight",
-             "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "graph_search", "eval_episodes", "max_time", "resend_after", "seed",
+             "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "forced_playouts", "graph_search", "eval_episodes", "max_time",
+             "resend_after", "seed",
              "secure")
 """Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})

@@ -55,6 +55,8 @@ spec:
               value: "0.0"
             - name: TAT_FAST_NODES
               value: "50"
+            - name: TAT_FORCED_PLAYOUTS
+              value: "0.0"
             - name: TAT_GRAPH_SEARCH
               value: "false"
             - name: TAT_MAX_TIME
