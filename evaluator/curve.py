@@ -9,6 +9,7 @@ imported only when a plot is asked for.
 from __future__ import annotations
 
 import sqlite3
+import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -48,6 +49,13 @@ class Summary:
     best_minutes: float
     last3_return: float
     """Mean of the last three evaluations (fewer if there are fewer)."""
+    second_half_return: float
+    """Mean of the evaluations of the versions from half the last one's training time on: a
+    level that averages the swings from one version to the next (a single version's 50
+    episodes measure it to ~1 s, but consecutive versions differ by far more)."""
+    second_half_std: float
+    """Their standard deviation (0 for a single one)."""
+    second_half_versions: int
     first_at: dict[str, float | None]
     """Training minutes of the first evaluation at or above each mark; None if never."""
     held_from: dict[str, float | None]
@@ -74,11 +82,15 @@ def summarise(records: Sequence[EvalRecord]) -> Summary:
         below = [i for i, r in enumerate(rs) if r.mean_return < mark]
         held = 0 if not below else below[-1] + 1
         held_from[f"{mark:g}"] = rs[held].train_time / 60 if held < len(rs) else None
+    later = [r.mean_return for r in rs if r.train_time >= rs[-1].train_time / 2]
     first37 = next((i for i, r in enumerate(rs) if r.mean_return >= 37.0), None)
     after = rs[first37 + 1:] if first37 is not None else []
     return Summary(versions=len(rs), minutes=rs[-1].train_time / 60, best_version=best.version,
                    best_return=best.mean_return, best_minutes=best.train_time / 60,
                    last3_return=sum(r.mean_return for r in rs[-3:]) / len(rs[-3:]),
+                   second_half_return=statistics.fmean(later),
+                   second_half_std=statistics.stdev(later) if len(later) > 1 else 0.0,
+                   second_half_versions=len(later),
                    first_at=first_at, held_from=held_from,
                    lowest_after_first_37=min((r.mean_return for r in after), default=None))
 
@@ -93,7 +105,8 @@ def format_summary(label: str, s: Summary) -> str:
     marks = ", ".join(f">= {k} s: {when(k)}" for k in s.first_at)
     low = "" if s.lowest_after_first_37 is None else f"; lowest after the first >= 37 s: {s.lowest_after_first_37:.1f} s"
     return (f"{label}: {s.versions} versions over {s.minutes:.0f} training minutes; best {s.best_return:.1f} s "
-            f"(v{s.best_version} at {s.best_minutes:.0f} min); mean of the last three {s.last3_return:.1f} s\n"
+            f"(v{s.best_version} at {s.best_minutes:.0f} min); mean of the last three {s.last3_return:.1f} s, "
+            f"of the second half's {s.second_half_versions} {s.second_half_return:.1f} s\n"
             f"{' ' * len(label)}  {marks}{low}")
 
 

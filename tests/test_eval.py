@@ -83,6 +83,9 @@ def test_the_summary_of_a_curve() -> None:
     s = summarise(records[::-1])  # any order
     assert (s.versions, s.best_version, s.best_return, s.best_minutes) == (7, 5, 40.0, 20.0)
     assert s.last3_return == pytest.approx((35.5 + 40.0 + 39.0) / 3)
+    later = [38.0, 35.5, 40.0, 39.0]  # from 12 of 24 training minutes
+    assert s.second_half_versions == 4 and s.second_half_return == pytest.approx(np.mean(later))
+    assert s.second_half_std == pytest.approx(np.std(later, ddof=1))
     assert s.first_at == {"30": 4.0, "37": 12.0} and s.lowest_after_first_37 == 35.5
     assert s.held_from == {"30": 12.0, "37": 20.0}  # 29 s at 8 min, 35.5 s at 16 min
     assert "first at 12 min, held from 20 min" in format_summary("r", s)

@@ -1,5 +1,5 @@
 """The search bench's server-path rows that go through TatClient (full decode of every reply) and TatLink, one by one: JSON lines."""
-import json, sys
+import json
 from tat.actor.bench import SearchBenchConfig, TINY, make_inference, Actor, measure_moves, pin_one_core, ABLATION
 pin_one_core(0)
 cfg = SearchBenchConfig()
