@@ -88,17 +88,16 @@ class DecisionNode:
         self.prior = prior / total if total > 0 else self.valid / self.valid.sum()
 
 
-def normalised_values(node: DecisionNode, n: list[float], w: list[float]) -> list[float]:
-    """V_r of equation 4.8 for each of `node.actions`: the chance values min-max normalised
-    over the valid actions (0 for all when they are equal), an unvisited one valued as its
-    parent. `n` and `w` are the node's child_N and child_W as lists."""
+def normalised_values(node: DecisionNode, n: list[float], w: list[float]) -> tuple[list[float], float, float]:
+    """V_r of equation 4.8 as (q, lo, spread): V_r(a) = (q[i] - lo) / spread for the i-th of
+    `node.actions`, the chance values min-max normalised over the valid actions (0 for all
+    when they are equal: spread is then 0), an unvisited one valued as its parent. `n` and
+    `w` are the node's child_N and child_W as lists; the caller divides, in its own loop."""
     parent_value = node.W / node.N if node.N else 0.0
     q = [w[a] / n[a] if n[a] > 0 else parent_value for a in node.actions]
     lo, hi = min(q), max(q)
     spread = hi - lo
-    if not spread > _TIE * max(1.0, abs(hi)):
-        return [0.0] * len(q)
-    return [(qa - lo) / spread for qa in q]
+    return q, lo, (spread if spread > _TIE * max(1.0, abs(hi)) else 0.0)
 
 
 def uct_action(node: DecisionNode, exploration: float, redundancy: np.ndarray | None = None) -> int:
@@ -109,14 +108,15 @@ def uct_action(node: DecisionNode, exploration: float, redundancy: np.ndarray | 
     """
     n, prior = node.child_N.tolist(), node.prior.tolist()
     cost = redundancy.tolist() if redundancy is not None else None
+    q, lo, spread = normalised_values(node, n, node.child_W.tolist())
     scale = exploration * math.sqrt(node.N)
     actions = node.actions
     best, best_score = actions[0], -math.inf
-    for a, va in zip(actions, normalised_values(node, n, node.child_W.tolist())):
+    for a, qa in zip(actions, q):
         explore = scale / (n[a] + 1.0)
         if cost is not None:
             explore -= cost[a]
-        score = va + prior[a] * explore
+        score = ((qa - lo) / spread if spread else 0.0) + prior[a] * explore
         if score > best_score:
             best, best_score = a, score
     return best
@@ -144,7 +144,8 @@ def pruned_policy(node: DecisionNode, k: float, exploration: float) -> np.ndarra
     actions = node.actions
     if sum(n[a] for a in actions) <= 0:
         return visit_policy(node)
-    values = dict(zip(actions, normalised_values(node, n, node.child_W.tolist())))
+    q, lo, spread = normalised_values(node, n, node.child_W.tolist())
+    values = {a: (qa - lo) / spread if spread else 0.0 for a, qa in zip(actions, q)}
     scale = exploration * math.sqrt(node.N)
     best = max(actions, key=lambda a: (n[a], -a))
     ceiling = values[best] + prior[best] * scale / (n[best] + 1.0)
