@@ -210,7 +210,7 @@ class Search:
             action = self.gumbel.select(self.root.child_N, self.root.child_W)
             sim.check = still_checked(self.root, action, self.config, sim.check)
         elif self.full and self.config.forced_playouts and (
-                forced := forced_action(self.root, self.config.forced_playouts)) is not None:
+                forced := forced_action(self.root, self.config.forced_playouts, self._redundant_at_root())) is not None:
             action = forced
             sim.check = still_checked(self.root, action, self.config, sim.check)
         else:
@@ -270,16 +270,28 @@ class Search:
         if self.gumbel is not None:
             return self.gumbel.policy(self.root.child_N, self.root.child_W)
         if self.full and self.config.forced_playouts:
-            return pruned_policy(self.root, self.config.forced_playouts, self.config.exploration)
+            return pruned_policy(self.root, self.config.forced_playouts, self.config.exploration,
+                                 self.root.child_R if self.index is not None else None)
         return visit_policy(self.root)
+
+    def _redundant_at_root(self) -> np.ndarray | None:
+        """EXPIRE: the root actions the redundancy check counts as redundant (never forced)."""
+        if self.index is None:
+            return None
+        return self.root.child_R >= self.config.redundant_threshold
 
     def root_value(self) -> float:
         """The search's value of the root state (seconds): the mean of its backed-up returns
         (Gumbel: the improved policy's expected completed q, since sequential halving spends
-        most visits on actions it then drops)."""
+        most visits on actions it then drops; forced playouts: the pruned policy's expected
+        chance value, for the same reason)."""
         if self.gumbel is not None:
             q = self.gumbel.completed_q(self.root.child_N, self.root.child_W)
             return float(np.dot(self.policy(), np.where(self.root.valid, q, 0.0)))
+        if self.full and self.config.forced_playouts:  # the forced visits' returns are not the policy's
+            root = self.root
+            q = np.divide(root.child_W, root.child_N, out=np.zeros_like(root.child_W), where=root.child_N > 0)
+            return float(np.dot(self.policy(), q))
         return self.root.value
 
     def choose(self) -> int:

@@ -122,40 +122,46 @@ def uct_action(node: DecisionNode, exploration: float, redundancy: np.ndarray | 
     return best
 
 
-def forced_action(node: DecisionNode, k: float) -> int | None:
+def forced_action(node: DecisionNode, k: float, redundant: np.ndarray | None = None) -> int | None:
     """KataGo's forced playouts: the valid action furthest below sqrt(k x P(a) x the node's
-    chance visits), or None when none is below (ties to the lowest id)."""
+    chance visits), or None when none is below (ties to the lowest id). Actions marked
+    `redundant` (EXPIRE: R at or over its threshold) are never forced."""
     n, prior = node.child_N.tolist(), node.prior.tolist()
+    skip = redundant.tolist() if redundant is not None else None
     total = sum(n[a] for a in node.actions)
     best, deficit = None, 0.0
     for a in node.actions:
         short = math.sqrt(k * prior[a] * total) - n[a]
-        if short > deficit:
+        if short > deficit and not (skip and skip[a]):
             best, deficit = a, short
     return best
 
 
-def pruned_policy(node: DecisionNode, k: float, exploration: float) -> np.ndarray:
+def pruned_policy(node: DecisionNode, k: float, exploration: float,
+                  redundancy: np.ndarray | None = None) -> np.ndarray:
     """KataGo's policy target pruning after forced playouts (k): every action but the most
     visited gives back as many of its forced visits sqrt(k x P(a) x total) as it can while
-    its UCT score (4.8, `uct_action` without R) stays at most the most-visited one's, and an
-    action left with a single visit drops out; the rest normalised, as `visit_policy`."""
+    its UCT score (4.8, or 7.1 with the redundancy R as `uct_action`) stays at most the most
+    visited one's, and an action left with a single visit drops out; the rest normalised."""
     n, prior = node.child_N.tolist(), node.prior.tolist()
+    cost = redundancy.tolist() if redundancy is not None else [0.0] * len(n)
     actions = node.actions
-    if sum(n[a] for a in actions) <= 0:
+    total = sum(n[a] for a in actions)
+    if total <= 0:
         return visit_policy(node)
     q, lo, spread = normalised_values(node, n, node.child_W.tolist())
     values = {a: (qa - lo) / spread if spread else 0.0 for a, qa in zip(actions, q)}
     scale = exploration * math.sqrt(node.N)
     best = max(actions, key=lambda a: (n[a], -a))
-    ceiling = values[best] + prior[best] * scale / (n[best] + 1.0)
-    total = sum(n[a] for a in actions)
+    ceiling = values[best] + prior[best] * (scale / (n[best] + 1.0) - cost[best])
     counts = np.zeros(node.valid.size)
     for a in actions:
         keep = n[a]
-        if a != best and keep > 0:
-            gap = ceiling - values[a]
-            earned = prior[a] * scale / gap - 1.0 if gap > 0 else math.inf  # fewest visits UCT gives it
+        if a != best and keep > 0 and prior[a] > 0:
+            # score(v) = V_r + P (scale / (v + 1) - R) falls with v: the fewest visits at
+            # which it is at most the ceiling are what UCT would have given the action
+            room = (ceiling - values[a]) / prior[a] + cost[a]
+            earned = scale / room - 1.0 if room > 0 else math.inf
             keep = min(n[a], max(n[a] - math.sqrt(k * prior[a] * total), earned, 0.0))
             if keep < n[a] and keep <= 1.0:
                 keep = 0.0

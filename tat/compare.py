@@ -34,6 +34,7 @@ import platform
 import re
 import shlex
 import signal
+import statistics
 import sqlite3
 import subprocess
 import sys
@@ -588,10 +589,12 @@ def agent_row(label: str, legs: list[LegResult]) -> dict[str, Any]:
     row["best_versions"] = [r.version for r in bests]
     row["versions"] = sum(len(leg.records) for leg in evaluated)
     summaries = {leg.name: summarise(leg.records) for leg in evaluated}
-    # each seed's versions of its second half as samples of its level (their spread, not the
-    # 50 episodes', is what separates two runs of the same settings)
-    row["second_half"], row["second_half_ci"] = pooled(
-        [(s.second_half_return, s.second_half_std, s.second_half_versions) for s in summaries.values()])
+    # each seed's level over its second half; the band is over the seeds (consecutive versions
+    # are too alike to be independent samples, and one seed's versions say nothing of the next
+    # run's: two runs of the same settings differ by more)
+    halves = [s.second_half_return for s in summaries.values()]
+    row["second_half"] = sum(halves) / len(halves)
+    row["second_half_ci"] = ci95(statistics.stdev(halves), len(halves)) if len(halves) > 1 else None
     for m in MARKS:
         for key, minutes in (("to", lambda s: s.first_at), ("held", lambda s: s.held_from)):
             row[f"minutes_{key}_{m:g}"] = [minutes(summaries[leg.name])[f"{m:g}"] if leg.name in summaries else None
@@ -624,7 +627,7 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
         return " / ".join(one(f, h) for f, h in zip(first, held))
 
     head = ("agent", "seeds", "episodes", "s per episode", "training s per version", "final return (s, 95%)",
-            "best return (s, 95%)", "mean of the second half's versions (s, 95%)", "best version, same seeds: network alone / with search (s, 95%)",
+            "best return (s, 95%)", "mean of the second half's versions (s, 95% over seeds)", "best version, same seeds: network alone / with search (s, 95%)",
             f"self-play, last {SELFPLAY_VERSIONS} versions (s, 95%)",
             *(f"time to {m:g} s (held to the end from)" for m in MARKS))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -155,7 +155,9 @@ def test_a_row_from_known_evaluations() -> None:
     assert row["best_versions"] == [2, 2]
     # second halves: versions 2-3 (from 4.5 of 9 minutes: 38 and 35 s) and version 2 (29 s at 10 of 10)
     assert row["second_half"] == pytest.approx(((38.0 + 35.0) / 2 + 29.0) / 2)
-    assert row["second_half_ci"] == pytest.approx(1.96 * math.sqrt(4.5 / 2) / 2)  # var 4.5 over 2 versions; one 0
+    assert row["second_half_ci"] == pytest.approx(1.96 * abs(36.5 - 29.0) / math.sqrt(2) / math.sqrt(2))  # over seeds
+    one = agent_row("expire", legs[:1])
+    assert one["second_half"] == 36.5 and one["second_half_ci"] is None  # one seed: no band
     assert row["minutes_to_30"] == [4.0, None] and row["minutes_to_37"] == [8.0, None]
     assert row["minutes_held_30"] == [4.0, None] and row["minutes_held_37"] == [None, None]  # 35 s at 9 min
     # self-play: the 60 games of versions 1-3 of the one seed that has them

@@ -34,11 +34,14 @@ def test_the_action_furthest_below_its_floor_is_forced() -> None:
     assert forced_action(node, K) is None  # every action at or above its floor
     fresh = node_with([True, False, True], [0.5, 0.0, 0.5], [0, 0, 0], [0, 0, 0])
     assert forced_action(fresh, K) is None  # no visits yet: every floor is 0
+    node.child_N[:] = [10, 0, 0]
+    assert forced_action(node, K, np.array([False, True, False])) == 2  # a redundant action is never forced
+    assert forced_action(node, K, np.array([False, True, True])) is None
 
 
-def reference_pruned(node: DecisionNode, k: float, exploration: float) -> np.ndarray:
+def reference_pruned(node: DecisionNode, k: float, exploration: float, redundancy=None) -> np.ndarray:
     """The pruning as KataGo describes it, by bisection on the (decreasing) UCT score of
-    equation 4.8 in the visits, written with arrays."""
+    equation 4.8 (7.1 with R) in the visits, written with arrays."""
     valid, n, prior = node.valid, node.child_N.astype(float), node.prior
     parent = node.W / node.N
     q = np.where(n > 0, node.child_W / np.maximum(n, 1), parent)
@@ -46,9 +49,10 @@ def reference_pruned(node: DecisionNode, k: float, exploration: float) -> np.nda
     relative = (q - lo) / (hi - lo) if hi - lo > 1e-12 * max(1.0, abs(hi)) else np.zeros_like(q)
     scale = exploration * math.sqrt(node.N)
     best = int(np.argmax(np.where(valid, n, -1)))
+    cost = np.zeros(n.size) if redundancy is None else redundancy
 
     def score(a: int, visits: float) -> float:
-        return relative[a] + prior[a] * scale / (visits + 1.0)
+        return relative[a] + prior[a] * (scale / (visits + 1.0) - cost[a])
 
     ceiling, total = score(best, n[best]), n[valid].sum()
     out = np.where(valid, n, 0.0)
@@ -78,9 +82,10 @@ def test_pruning_matches_the_reference_on_random_nodes() -> None:
         w = n * rng.choice([0.5, 1.0, 3.0, rng.random() * 20], 10)
         node = node_with(valid, rng.random(10) + 0.01, n, w)
         exploration = float(rng.choice([0.5, E, 3.0]))
-        got = pruned_policy(node, K, exploration)
+        cost = rng.choice([0.0, 0.3, 1.0], 10) if rng.random() < 0.5 else None
+        got = pruned_policy(node, K, exploration, cost)
         assert got.sum() == pytest.approx(1.0)
-        np.testing.assert_allclose(got, reference_pruned(node, K, exploration), atol=1e-9)
+        np.testing.assert_allclose(got, reference_pruned(node, K, exploration, cost), atol=1e-9)
         raw = np.where(valid, n, 0)
         if raw.sum():
             best = int(np.argmax(np.where(valid, n, -1)))
@@ -105,17 +110,42 @@ def test_a_full_search_gives_every_action_its_floor_and_trains_on_the_pruned_cou
         root = search.root
         total = root.child_N[root.valid].sum()
         floors = np.sqrt(K * root.prior * total)
-        assert np.all(root.child_N[root.valid] >= floors[root.valid] - 2.0)  # forced up to (almost) the floor
-        np.testing.assert_array_equal(search.policy(), pruned_policy(root, K, search.config.exploration))
-        changed += not np.allclose(search.policy(), visit_policy(root))
+        forced = root.valid if search.index is None else root.valid & (root.child_R < search.config.redundant_threshold)
+        assert np.all(root.child_N[forced] >= floors[forced] - 2.0)  # forced up to (almost) the floor
+        policy = search.policy()
+        best = int(np.argmax(np.where(root.valid, root.child_N, -1)))
+        assert np.all(policy / policy[best] * root.child_N[best] <= root.child_N + 1e-9)  # visits only taken back
+        changed += not np.allclose(policy, visit_policy(root))
+        q = np.divide(root.child_W, root.child_N, out=np.zeros(root.child_W.size), where=root.child_N > 0)
+        assert search.root_value() == pytest.approx(float(policy @ q))  # the pruned policy's value
     assert changed > 0  # pruning does change some targets
 
 
+def test_without_forcing_the_floor_is_not_met() -> None:
+    """The floor assertion above means something: the thesis's search leaves actions below it."""
+    below = 0
+    for seed in range(20):
+        root = run_search(ModelEnvironment(GAMBLE, np.random.default_rng(seed)), expi(nodes_per_move=60),
+                          UniformEvaluator(), seed=seed).root
+        floors = np.sqrt(K * root.prior * root.child_N[root.valid].sum())
+        below += bool(np.any(root.child_N[root.valid] < floors[root.valid] - 2.0))
+    assert below > 0
+
+
 def test_fast_moves_are_not_forced() -> None:
-    config = expi(nodes_per_move=40, fast_fraction=0.9, fast_nodes=8, forced_playouts=K)
-    fast = [s for s in (run_search(ModelEnvironment(GAMBLE, np.random.default_rng(seed)), config,
-                                   UniformEvaluator(), seed=seed) for seed in range(30)) if not s.full]
-    assert fast and all(np.array_equal(s.policy(), visit_policy(s.root)) for s in fast)
+    """A fast move searches as without the option, visit for visit; a full one does not."""
+    forced = expi(nodes_per_move=40, fast_fraction=0.5, fast_nodes=12, forced_playouts=K)
+    plain = expi(nodes_per_move=40, fast_fraction=0.5, fast_nodes=12)
+    kinds = set()
+    for seed in range(30):
+        a, b = (run_search(ModelEnvironment(GAMBLE, np.random.default_rng(seed)), config, UniformEvaluator(),
+                           seed=seed) for config in (forced, plain))
+        assert a.full == b.full  # the same draw decides
+        if not a.full:
+            np.testing.assert_array_equal(a.root.child_N, b.root.child_N)
+            np.testing.assert_array_equal(a.policy(), b.policy())
+        kinds.add((a.full, bool(np.array_equal(a.root.child_N, b.root.child_N))))
+    assert (False, True) in kinds and (True, False) in kinds
 
 
 def test_the_option_is_checked() -> None:

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from tat.sim import protocol as p
 from tat.sim.observation import encode_raw, to_batch
 from support.decoder import Decoder
+from support.reference import reference_map
 from tat.sim.protocol import ProtocolError, decode_first_output, decode_observation, encode_input
 
 FIRST = bytes([13, 10, 5]) + struct.pack(">5f", 500, 100, 500, 100, 500)
@@ -170,6 +171,9 @@ MALFORMED = {
     "mask high bits": sparse([], mask=0x0400),
     "nan reward": sparse([], reward=math.nan),
     "negative gold": sparse([], gold=-1.0),
+    "infinite reward": sparse([], reward=math.inf),
+    "13 bytes": header(flags=2),
+    "14 bytes": header(flags=2) + b"\0",
 }
 
 
@@ -180,9 +184,10 @@ def test_malformed(name: str) -> None:
 
 
 WELL_FORMED = [sparse([]), sparse([(3, 6, 0), (0x8F, 6, 11)]), header(gold=7.5, tx=0, ty=12) + bytes([1] * 169),
-               sparse([(1, 12, 12)], flags=1), sparse([(1, 0, 0), (0xC7, 1, 0)], mask=0x3FF)]
+               sparse([(1, 12, 12)], flags=1), sparse([(1, 0, 0), (0xC7, 1, 0)], mask=0x3FF),
+               sparse([], reward=-0.0)]
 """Consecutive sparse replies whose indices go down from one reply to the next (12 + 13*12,
-then 0): each is in order, so the batch is too."""
+then 0): each is in order, so the batch is too; and a reward of -0.0, which is not negative."""
 
 
 @pytest.mark.parametrize("name", MALFORMED)
@@ -199,32 +204,43 @@ def test_malformed_in_a_batch_names_the_reply(name: str) -> None:
     assert not str(one.value).startswith("reply ")  # a single reply is not numbered
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=400, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(WELL_FORMED + list(MALFORMED.values())), st.integers(0, 190),
-                          st.integers(0, 255)), min_size=1, max_size=6))
-def test_batch_and_one_by_one_agree_on_any_bytes(picks: list[tuple[bytes, int, int]]) -> None:
-    """Replies with one byte overwritten (or none, past the end): the batch decodes iff every
-    reply does alone, to the same maps; else it names a reply that fails alone."""
+                          st.integers(0, 255), st.sampled_from(["overwrite", "cut", "append"])),
+                min_size=1, max_size=6))
+def test_the_batch_decode_agrees_with_a_plain_reading_of_the_contract(
+        picks: list[tuple[bytes, int, int, str]]) -> None:
+    """Replies with one byte overwritten, cut at a position or one byte longer: the batch
+    decodes iff the byte-by-byte reference (tests/support/reference.py) accepts every reply,
+    to the same maps; else it names a reply the reference rejects."""
     batch = []
-    for base, position, byte in picks:
+    for base, position, byte, how in picks:
         changed = bytearray(base)
-        if position < len(changed):
+        if how == "overwrite" and position < len(changed):
             changed[position] = byte
+        elif how == "cut":
+            del changed[position:]
+        elif how == "append":
+            changed.append(byte)
         batch.append(bytes(changed))
-    alone: list[p.Observation | None] = []
-    for raw in batch:
-        try:
-            alone.append(decode_observation(raw))
-        except ProtocolError:
-            alone.append(None)
-    if all(o is not None for o in alone):
-        grids = p.decode_replies(batch).grids
-        assert all(np.array_equal(o.map, grid) for o, grid in zip(alone, grids) if o is not None)
+    expected = [reference_map(raw) for raw in batch]
+    if all(m is not None for m in expected):
+        maps = p.decode_replies(batch).maps
+        assert maps.tolist() == expected
         return
     with pytest.raises(ProtocolError) as error:
         p.decode_replies(batch)
     named = 0 if len(batch) == 1 else int(str(error.value).split()[1])
-    assert alone[named] is None
+    assert expected[named] is None
+
+
+def test_a_batch_wider_than_int16_rows() -> None:
+    """Row offsets of 194 x 169 and more: each map lands in its own row, order still checked."""
+    batch = [sparse([])] * 300 + [sparse([(7, 12, 12)]), sparse([(5, 0, 0), (6, 1, 0)])]
+    maps = p.decode_replies(batch).maps
+    assert maps[300, 12 + 13 * 12] == 7 and maps[301, :2].tolist() == [5, 6] and np.count_nonzero(maps) == 3
+    with pytest.raises(ProtocolError, match="^reply 301 of 302: sparse triplets are not in strictly"):
+        p.decode_replies(batch[:301] + [sparse([(5, 1, 0), (6, 0, 0)])])
 
 
 def test_batch_decodes_as_one_by_one() -> None:

@@ -277,14 +277,15 @@ def _field_ok_table() -> np.ndarray:
 
 
 def _coord_index_table() -> np.ndarray:
-    """int16[65536]: field index x + 13y of the little-endian u16 (x | y << 8), -1 off the map.
+    """intp[65536]: field index x + 13y of the little-endian u16 (x | y << 8), -1 off the map
+    (intp, not int16: the batch adds its row times 169 to it, past int16 from row 194 on).
 
     Read as little-endian, a triplet's (x, y) bytes become y * 256 + x, so one gather both
     bounds-checks the coordinates and yields the index whose order the sparse rule fixes.
     """
     key = np.arange(1 << 16)
     x, y = key & 0xFF, key >> 8
-    return np.where((x < MAP_SIZE) & (y < MAP_SIZE), x + MAP_SIZE * y, -1).astype(np.int16)
+    return np.where((x < MAP_SIZE) & (y < MAP_SIZE), x + MAP_SIZE * y, -1).astype(np.intp)
 
 
 _VALID = ((np.arange(VALID_MASK_BITS + 1)[:, None] >> _SHIFTS) & 1).astype(bool)
