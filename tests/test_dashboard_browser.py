@@ -179,7 +179,11 @@ def test_the_eval_chart_draws_self_play_beside_the_network_with_bands(  # type: 
     cells = browser.wait("[...document.querySelectorAll('#eval-table tbody tr')].map(r => "
                          "[...r.children].map(td => td.textContent))", 10, "the evaluation table")
     assert all(len(row) == 6 for row in cells) and " ± " in cells[0][2]
-    assert any(re.fullmatch(r"\d+\.\d s \(\d+\)", row[5]) for row in cells), cells  # "38.5 s (12)"
+    # The table lists the newest versions, whose games the actor may still be playing (a tiny
+    # learner publishes every two episodes): wait, bounded, for a row whose games are in.
+    played = browser.wait("[...document.querySelectorAll('#eval-table tbody tr')].map(r => r.children[5].textContent)"
+                          ".find(t => /^\\d+\\.\\d s \\(\\d+\\)$/.test(t))", 90, "a row with its self-play games")
+    assert re.fullmatch(r"\d+\.\d s \(\d+\)", played), played  # "38.5 s (12)"
 
 
 def test_the_buttons_step_through_the_episode(browser) -> None:  # type: ignore[no-untyped-def]
