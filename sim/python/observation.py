@@ -94,4 +94,5 @@ def encode_raw(raws: Sequence[bytes], max_health: tuple[float, ...] = MAX_HEALTH
     `to_batch` of their decoded observations and validated as strictly (`decode_replies`),
     without an `Observation` per reply."""
     replies = decode_replies(raws)
-    return encode_states(replies.grids, replies.heads["gold"], replies.heads["target"], max_health)
+    heads = replies.heads  # a fresh view per access: read it once
+    return encode_states(replies.grids, heads["gold"], heads["target"], max_health)
