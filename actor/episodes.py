@@ -50,4 +50,5 @@ def to_episode(trajectory: Trajectory, *, episode_id: str, actor: str, agent: st
         terminal=bool(final.terminal), created=time.time(), wall_time=float(wall_time),
         timing=dict(timing or {}),
         root_values=np.asarray(trajectory.root_values, dtype=np.float32) if trajectory.root_values else None,
-        trained=None if all(trajectory.trained) else np.asarray(trajectory.trained, dtype=bool))
+        trained=None if all(trajectory.trained) else np.asarray(trajectory.trained, dtype=bool),
+        seed=trajectory.seed)

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tat.sim.protocol import SEED_LIMIT, move_seed
 from tat.actor.config import SearchConfig
-from tat.actor.simulator import RESET, Environment, Outcome
+from tat.actor.simulator import RESET, Environment, Outcome, SeededEnvironment
 from tat.actor.leaf import Request
 from tat.actor.mcts import Need, Search, drive
 
@@ -53,6 +54,8 @@ class Trajectory:
     """The search's value of each s_t: its root's mean backed-up return when the move was chosen."""
     trained: tuple[bool, ...] = ()
     """Per move, whether it was a full search, a training position (playout-cap randomisation)."""
+    seed: int | None = None
+    """Move t was played right after the seed `move_seed(seed, t)` (`Game`); None: unseeded."""
 
     @property
     def total_return(self) -> float:
@@ -60,11 +63,17 @@ class Trajectory:
 
 
 class Game:
-    """One episode of self-play on one environment, advanced call by call."""
+    """One episode of self-play on one environment, advanced call by call.
+
+    On an environment that takes seeds (TAT's SEED input) each move is played right after
+    the seed `move_seed(seed, t)`, the episode's seed drawn from `rng`: the draws of the
+    search between two moves then change nothing of the moves' outcomes, and the episode
+    replays from its seed and actions (a stored position can be searched again)."""
 
     def __init__(self, env: Environment, config: SearchConfig, rng: np.random.Generator) -> None:
         self.search = Search(env, config, rng)
         self.env = env
+        self.seed = int(rng.integers(0, SEED_LIMIT, dtype=np.uint64)) if isinstance(env, SeededEnvironment) else None
         self.finished = False
         self._call: bytes | None = _RESET_CALL  # the game's own call: the reset, or a move
         self._move: int | None = None           # the action of the move being played
@@ -132,7 +141,8 @@ class Game:
         self._trained.append(self.search.full)
         self._actions.append(action)
         self._move = action
-        return self.search.play_call(action)
+        seed = None if self.seed is None else move_seed(self.seed, len(self._actions) - 1)
+        return self.search.play_call(action, seed)
 
     def _end_move(self, outcome: Outcome) -> None:
         """Lines 23-25: note r_{t+1} and move the search's root to s_{t+1}."""
@@ -150,4 +160,4 @@ class Game:
         began = self._began if self._began is not None else time.monotonic()
         ended = self._ended if self._ended is not None else time.monotonic()
         return Trajectory(samples, tuple(self._rewards), tuple(self._actions), tuple(self._states), ended - began,
-                          tuple(self._root_values), tuple(self._trained))
+                          tuple(self._root_values), tuple(self._trained), self.seed)

@@ -33,7 +33,8 @@ from tat.sim.protocol import (FLAG_REJECTED, FLAG_TERMINAL, FLAG_TRUNCATED, INPU
                               decode_first_output, decode_observation, first_output_length,
                               message_length)
 
-from tat.actor.simulator import ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call
+from tat.actor.simulator import (ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call, replies_of,
+                                 seed_call)
 
 BUFFER_SIZE = 1 << 16
 _REWARD = struct.Struct(">f")
@@ -128,7 +129,7 @@ class TatLink:
         except (OSError, AttributeError) as exc:
             self._broken()
             raise ConnectionError(f"sending to tat-server {self._where()} failed: {exc}") from exc
-        self._owed.append(len(call))
+        self._owed.append(replies_of(call))
 
     def recv_call(self) -> RawOutcome:
         """The outcome of the oldest unanswered call's last input; every input must be accepted."""
@@ -158,6 +159,10 @@ class TatLink:
     def rollout(self, policy: int) -> RawOutcome:
         """The current state, unchanged, with the return of a `policy` rollout as its reward."""
         return self._one(ROLLOUT_CALLS[policy])
+
+    def seed(self, seed: int) -> RawOutcome:
+        """The current state, unchanged; the connection's stream becomes `seed`'s."""
+        return self._one(seed_call(seed))
 
     def _one(self, call: Call) -> RawOutcome:
         self.send_call(call)

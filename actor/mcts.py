@@ -30,7 +30,8 @@ import numpy as np
 
 from tat.actor.config import SearchConfig
 from tat.actor.gumbel import GumbelConfig, GumbelRoot
-from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
+from tat.actor.simulator import (ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call,
+                                 seed_call)
 from tat.actor.leaf import Request
 from tat.actor.redundancy import ChanceRef, RedundancyIndex
 from tat.actor.tree import (DecisionNode, Key, add_dirichlet_noise, backup, choose_action, forced_action,
@@ -307,11 +308,14 @@ class Search:
         self.gumbel = GumbelRoot(root.prior, root.valid, value, max(self.budget - root.N, 1),
                                  root.child_N, self.rng, GumbelConfig(considered=self.config.gumbel_considered))
 
-    def play_call(self, action: int) -> Call:
-        """The call that plays `action` from the root state; answer it with `played`."""
+    def play_call(self, action: int, seed: int | None = None) -> Call:
+        """The call that plays `action` from the root state, right after the seed `seed`
+        when one is given; answer it with `played`."""
         if self._call is not None or self._request is not None:
             raise RuntimeError("finish the pending simulation first")
         call = ACTION_CALLS[action] if self._fresh else _FIRST_CALLS[RESTORE][action]
+        if seed is not None:
+            call = call[:-1] + seed_call(seed) + call[-1:]
         self._fresh = False
         return call
 

@@ -33,6 +33,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from tat.sim.observation import to_tensor
+from tat.sim.protocol import INPUT_SEED, SEED_INPUT_LEN, input_openings, seed_input
 
 
 @runtime_checkable
@@ -73,6 +74,15 @@ class Environment(Protocol):
 
 
 @runtime_checkable
+class SeededEnvironment(Environment, Protocol):
+    """An environment whose randomness a client can set: the draws after `seed(s)` are the
+    stream of s alone, so moves each played after a seed replay from the seeds."""
+
+    def seed(self, seed: int) -> Outcome:
+        """The current state, unchanged; the environment's stream becomes `seed`'s."""
+
+
+@runtime_checkable
 class RolloutEnvironment(Environment, Protocol):
     """An environment that can play a default policy to the end from its current state."""
 
@@ -84,8 +94,9 @@ class RolloutEnvironment(Environment, Protocol):
 # === Calls ==========================================================================
 
 Call = bytes
-"""Controls (RESET, SAVE, RESTORE) then at most one action id; only the last input's
-outcome is wanted. Action ids are their own byte, so an environment has < 32 actions."""
+"""Controls (RESET, SAVE, RESTORE, a seed) then at most one action id; only the last
+input's outcome is wanted. Action ids are their own byte, so an environment has < 32
+actions; a seed is nine bytes (`seed_call`), one input."""
 
 RESET = 0x20
 SAVE = 0x40
@@ -93,6 +104,8 @@ RESTORE = 0x60
 ROLLOUT = 0xA0
 """Control bytes, equal to TAT's input bytes (tat-rules.md, control id << 5); a ROLLOUT
 byte carries its policy id in the low five bits."""
+SEED = INPUT_SEED
+"""Opens a seed: 0xC0 and the seed's eight bytes (`seed_call`)."""
 CONTROL_MASK = 0xE0
 
 ACTION_CALLS: tuple[Call, ...] = tuple(bytes((a,)) for a in range(RESET))
@@ -101,11 +114,27 @@ ROLLOUT_CALLS: tuple[Call, ...] = tuple(bytes((ROLLOUT | p,)) for p in range(RES
 """The one-byte ROLLOUT call of each policy id."""
 
 
+def seed_call(seed: int) -> Call:
+    """The call that sets the environment's stream to `seed`'s (the TAT SEED input)."""
+    return seed_input(seed)
+
+
+def replies_of(call: Call) -> int:
+    """How many outcomes the environment answers `call` with: one per input."""
+    return 1 if len(call) == 1 else len(input_openings(call))
+
+
 def run_call(env: Environment, call: Call) -> Outcome:
     """Run `call` on `env` one input at a time; the outcome of its last input."""
     outcome: Outcome | None = None
-    for byte in call:
-        if byte == RESTORE:
+    i = 0
+    while i < len(call):
+        byte = call[i]
+        i += 1
+        if byte == SEED and isinstance(env, SeededEnvironment):
+            outcome = env.seed(int.from_bytes(call[i : i + SEED_INPUT_LEN - 1], "big"))
+            i += SEED_INPUT_LEN - 1
+        elif byte == RESTORE:
             outcome = env.restore()
         elif byte == SAVE:
             outcome = env.save()
@@ -206,11 +235,14 @@ class TatEnvironment:
         self.client.send(ROLLOUT_CALLS[policy])
         return self._wrap(self.client.recv(1)[0], f"rollout policy {policy}")
 
+    def seed(self, seed: int) -> TatOutcome:
+        return self._wrap(self.client.seed(seed), "seed")
+
     # --- PipelinedEnvironment: a call is one write, its replies are read later ------------
 
     def send_call(self, call: Call) -> None:
         self.client.send(call)
-        self._owed.append(len(call))
+        self._owed.append(replies_of(call))
 
     def recv_call(self) -> TatOutcome:
         replies = self.client.recv(self._owed.popleft())

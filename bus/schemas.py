@@ -25,7 +25,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from tat.sim.observation import encode_states
-from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES
+from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES, SEED_LIMIT
 from tat.bus.wire import (
     EPISODE_ID,
     MAX_PAYLOAD,
@@ -185,6 +185,12 @@ class Episode(Message):
     trained: np.ndarray | None = None
     """bool[T]: the moves that are training positions: full searches, not the fast ones of
     playout-cap randomisation (SearchConfig.fast_fraction); None: every move."""
+    seed: int | None = None
+    """u64: move t was played right after a SEED input of `move_seed(seed, t)`, so a reset
+    and then, move by move, that seed and a_t (`tat.sim.protocol.replay_inputs`) replay
+    s_0..s_T byte for byte on any TAT server of the same --dt and --max-time, whatever the
+    search drew between the moves (docs/protocol.md "Seed"). None: not replayable (DQN,
+    actors from before it was sent)."""
 
     @property
     def moves(self) -> int:
@@ -210,6 +216,7 @@ class Episode(Message):
             "timing": {k: float(v) for k, v in self.timing.items()},
             **({} if self.root_values is None else {"root_values": pack_array(self.root_values, F32)}),
             **({} if self.trained is None else {"trained": pack_array(self.trained, BOOL)}),
+            **({} if self.seed is None else {"seed": int(self.seed)}),
         }
 
     @classmethod
@@ -234,7 +241,8 @@ class Episode(Message):
                  wall_time=f.float("wall_time", 0.0), timing=f.floats("timing", 32),
                  root_values=read_bounded(f, "root_values", moves, -MAX_REWARD * MAX_MOVES, MAX_REWARD * MAX_MOVES)
                  if f.has("root_values") else None,  # added later: optional
-                 trained=f.array("trained", BOOL, (moves,)) if f.has("trained") else None)
+                 trained=f.array("trained", BOOL, (moves,)) if f.has("trained") else None,
+                 seed=f.int("seed", 0, SEED_LIMIT - 1) if f.has("seed") else None)
         _check_episode(ep, f)
         return ep
 

@@ -1,14 +1,16 @@
-"""TatClient against the real tat-server: controls, pipelining, independence, --once."""
+"""TatClient against the real tat-server: controls, seeds, pipelining, independence, --once."""
 from __future__ import annotations
 
 import random
+import socket
 from collections.abc import Callable
 
 import numpy as np
 import pytest
 
 from tat.sim.client import ConnectionClosedError, TatClient
-from tat.sim.protocol import INPUT_RESET, INPUT_RESTORE, INPUT_SAVE, Action, Building, building_byte
+from tat.sim.protocol import (INPUT_RESET, INPUT_RESTORE, INPUT_SAVE, Action, Building,
+                              building_byte, seed_input)
 from tat.sim.launcher import TatServer
 
 INITIAL_VALID = [0, 1, 2, 3, 4, 5, 8]  # 30 gold at an empty [6, 6]: moves, house (10), wall (20)
@@ -47,7 +49,7 @@ def test_step_and_clock(server: TatServer) -> None:
 def test_unknown_inputs_are_rejected(server: TatServer) -> None:
     with connect(server) as c:
         first = c.reset()
-        for byte in (10, 31, 0xA2, 0xBF, 0xC0, 0xE0):
+        for byte in (10, 31, 0xA2, 0xBF, 0xE0, 0xF3):
             c.send([byte])
             (o,) = c.recv(1)
             assert o.rejected and o.reward == 0.0
@@ -80,6 +82,80 @@ def _script(seed: int, n: int) -> list[int]:
     return [INPUT_RESET] + [rng.choice(pool) for _ in range(n - 1)]
 
 
+def test_seed_answers_the_unchanged_state_and_nothing_else(server: TatServer) -> None:
+    with connect(server) as c:
+        c.reset()
+        before = c.step(Action.IDLE)
+        # a payload of terminate (0x80) and seed (0xc0) bytes is only a payload
+        o = c.seed(0x80C0_8080_C0C0_2080)
+        assert not o.rejected and o.reward == 0.0 and o.raw[4:] == before.raw[4:]
+        assert c.pending == 0 and c.time == 1.0
+        with pytest.raises(ValueError, match="9 bytes"):
+            c.send(seed_input(5)[:4])  # cut short: refused before anything is sent
+        with pytest.raises(ValueError, match="64-bit"):
+            c.seed(1 << 64)
+        assert c.pending == 0 and c.step(Action.IDLE).reward == 1.0
+
+
+def test_a_seed_split_over_writes_is_answered_after_its_last_byte(server: TatServer) -> None:
+    with socket.create_connection(server.address, timeout=5.0) as s:
+        first = b""
+        while len(first) < 23:
+            first += s.recv(23 - len(first))
+        seed = seed_input(0x1234)
+        s.sendall(seed[:3])
+        s.settimeout(0.3)
+        with pytest.raises(socket.timeout):
+            s.recv(1)  # nothing before the ninth byte
+        s.settimeout(5.0)
+        s.sendall(seed[3:] + b"\x20")
+        replies = b""
+        while len(replies) < 36:  # the seed's reply and the reset's: the initial state twice
+            chunk = s.recv(36 - len(replies))
+            assert chunk
+            replies += chunk
+        assert replies[:18] == replies[18:] and replies[12] == 0x02
+
+
+def _searched_moves(c: TatClient, actions_rng: random.Random, base: int, moves: int) -> tuple[list[int], list[bytes]]:
+    """Moves of a valid random policy, each after a search-like burst (save, random steps,
+    restores) and then the seed base + t: (the actions, the replies to them)."""
+    actions, replies = [], []
+    o = c.reset()
+    for t in range(moves):
+        if o.terminal or o.truncated:
+            break
+        c.save()
+        for _ in range(3):
+            r = c.restore()
+            for _ in range(4):
+                r = c.step(actions_rng.choice(r.valid_actions)) if r.valid_actions else r
+        c.restore()
+        c.seed(base + t)
+        actions.append(actions_rng.choice(o.valid_actions))
+        o = c.step(actions[-1])
+        replies.append(o.raw)
+    return actions, replies
+
+
+def test_seeded_moves_replay_on_another_server(start_server: Callable[..., TatServer]) -> None:
+    """docs/protocol.md "Seed": the replies of an episode whose every move followed a seed
+    come back byte for byte from the seeds and the moves alone, on another server (another
+    --seed, another connection) that never searched; without the seeds they do not."""
+    base = 0xFEED_0000_0000_0000
+    with TatClient(*start_server(seed=1).address) as a:
+        actions, replies = _searched_moves(a, random.Random(3), base, 40)
+    assert len(actions) > 15  # past t = 5: the waves roam, so the stream matters
+    with TatClient(*start_server(seed=2).address) as b:
+        b.reset()
+        calls = b"".join(seed_input(base + t) + bytes((a_t,)) for t, a_t in enumerate(actions))
+        replayed = b.pipeline(calls)
+        assert [o.raw for o in replayed[1::2]] == replies
+        b.reset()
+        unseeded = b.pipeline(bytes(actions))
+        assert [o.raw for o in unseeded] != replies
+
+
 def test_pipelining_matches_one_at_a_time(start_server: Callable[..., TatServer]) -> None:
     inputs = _script(5, 64)
     one = start_server(seed=42)
@@ -103,6 +179,10 @@ def test_long_pipeline_is_chunked(server: TatServer) -> None:
     with connect(server) as c:
         out = c.pipeline([INPUT_RESET] + [Action.X_MINUS, Action.X_PLUS] * 1500)
         assert len(out) == 3001 and out[-1].target == (6, 6)
+        # 11-byte groups (no time passes): chunks of 1024 bytes would cut seeds in two but for the client
+        group = lambda t: seed_input(0xC0C0 + t) + bytes((INPUT_SAVE, INPUT_RESTORE))  # noqa: E731
+        seeded = c.pipeline(bytes((INPUT_RESET,)) + b"".join(group(t) for t in range(300)))
+        assert len(seeded) == 901 and not any(o.rejected or o.raw != seeded[0].raw for o in seeded)
 
 
 def test_clients_are_independent(server: TatServer) -> None:

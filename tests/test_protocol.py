@@ -51,6 +51,31 @@ def test_rollout_input() -> None:
             p.rollout_input(bad)
 
 
+def test_seed_input() -> None:
+    assert p.INPUT_SEED == 0xC0 and p.Control.SEED == 6
+    assert p.seed_input(0x0102030405060708) == bytes.fromhex("c0 0102030405060708")
+    assert p.seed_input(2**64 - 1) == b"\xc0" + b"\xff" * 8
+    for bad in (-1, 2**64):
+        with pytest.raises(ValueError, match="64-bit"):
+            p.seed_input(bad)
+
+
+def test_input_openings_count_a_seed_as_one_input() -> None:
+    assert p.input_openings(b"\x20\x40\x03") == b"\x20\x40\x03"
+    # a seed's payload is not read as inputs: 0x80 terminate, 0xc0 another seed
+    data = b"\x60" + p.seed_input(0x80C0_0000_0000_C080) + b"\x03" + b"\xdf" + b"\xc0" * 8
+    assert p.input_openings(data) == b"\x60\xc0\x03\xdf"
+    with pytest.raises(ValueError, match="9 bytes, 3 given"):
+        p.input_openings(b"\x00\xc0\x01\x02")
+
+
+def test_replay_inputs_seed_each_move() -> None:
+    assert p.move_seed(5, 3) == 8 and p.move_seed(2**64 - 1, 2) == 1
+    inputs = p.replay_inputs(2**64 - 1, [4, 0])
+    assert inputs == b"\x20" + p.seed_input(2**64 - 1) + b"\x04" + p.seed_input(0) + b"\x00"
+    assert p.input_openings(inputs) == b"\x20\xc0\x04\xc0\x00"
+
+
 # --- first output ---------------------------------------------------------------------
 
 

@@ -214,8 +214,8 @@ def test_session_vector_client(case: dict[str, Any], start_server: Callable[...,
     wants = [hexbytes(st["out"]) for st in steps]
     with TatClient(*server.address, dt=case["dt"], timeout=IO_TIMEOUT) as a:
         one_by_one = []
-        for byte in inputs:
-            a.send([byte])
+        for st in steps:
+            a.send(hexbytes(st["in"]))
             one_by_one.append(a.recv(1)[0].raw)
         assert one_by_one == wants
     with TatClient(*server.address, dt=case["dt"], timeout=IO_TIMEOUT) as b:

@@ -42,8 +42,11 @@ from tat.sim.protocol import (
     decode_first_output,
     decode_observation,
     first_output_length,
+    input_openings,
     message_length,
     rollout_input,
+    seed_input,
+    SEED_INPUT_LEN,
 )
 from tat.sim.launcher import ServerConfig, TatServer
 
@@ -148,6 +151,13 @@ class TatClient:
         """Copy the saved world back (rejected if nothing was saved); futures are resampled."""
         return self._one(INPUT_RESTORE)
 
+    def seed(self, seed: int) -> Observation:
+        """Replace this connection's PRNG by the stream of `seed` (an unsigned 64-bit
+        integer); the world is unchanged. With a seed before every move an episode replays
+        byte for byte from its seeds and moves (docs/protocol.md "Seed")."""
+        self.send(seed_input(seed))
+        return self.recv(1)[0]
+
     def rollout(self, policy: int = RolloutPolicy.IDLE) -> float:
         """The return of one rollout from the current state: the server plays `policy`
         (0 idle, 1 uniformly random valid) to the episode's end on a copy of the world and
@@ -178,14 +188,16 @@ class TatClient:
 
         Each item is one input byte: action ids 0-9 are their own byte, controls are
         INPUT_RESET/INPUT_SAVE/INPUT_RESTORE and `rollout_input(policy)` (its reply is the
-        unchanged state with `rollout` set and the return as `reward`). Unknown bytes are
-        sent as they are (the server answers them as rejected); terminate is refused here
-        because it gets no reply — use `close()`.
+        unchanged state with `rollout` set and the return as `reward`), but for a seed,
+        whose nine bytes (`seed_input`) are one input. Unknown bytes are sent as they are
+        (the server answers them as rejected); terminate is refused here because it gets
+        no reply — use `close()`.
         """
         data = bytes(inputs)
-        if len(data.translate(None, _TERMINATE_BYTES)) != len(data):
+        openings = input_openings(data)
+        if len(openings.translate(None, _TERMINATE_BYTES)) != len(openings):
             raise ValueError("terminate has no reply and cannot be pipelined; call close()")
-        if len(self._pending) + len(data) > MAX_PENDING:
+        if len(self._pending) + len(openings) > MAX_PENDING:
             raise ValueError(f"more than {MAX_PENDING} unanswered inputs; recv() some first")
         sock = self._socket()
         try:
@@ -193,7 +205,7 @@ class TatClient:
         except OSError as exc:
             self._broken()
             raise ConnectionClosedError(f"sending to {self._where()} failed: {exc}") from exc
-        self._pending.extend(data)
+        self._pending.extend(openings)
 
     def recv(self, n: int) -> list[Observation]:
         """Read the next n replies, in the order their inputs were sent."""
@@ -221,10 +233,9 @@ class TatClient:
         """send + recv for any number of inputs, chunked so the socket buffers never jam."""
         data = bytes(inputs)
         out: list[Observation] = []
-        for start in range(0, len(data), PIPELINE_CHUNK):
-            chunk = data[start : start + PIPELINE_CHUNK]
+        for chunk in _chunks(data):
             self.send(chunk)
-            out += self.recv(len(chunk))
+            out += self.recv(len(input_openings(chunk)))
         return out
 
     @property
@@ -353,6 +364,20 @@ class TatClient:
                 self.close(timeout=0.2)
             except Exception:  # noqa: BLE001 - never raise from a finaliser
                 pass
+
+
+def _chunks(data: bytes) -> Iterable[bytes]:
+    """`data` in pieces of about PIPELINE_CHUNK bytes, none cutting a seed input in two."""
+    openings = input_openings(data)
+    if len(openings) == len(data):
+        yield from (data[i : i + PIPELINE_CHUNK] for i in range(0, len(data), PIPELINE_CHUNK))
+        return
+    start = i = 0
+    while i < len(data):
+        i += SEED_INPUT_LEN if data[i] >> CONTROL_SHIFT == Control.SEED else 1
+        if i - start >= PIPELINE_CHUNK or i >= len(data):
+            yield data[start:i]
+            start = i
 
 
 def step_all(clients: Sequence[TatClient], inputs: Iterable[int]) -> list[Observation]:

@@ -71,6 +71,9 @@ class Control(IntEnum):
     ROLLOUT = 5
     """Play a default policy (the low 5 bits) to the episode's end on a copy of the world;
     the reply is the unchanged state whose reward is the return (docs/protocol.md)."""
+    SEED = 6
+    """Followed by a u64: the connection's PRNG becomes that seed's stream; one reply, the
+    unchanged state, after the 9th byte (docs/protocol.md "Seed")."""
 
 
 class RolloutPolicy(IntEnum):
@@ -112,7 +115,12 @@ INPUT_SAVE = Control.SAVE << CONTROL_SHIFT  # 0x40
 INPUT_RESTORE = Control.RESTORE << CONTROL_SHIFT  # 0x60
 INPUT_TERMINATE = Control.TERMINATE << CONTROL_SHIFT  # 0x80
 INPUT_ROLLOUT = Control.ROLLOUT << CONTROL_SHIFT  # 0xA0: ROLLOUT with policy 0 (idle)
+INPUT_SEED = Control.SEED << CONTROL_SHIFT  # 0xC0, then the seed's 8 bytes
 N_ROLLOUT_POLICIES = len(RolloutPolicy)
+SEED_INPUT_LEN = 9
+SEED_LIMIT = 1 << 64
+_SEED_OPENINGS = bytes(range(INPUT_SEED, INPUT_SEED + 32))
+_U64 = struct.Struct(">Q")
 
 # === Flags and field bytes ==========================================================
 
@@ -166,6 +174,46 @@ def rollout_input(policy: int = RolloutPolicy.IDLE) -> int:
     if not 0 <= int(policy) < N_ROLLOUT_POLICIES:
         raise ValueError(f"rollout policy must be 0-{N_ROLLOUT_POLICIES - 1} (idle, random), got {policy}")
     return INPUT_ROLLOUT | int(policy)
+
+
+def seed_input(seed: int) -> bytes:
+    """The 9-byte SEED input: 0xC0 and the u64 seed, big-endian."""
+    if not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"a seed is an unsigned 64-bit integer, got {seed}")
+    return bytes((INPUT_SEED,)) + _U64.pack(seed)
+
+
+def move_seed(episode_seed: int, move: int) -> int:
+    """The seed a seeded episode sends right before its move `move` (the actor's
+    convention, docs/protocol.md "Seed"): episode_seed + move, modulo 2^64."""
+    return (episode_seed + move) % SEED_LIMIT
+
+
+def replay_inputs(episode_seed: int, actions: Sequence[int]) -> bytes:
+    """Reset, then each move after its seed: the inputs that replay a seeded episode
+    (replies: the reset's, then the seed's and the move's of each move)."""
+    return bytes((INPUT_RESET,)) + b"".join(seed_input(move_seed(episode_seed, t)) + bytes((int(a),))
+                                           for t, a in enumerate(actions))
+
+
+def input_openings(data: bytes) -> bytes:
+    """The first byte of each input in `data`: every byte is an input but a seed's 8
+    payload bytes, which follow its opening byte and are not inputs whatever they hold.
+    So len(result) is the number of replies `data` asks for (a terminate's none). A seed
+    cut short raises ValueError: its reply would never come."""
+    if len(data) == len(data.translate(None, _SEED_OPENINGS)):
+        return data  # no byte could open a seed: each byte is one input
+    openings = bytearray()
+    i = 0
+    while i < len(data):
+        openings.append(data[i])
+        if data[i] >> CONTROL_SHIFT == Control.SEED:
+            if i + SEED_INPUT_LEN > len(data):
+                raise ValueError(f"a seed input needs {SEED_INPUT_LEN} bytes, {len(data) - i} given")
+            i += SEED_INPUT_LEN
+        else:
+            i += 1
+    return bytes(openings)
 
 
 # === First output ===================================================================

@@ -12,7 +12,7 @@
  *     |  13  |  10  |  5   | f32 500 | f32 100 | f32 500 | f32 100 | f32 500 |
  *     +------+------+------+---------+---------+---------+---------+---------+
  *
- * INPUT (client -> server, 1 byte, any number of them back to back)
+ * INPUT (client -> server, 1 byte (a seed: 9), any number of them back to back)
  *
  *       7     5 4         0
  *     +-------+-----------+
@@ -21,9 +21,12 @@
  *                             ctl 4 terminate (no reply, connection closed)
  *                             ctl 5 rollout: low 5 bits = policy (0 idle, 1 random;
  *                                   2-31 are rejected)
- *                             ctl 6, 7 are rejected
+ *                             ctl 6 seed: low 5 bits ignored, then a u64 seed (8
+ *                                   bytes, big-endian): the connection's new stream
+ *                             ctl 7 is rejected
  *
- * REGULAR OUTPUT (server -> client, one per input except terminate)
+ * REGULAR OUTPUT (server -> client, one per input except terminate; a seed's after
+ * its 9th byte)
  *
  *     0         4         8    9    10        12      13
  *     +---------+---------+----+----+---------+-------+----------------------+
@@ -98,6 +101,10 @@
 #define TAT_CTL_RESTORE 3
 #define TAT_CTL_TERMINATE 4
 #define TAT_CTL_ROLLOUT 5
+#define TAT_CTL_SEED 6 /* followed by a u64 seed: 9 bytes, one reply */
+
+#define TAT_SEED_PAYLOAD_LEN 8 /* bytes after a ctl-6 input: the seed, big-endian */
+#define TAT_SEED_INPUT_LEN (1 + TAT_SEED_PAYLOAD_LEN)
 
 /* ROLLOUT policies (the low 5 bits of a ctl-5 input): play this every step. */
 #define TAT_ROLLOUT_IDLE 0   /* action 0, the no-op */

@@ -13,6 +13,8 @@ struct tat_session {
     bool has_save;            /* the slot holds a state */
     tat_world *scratch;       /* rollouts play on this copy; NULL until the first one */
     tat_rng rng;              /* this connection's stream, never saved or restored */
+    unsigned seed_left;       /* payload bytes of a seed input still to come, 0 when none */
+    uint64_t seed;            /* the payload read so far, big-endian */
 };
 
 /* === Lifecycle ============================================================= */
@@ -95,9 +97,20 @@ static size_t session_action(tat_session *s, unsigned action, uint8_t *out) {
     return reply(s, r.rejected ? 0.0f : r.reward, r.rejected, out);
 }
 
-/* Dispatch on the control id in the top 3 bits. */
+/* One byte of a seed input's payload; with the last one the stream becomes the seed's
+ * (tat_rng_seed: the stream `tat-server --seed` gives its first connection), and the
+ * current state is the reply. */
+static size_t session_seed_byte(tat_session *s, uint8_t byte, uint8_t *out) {
+    s->seed = (s->seed << 8) | byte;
+    if (--s->seed_left > 0) return 0;
+    tat_rng_seed(&s->rng, s->seed);
+    return reply(s, 0.0f, false, out);
+}
+
+/* Dispatch on the control id in the top 3 bits; a seed's payload bytes are its own. */
 size_t tat_session_input(tat_session *s, uint8_t input, uint8_t *out, bool *close) {
     *close = false;
+    if (s->seed_left > 0) return session_seed_byte(s, input, out);
     switch (TAT_INPUT_CTL(input)) {
     case TAT_CTL_ACTION:
         return session_action(s, TAT_INPUT_ACTION(input), out);
@@ -113,7 +126,11 @@ size_t tat_session_input(tat_session *s, uint8_t input, uint8_t *out, bool *clos
         return 0;
     case TAT_CTL_ROLLOUT:
         return session_rollout(s, TAT_INPUT_ACTION(input), out);
-    default: /* control ids 6 and 7 are unknown */
+    case TAT_CTL_SEED:
+        s->seed_left = TAT_SEED_PAYLOAD_LEN;
+        s->seed = 0;
+        return 0;
+    default: /* control id 7 is unknown */
         return reply(s, 0.0f, true, out);
     }
 }

@@ -2,7 +2,7 @@
  *
  * A session owns one world, one save slot (a second world, empty until the first
  * save), a scratch world that rollouts play on (allocated by the first rollout) and
- * its own PRNG stream. It implements the input rules of protocol.h exactly and
+ * its own PRNG stream, which a seed input replaces. It implements the input rules of protocol.h exactly and
  * never does I/O; tat-server (or a test) moves the bytes.
  *
  *   tat_session *s = tat_session_new(&params, &stream);
@@ -27,8 +27,10 @@ tat_session *tat_session_new(const tat_params *params, const tat_rng *stream);
 void tat_session_free(tat_session *s);
 
 /* Handle one input byte: write the reply into `out` (at least TAT_MAX_OUTPUT_LEN
- * bytes) and return its length. Terminate returns 0 and sets *close; every other
- * input sets *close = false and replies with a regular output. */
+ * bytes) and return its length. Terminate returns 0 and sets *close; a seed input
+ * (ctl 6) and the first 7 of its 8 payload bytes return 0 (no reply yet: the reply
+ * comes with its last byte), whatever those bytes are; every other input sets
+ * *close = false and replies with a regular output. */
 size_t tat_session_input(tat_session *s, uint8_t input, uint8_t *out, bool *close);
 
 /* The current world, read-only (tests and tools). */

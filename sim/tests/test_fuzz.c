@@ -1,7 +1,8 @@
 /* test_fuzz.c — random input streams through many sessions (a few seconds, under
  * ASan/UBSan): every reply must be well-formed (check.h), rejections must repeat
  * the previous state, restores must repeat the save, resets the initial state,
- * rollouts must repeat the state with a return no longer than the time left. */
+ * rollouts must repeat the state with a return no longer than the time left, a seed
+ * input must answer nothing until its eighth payload byte, then the state. */
 #include "test.h"
 
 #include <time.h>
@@ -37,6 +38,7 @@ static uint8_t random_input(tat_rng *rng) {
     if (kind < 850) return TAT_INPUT(TAT_CTL_RESTORE, kind < 810 ? 0 : low);
     if (kind < 852) return TAT_INPUT(TAT_CTL_TERMINATE, low);
     if (kind < 872) return TAT_INPUT(TAT_CTL_ROLLOUT, kind < 867 ? low % TAT_ROLLOUT_POLICIES : low);
+    if (kind < 882) return TAT_INPUT(TAT_CTL_SEED, low);
     uint8_t any = (uint8_t)(r >> 24);
     return TAT_INPUT_CTL(any) == TAT_CTL_TERMINATE ? (uint8_t)(any | 0x20) : any; /* ctl 5: a rollout */
 }
@@ -76,7 +78,7 @@ static const char *check_reply(uint8_t in, const msg *r, const msg *prev, const 
         return msg_eq(r, &want) ? NULL : "a rejection changed the state";
     }
     if (rollout != (ctl == TAT_CTL_ROLLOUT)) return "the rollout flag on a non-rollout reply, or missing";
-    bool must_reject = ctl >= 6 || (ctl == TAT_CTL_ROLLOUT && TAT_INPUT_ACTION(in) >= TAT_ROLLOUT_POLICIES) ||
+    bool must_reject = ctl == 7 || (ctl == TAT_CTL_ROLLOUT && TAT_INPUT_ACTION(in) >= TAT_ROLLOUT_POLICIES) ||
                        (ctl == TAT_CTL_ACTION && TAT_INPUT_ACTION(in) >= TAT_ACTIONS) ||
                        (ctl == TAT_CTL_RESTORE && !has_save) ||
                        (ctl == TAT_CTL_ACTION && !(tat_get_u16(prev->bytes + TAT_OFF_VALID) &
@@ -85,11 +87,12 @@ static const char *check_reply(uint8_t in, const msg *r, const msg *prev, const 
     msg st = state_of(r);
     if (ctl == TAT_CTL_RESET && !msg_eq(&st, initial)) return "reset is not the initial state";
     if (ctl == TAT_CTL_RESTORE && !msg_eq(&st, saved)) return "restore is not the saved state";
-    if (ctl == TAT_CTL_SAVE || ctl == TAT_CTL_ROLLOUT) {
+    if (ctl == TAT_CTL_SAVE || ctl == TAT_CTL_ROLLOUT || ctl == TAT_CTL_SEED) {
         msg want = state_of(prev);
         memset(want.bytes + TAT_OFF_REWARD, 0, 4);
         memset(st.bytes + TAT_OFF_REWARD, 0, 4);
-        if (!msg_eq(&st, &want)) return ctl == TAT_CTL_SAVE ? "save changed the state" : "rollout changed the state";
+        if (!msg_eq(&st, &want)) return ctl == TAT_CTL_SAVE ? "save changed the state"
+                                        : ctl == TAT_CTL_SEED ? "seed changed the state" : "rollout changed the state";
     }
     if (ctl == TAT_CTL_ROLLOUT) {
         float ret = tat_get_f32(r->bytes + TAT_OFF_REWARD);
@@ -109,11 +112,29 @@ static const char *fuzz_session(const tat_params *p, tat_rng *stream, tat_rng *i
     prev = initial;
     bool has_save = false;
     const char *why = NULL;
+    uint8_t opening = 0; /* the input a reply answers: a seed's first byte for its payload */
+    int payload_left = 0;
     for (int i = 0; i < MAX_INPUTS && !why; i++) {
-        uint8_t in = random_input(inputs);
+        /* a payload byte is anything: half of them as random bytes, half as inputs */
+        uint8_t in = payload_left && (tat_rng_next(inputs) & 1) ? (uint8_t)tat_rng_next(inputs) : random_input(inputs);
         double left = p->max_time - tat_world_time(tat_session_world(s));
         bool close = false;
         r.len = tat_session_input(s, in, r.bytes, &close);
+        if (payload_left > 0 || TAT_INPUT_CTL(in) == TAT_CTL_SEED) {
+            bool opens = payload_left == 0;
+            if (opens) opening = in;
+            payload_left = opens ? TAT_SEED_PAYLOAD_LEN : payload_left - 1;
+            if (payload_left > 0) {
+                if (close || r.len != 0) why = "a seed answered before its last payload byte";
+                continue;
+            }
+            if (close) why = "a seed's payload closed the connection";
+            in = opening;
+        }
+        if (why) {
+            fprintf(stderr, "  input %02x at %d: %s\n", in, i, why);
+            break;
+        }
         if (close) {
             why = TAT_INPUT_CTL(in) != TAT_CTL_TERMINATE || r.len != 0 ? "bad terminate" : NULL;
             break;
@@ -163,8 +184,8 @@ TEST(every_single_byte_from_the_initial_state) {
         bool close = false;
         r.len = tat_session_input(s, (uint8_t)b, r.bytes, &close);
         tat_session_free(s);
-        if (TAT_INPUT_CTL(b) == TAT_CTL_TERMINATE) {
-            ASSERT(close);
+        if (TAT_INPUT_CTL(b) == TAT_CTL_TERMINATE || TAT_INPUT_CTL(b) == TAT_CTL_SEED) {
+            ASSERT_EQ_INT(close, TAT_INPUT_CTL(b) == TAT_CTL_TERMINATE); /* a seed waits for its payload */
             ASSERT_EQ_INT(r.len, 0);
             continue;
         }

@@ -201,7 +201,7 @@ static bool session_case(const json *c, const uint8_t *first, int nfirst, uint64
     }
     tat_rng rng;
     tat_rng_seed(&rng, seed);
-    uint8_t want[HEX_MAX], got[TAT_MAX_OUTPUT_LEN], in[1];
+    uint8_t want[HEX_MAX], got[TAT_MAX_OUTPUT_LEN], in[TAT_SEED_INPUT_LEN];
     int ngot = (int)tat_encode_first_output(got);
     bool ok = same("first_output", first, nfirst, got, ngot);
     tat_session *s = tat_session_new(&p, &rng);
@@ -211,12 +211,16 @@ static bool session_case(const json *c, const uint8_t *first, int nfirst, uint64
         int nwant = hex_decode(json_str(json_get(st, "out")), want, HEX_MAX);
         const json *close_j = json_get(st, "close");
         bool want_close = close_j && close_j->type == JSON_BOOL && close_j->boolean, close_now = false;
-        if (closed || nwant < 0 || hex_decode(json_str(json_get(st, "in")), in, 1) != 1) {
+        int nin = hex_decode(json_str(json_get(st, "in")), in, sizeof in);
+        if (closed || nwant < 0 || nin < 1) {
             fprintf(stderr, "  session case %s: malformed step %zu\n", name, i);
             ok = false;
             break;
         }
-        ngot = (int)tat_session_input(s, in[0], got, &close_now);
+        /* one input: its bytes before the last (a seed's) answer nothing */
+        int early = 0;
+        for (int b = 0; b + 1 < nin; b++) early += tat_session_input(s, in[b], got, &close_now) != 0 || close_now;
+        ngot = early ? -1 : (int)tat_session_input(s, in[nin - 1], got, &close_now);
         char label[160];
         snprintf(label, sizeof label, "%s step %zu (in %02x, seed %llu)", name, i, in[0], (unsigned long long)seed);
         ok = same(label, want, nwant, got, ngot);
