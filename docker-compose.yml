@@ -151,6 +151,7 @@ services:
       TAT_FAST_NODES: ${TAT_FAST_NODES:-50}
       TAT_FORCED_PLAYOUTS: ${TAT_FORCED_PLAYOUTS:-0.0}
       TAT_GRAPH_SEARCH: ${TAT_GRAPH_SEARCH:-false}
+      TAT_REANALYSE: ${TAT_REANALYSE:-0.0}
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_ALIVE_FILE: /tmp/tat-alive
       # One volume for every replica: each holds a folder of its own (flock-ed while it runs),

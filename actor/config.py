@@ -158,6 +158,10 @@ class ActorConfig:
     root_selection: str = option(SearchConfig.root_selection, choices=ROOTS)
     """Root selection: uct (the thesis: UCT, Dirichlet noise, visit-count targets) or gumbel
     (sequential halving over Gumbel-sampled actions, completed-q targets: Gumbel AlphaZero, ICLR 2022)."""
+    reanalyse: float = option(0.0, metavar="FRACTION")
+    """MuZero Reanalyse: this share of the K games' slots search stored positions again with
+    the newest weights instead of playing, and the replay trains on their new policy and value
+    targets in place of the stored ones (0: off, as the thesis)."""
     actor_id: str = field(default_factory=default_actor_id)
     """Names this actor's keys (trajectory/<id>, metrics/actor/<id>) and episode ids."""
     run: str = "default"
@@ -199,6 +203,15 @@ class ActorConfig:
                            fast_nodes=self.fast_nodes, forced_playouts=self.forced_playouts)
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")
+        if not 0.0 <= self.reanalyse < 1.0:
+            raise ValueError(f"--reanalyse must be a share in [0, 1) of the games (some must play), not {self.reanalyse}")
+        if self.reanalyse and self.agent == "dqn":
+            raise ValueError("--reanalyse is for the search agents (expi, expire): DQN has no search to run again")
+
+    @property
+    def reanalyse_slots(self) -> int:
+        """Game slots that search stored positions (at least one when --reanalyse > 0)."""
+        return max(1, round(self.reanalyse * self.games)) if self.reanalyse else 0
 
     def search_config(self) -> SearchConfig:
         """The search this actor's agent plays with (EXPI or EXPIRE, at its settings)."""

@@ -140,6 +140,11 @@ class TatLink:
                                      "believed valid: tree and world disagree")
         return RawOutcome(raw, self.encoder)
 
+    def recv_all(self) -> list[bytes]:
+        """Every reply of the oldest unanswered call as bytes, rejected ones included (a
+        rebuilt position checks its own, `tat.actor.reanalyse.rebuild`)."""
+        return [self._reply() for _ in range(self._owed.popleft())]
+
     # --- Environment --------------------------------------------------------------------
 
     def reset(self) -> RawOutcome:

@@ -12,7 +12,7 @@ from tat.bus.options import add_options, values
 from tat.bus.session import add_session_args, config_from_args, name_type, open_session
 
 OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "root_selection", "fast_fraction", "fast_nodes",
-           "forced_playouts", "graph_search", "sim", "spool_dir", "dt", "max_time",
+           "forced_playouts", "graph_search", "reanalyse", "sim", "spool_dir", "dt", "max_time",
            "seed", "heartbeat_s", "retry_after_s", "tf_threads")
 """The ActorConfig fields that are `tat actor`'s options (`tat.bus.options`); --id is its own."""
 

@@ -7,7 +7,10 @@ stage collects the pending environment call of every game that is still descendi
 "restore + a" or a one-action step), runs them all - on a `PipelinedEnvironment` that is
 one write per game, then one read per game, so the K round trips overlap instead of
 queueing - and feeds each game its outcome. A game that ends its episode is replaced by a
-new one in the same slot, within the same round.
+new one in the same slot, within the same round. With `reanalysis` given, a slot may take a
+stored position to search again instead of a new episode (`tat.actor.reanalyse`): its
+search's leaves share the rounds' network calls like any game's, and its result lands in
+`reanalysed`.
 
 The sequential executor runs the same calls one round trip at a time, in the same order,
 so both give the same games for the same seeds; only the time differs.
@@ -25,12 +28,16 @@ from tat.actor.config import SearchConfig
 from tat.actor.simulator import Call, Environment, Outcome, PipelinedEnvironment, run_call
 from tat.actor.leaf import Evaluator, Request, stack_requests
 from tat.actor.game import Game, Sample, Trajectory
+from tat.actor.reanalyse import Position, Reanalysis
 
 __all__ = ["BatchStats", "BatchedSearch", "Game", "Sample", "Trajectory",
            "run_pipelined", "run_sequential"]
 
 Executor = Callable[[Sequence[tuple[Environment, Call]]], list[Outcome]]
 """Runs one call on each of distinct environments; their outcomes, in order."""
+Reanalyses = Callable[[int, Environment], Reanalysis | None]
+"""Given a free slot and its environment: a stored position rebuilt there to search again,
+or None (play a new episode in the slot)."""
 
 
 def run_sequential(calls: Sequence[tuple[Environment, Call]]) -> list[Outcome]:
@@ -77,9 +84,10 @@ class BatchedSearch:
     """K searches over K environments, one batched evaluator call per round."""
 
     def __init__(self, envs: Sequence[Environment], evaluator: Evaluator, config: SearchConfig,
-                 rng: np.random.Generator, pipeline: bool | None = None) -> None:
+                 rng: np.random.Generator, pipeline: bool | None = None, reanalysis: Reanalyses | None = None) -> None:
         """`pipeline`: overlap the games' server calls (None: whenever every environment is
-        a `PipelinedEnvironment`; False: one round trip at a time)."""
+        a `PipelinedEnvironment`; False: one round trip at a time). `reanalysis`: asked
+        first whenever a slot is free."""
         if not envs:
             raise ValueError("need at least one environment")
         if len({id(env) for env in envs}) != len(envs):
@@ -95,7 +103,10 @@ class BatchedSearch:
         pipelined = cast(Executor, run_pipelined)
         self.executor: Executor = pipelined if can_pipeline and pipeline is not False else run_sequential
         self.stats = BatchStats()
-        self.games: list[Game | None] = [None] * len(self.envs)
+        self.reanalysis = reanalysis
+        self.reanalysed: list[tuple[Position, np.ndarray, float]] = []
+        """Finished reanalyses (position, policy target, root value), for the caller to take."""
+        self.games: list[Game | Reanalysis | None] = [None] * len(self.envs)
         self._to_start = 0
         self._finished_simulations = 0
         self._finished_moves = 0
@@ -113,9 +124,11 @@ class BatchedSearch:
         running = sum(g.moves for g in self.games if g is not None)
         return self._finished_moves + running
 
-    def _new_game(self, slot: int) -> Game | None:
+    def _new_game(self, slot: int) -> Game | Reanalysis | None:
         if self._to_start <= 0:
-            return None
+            return None  # the episodes asked for are all started: nothing new, reanalyses neither
+        if self.reanalysis is not None and (job := self.reanalysis(slot, self.envs[slot])) is not None:
+            return job
         self._to_start -= 1
         # Each game its own stream, so a game's search does not depend on the others'.
         return Game(self.envs[slot], self.config, np.random.default_rng(self.rng.integers(2**63)))
@@ -127,10 +140,13 @@ class BatchedSearch:
             need = game.need()
             if need is not None:
                 return need
-            finished.append(game.trajectory())
             self._finished_simulations += game.search.simulations
-            self._finished_moves += game.moves
-            self.stats.episodes += 1
+            if isinstance(game, Reanalysis):
+                self.reanalysed.append(game.result())
+            else:
+                finished.append(game.trajectory())
+                self._finished_moves += game.moves
+                self.stats.episodes += 1
             game = self.games[slot] = self._new_game(slot)
         return None
 

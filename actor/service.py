@@ -5,8 +5,9 @@ the K games' server calls pipelined) on K connections to its own tat-server. It 
 weights before the first move, swaps in each newer version between rounds, and hands every
 finished episode to a `BusSender`: spooled on disk first, published, and deleted only when
 the replay acknowledges it, so a replay that is down or restarting loses nothing.
-Heartbeats go to tat/<run>/metrics/actor/<id>. DQN actors play ε-greedily on the Q
-network instead of searching (`tat.actor.dqn_play`)."""
+Heartbeats go to tat/<run>/metrics/actor/<id>. With --reanalyse some of the K slots search
+stored positions again instead (`tat.actor.reanalyse`), their new targets sent to the
+replay. DQN actors play ε-greedily on the Q network instead of searching (`tat.actor.dqn_play`)."""
 from __future__ import annotations
 
 import logging
@@ -23,11 +24,12 @@ from tat.actor.episodes import to_episode
 from tat.actor.leaf import NetworkEvaluator
 from tat.actor.dqn_play import play_dqn
 from tat.actor.link import TatLink, serve_in_batches
+from tat.actor.reanalyse import Position, PositionFeed, ReanalyseJobs, reanalysed_message
 from tat.actor.selfplay import BatchedSearch
 from tat.actor.spool import BusSender, Spool
 from tat.bus.lifecycle import AliveFile, process_values
 from tat.bus.schemas import Episode, Metrics, encode
-from tat.bus.session import Keys, put_lossy
+from tat.bus.session import Keys, put_lossy, put_reliable
 from tat.net.weights import Networks, WeightsFeed
 from tat.sim.client import parse_address
 from tat.sim.launcher import ServerConfig, TatServer
@@ -58,6 +60,10 @@ class ActorStats:
     sims_per_s: float = 0.0
     ack_latency_s: float = float("nan")
     """Median seconds from publishing an episode to its ack, over the last heartbeat interval."""
+    reanalysed: int = 0
+    """Stored positions searched again and sent (--reanalyse)."""
+    reanalyse_mismatched: int = 0
+    """Stored positions the server did not rebuild to their stored state."""
 
     def values(self, agent: str, games: int, spooled: int) -> dict[str, float]:
         return {"actor/episodes": self.episodes, "actor/moves": self.moves,
@@ -67,6 +73,7 @@ class ActorStats:
                 "actor/weights_version": self.weights_version,
                 "actor/weights_lag": max(0, self.newest_version - self.weights_version),
                 "actor/games": games, "actor/spooled": spooled, "actor/last_return": self.last_return,
+                "actor/reanalysed": self.reanalysed, "actor/reanalyse_mismatched": self.reanalyse_mismatched,
                 f"actor/agent/{agent}": 1.0, "actor/uptime_s": time.time() - self.started}
 
 
@@ -215,10 +222,12 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
     search_config = config.search_config()
     links = [TatLink(address) for _ in range(config.games)]
     rng = np.random.default_rng(config.seed)
+    feed = PositionFeed(service.session, service.keys, want=2 * config.reanalyse_slots) if config.reanalyse else None
     try:
         assert service.inference is not None  # run_actor waited for weights
         evaluator = NetworkEvaluator(service.inference)
-        search = BatchedSearch(links, evaluator, search_config, rng)
+        jobs = None if feed is None else ReanalyseJobs(feed, search_config, rng, config.reanalyse_slots)
+        search = BatchedSearch(links, evaluator, search_config, rng, reanalysis=jobs)
         search.start(1 << 62)  # play until stopped
         while not stop.is_set():
             if service.swap_weights():
@@ -229,7 +238,26 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
                                      agent=config.agent, weights_version=service.stats.weights_version,
                                      wall_time=trajectory.wall_time)
                 service.publish(episode, len(trajectory.actions), trajectory.total_return)
+            if search.reanalysed:
+                send_reanalysed(service, search.reanalysed)
+                search.reanalysed = []
+            if jobs is not None:
+                service.stats.reanalyse_mismatched = jobs.mismatched
             service.tick(search.simulations, search.moves)
     finally:
+        if feed is not None:
+            feed.close()
         for link in links:
             link.close()
+
+
+def send_reanalysed(service: ActorService, results: list[tuple[Position, np.ndarray, float]]) -> None:
+    """The new targets to the replay, searched with the weights now in use. Not spooled: a
+    lost message only leaves the stored targets in place (the positions get searched again)."""
+    message = reanalysed_message(service.config.actor_id, service.stats.weights_version, results)
+    try:
+        put_reliable(service.session, service.keys.reanalysed(service.config.actor_id), encode(message))
+    except Exception:  # zenoh refuses while the router is away: the next ones go through
+        log.warning("could not send %d reanalysed positions", len(results), exc_info=True)
+        return
+    service.stats.reanalysed += len(results)

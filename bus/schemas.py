@@ -264,6 +264,132 @@ def _check_episode(ep: Episode, f: Fields) -> None:
         raise f.fail("inconsistent", "total_return", f"{ep.total_return} != sum of rewards {total}")
 
 
+# === Reanalyse: stored positions searched again ======================================
+
+I32 = "<i4"
+MAX_REANALYSE = 1024
+"""Positions of one StoredPositionsRequest (and of one Reanalysed)."""
+
+
+def _read_ids(f: Fields, name: str, n: int | None = None) -> tuple[str, ...]:
+    ids = f.list(name, MAX_REANALYSE)
+    if n is not None and len(ids) != n:
+        raise f.fail("shape", name, f"{len(ids)} ids for {n} rows")
+    for i in ids:
+        if not isinstance(i, str) or not EPISODE_ID.fullmatch(i):
+            raise f.fail("range", name, f"bad episode id {str(i)[:80]!r}")
+    return tuple(ids)
+
+
+def _read_moves(f: Fields, n: int) -> np.ndarray:
+    moves = f.array("moves", I32, (n,))
+    if moves.size and not (moves.min() >= 0 and moves.max() < MAX_MOVES):
+        raise f.fail("range", "moves", f"a move index outside [0, {MAX_MOVES})")
+    return moves
+
+
+@dataclass(frozen=True, eq=False)
+class StoredPositionsRequest(Message):
+    """An actor asks the replay for `n` stored training positions of seeded episodes, to
+    search them again with its newest weights (MuZero Reanalyse)."""
+
+    TAG: ClassVar[str] = "stored_positions_request"
+    n: int
+
+    def fields(self) -> dict[str, Any]:
+        return {"n": int(self.n)}
+
+    @classmethod
+    def read(cls, f: Fields) -> StoredPositionsRequest:
+        return cls(f.int("n", 1, MAX_REANALYSE))
+
+
+@dataclass(frozen=True, eq=False)
+class StoredPositions(Message):
+    """Positions to search again. Row i is move t = moves[i] of episode episode_ids[i], whose
+    seed is seeds[i] (`Episode.seed`): a reset and then the episode's first t moves, each
+    after its seed (`tat.sim.protocol.replay_inputs`), rebuild its state s_t, which must
+    equal maps/gold/target[i] (a server of another --dt or --max-time would not)."""
+
+    TAG: ClassVar[str] = "stored_positions"
+    episode_ids: tuple[str, ...]
+    moves: np.ndarray
+    """int32[n]: t of each row."""
+    seeds: tuple[int, ...]
+    """The episodes' seeds, unsigned 64-bit."""
+    actions: np.ndarray
+    """uint8[sum of moves]: a_0 .. a_{t-1} of row 0, then of row 1, ..."""
+    maps: np.ndarray
+    """uint8[n, 13, 13]: s_t of each row, with gold and target."""
+    gold: np.ndarray
+    target: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.episode_ids)
+
+    def actions_of(self, row: int) -> np.ndarray:
+        """a_0 .. a_{t-1} of row `row`."""
+        start = int(self.moves[:row].sum(dtype=np.int64))
+        return self.actions[start : start + int(self.moves[row])]
+
+    def fields(self) -> dict[str, Any]:
+        return {"episode_ids": list(self.episode_ids), "moves": pack_array(self.moves, I32),
+                "seeds": [int(s) for s in self.seeds], "actions": pack_array(self.actions, U8),
+                **state_fields(self.maps, self.gold, self.target)}
+
+    @classmethod
+    def read(cls, f: Fields) -> StoredPositions:
+        ids = _read_ids(f, "episode_ids")
+        n = len(ids)
+        moves = _read_moves(f, n)
+        seeds = f.list("seeds", MAX_REANALYSE)
+        if len(seeds) != n or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < SEED_LIMIT
+                                      for s in seeds):
+            raise f.fail("range", "seeds", f"expected {n} unsigned 64-bit seeds")
+        actions = read_actions(f, "actions", int(moves.sum(dtype=np.int64)))
+        maps, gold, target = read_states(f, n)
+        return cls(ids, moves, tuple(seeds), actions, maps, gold, target)
+
+
+@dataclass(frozen=True, eq=False)
+class Reanalysed(Message):
+    """New targets of stored positions: the search's visit counts (p_t) and root value from
+    a search again with weights `weights_version`; the replay puts them in place of the
+    targets the episode was stored with (kept in memory: a restart trains on the stored ones
+    until positions are searched again)."""
+
+    TAG: ClassVar[str] = "reanalysed"
+    actor: str
+    weights_version: int
+    episode_ids: tuple[str, ...]
+    moves: np.ndarray
+    """int32[n]: t of each row."""
+    policies: np.ndarray
+    """float32[n, 10]: each row sums to 1."""
+    root_values: np.ndarray
+    """float32[n]: the search's value of s_t, seconds."""
+
+    def __len__(self) -> int:
+        return len(self.episode_ids)
+
+    def fields(self) -> dict[str, Any]:
+        return {"actor": self.actor, "weights_version": int(self.weights_version),
+                "episode_ids": list(self.episode_ids), "moves": pack_array(self.moves, I32),
+                "policies": pack_array(self.policies, F32), "root_values": pack_array(self.root_values, F32)}
+
+    @classmethod
+    def read(cls, f: Fields) -> Reanalysed:
+        actor, version = f.str("actor", NAME), f.int("weights_version", 0, MAX_VERSION)
+        ids = _read_ids(f, "episode_ids")
+        n = len(ids)
+        moves = _read_moves(f, n)
+        policies = read_bounded(f, "policies", n, 0.0, 1.0 + POLICY_TOL, N_ACTIONS)
+        if n and not np.all(np.abs(policies.astype(np.float64).sum(axis=1) - 1.0) <= POLICY_TOL):
+            raise f.fail("inconsistent", "policies", "a row does not sum to 1")
+        values = read_bounded(f, "root_values", n, -MAX_REWARD * MAX_MOVES, MAX_REWARD * MAX_MOVES)
+        return cls(actor, version, ids, moves, policies, values)
+
+
 # === Acknowledgements, weights, metrics, evaluation =================================
 
 @dataclass(frozen=True, eq=False)

@@ -134,6 +134,19 @@ class Keys:
     def replay_returns(self) -> str:
         return f"{self.root}/replay/returns"
 
+    @property
+    def replay_positions(self) -> str:
+        """Stored positions of seeded episodes, for an actor to search again (reanalyse)."""
+        return f"{self.root}/replay/positions"
+
+    def reanalysed(self, actor: str) -> str:
+        return f"{self.root}/reanalysed/{check_name(actor, 'actor id')}"
+
+    @property
+    def reanalysed_all(self) -> str:
+        """Every actor's reanalysed key (what the replay subscribes to)."""
+        return f"{self.root}/reanalysed/*"
+
     @staticmethod
     def last_chunk(key: str) -> str:
         """The final chunk of a concrete key, e.g. the actor id of a trajectory key."""

@@ -5,6 +5,8 @@
     replay/transitions        TransitionsRequest   Transitions   uniform over the last 5000 moves (DQN)
     replay/episodes           EpisodesRequest      EpisodeBatch  whole episodes after a sequence number
     replay/returns            ReturnsRequest       Returns       self-play returns per weights version
+    replay/positions          StoredPositionsRequest  StoredPositions  positions of seeded episodes, for
+                                                   an actor to search again (tat.bus.schemas; reanalyse)
 
 Errors come back as zenoh error replies whose text starts with a reason ("empty: ...",
 "bad_request: ..."); `tat.replay.client` turns them into None or `ReplayError`.

@@ -4,7 +4,8 @@ The shape of zenoh's examples/z_storage.py: a subscriber and queryables over a s
 zenoh callbacks only put (kind, ...) into one bounded inbox; a single loop thread owns the
 store and the window and handles the inbox in order, so nothing here needs a lock. Per
 round the loop takes up to `batch` messages, validates the episodes, stores the good ones in
-ONE transaction, and only after that commit publishes the acks; then it answers queries.
+ONE transaction, and only after that commit publishes the acks; then it answers queries
+and puts the new targets of reanalysed positions (actors' `Reanalysed`) in the window.
 
 A full inbox makes zenoh's receive thread wait in our callback; with BLOCK congestion
 control that back-pressure reaches the publishers instead of dropping episodes.
@@ -24,7 +25,8 @@ import numpy as np
 import zenoh
 
 from tat.bus.session import Keys, payload_of, put_lossy
-from tat.bus.schemas import Ack, Episode, Metrics, SchemaError, decode, encode
+from tat.bus.schemas import (Ack, Episode, Metrics, Reanalysed, SchemaError, StoredPositionsRequest, decode,
+                             encode)
 from tat.replay.config import ReplayConfig
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, ReturnsRequest, SampleRequest, TransitionsRequest
 from tat.replay.returns import ReturnsByVersion
@@ -63,10 +65,11 @@ class ReplayService:
         self._failed_batches = 0
         self._answers: dict[str, Callable[[bytes], bytes]] = {
             "sample": self._sample, "transitions": self._transitions, "episodes": self._episodes,
-            "returns": self._returns}
+            "returns": self._returns, "positions": self._positions}
         # Replies go on the queryable's own key: a query's key may be a wildcard.
         self._reply_keys = {"sample": self.keys.replay_sample, "transitions": self.keys.replay_transitions,
-                            "episodes": self.keys.replay_episodes, "returns": self.keys.replay_returns}
+                            "episodes": self.keys.replay_episodes, "returns": self.keys.replay_returns,
+                            "positions": self.keys.replay_positions}
 
     # --- lifecycle ------------------------------------------------------------------
 
@@ -92,10 +95,12 @@ class ReplayService:
     def _declare(self) -> list[Any]:
         k = self.keys
         return [self.session.declare_subscriber(k.trajectories, self._on_sample),
+                self.session.declare_subscriber(k.reanalysed_all, self._on_reanalysed),
                 self.session.declare_queryable(k.replay_sample, self._on_query("sample")),
                 self.session.declare_queryable(k.replay_transitions, self._on_query("transitions")),
                 self.session.declare_queryable(k.replay_episodes, self._on_query("episodes")),
-                self.session.declare_queryable(k.replay_returns, self._on_query("returns"))]
+                self.session.declare_queryable(k.replay_returns, self._on_query("returns")),
+                self.session.declare_queryable(k.replay_positions, self._on_query("positions"))]
 
     def _load_window(self) -> None:
         """Refill the in-memory window from the newest stored episodes after a restart."""
@@ -125,6 +130,12 @@ class ReplayService:
         else:
             self._enqueue(("episode", str(sample.key_expr), payload_of(sample)))
 
+    def _on_reanalysed(self, sample: zenoh.Sample) -> None:
+        if len(sample.payload) <= self.config.max_payload:
+            self._enqueue(("reanalysed", str(sample.key_expr), payload_of(sample)))
+        else:
+            self._enqueue(("oversized", str(sample.key_expr), len(sample.payload)))
+
     def _on_query(self, kind: str) -> Callable[[zenoh.Query], None]:
         return lambda q: self._enqueue(("query", kind, q))
 
@@ -150,6 +161,8 @@ class ReplayService:
             for item in items:
                 if item[0] == "query":
                     self._answer(item[1], item[2])
+                elif item[0] == "reanalysed":
+                    self._reanalysed(item[1], item[2])
             # Copies dropped are told at once, not at the next heartbeat: they come in bursts
             # after an outage, which is when this replay may be the next to go.
             duplicates = self.stats.counts["duplicates"]
@@ -240,6 +253,21 @@ class ReplayService:
         if n <= 10 or n % 1000 == 0:  # a flood of bad messages must not flood the log
             log.warning("rejected message #%d for %s on %s: %s", n, exc.reason, key, exc)
 
+    def _reanalysed(self, key: str, payload: bytes) -> None:
+        """New targets for stored positions (an actor's reanalyse), put in place in the window."""
+        try:
+            message = decode(payload, Reanalysed, self.config.max_payload)
+            if message.actor != Keys.last_chunk(key):
+                raise SchemaError("actor_mismatch", f"targets of actor {message.actor!r} published on {key}")
+            applied, gone = self.window.reanalysed(message)
+        except SchemaError as exc:
+            self._rejected(key, exc)
+        except ValueError as exc:
+            self._rejected(key, SchemaError("inconsistent", str(exc)))
+        else:
+            self.stats.count("reanalysed", applied)
+            self.stats.count("reanalysed_gone", gone)
+
     # --- queries --------------------------------------------------------------------
 
     def _answer(self, kind: str, q: zenoh.Query) -> None:
@@ -268,6 +296,10 @@ class ReplayService:
         assert self.store is not None
         items = self.store.after(req.after, req.limit, self.config.max_payload - REPLY_OVERHEAD)
         return EpisodeBatch.encode_raw(items, self.store.newest)
+
+    def _positions(self, payload: bytes) -> bytes:
+        req = decode(payload, StoredPositionsRequest, REQUEST_MAX)
+        return encode(self.window.stored_positions(req.n, self.config.window, self.rng))
 
     def _returns(self, payload: bytes) -> bytes:
         req = decode(payload, ReturnsRequest, REQUEST_MAX)

@@ -7,6 +7,10 @@ straddles the window's edge contributes only its newest moves. Whole episodes ar
 while any of their moves lies in the last `capacity` moves. Only training positions are
 numbered: the fast moves of playout-cap randomisation (Episode.trained False) are not
 positions of the window at all.
+
+Reanalyse: `stored_positions` hands out positions of seeded episodes for an actor to search
+again, and `reanalysed` puts the new policy and root value in place of the stored ones
+(each entry keeps its own writable copy of both; the episode as stored is never changed).
 """
 from __future__ import annotations
 
@@ -15,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tat.bus.schemas import Episode
+from tat.bus.schemas import Episode, Reanalysed, StoredPositions
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS
 from tat.replay.messages import Bootstrap, Positions, Transitions, root_values_of, training_moves
 
@@ -28,9 +32,11 @@ class _Entry:
     values: np.ndarray
     """float32[T] returns-to-go, computed once at arrival."""
     root_values: np.ndarray
-    """float32[T] the search's values (NaN where the episode has none)."""
+    """float32[T] the search's values (NaN where the episode has none); reanalyse rewrites them."""
     moves: np.ndarray
     """int64[P]: the episode's training positions (every move, but for fast ones), ascending."""
+    policies: np.ndarray
+    """float32[T, A]: the policy targets, the episode's until reanalyse rewrites a row."""
 
     @property
     def end(self) -> int:
@@ -43,6 +49,7 @@ class MoveWindow:
     def __init__(self, capacity: int) -> None:
         self.capacity = capacity
         self._entries: deque[_Entry] = deque()
+        self._by_id: dict[str, _Entry] = {}
         self._total = 0
         self._starts: np.ndarray | None = None  # cache for searchsorted, rebuilt after changes
 
@@ -57,13 +64,15 @@ class MoveWindow:
         return self._total - self._entries[0].start if self._entries else 0
 
     def add(self, episode: Episode) -> None:
-        entry = _Entry(episode, self._total, episode.returns_to_go(), root_values_of(episode), training_moves(episode))
+        entry = _Entry(episode, self._total, episode.returns_to_go(), np.array(root_values_of(episode), np.float32),
+                       training_moves(episode), np.array(episode.policies, dtype=np.float32))
         if not len(entry.moves):
             return  # fast moves only: nothing to train on
         self._entries.append(entry)
+        self._by_id[episode.id] = entry
         self._total += len(entry.moves)
         while self._entries and self._entries[0].end <= self._total - self.capacity:
-            self._entries.popleft()
+            del self._by_id[self._entries.popleft().episode.id]
         self._starts = None
 
     def available(self, last: int) -> int:
@@ -96,7 +105,7 @@ class MoveWindow:
         for entry, rows, t in self._draw(n, last, rng):
             ep = entry.episode
             out["maps"][rows], out["gold"][rows], out["target"][rows] = ep.maps[t], ep.gold[t], ep.target[t]
-            out["valid"][rows], out["policies"][rows] = ep.valid[t], ep.policies[t]
+            out["valid"][rows], out["policies"][rows] = ep.valid[t], entry.policies[t]
             out["values"][rows], out["actions"][rows] = entry.values[t], ep.actions[t]
             out["root_values"][rows] = entry.root_values[t]
             if bootstrap:
@@ -108,6 +117,53 @@ class MoveWindow:
                 later["rewards"][rows] = entry.values[t] - np.where(u < ep.moves, entry.values[np.minimum(u, ep.moves - 1)], 0.0)
         return Positions(**out, window=self.available(last),
                          bootstrap=Bootstrap(bootstrap, **later) if bootstrap else None)
+
+    def stored_positions(self, n: int, last: int, rng: np.random.Generator) -> StoredPositions:
+        """Up to n training positions of seeded episodes (`Episode.seed`), uniform over the
+        last `last` moves, to search again; fewer when some drawn fall in unseeded ones."""
+        ids: list[str] = []
+        moves: list[int] = []
+        seeds: list[int] = []
+        actions: list[np.ndarray] = []
+        for entry, _, t in self._draw(n, last, rng) if self.held else ():
+            ep = entry.episode
+            if ep.seed is None:
+                continue
+            for move in t.tolist():
+                ids.append(ep.id)
+                moves.append(move)
+                seeds.append(ep.seed)
+                actions.append(ep.actions[:move])
+        if not ids:
+            raise LookupError("no positions of seeded episodes yet")
+        rows = np.asarray(moves)
+        episodes = [self._by_id[i].episode for i in ids]
+        return StoredPositions(tuple(ids), rows.astype(np.int32), tuple(seeds),
+                               np.concatenate(actions).astype(np.uint8),
+                               np.stack([e.maps[m] for e, m in zip(episodes, moves)]),
+                               np.array([e.gold[m] for e, m in zip(episodes, moves)], np.float32),
+                               np.stack([e.target[m] for e, m in zip(episodes, moves)]))
+
+    def reanalysed(self, message: Reanalysed) -> tuple[int, int]:
+        """Put the message's targets in place: (rows applied, rows whose episode has left the
+        window). A row must name a move of the episode and put no probability on an action
+        invalid there, else ValueError (nothing of the message is applied)."""
+        found = [(self._by_id.get(i), int(t), row) for row, (i, t) in enumerate(zip(message.episode_ids,
+                                                                                  message.moves.tolist()))]
+        for entry, t, row in found:
+            if entry is None:
+                continue
+            if t >= entry.episode.moves:
+                raise ValueError(f"episode {entry.episode.id} has {entry.episode.moves} moves, not a move {t}")
+            if np.any(message.policies[row][~entry.episode.valid[t]] > 1e-6):
+                raise ValueError(f"probability on an invalid action of move {t} of {entry.episode.id}")
+        applied = 0
+        for entry, t, row in found:
+            if entry is not None:
+                entry.policies[t] = message.policies[row]
+                entry.root_values[t] = message.root_values[row]
+                applied += 1
+        return applied, len(found) - applied
 
     def sample_transitions(self, n: int, last: int, rng: np.random.Generator) -> Transitions:
         """n transitions (s_t, a_t, r_t, s_t+1, done) uniform over the last `last` moves."""

@@ -82,6 +82,7 @@ class RunConfig:
     fast_nodes: int = default_of(ActorConfig, "fast_nodes")
     forced_playouts: float = default_of(ActorConfig, "forced_playouts")
     graph_search: bool = default_of(ActorConfig, "graph_search")
+    reanalyse: float = default_of(ActorConfig, "reanalyse")
     max_time: float = default_of(ActorConfig, "max_time")
     resend_after: float = default_of(ActorConfig, "retry_after_s")
     network: str = default_of(LearnerConfig, "network")
@@ -204,7 +205,7 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("rollout_weight", ActorConfig, "rollout_weight"), ("rollout_policy", ActorConfig, "rollout_policy"),
     ("root_selection", ActorConfig, "root_selection"), ("fast_fraction", ActorConfig, "fast_fraction"),
     ("fast_nodes", ActorConfig, "fast_nodes"), ("forced_playouts", ActorConfig, "forced_playouts"),
-    ("graph_search", ActorConfig, "graph_search"),
+    ("graph_search", ActorConfig, "graph_search"), ("reanalyse", ActorConfig, "reanalyse"),
     ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
     ("resend_after", ActorConfig, "retry_after_s"),
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
@@ -320,7 +321,8 @@ def dashboard_answers(address: str, run: str) -> bool:
         return False
 
 
-def judge(monitor: RunMonitor, actors: int, dashboard: str | None = None, run: str = "") -> SmokeVerdict:
+def judge(monitor: RunMonitor, actors: int, dashboard: str | None = None, run: str = "",
+          reanalyse: bool = False) -> SmokeVerdict:
     stored = monitor.value("replay", "replay/episodes")
     versions = monitor.versions()
     playing = {i: s.metrics.values.get("actor/weights_version", -1) for i, s in monitor.components("actor").items()}
@@ -333,7 +335,11 @@ def judge(monitor: RunMonitor, actors: int, dashboard: str | None = None, run: s
     }
     if dashboard:
         checks["the dashboard answered"] = dashboard_answers(dashboard, run)
-    details = [f"episodes stored: {stored:.0f}", f"weights versions seen: {versions}",
+    reanalysed = monitor.value("replay", "replay/reanalysed")
+    if reanalyse:
+        checks["the replay took reanalysed targets"] = reanalysed >= 1
+    details = [f"episodes stored: {stored:.0f}", f"reanalysed positions taken: {reanalysed:.0f}",
+               f"weights versions seen: {versions}",
                f"actors' weights versions: {playing}",
                f"evaluations: {[(e.version, round(e.mean_return, 2)) for e in evals]}"]
     return SmokeVerdict(checks, details)
@@ -352,7 +358,7 @@ def smoke(c: RunConfig, timeout_s: float) -> int:
             try:
                 while time.monotonic() - began < timeout_s:
                     problem = report_dead(sup)
-                    verdict = judge(monitor, c.actors, c.dashboard, c.run)
+                    verdict = judge(monitor, c.actors, c.dashboard, c.run, reanalyse=c.reanalyse > 0)
                     if problem or verdict.passed:
                         break
                     time.sleep(1.0)
@@ -382,8 +388,8 @@ RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 --dashboard, which a resume may change, are `tat run`'s alone)."""
 RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "run", "directory", "schedule", "replay_ratio",
              "publish_every", "weights_average", "value_mix", "value_bootstrap", "episodes_per_update", "rollout_weight",
-             "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "forced_playouts", "graph_search", "eval_episodes", "max_time",
-             "resend_after", "seed",
+             "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "forced_playouts", "graph_search", "reanalyse", "eval_episodes",
+             "max_time", "resend_after", "seed",
              "secure")
 """Every RunConfig field a command line may set, in the order --help lists them."""
 SAFE_ON_RESUME = frozenset({"actors", "port", "dashboard", "secure"})

@@ -168,6 +168,32 @@ def test_replay_queries_answer_the_learner_and_not_an_actor(router: int, access:
             assert ask(learner) == [b"positions"]
 
 
+def test_reanalyse_actors_ask_for_positions_and_only_they_send_targets(router: int, access: AccessFiles) -> None:
+    with login(router, access.secret("replay")) as replay, \
+            login(router, access.secret("actor")) as actor, \
+            login(router, access.secret("learner")) as learner, \
+            login(router, access.secret("evaluator")) as evaluator:
+        def on_query(q: zenoh.Query) -> None:
+            with q:
+                q.reply(q.key_expr, b"stored positions")
+
+        replay.declare_queryable(KEYS.replay_positions, on_query)
+        targets = Inbox(replay, KEYS.reanalysed_all)
+        time.sleep(SETTLE_S)
+
+        def ask(session: zenoh.Session) -> list[bytes]:
+            return [r.ok.payload.to_bytes() for r in session.get(KEYS.replay_positions, timeout=3.0) if r.ok]
+
+        assert ask(actor) == [b"stored positions"]
+        assert ask(learner) == []
+        for session in (learner, evaluator):
+            put_reliable(session, KEYS.reanalysed("actor-0"), b"forged targets")
+        put_reliable(actor, KEYS.reanalysed("actor-0"), b"targets 1")
+        wait_until(lambda: targets.payloads(), 10, "the actor's targets")
+        time.sleep(SETTLE_S)
+        assert targets.payloads() == [b"targets 1"]
+
+
 def test_user_errors_are_one_line(tmp_path: Path) -> None:
     """A missing credentials file or access directory: one line, non-zero, no traceback."""
     for args, expected in ((["actor", "--credentials", str(tmp_path / "none.secret"), "--connect",

@@ -20,7 +20,8 @@ from tat.bus.lifecycle import process_values
 from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
 from tat.net.weights import WeightsFeed
-from tat.bus.schemas import Ack, Episode, EvalResult, Metrics, SchemaError, Weights, decode, encode
+from tat.bus.schemas import (Ack, Episode, EvalResult, Metrics, Reanalysed, SchemaError, StoredPositions,
+                             StoredPositionsRequest, Weights, decode, encode)
 from tat.sim.observation import to_tensor
 from tat.sim.protocol import decode_observation, encode_observation
 
@@ -88,6 +89,12 @@ ROUND_TRIPS = [
             episodes=150, train_time=3600.5),
     Metrics("learner", "0", {"losses/value": 0.5, "steps": 10.0}, 1.7e9),
     EvalResult(version=4, mean_return=31.5, episodes=20, wall_time=12.0, train_time=7200.0),
+    StoredPositionsRequest(64),
+    StoredPositions(("actor-1.t.1", "actor-1.t.2"), np.array([0, 3], np.int32), (2**64 - 1, 5),
+                    np.array([1, 0, 8], np.uint8), np.zeros((2, 13, 13), np.uint8), np.array([30, 12.5], np.float32),
+                    np.array([[6, 6], [5, 7]], np.uint8)),
+    Reanalysed("actor-1", 7, ("actor-1.t.1",), np.array([4], np.int32),
+               np.array([[0.5, 0.25, 0.25, 0, 0, 0, 0, 0, 0, 0]], np.float32), np.array([41.5], np.float32)),
     *_batch_messages(),
 ]
 

@@ -25,7 +25,7 @@ from tat.replay.service import ReplayService
 from tat.replay.stats import Stats
 from tat.replay.store import FILENAME, Store
 from tat.replay.window import MoveWindow
-from tat.bus.schemas import Ack, Episode, Metrics, SchemaError, decode, encode
+from tat.bus.schemas import Ack, Episode, Metrics, Reanalysed, SchemaError, decode, encode
 from tat.replay.messages import Returns
 
 pytestmark = pytest.mark.timeout(60)
@@ -100,6 +100,56 @@ def test_positions_come_from_the_last_n_moves_only() -> None:
     assert len(set(ep9)) == 20  # every move of the newest episode, not its final state
     small = window.sample_positions(500, last=5, rng=rng)
     assert set(small.gold) <= {9015.0, 9016.0, 9017.0, 9018.0, 9019.0}
+
+
+def _seeded(actor: str, seq: int, moves: int, seed: int | None) -> Episode:
+    ep = make_episode(actor, seq, moves=moves)
+    return Episode(**{**ep.__dict__, "seed": seed})
+
+
+def test_stored_positions_rebuild_from_their_episodes_and_reanalysed_targets_replace_the_stored() -> None:
+    window = MoveWindow(capacity=100)
+    eps = [_seeded("a", 1, 12, 2**64 - 1), _seeded("a", 2, 12, None), _seeded("a", 3, 12, 7)]
+    for ep in eps:
+        window.add(ep)
+    rng = np.random.default_rng(2)
+    got = window.stored_positions(200, last=100, rng=rng)
+    by_id = {ep.id: ep for ep in eps}
+    assert set(got.episode_ids) == {"a.t.1", "a.t.3"}  # the unseeded episode hands out nothing
+    for i, (ep_id, t) in enumerate(zip(got.episode_ids, got.moves.tolist())):
+        ep = by_id[ep_id]
+        assert got.seeds[i] == ep.seed
+        assert np.array_equal(got.actions_of(i), ep.actions[:t])
+        assert np.array_equal(got.maps[i], ep.maps[t]) and got.gold[i] == ep.gold[t]
+        assert tuple(got.target[i]) == tuple(ep.target[t])
+    assert len(set(got.moves[np.array(got.episode_ids) == "a.t.3"].tolist())) > 5
+    # new targets for move 4 of episode 3 and for an episode no longer held
+    idle = np.zeros((1, 10), np.float32)
+    idle[0, 0] = 1.0  # idle is valid in every state of make_episode
+    applied, gone = window.reanalysed(Reanalysed("x", 9, ("a.t.3", "a.t.99"), np.array([4, 0], np.int32),
+                                                 np.concatenate([idle, idle]), np.array([55.0, 1.0], np.float32)))
+    assert (applied, gone) == (1, 1)
+    pos = window.sample_positions(3000, last=100, rng=rng)
+    row = np.flatnonzero([(m == eps[2].maps[4]).all() for m in pos.maps])
+    assert len(row) > 0 and np.all(pos.policies[row] == idle) and np.all(pos.root_values[row] == 55.0)
+    assert np.array_equal(eps[2].policies[4], make_episode("a", 3, moves=12).policies[4])  # the episode as stored
+    other = np.flatnonzero([(m == eps[2].maps[5]).all() for m in pos.maps])
+    assert len(other) > 0 and np.all(pos.policies[other] == eps[2].policies[5])
+    # a move the episode does not have, or probability where an action is invalid: nothing applied
+    invalid = np.flatnonzero(~eps[2].valid[6])[0]
+    bad = np.zeros((2, 10), np.float32)
+    bad[:, invalid] = 1.0
+    for moves, policies in ((np.array([4, 12], np.int32), np.concatenate([idle, idle])),
+                            (np.array([4, 6], np.int32), np.concatenate([idle * 0.5 + bad[:1] * 0.5, bad[:1]]))):
+        with pytest.raises(ValueError):
+            window.reanalysed(Reanalysed("x", 10, ("a.t.3", "a.t.3"), moves, policies, np.zeros(2, np.float32)))
+    after = window.sample_positions(3000, last=100, rng=rng)
+    kept = np.flatnonzero([(m == eps[2].maps[4]).all() for m in after.maps])
+    assert len(kept) > 0 and np.all(after.root_values[kept] == 55.0)  # not 0.0: the refused rows left no trace
+    empty = MoveWindow(capacity=10)
+    empty.add(_seeded("b", 1, 5, None))
+    with pytest.raises(LookupError, match="seeded"):
+        empty.stored_positions(4, last=10, rng=rng)
 
 
 def test_transitions_pair_each_move_with_the_next_state() -> None:

@@ -59,6 +59,8 @@ spec:
               value: "0.0"
             - name: TAT_GRAPH_SEARCH
               value: "false"
+            - name: TAT_REANALYSE
+              value: "0.0"
             - name: TAT_MAX_TIME
               value: "1000.0"
             - name: TAT_SPOOL
