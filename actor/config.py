@@ -203,8 +203,9 @@ class ActorConfig:
                            fast_nodes=self.fast_nodes, forced_playouts=self.forced_playouts)
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")
-        if not 0.0 <= self.reanalyse < 1.0:
-            raise ValueError(f"--reanalyse must be a share in [0, 1) of the games (some must play), not {self.reanalyse}")
+        if not 0.0 <= self.reanalyse < 1.0 or self.reanalyse_slots >= self.games:
+            raise ValueError(f"--reanalyse must leave some of the {self.games} games playing (a share in [0, 1) "
+                             f"of at most {self.games - 1} slots), not {self.reanalyse}")
         if self.reanalyse and self.agent == "dqn":
             raise ValueError("--reanalyse is for the search agents (expi, expire): DQN has no search to run again")
 

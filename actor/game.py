@@ -70,10 +70,14 @@ class Game:
     search between two moves then change nothing of the moves' outcomes, and the episode
     replays from its seed and actions (a stored position can be searched again)."""
 
-    def __init__(self, env: Environment, config: SearchConfig, rng: np.random.Generator) -> None:
+    def __init__(self, env: Environment, config: SearchConfig, rng: np.random.Generator,
+                 seed: int | None = None) -> None:
+        """`seed`: the episode's seed (default: drawn from `rng` where the environment takes seeds)."""
         self.search = Search(env, config, rng)
         self.env = env
-        self.seed = int(rng.integers(0, SEED_LIMIT, dtype=np.uint64)) if isinstance(env, SeededEnvironment) else None
+        if seed is None and isinstance(env, SeededEnvironment):
+            seed = int(rng.integers(0, SEED_LIMIT, dtype=np.uint64))
+        self.seed = seed
         self.finished = False
         self._call: bytes | None = _RESET_CALL  # the game's own call: the reset, or a move
         self._move: int | None = None           # the action of the move being played

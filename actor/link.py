@@ -31,10 +31,9 @@ from tat.sim.observation import encode_raw, to_tensor
 from tat.sim.protocol import (FLAG_REJECTED, FLAG_TERMINAL, FLAG_TRUNCATED, INPUT_TERMINATE,
                               MAX_MESSAGE_LEN, N_ACTIONS, Observation,
                               decode_first_output, decode_observation, first_output_length,
-                              message_length)
+                              message_length, seed_input)
 
-from tat.actor.simulator import (ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call, replies_of,
-                                 seed_call)
+from tat.actor.simulator import ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call, replies_of
 
 BUFFER_SIZE = 1 << 16
 _REWARD = struct.Struct(">f")
@@ -124,12 +123,13 @@ class TatLink:
 
     def send_call(self, call: Call) -> None:
         """Write the call's inputs in one syscall; its replies are read by `recv_call`."""
+        replies = replies_of(call)  # a malformed call is refused before anything is sent
         try:
             self._sock.sendall(call)  # type: ignore[union-attr]  # None once closed: see except
         except (OSError, AttributeError) as exc:
             self._broken()
             raise ConnectionError(f"sending to tat-server {self._where()} failed: {exc}") from exc
-        self._owed.append(replies_of(call))
+        self._owed.append(replies)
 
     def recv_call(self) -> RawOutcome:
         """The outcome of the oldest unanswered call's last input; every input must be accepted."""
@@ -167,7 +167,7 @@ class TatLink:
 
     def seed(self, seed: int) -> RawOutcome:
         """The current state, unchanged; the connection's stream becomes `seed`'s."""
-        return self._one(seed_call(seed))
+        return self._one(seed_input(seed))
 
     def _one(self, call: Call) -> RawOutcome:
         self.send_call(call)

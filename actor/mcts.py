@@ -30,8 +30,8 @@ import numpy as np
 
 from tat.actor.config import SearchConfig
 from tat.actor.gumbel import GumbelConfig, GumbelRoot
-from tat.actor.simulator import (ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call,
-                                 seed_call)
+from tat.sim.protocol import seed_input
+from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
 from tat.actor.leaf import Request
 from tat.actor.redundancy import ChanceRef, RedundancyIndex
 from tat.actor.tree import (DecisionNode, Key, add_dirichlet_noise, backup, choose_action, forced_action,
@@ -315,7 +315,7 @@ class Search:
             raise RuntimeError("finish the pending simulation first")
         call = ACTION_CALLS[action] if self._fresh else _FIRST_CALLS[RESTORE][action]
         if seed is not None:
-            call = call[:-1] + seed_call(seed) + call[-1:]
+            call = call[:-1] + seed_input(seed) + call[-1:]
         self._fresh = False
         return call
 

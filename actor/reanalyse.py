@@ -60,15 +60,25 @@ def positions_of(message: StoredPositions) -> list[Position]:
             for i in range(len(message))]
 
 
+REBUILD_CHUNK = 256
+"""Moves replayed per write (~2.6 KB in, ~47 KB out): the server's unread replies stay under
+the 64 KiB at which it stops reading, so a long episode cannot jam the connection."""
+
+
 def rebuild(link: TatLink, position: Position) -> RawOutcome | None:
     """The connection's world set to the position (a reset, then each move after its seed),
-    or None when the server rejects a move or reaches another state (another --dt or
-    --max-time than the episode's), or the position is already over."""
-    link.send_call(replay_inputs(position.seed, position.actions.tolist()))
-    replies = link.recv_all()
-    if any(raw[12] & FLAG_REJECTED for raw in replies):
-        return None
-    outcome = RawOutcome(replies[-1], link.encoder)
+    or None when the server rejects a move or reaches another state than the stored one
+    (a server of another --dt; another --max-time shows only where it cuts the episode),
+    or the position is already over."""
+    actions = position.actions.tolist()
+    last = b""
+    for first in range(0, max(len(actions), 1), REBUILD_CHUNK):
+        link.send_call(replay_inputs(position.seed, actions[first : first + REBUILD_CHUNK], first))
+        replies = link.recv_all()
+        if any(raw[12] & FLAG_REJECTED for raw in replies):
+            return None
+        last = replies[-1]
+    outcome = RawOutcome(last, link.encoder)
     state = outcome.observation
     if (outcome.terminal or not np.array_equal(state.map, position.map) or state.gold != np.float32(position.gold)
             or tuple(state.target) != position.target):
@@ -179,10 +189,12 @@ class PositionFeed:
                 payload = query(self.session, self.keys.replay_positions, encode(StoredPositionsRequest(missing)),
                                 timeout=self.timeout)
                 positions = positions_of(decode(payload, StoredPositions))
-            except (BusError, SchemaError) as exc:
+            except Exception as exc:  # the replay away, a bad reply, zenoh closing: retry, never die
                 self.failures += 1
-                if not str(exc).startswith("empty:") and time.monotonic() - told > 60:
-                    log.warning("no positions to reanalyse from the replay: %s", exc)
+                quiet = isinstance(exc, BusError) and str(exc).startswith("empty:")
+                if not quiet and time.monotonic() - told > 60:
+                    log.warning("no positions to reanalyse from the replay: %s", exc,
+                                exc_info=not isinstance(exc, (BusError, SchemaError)))
                     told = time.monotonic()
                 self._stop.wait(self.retry_s)
                 continue

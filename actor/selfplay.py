@@ -84,10 +84,12 @@ class BatchedSearch:
     """K searches over K environments, one batched evaluator call per round."""
 
     def __init__(self, envs: Sequence[Environment], evaluator: Evaluator, config: SearchConfig,
-                 rng: np.random.Generator, pipeline: bool | None = None, reanalysis: Reanalyses | None = None) -> None:
+                 rng: np.random.Generator, pipeline: bool | None = None, reanalysis: Reanalyses | None = None,
+                 episode_seeds: Sequence[int] = ()) -> None:
         """`pipeline`: overlap the games' server calls (None: whenever every environment is
         a `PipelinedEnvironment`; False: one round trip at a time). `reanalysis`: asked
-        first whenever a slot is free."""
+        first whenever a slot is free. `episode_seeds`: the seeds (`Game`) of the first
+        episodes started, in the order they start."""
         if not envs:
             raise ValueError("need at least one environment")
         if len({id(env) for env in envs}) != len(envs):
@@ -107,6 +109,7 @@ class BatchedSearch:
         self.reanalysed: list[tuple[Position, np.ndarray, float]] = []
         """Finished reanalyses (position, policy target, root value), for the caller to take."""
         self.games: list[Game | Reanalysis | None] = [None] * len(self.envs)
+        self._episode_seeds = list(episode_seeds)
         self._to_start = 0
         self._finished_simulations = 0
         self._finished_moves = 0
@@ -131,7 +134,8 @@ class BatchedSearch:
             return job
         self._to_start -= 1
         # Each game its own stream, so a game's search does not depend on the others'.
-        return Game(self.envs[slot], self.config, np.random.default_rng(self.rng.integers(2**63)))
+        seed = self._episode_seeds.pop(0) if self._episode_seeds else None
+        return Game(self.envs[slot], self.config, np.random.default_rng(self.rng.integers(2**63)), seed)
 
     def _need(self, slot: int, finished: list[Trajectory]) -> Call | Request | None:
         """The need of the game in `slot`, replacing games that have ended."""

@@ -29,7 +29,7 @@ from tat.actor.selfplay import BatchedSearch
 from tat.actor.spool import BusSender, Spool
 from tat.bus.lifecycle import AliveFile, process_values
 from tat.bus.schemas import Episode, Metrics, encode
-from tat.bus.session import Keys, put_lossy, put_reliable
+from tat.bus.session import Keys, put_lossy
 from tat.net.weights import Networks, WeightsFeed
 from tat.sim.client import parse_address
 from tat.sim.launcher import ServerConfig, TatServer
@@ -252,11 +252,11 @@ def play_search(service: ActorService, address: tuple[str, int], stop: threading
 
 
 def send_reanalysed(service: ActorService, results: list[tuple[Position, np.ndarray, float]]) -> None:
-    """The new targets to the replay, searched with the weights now in use. Not spooled: a
-    lost message only leaves the stored targets in place (the positions get searched again)."""
+    """The new targets to the replay, searched with the weights now in use. Lossy, never
+    blocking the games: a lost message only leaves the stored targets in place."""
     message = reanalysed_message(service.config.actor_id, service.stats.weights_version, results)
     try:
-        put_reliable(service.session, service.keys.reanalysed(service.config.actor_id), encode(message))
+        put_lossy(service.session, service.keys.reanalysed(service.config.actor_id), encode(message))
     except Exception:  # zenoh refuses while the router is away: the next ones go through
         log.warning("could not send %d reanalysed positions", len(results), exc_info=True)
         return

@@ -33,7 +33,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from tat.sim.observation import to_tensor
-from tat.sim.protocol import INPUT_SEED, SEED_INPUT_LEN, input_openings, seed_input
+from tat.sim.protocol import INPUT_SEED, input_openings, split_inputs
 
 
 @runtime_checkable
@@ -96,7 +96,7 @@ class RolloutEnvironment(Environment, Protocol):
 Call = bytes
 """Controls (RESET, SAVE, RESTORE, a seed) then at most one action id; only the last
 input's outcome is wanted. Action ids are their own byte, so an environment has < 32
-actions; a seed is nine bytes (`seed_call`), one input."""
+actions; a seed is nine bytes (`tat.sim.protocol.seed_input`), one input."""
 
 RESET = 0x20
 SAVE = 0x40
@@ -105,18 +105,13 @@ ROLLOUT = 0xA0
 """Control bytes, equal to TAT's input bytes (tat-rules.md, control id << 5); a ROLLOUT
 byte carries its policy id in the low five bits."""
 SEED = INPUT_SEED
-"""Opens a seed: 0xC0 and the seed's eight bytes (`seed_call`)."""
+"""Opens a seed (any low bits): then the seed's eight bytes (`tat.sim.protocol.seed_input`)."""
 CONTROL_MASK = 0xE0
 
 ACTION_CALLS: tuple[Call, ...] = tuple(bytes((a,)) for a in range(RESET))
 """The one-byte call of each action id, prebuilt: the descent issues one per level."""
 ROLLOUT_CALLS: tuple[Call, ...] = tuple(bytes((ROLLOUT | p,)) for p in range(RESET))
 """The one-byte ROLLOUT call of each policy id."""
-
-
-def seed_call(seed: int) -> Call:
-    """The call that sets the environment's stream to `seed`'s (the TAT SEED input)."""
-    return seed_input(seed)
 
 
 def replies_of(call: Call) -> int:
@@ -127,13 +122,10 @@ def replies_of(call: Call) -> int:
 def run_call(env: Environment, call: Call) -> Outcome:
     """Run `call` on `env` one input at a time; the outcome of its last input."""
     outcome: Outcome | None = None
-    i = 0
-    while i < len(call):
-        byte = call[i]
-        i += 1
-        if byte == SEED and isinstance(env, SeededEnvironment):
-            outcome = env.seed(int.from_bytes(call[i : i + SEED_INPUT_LEN - 1], "big"))
-            i += SEED_INPUT_LEN - 1
+    for one in split_inputs(call):
+        byte = one[0]
+        if byte & CONTROL_MASK == SEED and isinstance(env, SeededEnvironment):
+            outcome = env.seed(int.from_bytes(one[1:], "big"))
         elif byte == RESTORE:
             outcome = env.restore()
         elif byte == SAVE:
@@ -241,8 +233,9 @@ class TatEnvironment:
     # --- PipelinedEnvironment: a call is one write, its replies are read later ------------
 
     def send_call(self, call: Call) -> None:
+        replies = replies_of(call)  # a malformed call is refused before anything is sent
         self.client.send(call)
-        self._owed.append(replies_of(call))
+        self._owed.append(replies)
 
     def recv_call(self) -> TatOutcome:
         replies = self.client.recv(self._owed.popleft())

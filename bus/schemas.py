@@ -247,13 +247,18 @@ class Episode(Message):
         return ep
 
 
+def mass_on_invalid(policies: np.ndarray, valid: np.ndarray) -> bool:
+    """Whether some row of `policies` puts probability on an action `valid` marks invalid."""
+    return bool(np.any(policies[~valid] > 1e-6))
+
+
 def _check_episode(ep: Episode, f: Fields) -> None:
     """Cross-field rules: actions valid, policies on valid actions summing to 1, the return."""
     moves = np.arange(ep.moves)
     if not ep.valid[moves, ep.actions].all():
         t = int(np.flatnonzero(~ep.valid[moves, ep.actions])[0])
         raise f.fail("inconsistent", "actions", f"move {t}: action {ep.actions[t]} is not valid")
-    if np.any(ep.policies[~ep.valid[:-1]] > 1e-6):
+    if mass_on_invalid(ep.policies, ep.valid[:-1]):
         raise f.fail("inconsistent", "policies", "probability on an invalid action")
     sums = ep.policies.astype(np.float64).sum(axis=1)
     normal = np.abs(sums - 1.0) <= POLICY_TOL

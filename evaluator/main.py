@@ -178,8 +178,12 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
     heading = f"version {weights.version} ({name}, {weights.train_time / 60:.0f} training minutes)"
     if search is not None:
         return evaluate_with_search(inference, search, heading, weights.version, episodes, dt, max_time, seed, as_json)
+    from tat.evaluator.searched import episode_seeds
+
     with TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time)) as server:
-        returns, moves = play_greedy(inference, server.address, episodes)
+        # with --seed, the episode seeds --with-search gives the network alone: the same worlds
+        returns, moves = play_greedy(inference, server.address, episodes,
+                                     episode_seeds(seed, episodes) if seed is not None else ())
     half = ci95(float(returns.std()), len(returns))
     if as_json:
         print(json.dumps({"version": weights.version, "network": {

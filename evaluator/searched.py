@@ -2,18 +2,18 @@
 
 The thesis's metric (§8.3, `tat.evaluator.service.play_greedy`) plays the network alone.
 Self-play adds the search, so its returns tell what the agent is worth as it plays, but its
-episodes are other worlds with root noise on. `same_seeds` plays both on two fresh
-tat-servers given one seed: connection k of a seeded server always gets the k-th random
-stream (docs/protocol.md, "Streams"), and both open their N connections in the same order,
-so episode k of each starts from the same stream. The worlds then part as the two agents
-act differently (and the search draws from its connection's stream as it simulates), which
-is what a comparison on common seeds means here. The search is the actor's
+episodes are other worlds with root noise on. `same_seeds` plays both with the same N
+episode seeds: move t of episode k follows the seed move_seed(s_k, t) on either side
+(docs/protocol.md "Seed"), so the chance of each move is drawn from the same stream
+whatever the search drew before it. The worlds part only as the two agents act
+differently, which is what a comparison on common seeds means here. The search is the actor's
 (`tat.actor.selfplay.BatchedSearch`, one batched network call per round for the N games),
 with the root's Dirichlet noise off and every move searched fully: the agent at its best,
 not at its most exploratory.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -26,6 +26,7 @@ from tat.dashboard.evals import ci95
 from tat.evaluator.service import play_greedy
 from tat.net.network import Inference
 from tat.sim.launcher import ServerConfig, TatServer
+from tat.sim.protocol import SEED_LIMIT
 
 
 def as_evaluated(search: SearchConfig) -> SearchConfig:
@@ -33,13 +34,19 @@ def as_evaluated(search: SearchConfig) -> SearchConfig:
     return replace(search, dirichlet_epsilon=0.0, temperature=0.0, fast_fraction=0.0)
 
 
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """The N episodes' seeds of a comparison seeded `seed`."""
+    return [int(s) for s in np.random.default_rng(seed).integers(0, SEED_LIMIT, size=episodes, dtype=np.uint64)]
+
+
 def play_searched(inference: Inference, address: tuple[str, int], episodes: int, search: SearchConfig,
-                  rng_seed: int) -> tuple[np.ndarray, int]:
+                  rng_seed: int, seeds: Sequence[int] = ()) -> tuple[np.ndarray, int]:
     """(return of each of `episodes` episodes played with the search on the server at
-    `address`, one game per connection, opened in order; moves played)."""
+    `address`, one game per connection, with the episode seeds `seeds` (`Game`); moves played)."""
     links = [TatLink(address) for _ in range(episodes)]
     try:
-        batched = BatchedSearch(links, NetworkEvaluator(inference), search, np.random.default_rng(rng_seed))
+        batched = BatchedSearch(links, NetworkEvaluator(inference), search, np.random.default_rng(rng_seed),
+                                episode_seeds=seeds)
         trajectories = batched.play(episodes)
     finally:
         for link in links:
@@ -82,9 +89,11 @@ def same_seeds(inference: Inference, search: SearchConfig, episodes: int, seed: 
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, not {episodes}")
     server = ServerConfig(dt=dt, seed=seed, max_time=max_time)
+    seeds = episode_seeds(seed, episodes)
     with TatServer(server) as greedy_server:
-        greedy, greedy_moves = play_greedy(inference, greedy_server.address, episodes)
+        greedy, greedy_moves = play_greedy(inference, greedy_server.address, episodes, seeds)
     with TatServer(server) as search_server:
-        searched, searched_moves = play_searched(inference, search_server.address, episodes, as_evaluated(search), seed)
+        searched, searched_moves = play_searched(inference, search_server.address, episodes, as_evaluated(search),
+                                                 seed, seeds)
     return SameSeeds(seed, Returns.of(greedy, greedy_moves), Returns.of(searched, searched_moves),
                      search.nodes_per_move)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Sequence
 
 import numpy as np
 import zenoh
@@ -25,7 +26,7 @@ from tat.net.network import Inference, WeightsMismatch
 from tat.bus.schemas import EvalResult, Metrics, Weights, encode
 from tat.sim.client import TatClient, step_all
 from tat.sim.observation import to_batch
-from tat.sim.protocol import INPUT_RESET
+from tat.sim.protocol import INPUT_RESET, move_seed, seed_input
 from tat.sim.launcher import ServerConfig, TatServer
 from tat.net.weights import Networks, WeightsFeed
 from tat.evaluator.config import EvalConfig
@@ -49,18 +50,31 @@ def greedy_actions(inference: Inference, obs: np.ndarray, valid: np.ndarray) -> 
     return np.where(valid, first, -1.0).argmax(axis=1)
 
 
-def play_greedy(inference: Inference, address: tuple[str, int], episodes: int) -> tuple[np.ndarray, int]:
-    """(return of each of `episodes` lockstep episodes on the server at `address`, moves played)."""
+def play_greedy(inference: Inference, address: tuple[str, int], episodes: int,
+                seeds: Sequence[int] = ()) -> tuple[np.ndarray, int]:
+    """(return of each of `episodes` lockstep episodes on the server at `address`, moves
+    played). With `seeds`, episode k's move t follows the seed move_seed(seeds[k], t), as a
+    seeded self-play episode's does (docs/protocol.md "Seed")."""
     clients = [TatClient(*address) for _ in range(episodes)]
     try:
+        if seeds and len(seeds) != episodes:
+            raise ValueError(f"{len(seeds)} seeds for {episodes} episodes")
         state = step_all(clients, [INPUT_RESET] * episodes)
         returns = np.zeros(episodes)
+        moves_of = np.zeros(episodes, np.int64)
         active = [i for i, o in enumerate(state) if not (o.terminal or o.truncated)]
         moves = 0
         while active:
             valid = np.stack([state[i].valid for i in active])
             actions = greedy_actions(inference, to_batch([state[i] for i in active]), valid)
-            for i, a, o in zip(active, actions, step_all([clients[i] for i in active], actions)):
+            if seeds:  # every seed and move written before any reply is read, as step_all does
+                for i, a in zip(active, actions):
+                    clients[i].send(seed_input(move_seed(seeds[i], int(moves_of[i]))) + bytes((int(a),)))
+                replies = [clients[i].recv(2)[1] for i in active]
+                moves_of[active] += 1
+            else:
+                replies = step_all([clients[i] for i in active], actions)
+            for i, a, o in zip(active, actions, replies):
                 if o.rejected:
                     raise RuntimeError(f"the server rejected action {a}, which its mask called valid")
                 returns[i] += o.reward

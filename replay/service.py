@@ -259,14 +259,14 @@ class ReplayService:
             message = decode(payload, Reanalysed, self.config.max_payload)
             if message.actor != Keys.last_chunk(key):
                 raise SchemaError("actor_mismatch", f"targets of actor {message.actor!r} published on {key}")
-            applied, gone = self.window.reanalysed(message)
+            applied, stale = self.window.reanalysed(message)
         except SchemaError as exc:
             self._rejected(key, exc)
         except ValueError as exc:
             self._rejected(key, SchemaError("inconsistent", str(exc)))
         else:
             self.stats.count("reanalysed", applied)
-            self.stats.count("reanalysed_gone", gone)
+            self.stats.count("reanalysed_stale", stale)  # the episode left the window, or newer targets are in place
 
     # --- queries --------------------------------------------------------------------
 
@@ -280,6 +280,9 @@ class ReplayService:
                 q.reply_err(f"bad_request: {exc}".encode())
             except LookupError as exc:
                 q.reply_err(f"empty: {exc}".encode())
+            except Exception as exc:  # a bug must not stop the replay: the querier hears of it
+                log.exception("answering a %s query failed", kind)
+                q.reply_err(f"internal: {type(exc).__name__}: {exc}".encode())
             else:
                 q.reply(self._reply_keys[kind], reply)
 
@@ -299,7 +302,8 @@ class ReplayService:
 
     def _positions(self, payload: bytes) -> bytes:
         req = decode(payload, StoredPositionsRequest, REQUEST_MAX)
-        return encode(self.window.stored_positions(req.n, self.config.window, self.rng))
+        return encode(self.window.stored_positions(req.n, self.config.window, self.rng,
+                                                   self.config.max_payload - REPLY_OVERHEAD))
 
     def _returns(self, payload: bytes) -> bytes:
         req = decode(payload, ReturnsRequest, REQUEST_MAX)

@@ -19,9 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tat.bus.schemas import Episode, Reanalysed, StoredPositions
+from tat.bus.schemas import Episode, Reanalysed, StoredPositions, mass_on_invalid
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS
 from tat.replay.messages import Bootstrap, Positions, Transitions, root_values_of, training_moves
+
+
+POSITION_BYTES = 256
+"""Bytes a stored position takes in a StoredPositions reply beside its moves (id, state, seed)."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,8 @@ class _Entry:
     """int64[P]: the episode's training positions (every move, but for fast ones), ascending."""
     policies: np.ndarray
     """float32[T, A]: the policy targets, the episode's until reanalyse rewrites a row."""
+    versions: np.ndarray
+    """int64[T]: the weights version each row's targets were searched with."""
 
     @property
     def end(self) -> int:
@@ -65,14 +71,17 @@ class MoveWindow:
 
     def add(self, episode: Episode) -> None:
         entry = _Entry(episode, self._total, episode.returns_to_go(), np.array(root_values_of(episode), np.float32),
-                       training_moves(episode), np.array(episode.policies, dtype=np.float32))
+                       training_moves(episode), np.array(episode.policies, dtype=np.float32),
+                       np.full(episode.moves, episode.weights_version, np.int64))
         if not len(entry.moves):
             return  # fast moves only: nothing to train on
         self._entries.append(entry)
         self._by_id[episode.id] = entry
         self._total += len(entry.moves)
         while self._entries and self._entries[0].end <= self._total - self.capacity:
-            del self._by_id[self._entries.popleft().episode.id]
+            old = self._entries.popleft()
+            if self._by_id.get(old.episode.id) is old:
+                del self._by_id[old.episode.id]
         self._starts = None
 
     def available(self, last: int) -> int:
@@ -118,35 +127,34 @@ class MoveWindow:
         return Positions(**out, window=self.available(last),
                          bootstrap=Bootstrap(bootstrap, **later) if bootstrap else None)
 
-    def stored_positions(self, n: int, last: int, rng: np.random.Generator) -> StoredPositions:
+    def stored_positions(self, n: int, last: int, rng: np.random.Generator,
+                         max_bytes: int = 1 << 20) -> StoredPositions:
         """Up to n training positions of seeded episodes (`Episode.seed`), uniform over the
-        last `last` moves, to search again; fewer when some drawn fall in unseeded ones."""
-        ids: list[str] = []
-        moves: list[int] = []
-        seeds: list[int] = []
-        actions: list[np.ndarray] = []
+        last `last` moves, to search again; fewer when some drawn fall in unseeded episodes
+        or the rows would pass `max_bytes` (each carries the moves before it)."""
+        rows: list[tuple[Episode, int]] = []
+        size = 0
         for entry, _, t in self._draw(n, last, rng) if self.held else ():
-            ep = entry.episode
-            if ep.seed is None:
+            if entry.episode.seed is None:
                 continue
             for move in t.tolist():
-                ids.append(ep.id)
-                moves.append(move)
-                seeds.append(ep.seed)
-                actions.append(ep.actions[:move])
-        if not ids:
+                size += move + POSITION_BYTES
+                if size > max_bytes:
+                    break
+                rows.append((entry.episode, move))
+        if not rows:
             raise LookupError("no positions of seeded episodes yet")
-        rows = np.asarray(moves)
-        episodes = [self._by_id[i].episode for i in ids]
-        return StoredPositions(tuple(ids), rows.astype(np.int32), tuple(seeds),
-                               np.concatenate(actions).astype(np.uint8),
-                               np.stack([e.maps[m] for e, m in zip(episodes, moves)]),
-                               np.array([e.gold[m] for e, m in zip(episodes, moves)], np.float32),
-                               np.stack([e.target[m] for e, m in zip(episodes, moves)]))
+        return StoredPositions(tuple(ep.id for ep, _ in rows), np.array([t for _, t in rows], np.int32),
+                               tuple(int(ep.seed) for ep, _ in rows if ep.seed is not None),
+                               np.concatenate([ep.actions[:t] for ep, t in rows]).astype(np.uint8),
+                               np.stack([ep.maps[t] for ep, t in rows]),
+                               np.array([ep.gold[t] for ep, t in rows], np.float32),
+                               np.stack([ep.target[t] for ep, t in rows]))
 
     def reanalysed(self, message: Reanalysed) -> tuple[int, int]:
-        """Put the message's targets in place: (rows applied, rows whose episode has left the
-        window). A row must name a move of the episode and put no probability on an action
+        """Put the message's targets in place: (rows applied, rows not: their episode has
+        left the window, or their targets were searched with weights older than those in
+        place). A row must name a move of the episode and put no probability on an action
         invalid there, else ValueError (nothing of the message is applied)."""
         found = [(self._by_id.get(i), int(t), row) for row, (i, t) in enumerate(zip(message.episode_ids,
                                                                                   message.moves.tolist()))]
@@ -155,13 +163,14 @@ class MoveWindow:
                 continue
             if t >= entry.episode.moves:
                 raise ValueError(f"episode {entry.episode.id} has {entry.episode.moves} moves, not a move {t}")
-            if np.any(message.policies[row][~entry.episode.valid[t]] > 1e-6):
+            if mass_on_invalid(message.policies[row : row + 1], entry.episode.valid[t : t + 1]):
                 raise ValueError(f"probability on an invalid action of move {t} of {entry.episode.id}")
         applied = 0
         for entry, t, row in found:
-            if entry is not None:
+            if entry is not None and message.weights_version >= entry.versions[t]:
                 entry.policies[t] = message.policies[row]
                 entry.root_values[t] = message.root_values[row]
+                entry.versions[t] = message.weights_version
                 applied += 1
         return applied, len(found) - applied
 

@@ -107,6 +107,9 @@ class RunConfig:
             problems.append(f"--run {self.run!r} must match {NAME.pattern}")
         if not 0 < self.port < 65536:
             problems.append(f"--port must be in 1-65535, not {self.port}")
+        if self.reanalyse and self.schedule == "thesis":
+            problems.append("--reanalyse needs --schedule continuous: the thesis schedule trains on whole stored "
+                            "episodes, not on the replay's window where the new targets are put")
         if self.dashboard is not None:
             try:
                 check_address(self.dashboard)

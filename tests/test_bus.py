@@ -84,6 +84,7 @@ def _batch_messages() -> list[Any]:
 ROUND_TRIPS = [
     make_episode("actor-1", 1, moves=30),
     make_episode("actor-1", 2, moves=1, agent="dqn", terminal=False),
+    Episode(**{**make_episode("actor-1", 3, moves=4).__dict__, "seed": 2**64 - 1}),
     Ack("actor-1", ("actor-1.x.1", "actor-1.x.2"), "replay-0"),
     Weights(12, "0123abcd", (np.ones((3, 3, 8, 16), np.float32), np.zeros(16, np.float32), np.arange(3)),
             episodes=150, train_time=3600.5),

@@ -18,6 +18,7 @@ from tat.actor.reanalyse import Position, ReanalyseJobs, positions_of, rebuild
 from tat.actor.selfplay import BatchedSearch
 from tat.bus.schemas import Episode, StoredPositions, decode, encode
 from tat.replay.window import MoveWindow
+from tat.run import RunConfig, RunSettingsError
 
 
 def _played_episodes(address: tuple[str, int], k: int = 2) -> list[Episode]:
@@ -103,11 +104,21 @@ def test_reanalyse_options_are_checked() -> None:
     assert ActorConfig(games=16, reanalyse=0.25).reanalyse_slots == 4
     assert ActorConfig(games=2, reanalyse=0.1).reanalyse_slots == 1  # at least one slot when asked
     assert ActorConfig(games=16).reanalyse_slots == 0
-    for bad in (1.0, -0.1):
+    for games, bad in ((16, 1.0), (16, -0.1), (16, 0.97), (2, 0.75), (1, 0.1)):  # some games must play
         with pytest.raises(ValueError, match="--reanalyse"):
-            ActorConfig(reanalyse=bad)
+            ActorConfig(games=games, reanalyse=bad)
     with pytest.raises(ValueError, match="DQN"):
         ActorConfig(agent="dqn", reanalyse=0.5)
+    with pytest.raises(RunSettingsError, match="--schedule continuous"):
+        RunConfig(reanalyse=0.25, schedule="thesis")
+
+
+def test_a_malformed_call_is_refused_before_it_is_sent(server) -> None:
+    with TatLink(server.address) as link:
+        link.reset()
+        with pytest.raises(ValueError, match="9 bytes"):
+            link.send_call(b"\x60\xc0\x01")  # a seed cut short: its reply would never come
+        assert link.step(0).reward == 1.0  # nothing was sent: the link is still in step
 
 
 @pytest.mark.slow

@@ -146,6 +146,13 @@ def test_stored_positions_rebuild_from_their_episodes_and_reanalysed_targets_rep
     after = window.sample_positions(3000, last=100, rng=rng)
     kept = np.flatnonzero([(m == eps[2].maps[4]).all() for m in after.maps])
     assert len(kept) > 0 and np.all(after.root_values[kept] == 55.0)  # not 0.0: the refused rows left no trace
+    # targets searched with older weights than those in place are not applied
+    uniform = (eps[2].valid[4] / eps[2].valid[4].sum()).astype(np.float32)[None]
+    older = Reanalysed("x", 8, ("a.t.3",), np.array([4], np.int32), uniform, np.array([1.0], np.float32))
+    assert window.reanalysed(older) == (0, 1)
+    # a reply stays under its byte budget: each row carries the moves before it
+    few = window.stored_positions(200, last=100, rng=rng, max_bytes=3 * 256 + 40)
+    assert 1 <= len(few) <= 3 and int(few.moves.sum()) + 256 * len(few) <= 3 * 256 + 40
     empty = MoveWindow(capacity=10)
     empty.add(_seeded("b", 1, 5, None))
     with pytest.raises(LookupError, match="seeded"):

@@ -23,7 +23,7 @@ import socket
 import struct
 import time as _time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from types import TracebackType
 
 from tat.sim.protocol import (
@@ -46,14 +46,15 @@ from tat.sim.protocol import (
     message_length,
     rollout_input,
     seed_input,
-    SEED_INPUT_LEN,
+    split_inputs,
 )
 from tat.sim.launcher import ServerConfig, TatServer
 
 BUFFER_SIZE = 1 << 16
 MAX_PENDING = 4096
-"""Most unanswered inputs allowed: our input bytes must fit the socket buffers, or the server
-blocks writing replies we are not reading while we block writing inputs it is not reading."""
+"""Most unanswered inputs allowed: our input bytes (up to 9 an input, for seeds: 36 KiB) must
+fit the socket buffers, or the server blocks writing replies we are not reading while we
+block writing inputs it is not reading."""
 PIPELINE_CHUNK = 1024
 _TERMINATE_BYTES = bytes(range(INPUT_TERMINATE, INPUT_TERMINATE + 32))
 
@@ -366,18 +367,19 @@ class TatClient:
                 pass
 
 
-def _chunks(data: bytes) -> Iterable[bytes]:
+def _chunks(data: bytes) -> Iterator[bytes]:
     """`data` in pieces of about PIPELINE_CHUNK bytes, none cutting a seed input in two."""
-    openings = input_openings(data)
-    if len(openings) == len(data):
+    if len(input_openings(data)) == len(data):
         yield from (data[i : i + PIPELINE_CHUNK] for i in range(0, len(data), PIPELINE_CHUNK))
         return
-    start = i = 0
-    while i < len(data):
-        i += SEED_INPUT_LEN if data[i] >> CONTROL_SHIFT == Control.SEED else 1
-        if i - start >= PIPELINE_CHUNK or i >= len(data):
-            yield data[start:i]
-            start = i
+    piece = bytearray()
+    for one in split_inputs(data):
+        piece += one
+        if len(piece) >= PIPELINE_CHUNK:
+            yield bytes(piece)
+            piece.clear()
+    if piece:
+        yield bytes(piece)
 
 
 def step_all(clients: Sequence[TatClient], inputs: Iterable[int]) -> list[Observation]:

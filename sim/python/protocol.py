@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -189,31 +189,33 @@ def move_seed(episode_seed: int, move: int) -> int:
     return (episode_seed + move) % SEED_LIMIT
 
 
-def replay_inputs(episode_seed: int, actions: Sequence[int]) -> bytes:
-    """Reset, then each move after its seed: the inputs that replay a seeded episode
-    (replies: the reset's, then the seed's and the move's of each move)."""
-    return bytes((INPUT_RESET,)) + b"".join(seed_input(move_seed(episode_seed, t)) + bytes((int(a),))
-                                           for t, a in enumerate(actions))
+def replay_inputs(episode_seed: int, actions: Sequence[int], first: int = 0) -> bytes:
+    """The inputs that replay moves first, first + 1, ... of a seeded episode, whose
+    actions are `actions`, each after its seed; from move 0 a reset comes first. Replies:
+    (the reset's, then) the seed's and the move's of each move."""
+    moves = b"".join(seed_input(move_seed(episode_seed, first + i)) + bytes((int(a),)) for i, a in enumerate(actions))
+    return bytes((INPUT_RESET,)) + moves if first == 0 else moves
+
+
+def split_inputs(data: bytes) -> Iterator[bytes]:
+    """The inputs of `data`, one by one: each byte is one input but for a seed, whose
+    opening byte (control id 6, any low bits) and 8 payload bytes are one input whatever
+    the payload holds. A seed cut short raises ValueError: its reply would never come."""
+    i = 0
+    while i < len(data):
+        n = SEED_INPUT_LEN if data[i] >> CONTROL_SHIFT == Control.SEED else 1
+        if i + n > len(data):
+            raise ValueError(f"a seed input needs {SEED_INPUT_LEN} bytes, {len(data) - i} given")
+        yield data[i : i + n]
+        i += n
 
 
 def input_openings(data: bytes) -> bytes:
-    """The first byte of each input in `data`: every byte is an input but a seed's 8
-    payload bytes, which follow its opening byte and are not inputs whatever they hold.
-    So len(result) is the number of replies `data` asks for (a terminate's none). A seed
-    cut short raises ValueError: its reply would never come."""
+    """The first byte of each input of `data` (`split_inputs`): len(result) is the number
+    of replies `data` asks for (a terminate's none)."""
     if len(data) == len(data.translate(None, _SEED_OPENINGS)):
         return data  # no byte could open a seed: each byte is one input
-    openings = bytearray()
-    i = 0
-    while i < len(data):
-        openings.append(data[i])
-        if data[i] >> CONTROL_SHIFT == Control.SEED:
-            if i + SEED_INPUT_LEN > len(data):
-                raise ValueError(f"a seed input needs {SEED_INPUT_LEN} bytes, {len(data) - i} given")
-            i += SEED_INPUT_LEN
-        else:
-            i += 1
-    return bytes(openings)
+    return bytes(one[0] for one in split_inputs(data))
 
 
 # === First output ===================================================================
