@@ -154,8 +154,6 @@ class PositionFeed:
                  timeout: float = 5.0) -> None:
         self.session, self.keys, self.want = session, keys, want
         self.retry_s, self.timeout = retry_s, timeout
-        self.fetched = 0
-        self.failures = 0
         self._queue: deque[Position] = deque()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -190,7 +188,6 @@ class PositionFeed:
                                 timeout=self.timeout)
                 positions = positions_of(decode(payload, StoredPositions))
             except Exception as exc:  # the replay away, a bad reply, zenoh closing: retry, never die
-                self.failures += 1
                 quiet = isinstance(exc, BusError) and str(exc).startswith("empty:")
                 if not quiet and time.monotonic() - told > 60:
                     log.warning("no positions to reanalyse from the replay: %s", exc,
@@ -199,4 +196,3 @@ class PositionFeed:
                 self._stop.wait(self.retry_s)
                 continue
             self._queue.extend(positions)
-            self.fetched += len(positions)

@@ -127,6 +127,15 @@ def read_actions(f: Fields, name: str, n: int) -> np.ndarray:
     return a
 
 
+def read_ids(f: Fields, name: str, max_items: int) -> tuple[str, ...]:
+    """A list of at most `max_items` episode ids."""
+    ids = f.list(name, max_items)
+    for i in ids:
+        if not isinstance(i, str) or not EPISODE_ID.fullmatch(i):
+            raise f.fail("range", name, f"bad episode id {str(i)[:80]!r}")
+    return tuple(ids)
+
+
 def read_bounded(f: Fields, name: str, n: int, lo: float, hi: float, cols: int | None = None) -> np.ndarray:
     """float32 [n] or [n, cols] with every value finite and in [lo, hi]."""
     a = f.array(name, F32, (n,) if cols is None else (n, cols))
@@ -276,16 +285,6 @@ MAX_REANALYSE = 1024
 """Positions of one StoredPositionsRequest (and of one Reanalysed)."""
 
 
-def _read_ids(f: Fields, name: str, n: int | None = None) -> tuple[str, ...]:
-    ids = f.list(name, MAX_REANALYSE)
-    if n is not None and len(ids) != n:
-        raise f.fail("shape", name, f"{len(ids)} ids for {n} rows")
-    for i in ids:
-        if not isinstance(i, str) or not EPISODE_ID.fullmatch(i):
-            raise f.fail("range", name, f"bad episode id {str(i)[:80]!r}")
-    return tuple(ids)
-
-
 def _read_moves(f: Fields, n: int) -> np.ndarray:
     moves = f.array("moves", I32, (n,))
     if moves.size and not (moves.min() >= 0 and moves.max() < MAX_MOVES):
@@ -344,7 +343,7 @@ class StoredPositions(Message):
 
     @classmethod
     def read(cls, f: Fields) -> StoredPositions:
-        ids = _read_ids(f, "episode_ids")
+        ids = read_ids(f, "episode_ids", MAX_REANALYSE)
         n = len(ids)
         moves = _read_moves(f, n)
         seeds = f.list("seeds", MAX_REANALYSE)
@@ -385,7 +384,7 @@ class Reanalysed(Message):
     @classmethod
     def read(cls, f: Fields) -> Reanalysed:
         actor, version = f.str("actor", NAME), f.int("weights_version", 0, MAX_VERSION)
-        ids = _read_ids(f, "episode_ids")
+        ids = read_ids(f, "episode_ids", MAX_REANALYSE)
         n = len(ids)
         moves = _read_moves(f, n)
         policies = read_bounded(f, "policies", n, 0.0, 1.0 + POLICY_TOL, N_ACTIONS)
@@ -413,11 +412,7 @@ class Ack(Message):
     @classmethod
     def read(cls, f: Fields) -> Ack:
         actor = f.str("actor", NAME)
-        ids = f.list("episode_ids", MAX_ACK_IDS)
-        for i in ids:
-            if not isinstance(i, str) or not EPISODE_ID.fullmatch(i):
-                raise f.fail("range", "episode_ids", f"bad episode id {str(i)[:80]!r}")
-        return cls(actor, tuple(ids), f.str("replay", NAME))
+        return cls(actor, read_ids(f, "episode_ids", MAX_ACK_IDS), f.str("replay", NAME))
 
 
 @dataclass(frozen=True, eq=False)

@@ -94,8 +94,8 @@ class ReplayService:
 
     def _declare(self) -> list[Any]:
         k = self.keys
-        return [self.session.declare_subscriber(k.trajectories, self._on_sample),
-                self.session.declare_subscriber(k.reanalysed_all, self._on_reanalysed),
+        return [self.session.declare_subscriber(k.trajectories, self._on_put("episode")),
+                self.session.declare_subscriber(k.reanalysed_all, self._on_put("reanalysed")),
                 self.session.declare_queryable(k.replay_sample, self._on_query("sample")),
                 self.session.declare_queryable(k.replay_transitions, self._on_query("transitions")),
                 self.session.declare_queryable(k.replay_episodes, self._on_query("episodes")),
@@ -123,18 +123,15 @@ class ReplayService:
 
     # --- zenoh callbacks (zenoh's threads) ------------------------------------------
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        size = len(sample.payload)
-        if size > self.config.max_payload:  # do not even copy it
-            self._enqueue(("oversized", str(sample.key_expr), size))
-        else:
-            self._enqueue(("episode", str(sample.key_expr), payload_of(sample)))
-
-    def _on_reanalysed(self, sample: zenoh.Sample) -> None:
-        if len(sample.payload) <= self.config.max_payload:
-            self._enqueue(("reanalysed", str(sample.key_expr), payload_of(sample)))
-        else:
-            self._enqueue(("oversized", str(sample.key_expr), len(sample.payload)))
+    def _on_put(self, kind: str) -> Callable[[zenoh.Sample], None]:
+        """The subscriber callback of messages of `kind` (episode, reanalysed)."""
+        def on_sample(sample: zenoh.Sample) -> None:
+            size = len(sample.payload)
+            if size > self.config.max_payload:  # do not even copy it
+                self._enqueue(("oversized", str(sample.key_expr), size))
+            else:
+                self._enqueue((kind, str(sample.key_expr), payload_of(sample)))
+        return on_sample
 
     def _on_query(self, kind: str) -> Callable[[zenoh.Query], None]:
         return lambda q: self._enqueue(("query", kind, q))

@@ -142,30 +142,36 @@ def test_only_actors_publish_episodes_and_only_the_replay_acknowledges(router: i
         assert acks.payloads() == [b"ack 1"]
 
 
+def serve(session: zenoh.Session, key: str, payload: bytes) -> None:
+    """A queryable on `key` answering `payload`."""
+    def on_query(q: zenoh.Query) -> None:
+        with q:
+            q.reply(q.key_expr, payload)
+
+    session.declare_queryable(key, on_query)
+
+
+def ask(session: zenoh.Session, key: str) -> list[bytes]:
+    """The payloads of the successful replies to a get on `key`."""
+    return [r.ok.payload.to_bytes() for r in session.get(key, timeout=3.0) if r.ok]
+
+
 @pytest.mark.parametrize("key", [KEYS.replay_sample, KEYS.replay_returns])
 def test_replay_queries_answer_the_learner_and_not_an_actor(router: int, access: AccessFiles, key: str) -> None:
     with login(router, access.secret("replay")) as replay, \
             login(router, access.secret("learner")) as learner, \
             login(router, access.secret("observer")) as observer, \
             login(router, access.secret("actor")) as actor:
-        def on_query(q: zenoh.Query) -> None:
-            with q:
-                q.reply(q.key_expr, b"positions")
-
-        replay.declare_queryable(key, on_query)
+        serve(replay, key, b"positions")
         time.sleep(SETTLE_S)
-
-        def ask(session: zenoh.Session) -> list[bytes]:
-            return [r.ok.payload.to_bytes() for r in session.get(key, timeout=3.0) if r.ok]
-
-        assert ask(learner) == [b"positions"]
-        assert ask(actor) == []
+        assert ask(learner, key) == [b"positions"]
+        assert ask(actor, key) == []
         # the self-play returns are for a dashboard to read; samples only for the learner
-        assert ask(observer) == ([b"positions"] if key == KEYS.replay_returns else [])
+        assert ask(observer, key) == ([b"positions"] if key == KEYS.replay_returns else [])
         with login(router, access.secret("actor")) as forger:  # nor can an actor serve the replay's keys
             forger.declare_queryable(key, lambda q: q.reply(q.key_expr, b"forged"))
             time.sleep(SETTLE_S)
-            assert ask(learner) == [b"positions"]
+            assert ask(learner, key) == [b"positions"]
 
 
 def test_reanalyse_actors_ask_for_positions_and_only_they_send_targets(router: int, access: AccessFiles) -> None:
@@ -173,19 +179,11 @@ def test_reanalyse_actors_ask_for_positions_and_only_they_send_targets(router: i
             login(router, access.secret("actor")) as actor, \
             login(router, access.secret("learner")) as learner, \
             login(router, access.secret("evaluator")) as evaluator:
-        def on_query(q: zenoh.Query) -> None:
-            with q:
-                q.reply(q.key_expr, b"stored positions")
-
-        replay.declare_queryable(KEYS.replay_positions, on_query)
+        serve(replay, KEYS.replay_positions, b"stored positions")
         targets = Inbox(replay, KEYS.reanalysed_all)
         time.sleep(SETTLE_S)
-
-        def ask(session: zenoh.Session) -> list[bytes]:
-            return [r.ok.payload.to_bytes() for r in session.get(KEYS.replay_positions, timeout=3.0) if r.ok]
-
-        assert ask(actor) == [b"stored positions"]
-        assert ask(learner) == []
+        assert ask(actor, KEYS.replay_positions) == [b"stored positions"]
+        assert ask(learner, KEYS.replay_positions) == []
         for session in (learner, evaluator):
             put_reliable(session, KEYS.reanalysed("actor-0"), b"forged targets")
         put_reliable(actor, KEYS.reanalysed("actor-0"), b"targets 1")
