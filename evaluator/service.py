@@ -67,13 +67,10 @@ def play_greedy(inference: Inference, address: tuple[str, int], episodes: int,
         while active:
             valid = np.stack([state[i].valid for i in active])
             actions = greedy_actions(inference, to_batch([state[i] for i in active]), valid)
-            if seeds:  # every seed and move written before any reply is read, as step_all does
-                for i, a in zip(active, actions):
-                    clients[i].send(seed_input(move_seed(seeds[i], int(moves_of[i]))) + bytes((int(a),)))
-                replies = [clients[i].recv(2)[1] for i in active]
-                moves_of[active] += 1
-            else:
-                replies = step_all([clients[i] for i in active], actions)
+            calls = [seed_input(move_seed(seeds[i], int(moves_of[i]))) + bytes((int(a),)) for i, a in zip(active, actions)] \
+                if seeds else actions
+            replies = step_all([clients[i] for i in active], calls)
+            moves_of[active] += 1
             for i, a, o in zip(active, actions, replies):
                 if o.rejected:
                     raise RuntimeError(f"the server rejected action {a}, which its mask called valid")

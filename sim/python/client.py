@@ -382,10 +382,14 @@ def _chunks(data: bytes) -> Iterator[bytes]:
         yield bytes(piece)
 
 
-def step_all(clients: Sequence[TatClient], inputs: Iterable[int]) -> list[Observation]:
-    """One input to each of K clients, every one written before any reply is read (so the
-    server steps the other worlds while the first reply is awaited), and the K replies: one
-    lockstep round of K games (`tat eval`'s greedy episodes, DQN self-play)."""
+def step_all(clients: Sequence[TatClient], inputs: Iterable[int | bytes]) -> list[Observation]:
+    """One input (or call: inputs as bytes, a seed and a move say) to each of K clients,
+    every one written before any reply is read (so the server steps the other worlds while
+    the first reply is awaited), and the K replies to the last input of each: one lockstep
+    round of K games (`tat eval`'s greedy episodes, DQN self-play)."""
+    sent = []
     for client, value in zip(clients, inputs, strict=True):
-        client.send((int(value),))
-    return [client.recv(1)[0] for client in clients]
+        call = value if isinstance(value, bytes) else bytes((int(value),))
+        client.send(call)
+        sent.append(len(input_openings(call)))
+    return [client.recv(n)[-1] for client, n in zip(clients, sent)]
