@@ -134,8 +134,11 @@ class ActorConfig:
     """expi, expire (search) or dqn (ε-greedy on Q)."""
     games: int = 16
     """K: games played at once, one network call per round for all of them."""
-    nodes: int = SearchConfig.nodes_per_move
-    """M: decision nodes per move (§8.2.2)."""
+    nodes: int = 64
+    """M: decision nodes per move (§8.2.2; the thesis: 500). 64 with the Gumbel root by default:
+    on the 2-core AMD machine that pair took the network alone to 53.6 s over the second half of
+    30 training minutes, where M = 500 with UCT (the thesis's) reached 43.4/43.6 s in two runs,
+    UCT at 64 46.5 s and Gumbel at 500 40.5 s (docs/results.md, the ablations)."""
     rollout_weight: float = option(0.5, metavar="LAMBDA")
     """lambda: leaf value = (1 - lambda) x network + lambda x the return of a rollout tat-server
     plays from the leaf (0: the network alone, as the thesis). Half and half by default: on the
@@ -155,9 +158,10 @@ class ActorConfig:
     graph_search: bool = SearchConfig.graph
     """EXPI: share the decision node of a state reached by several paths (a transposition
     table; `SearchConfig.graph`) instead of the tree's copies."""
-    root_selection: str = option(SearchConfig.root_selection, choices=ROOTS)
-    """Root selection: uct (the thesis: UCT, Dirichlet noise, visit-count targets) or gumbel
-    (sequential halving over Gumbel-sampled actions, completed-q targets: Gumbel AlphaZero, ICLR 2022)."""
+    root_selection: str = option("gumbel", choices=ROOTS)
+    """Root selection: gumbel (sequential halving over Gumbel-sampled actions, completed-q
+    targets: Gumbel AlphaZero, ICLR 2022; the default, with --nodes 64) or uct (the thesis:
+    UCT, Dirichlet noise, visit-count targets)."""
     reanalyse: float = option(0.0, metavar="FRACTION")
     """MuZero Reanalyse: this share of the K games' slots search stored positions again with
     the newest weights instead of playing, and the replay trains on their new policy and value

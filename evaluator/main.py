@@ -94,10 +94,16 @@ def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) 
             raise SystemExit(f"tat eval --report: {exc}") from None
         try:
             records = results.records(run)
+            held = sorted({r.run for r in results.records()}) if not records else [run]
+            if len(held) == 1 and held[0] != run:  # a comparison's leg store holds one run, named after the leg
+                print(f"tat eval --report: {results.path} holds no run {run!r}; reporting its only run, "
+                      f"{held[0]!r}", file=sys.stderr)
+                records = results.records(held[0])
         finally:
             results.close()
         if not records:
-            raise SystemExit(f"tat eval --report: no evaluations of run {run!r} in {results.path}")
+            raise SystemExit(f"tat eval --report: no evaluations of run {run!r} in {results.path}"
+                             + (f" (it holds {', '.join(held)}: choose with --run)" if held else ""))
         if until_minutes is not None:
             records = [r for r in records if r.train_time <= until_minutes * 60.0]
             if not records:
@@ -147,7 +153,9 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
         sys.stdout = None  # nothing more to flush at exit
         return 0
     if plot is not None:
-        print(f"plot: {draw(runs, plot, title=f'run {run!r}: evaluation return per weights version', selfplay=games)}",
+        names = sorted({r.run for rs in runs.values() for r in rs})
+        title = f"run {names[0]!r}: " if len(names) == 1 else ""
+        print(f"plot: {draw(runs, plot, title=f'{title}evaluation return per weights version', selfplay=games)}",
               file=sys.stderr)
     return 0
 

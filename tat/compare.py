@@ -716,8 +716,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"comma-separated agents among {', '.join(AGENTS)} (default %(default)s)")
     p.add_argument("--seeds", type=int, default=CompareConfig.seeds, help="runs per agent, seeded 1..N (default %(default)s)")
     p.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS",
-                   help="an ablation: each agent also (or, given several times, only) with these `tat run` "
-                        "settings, e.g. --variant m16=\"--nodes 16\" --variant m500= (repeatable)")
+                   help="an ablation: each agent run with these `tat run` settings on top of the shared ones, "
+                        "one leg per variant (repeatable; base= is the shared settings alone), e.g. "
+                        "--variant m16=\"--nodes 16\" --variant base=")
     p.add_argument("--side-by-side", action="store_true",
                    help="run all legs at once, the actors split between them (default: one after the other)")
     p.add_argument("--dir", type=Path, default=CompareConfig.directory, dest="compare_dir",

@@ -261,7 +261,8 @@ def run_system(c: RunConfig, status_every_s: float = 10.0) -> int:
     with Supervisor(c.root / "logs") as sup:
         start_system(sup, c)
         session, monitor = open_monitor(c)
-        print(f"run {c.run!r}: {c.actors} actors x {c.games} games, {c.agent}, M = {c.nodes}, {c.schedule} schedule"
+        print(f"run {c.run!r}: {c.actors} actors x {c.games} games, {c.agent}, M = {c.nodes}"
+              + (f" ({c.root_selection} root)" if c.agent != "dqn" else "") + f", {c.schedule} schedule"
               + (f" (replay ratio {c.replay_ratio:g})" if c.schedule == "continuous" else "") + ", "
               f"{c.network} network; logs in {c.root / 'logs'}; Ctrl-C stops and checkpoints", flush=True)
         if c.dashboard:

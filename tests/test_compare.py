@@ -83,10 +83,10 @@ def test_variants_are_run_settings_with_a_name(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match=says):
             parse_variant(bad)
     c = CompareConfig(budget_s=60, agents=("expire",), directory=tmp_path, shared=RunConfig(dashboard=None),
-                      variants=(parse_variant("m16=--nodes 16"), parse_variant("m500=")))
-    assert [(leg.name, leg.label) for leg in c.legs] == [("expire-m16-s1", "expire m16"), ("expire-m500-s1", "expire m500")]
-    assert [c.leg_config(leg, None).nodes for leg in c.legs] == [16, 500]
-    assert c.to_dict()["variants"] == {"m16": {"nodes": 16}, "m500": {}}
+                      variants=(parse_variant("m16=--nodes 16"), parse_variant("base=")))
+    assert [(leg.name, leg.label) for leg in c.legs] == [("expire-m16-s1", "expire m16"), ("expire-base-s1", "expire base")]
+    assert [c.leg_config(leg, None).nodes for leg in c.legs] == [16, RunConfig().nodes]
+    assert c.to_dict()["variants"] == {"m16": {"nodes": 16}, "base": {}}
     with pytest.raises(RunSettingsError) as exc:
         CompareConfig(budget_s=60, agents=("expire",), shared=RunConfig(dashboard=None),
                       variants=(("M 16", ()), ("a", (("nodes", 0),)), ("a", ())))
@@ -103,10 +103,10 @@ def test_a_directory_with_another_comparison_is_refused(tmp_path: Path) -> None:
     assert check_resume(c) is False
     (tmp_path / SETTINGS_FILE).write_text(json.dumps(c.to_dict()))
     assert check_resume(c) is True
-    other = CompareConfig(budget_s=120, agents=("dqn",), directory=tmp_path, shared=RunConfig(nodes=64, dashboard=None))
+    other = CompareConfig(budget_s=120, agents=("dqn",), directory=tmp_path, shared=RunConfig(nodes=16, dashboard=None))
     with pytest.raises(RunSettingsError) as exc:
         check_resume(other)
-    assert "budget_s: it has 60" in str(exc.value) and "nodes: it has 500" in str(exc.value)
+    assert "budget_s: it has 60" in str(exc.value) and f"nodes: it has {RunConfig().nodes}" in str(exc.value)
     with_variants = CompareConfig(budget_s=60, agents=("dqn",), directory=tmp_path, shared=RunConfig(dashboard=None),
                                   variants=(parse_variant("m16=--nodes 16"),))
     with pytest.raises(RunSettingsError, match="variants: it has None"):

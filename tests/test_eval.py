@@ -178,3 +178,23 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
     missing = subprocess.run([sys.executable, "-m", "tat.cli", "eval", "--report", "--store", str(tmp_path / "none")],
                              capture_output=True, text=True, timeout=30)
     assert missing.returncode == 1 and "no evaluation results" in missing.stderr
+
+
+def test_a_store_of_one_other_run_is_reported_by_that_run(tmp_path: Path) -> None:
+    """A comparison's leg stores each hold one run named after the leg: several of them (and a
+    `tat run` store of run default) report side by side without --run; a store of several runs
+    without the asked one is refused with the runs it holds."""
+    for folder, runs in (("leg", ("expire-m64-s1",)), ("run", ("default",)), ("many", ("a", "b"))):
+        store = ResultStore(tmp_path / folder / "eval")
+        for run in runs:
+            _curve(store, run, [25.0, 30.0])
+        store.close()
+    cli = [sys.executable, "-m", "tat.cli", "eval", "--report", "--json", "--store"]
+    both = subprocess.run([*cli, str(tmp_path / "run" / "eval"), str(tmp_path / "leg" / "eval")],
+                          capture_output=True, text=True, timeout=60)
+    assert both.returncode == 0, both.stderr
+    assert [s["label"] for s in json.loads(both.stdout)["stores"]] == ["run", "leg"]
+    assert [r["run"] for r in json.loads(both.stdout)["stores"][1]["records"]] == ["expire-m64-s1"] * 2
+    assert "holds no run 'default'; reporting its only run, 'expire-m64-s1'" in both.stderr
+    many = subprocess.run([*cli, str(tmp_path / "many" / "eval")], capture_output=True, text=True, timeout=60)
+    assert many.returncode != 0 and "(it holds a, b: choose with --run)" in many.stderr

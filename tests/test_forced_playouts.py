@@ -154,5 +154,5 @@ def test_the_option_is_checked() -> None:
             ActorConfig(forced_playouts=bad)
     with pytest.raises(ValueError, match="--forced-playouts is for the UCT root"):
         ActorConfig(forced_playouts=K, root_selection="gumbel")
-    assert ActorConfig(forced_playouts=K).search_config().forced_playouts == K
+    assert ActorConfig(forced_playouts=K, root_selection="uct").search_config().forced_playouts == K
     assert expi().forced_playouts == 0.0  # off by default: the thesis's search

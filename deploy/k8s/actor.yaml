@@ -44,13 +44,13 @@ spec:
             - name: TAT_GAMES
               value: "16"
             - name: TAT_NODES
-              value: "500"
+              value: "64"
             - name: TAT_ROLLOUT_WEIGHT
               value: "0.5"
             - name: TAT_ROLLOUT_POLICY
               value: "0"
             - name: TAT_ROOT_SELECTION
-              value: "uct"
+              value: "gumbel"
             - name: TAT_FAST_FRACTION
               value: "0.0"
             - name: TAT_FAST_NODES
