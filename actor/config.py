@@ -152,9 +152,9 @@ class ActorConfig:
     fast_nodes: int = option(SearchConfig.fast_nodes, metavar="N")
     """Simulations of a fast move."""
     forced_playouts: float = option(SearchConfig.forced_playouts, metavar="K")
-    """KataGo's forced playouts with policy target pruning: a root action gets at least
-    sqrt(K x prior x visits) visits, and the policy target drops the forced ones it did not
-    earn (0: off, as the thesis; KataGo uses 2)."""
+    """KataGo's forced playouts with policy target pruning, for the UCT root (--root-selection
+    uct): a root action gets at least sqrt(K x prior x visits) visits, and the policy target
+    drops the forced ones it did not earn (0: off, as the thesis; KataGo uses 2)."""
     graph_search: bool = SearchConfig.graph
     """EXPI: share the decision node of a state reached by several paths (a transposition
     table; `SearchConfig.graph`) instead of the tree's copies."""

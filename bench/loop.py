@@ -55,6 +55,10 @@ class LoopBenchConfig:
     other and a window measured at every N; then they are stopped (but the last phase's run
     on for the weights latency). M = 500 is the thesis's; --tf-threads 0 (TensorFlow's
     default, a thread per core) is there to show what the actor's default of 1 gains."""
+    root_selection: str = "uct"
+    """The actors' root selection: the thesis's UCT, which the loop tables of docs/benchmarks.md
+    were measured with (the default run's Gumbel root costs 1.6 times UCT's per episode at the
+    same M: docs/results.md)."""
     warmup_s: float = 15.0
     """Seconds after an actor's first move before its window opens (the first move builds
     fresh trees of M simulations; the compiled network's buckets get traced)."""
@@ -133,7 +137,8 @@ class Bench:
 
     def start_actor(self, name: str, m: int, threads: int) -> Any:
         child = self.sup.start(name, "actor", "--agent", self.cfg.agent, "--id", name, "--games", str(self.cfg.games),
-                               "--nodes", str(m), "--tf-threads", str(threads),
+                               "--nodes", str(m), "--root-selection", self.cfg.root_selection,
+                               "--tf-threads", str(threads),
                                "--spool", str(self.root / "spool"), "--heartbeat", str(self.cfg.heartbeat_s),
                                "--seed", str(self.cfg.seed + len(self.sup.children)), *self.bus)
         beats = self.beats
@@ -269,7 +274,8 @@ def loop_markdown(cfg: LoopBenchConfig | None = None) -> str:
         f"Command: `tat bench --only loop` (part of `make bench`; {r['seconds'] / 60:.1f} min). "
         f"Machine: {machine_description()}. Every component is a `tat` process on loopback through one zenoh "
         "router, as `tat run` starts them: the replay (SQLite, fsync per transaction), a learner, and the "
-        f"actors, each with its own tat-server. Actors: {cfg.agent.upper()}, ResNet-20, K = {cfg.games} games each, the "
+        f"actors, each with its own tat-server. Actors: {cfg.agent.upper()} with the "
+        f"{cfg.root_selection.upper()} root, ResNet-20, K = {cfg.games} games each, the "
         "untrained version-0 network (the learner only publishes v0 while throughput is measured), episodes "
         f"cut at 1000 s. Each N = 2 row adds a second actor to the running first one; a window opens "
         f"{cfg.warmup_s:.0f} s after the newest actor's first move and lasts {windows}. The machine has "

@@ -357,7 +357,8 @@ class StoredPositions(Message):
 
 @dataclass(frozen=True, eq=False)
 class Reanalysed(Message):
-    """New targets of stored positions: the search's visit counts (p_t) and root value from
+    """New targets of stored positions: the search's policy target (p_t: the visit counts, or the
+    Gumbel root's completed-q policy) and root value from
     a search again with weights `weights_version`; the replay puts them in place of the
     targets the episode was stored with (kept in memory: a restart trains on the stored ones
     until positions are searched again)."""

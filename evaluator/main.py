@@ -14,7 +14,7 @@ from tat.actor.config import ActorConfig
 from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 from tat.bus.options import add_options, values
 from tat.bus.schemas import SchemaError
-from tat.bus.session import add_session_args, config_from_args, open_session
+from tat.bus.session import DEFAULT_RUN, add_session_args, config_from_args, open_session
 from tat.evaluator.config import EvalConfig
 from tat.dashboard.evals import ci95
 from tat.evaluator.curve import format_summary, selfplay_returns, summarise
@@ -46,7 +46,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                           "on tat/<run>/eval/<version> and store it under --store.")
     p.add_argument("--report", action="store_true",
                    help="print the stored results of --run as a table with a summary and exit; with several "
-                        "--store, one block per store (labelled by the store's parent folder, e.g. runs/A/eval -> A)")
+                        "--store, one block per store (labelled by the store's parent folder, e.g. runs/A/eval -> A); "
+                        "without --run, a store that holds one other run (a `tat compare` leg's) reports that one")
     p.add_argument("--store", type=Path, nargs="+", default=[d.store], metavar="DIR",
                    help=f"directory of the results database (default {d.store}); --report takes several")
     p.add_argument("--weights", default=None, metavar="best|VERSION|FILE",
@@ -84,7 +85,9 @@ def store_label(store: Path) -> str:
 
 
 def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) -> dict[str, list[EvalRecord]]:
-    """label -> records of `run` in each store; SystemExit with one line if one has none."""
+    """label -> records of `run` in each store; SystemExit with one line if one has none. With the
+    default run name, a store holding exactly one other run (a comparison's leg store, whose run
+    is named after the leg) reports that run instead, saying so on stderr."""
 
     runs: dict[str, list[EvalRecord]] = {}
     for store in stores:
@@ -93,12 +96,12 @@ def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) 
         except FileNotFoundError as exc:
             raise SystemExit(f"tat eval --report: {exc}") from None
         try:
-            records = results.records(run)
-            held = sorted({r.run for r in results.records()}) if not records else [run]
-            if len(held) == 1 and held[0] != run:  # a comparison's leg store holds one run, named after the leg
+            reported, records = run, results.records(run)
+            held = results.runs() if not records else [run]
+            if not records and run == DEFAULT_RUN and len(held) == 1:
+                reported, records = held[0], results.records(held[0])
                 print(f"tat eval --report: {results.path} holds no run {run!r}; reporting its only run, "
-                      f"{held[0]!r}", file=sys.stderr)
-                records = results.records(held[0])
+                      f"{reported!r}", file=sys.stderr)
         finally:
             results.close()
         if not records:
@@ -107,7 +110,7 @@ def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) 
         if until_minutes is not None:
             records = [r for r in records if r.train_time <= until_minutes * 60.0]
             if not records:
-                raise SystemExit(f"tat eval --report: no evaluation of run {run!r} in {results.path} within "
+                raise SystemExit(f"tat eval --report: no evaluation of run {reported!r} in {results.path} within "
                                  f"{until_minutes:g} training minutes")
         label = store_label(store)
         runs[label if label not in runs else str(store)] = records
@@ -130,7 +133,7 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
             raise SystemExit("tat eval --report --selfplay: no store has a replay beside it (<store>/../replay)")
     try:
         if as_json:
-            doc = {"run": run, "stores": [{"label": label, "summary": summarise(rs).to_dict(),
+            doc = {"run": run, "stores": [{"label": label, "run": rs[0].run, "summary": summarise(rs).to_dict(),
                                            "records": [dataclasses.asdict(r) for r in rs],
                                            **({"selfplay": [dataclasses.asdict(g) for g in games[label].values()]}
                                               if label in games else {})}

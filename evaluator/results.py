@@ -82,6 +82,10 @@ class ResultStore:
         rows = self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM evals {where} ORDER BY run, version", params)
         return [EvalRecord(*row) for row in rows]
 
+    def runs(self) -> list[str]:
+        """The names of the runs this store holds, sorted."""
+        return [row[0] for row in self.db.execute("SELECT DISTINCT run FROM evals ORDER BY run")]
+
     def close(self) -> None:
         self.db.close()
 

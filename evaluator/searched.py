@@ -9,7 +9,8 @@ whatever the search drew before it. The worlds part only as the two agents act
 differently, which is what a comparison on common seeds means here. The search is the actor's
 (`tat.actor.selfplay.BatchedSearch`, one batched network call per round for the N games),
 with the root's Dirichlet noise off and every move searched fully: the agent at its best,
-not at its most exploratory.
+not at its most exploratory. The Gumbel root (the default) keeps its Gumbel sample: it picks
+the actions sequential halving considers, so it is part of that search, not noise added to it.
 """
 from __future__ import annotations
 

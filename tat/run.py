@@ -431,6 +431,12 @@ class RunSettingsError(ValueError):
     """A resume that contradicts the run's saved settings, or a setting that cannot work."""
 
 
+BEFORE_THE_SETTING = {"root_selection": "uct"}
+"""What a run made before a setting existed used instead, where that is not the setting's
+default now (run.json and compare.json of older runs lack the key): the Gumbel root became the
+default after its option was added."""
+
+
 def load_saved(root: Path) -> RunConfig | None:
     """The settings a run was started with (its run.json), or None for a new run."""
     path = root / RUN_FILE
@@ -439,7 +445,7 @@ def load_saved(root: Path) -> RunConfig | None:
     try:
         doc = json.loads(path.read_text())
         known = {f.name for f in fields(RunConfig)}
-        doc = {k: v for k, v in doc.items() if k in known}
+        doc = {k: v for k, v in {**BEFORE_THE_SETTING, **doc}.items() if k in known}
         if doc.get("directory") is not None:
             doc["directory"] = Path(doc["directory"])
         return RunConfig(**doc)

@@ -118,15 +118,26 @@ def test_a_directory_with_another_comparison_is_refused(tmp_path: Path) -> None:
     del older["shared"]["value_mix"]  # a comparison started before --value-mix existed
     (tmp_path / SETTINGS_FILE).write_text(json.dumps(older))
     assert check_resume(c) is True
+    del older["shared"]["root_selection"]  # and before --root-selection: its search was UCT's
+    (tmp_path / SETTINGS_FILE).write_text(json.dumps(older))
+    with pytest.raises(RunSettingsError, match="root_selection: it has 'uct', this command asks for 'gumbel'"):
+        check_resume(c)
+    uct = CompareConfig(budget_s=60, agents=("dqn",), directory=tmp_path,
+                        shared=RunConfig(root_selection="uct", dashboard=None))
+    assert check_resume(uct) is True
 
 
 def test_a_saved_comparison_reads_back_as_it_was_asked(tmp_path: Path) -> None:
     c = CompareConfig(budget_s=90, agents=("expi", "expire"), seeds=2, side_by_side=True, directory=tmp_path,
                       shared=RunConfig(nodes=64, games=4, dashboard=None),
-                      variants=(parse_variant("g=--root-selection gumbel"), parse_variant("base=")))
+                      variants=(parse_variant("u=--root-selection uct"), parse_variant("base=")))
     (tmp_path / SETTINGS_FILE).write_text(json.dumps(c.to_dict()))
     back = saved_config(tmp_path)
     assert back.to_dict() == c.to_dict() and [leg.name for leg in back.legs] == [leg.name for leg in c.legs]
+    older = c.to_dict()
+    del older["shared"]["root_selection"]  # one started before --root-selection existed searched with UCT
+    (tmp_path / SETTINGS_FILE).write_text(json.dumps(older))
+    assert saved_config(tmp_path).shared.root_selection == "uct"
     with pytest.raises(RunSettingsError, match="no comparison"):
         saved_config(tmp_path / "elsewhere")
 
@@ -312,7 +323,8 @@ def test_compare_two_agents_one_after_the_other(tmp_path: Path) -> None:
 @pytest.mark.timeout(420)
 def test_compare_variants_side_by_side_stopped_and_resumed(tmp_path: Path) -> None:
     directory = tmp_path / "cmp"
-    command = tat("compare", "--budget", "60s", "--agents", "expire", "--variant", "m4=--nodes 4", "--variant", "m8=",
+    command = tat("compare", "--budget", "60s", "--agents", "expire", "--variant", "m4=--nodes 4 --root-selection uct",
+                  "--variant", "m8=",
                   "--side-by-side", "--actors", "2", *TINY, "--dir", str(directory), "--port", str(free_port()),
                   "--dashboard", "off")
     names = ("expire-m4-s1", "expire-m8-s1")
@@ -341,4 +353,5 @@ def test_compare_variants_side_by_side_stopped_and_resumed(tmp_path: Path) -> No
         versions = [e["version"] for e in leg["evaluations"]]
         assert versions == sorted(set(versions)) and versions[-1] >= before[leg["run"]]
     settings = {name: json.loads((directory / name / "run.json").read_text()) for name in names}
-    assert [(s["nodes"], s["actors"], s["agent"]) for s in settings.values()] == [(4, 1, "expire"), (8, 1, "expire")]
+    assert [(s["nodes"], s["actors"], s["agent"], s["root_selection"]) for s in settings.values()] == [
+        (4, 1, "expire", "uct"), (8, 1, "expire", "gumbel")]  # the thesis's root and the default's

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -182,19 +183,30 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
 
 def test_a_store_of_one_other_run_is_reported_by_that_run(tmp_path: Path) -> None:
     """A comparison's leg stores each hold one run named after the leg: several of them (and a
-    `tat run` store of run default) report side by side without --run; a store of several runs
-    without the asked one is refused with the runs it holds."""
+    `tat run` store of run default) report side by side without --run; a run named with --run
+    is that run or an error, as is a store of several runs without the asked one, both listing
+    the runs the store holds."""
     for folder, runs in (("leg", ("expire-m64-s1",)), ("run", ("default",)), ("many", ("a", "b"))):
         store = ResultStore(tmp_path / folder / "eval")
         for run in runs:
             _curve(store, run, [25.0, 30.0])
         store.close()
-    cli = [sys.executable, "-m", "tat.cli", "eval", "--report", "--json", "--store"]
-    both = subprocess.run([*cli, str(tmp_path / "run" / "eval"), str(tmp_path / "leg" / "eval")],
-                          capture_output=True, text=True, timeout=60)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TAT_")}  # --run's default, not a TAT_RUN
+
+    def report(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "tat.cli", "eval", "--report", "--json", *args],
+                              capture_output=True, text=True, timeout=60, env=env)
+    leg, run, many = (str(tmp_path / folder / "eval") for folder in ("leg", "run", "many"))
+    both = report("--store", run, leg)
     assert both.returncode == 0, both.stderr
-    assert [s["label"] for s in json.loads(both.stdout)["stores"]] == ["run", "leg"]
-    assert [r["run"] for r in json.loads(both.stdout)["stores"][1]["records"]] == ["expire-m64-s1"] * 2
+    stores = json.loads(both.stdout)["stores"]
+    assert [(s["label"], s["run"]) for s in stores] == [("run", "default"), ("leg", "expire-m64-s1")]
+    assert [r["run"] for r in stores[1]["records"]] == ["expire-m64-s1"] * 2
     assert "holds no run 'default'; reporting its only run, 'expire-m64-s1'" in both.stderr
-    many = subprocess.run([*cli, str(tmp_path / "many" / "eval")], capture_output=True, text=True, timeout=60)
-    assert many.returncode != 0 and "(it holds a, b: choose with --run)" in many.stderr
+    early = report("--store", leg, "--until", "-1")
+    assert early.returncode != 0 and "no evaluation of run 'expire-m64-s1'" in early.stderr
+    named = report("--store", leg, "--run", "expire-m16-s1")
+    assert named.returncode != 0 and "(it holds expire-m64-s1: choose with --run)" in named.stderr
+    assert report("--store", leg, "--run", "expire-m64-s1").returncode == 0
+    several = report("--store", many)
+    assert several.returncode != 0 and "(it holds a, b: choose with --run)" in several.stderr

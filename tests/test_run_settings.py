@@ -29,6 +29,24 @@ def test_a_run_resumes_with_its_saved_settings(tmp_path: Path) -> None:
     assert more.actors == 3 and more.nodes == 40 and more.network == "tiny"
 
 
+def test_a_run_from_before_a_setting_resumes_as_it_was_made(tmp_path: Path) -> None:
+    """A run.json written before --root-selection existed (the search was UCT's then) resumes
+    with the UCT root, not today's default, and a compare.json of that time is the same
+    comparison; with the key, the saved value counts."""
+    d = tmp_path / "old"
+    save_settings(_resolve("--dir", str(d), "--nodes", "500")[0])
+    doc = json.loads((d / RUN_FILE).read_text())
+    assert doc.pop("root_selection") == RunConfig().root_selection == "gumbel"
+    (d / RUN_FILE).write_text(json.dumps(doc))
+    old, resumed = _resolve("--dir", str(d))
+    assert resumed and (old.root_selection, old.nodes) == ("uct", 500)
+    with pytest.raises(RunSettingsError, match="started with --root-selection uct"):
+        _resolve("--dir", str(d), "--root-selection", "gumbel")
+    doc["root_selection"] = "gumbel"
+    (d / RUN_FILE).write_text(json.dumps(doc))
+    assert _resolve("--dir", str(d))[0].root_selection == "gumbel"
+
+
 def test_a_resume_keeps_the_runs_own_port_and_dashboard(tmp_path: Path) -> None:
     d = tmp_path / "elsewhere"
     save_settings(_resolve("--dir", str(d), "--port", "7500", "--dashboard", "127.0.0.1:8090")[0])
