@@ -2,7 +2,8 @@
 
 Policy/value: MSE of the value head against value_target(return-to-go) plus the categorical
 cross-entropy -sum_a p(a) log q(a) of the search's policy target p (the MCTS visit
-distribution; with the Gumbel root, its completed-q policy) against the network's policy q, softmaxed over the valid actions only; equally weighted (§8.1), Adam.
+distribution; with the Gumbel root, its completed-q policy) against the network's policy q,
+softmaxed over the valid actions only; equally weighted (§8.1), Adam.
 
 DQN: the candidate's Q(s, a) regresses by MSE on r + max_{a' valid in s'} Q_target(s', a'),
 with the bootstrap 0 when s' is terminal (equation 4.5) and no discount (gamma = 1: the
