@@ -97,8 +97,8 @@ def load_runs(stores: list[Path], run: str, until_minutes: float | None = None) 
             raise SystemExit(f"tat eval --report: {exc}") from None
         try:
             reported, records = run, results.records(run)
-            held = results.runs() if not records else [run]
-            if not records and run == DEFAULT_RUN and len(held) == 1:
+            held = [] if records else results.runs()
+            if len(held) == 1 and run == DEFAULT_RUN:
                 reported, records = held[0], results.records(held[0])
                 print(f"tat eval --report: {results.path} holds no run {run!r}; reporting its only run, "
                       f"{reported!r}", file=sys.stderr)

@@ -54,8 +54,8 @@ from tat.evaluator.main import SEARCH_OPTIONS
 from tat.evaluator.results import EvalRecord, ResultStore
 from tat.learner.checkpoint import published_version
 from tat.machine import cpu_model
-from tat.run import (BEFORE_THE_SETTING, RUN_FILE, RunConfig, RunSettingsError, add_run_args, dashboard_url, given, save_settings,
-                     service_config, start_router, start_services)
+from tat.run import (RUN_FILE, RunConfig, RunSettingsError, add_run_args, as_made, dashboard_url, given,
+                     save_settings, service_config, start_router, start_services)
 from tat.supervise import Child, GiveUp, Keeper, Supervisor
 
 SETTINGS_FILE = "compare.json"
@@ -225,10 +225,9 @@ def check_resume(config: CompareConfig) -> bool:
     if saved is None:
         return False
     mine = json.loads(json.dumps(config.to_dict()))  # the types JSON gives back
-    # A setting added since the comparison was started had its default then, or what the run did without it.
-    then = {name: BEFORE_THE_SETTING.get(name, getattr(RunConfig(), name)) for name in SHARED_FLAGS if name != "actors"}
-    defaults = json.loads(json.dumps(then))
-    theirs_shared = {**defaults, **(saved.get("shared") or {})}
+    # A setting added since the comparison was started had its default then (or what the run did without it).
+    defaults = json.loads(json.dumps({name: getattr(RunConfig(), name) for name in SHARED_FLAGS if name != "actors"}))
+    theirs_shared = {**defaults, **as_made(saved.get("shared") or {})}
     ours_shared = mine.pop("shared")
     saved = {k: v for k, v in saved.items() if k != "shared"}
     clash = {k: (saved.get(k), mine.get(k)) for k in sorted(set(saved) | set(mine)) if saved.get(k) != mine.get(k)}
@@ -753,7 +752,7 @@ def saved_config(directory: Path) -> CompareConfig:
     if doc is None:
         raise RunSettingsError(f"no comparison in {directory} (no {SETTINGS_FILE})")
     try:
-        shared = replace(RunConfig(dashboard=None), **{**BEFORE_THE_SETTING, **doc["shared"]})
+        shared = replace(RunConfig(dashboard=None), **as_made(doc["shared"]))
         variants = tuple((name, tuple(sorted(settings.items()))) for name, settings in doc.get("variants", {}).items())
         return CompareConfig(budget_s=float(doc["budget_s"]), agents=tuple(doc["agents"]), seeds=int(doc["seeds"]),
                              side_by_side=bool(doc["side_by_side"]), shared=shared, directory=directory,

@@ -437,6 +437,12 @@ default now (run.json and compare.json of older runs lack the key): the Gumbel r
 default after its option was added."""
 
 
+def as_made(saved: dict[str, Any]) -> dict[str, Any]:
+    """Saved settings (a run.json, a compare.json's shared ones) completed with what the run did
+    for the settings that did not exist when it was saved and whose default has changed since."""
+    return {**BEFORE_THE_SETTING, **saved}
+
+
 def load_saved(root: Path) -> RunConfig | None:
     """The settings a run was started with (its run.json), or None for a new run."""
     path = root / RUN_FILE
@@ -445,7 +451,7 @@ def load_saved(root: Path) -> RunConfig | None:
     try:
         doc = json.loads(path.read_text())
         known = {f.name for f in fields(RunConfig)}
-        doc = {k: v for k, v in {**BEFORE_THE_SETTING, **doc}.items() if k in known}
+        doc = {k: v for k, v in as_made(doc).items() if k in known}
         if doc.get("directory") is not None:
             doc["directory"] = Path(doc["directory"])
         return RunConfig(**doc)
