@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast test-compose lint typecheck lock smoke chaos bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast test-compose lint typecheck lock smoke chaos fuzz bench run clean
 
 all: sim venv
 
@@ -18,11 +18,12 @@ venv: $(STAMP)
 
 # The locked tree, every file checked against its hash, then the project itself on top. An
 # existing venv keeps its Python (`make clean` first to change it).
-$(STAMP): pyproject.toml requirements-test.lock
+$(STAMP): pyproject.toml requirements-test.lock requirements-fuzz.lock
 	@if [ -x $(BIN)/python ]; then echo "python: reusing $(VENV) ($$($(BIN)/python --version))"; else \
 	  $(MAKE) --no-print-directory new-venv; fi
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet --require-hashes -r requirements-test.lock
+	$(BIN)/pip install --quiet --require-hashes -r requirements-fuzz.lock
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation --editable .
 	touch $(STAMP)
 
@@ -46,7 +47,7 @@ sim:
 # Debian packages some tests drive (docker-compose validates docker-compose.yml, tmux runs
 # `tat play`, headless chromium loads the learner's dashboard). Installs only what is
 # missing, only as root with apt; otherwise a note, and those tests skip.
-SYSTEM_DEPS := docker-compose tmux chromium
+SYSTEM_DEPS := docker-compose tmux chromium clang
 
 deps-system:
 	@missing=""; for p in $(SYSTEM_DEPS); do command -v $$p >/dev/null || missing="$$missing $$p"; done; \
@@ -74,6 +75,7 @@ typecheck: venv
 
 test-c:
 	$(MAKE) -C sim test
+	$(MAKE) -C sim fuzz
 
 test-py: sim venv
 	$(BIN)/pytest
@@ -96,6 +98,15 @@ test-compose: venv
 # about 13 minutes. `make test` runs a short version (tests/test_chaos.py).
 chaos: sim venv
 	$(BIN)/tat chaos --faults 14 --duration 600 --seed 1
+
+# The fuzzers for an hour each (tests/fuzz/README.md): the Python decoders (Atheris), then the
+# C session (libFuzzer); new inputs go to build/fuzz-found, crashes to build/fuzz-crashes.
+FUZZ_SECONDS ?= 3600
+fuzz: sim venv
+	@mkdir -p build/fuzz-found build/fuzz-crashes
+	$(BIN)/python tests/fuzz/decoders.py -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048 -timeout=20 \
+	  -artifact_prefix=build/fuzz-crashes/ build/fuzz-found tests/fuzz/corpus/decoders
+	$(MAKE) -C sim fuzz-long
 
 bench: sim venv
 	$(MAKE) -C sim bench

@@ -7,6 +7,10 @@
 # Settings reach the services as TAT_<FLAG> variables, the same names as the `tat` flags
 # (--connect -> TAT_CONNECT). Host-side knobs that are no flag (where to publish ports) have
 # no TAT_ prefix: ROUTER_PUBLISH, ROUTER_PORT, DASHBOARD_PUBLISH, DASHBOARD_PORT. See deploy/README.md.
+#
+# The learner signs its weights and every consumer checks them (deploy/README.md, "Signed
+# weights"): `keys` makes the key pair once, into the volume signing-key (the private key,
+# mounted by the learner alone) and weights-key (the public key, mounted by the consumers).
 
 x-service: &service
   image: ${TAT_IMAGE:-tat:0.1.0}
@@ -29,6 +33,16 @@ x-bus: &bus
   TAT_RUN: ${TAT_RUN:-default}
 
 services:
+  # Runs once per `up` and exits 0: the key pair made at the first, kept after.
+  keys:
+    <<: *service
+    command: ["keys", "init", "/data/signing", "--public-dir", "/data/weights-key"]
+    volumes:
+      - signing-key:/data/signing
+      - weights-key:/data/weights-key
+    # A one-shot: its dependents wait for it to complete (service_completed_successfully).
+    restart: on-failure
+
   router:
     <<: *service
     command: ["router", "--listen", "tcp/0.0.0.0:7447"]
@@ -50,9 +64,13 @@ services:
     environment:
       <<: *bus
       TAT_STORE: /data/replay
+      # The actors' episode cut: longer episodes are refused.
+      TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
+      TAT_WEIGHTS_KEY: /data/weights-key/weights.pub
       TAT_ALIVE_FILE: /tmp/tat-alive
     volumes:
       - replay:/data/replay
+      - weights-key:/data/weights-key:ro
     healthcheck:
       test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
@@ -63,6 +81,8 @@ services:
     depends_on:
       router:
         condition: service_healthy
+      keys:
+        condition: service_completed_successfully
 
   learner:
     <<: *service
@@ -82,9 +102,11 @@ services:
       TAT_CHECKPOINT_DIR: /data/checkpoints
       TAT_LOG_DIR: /data/logs
       TAT_DASHBOARD: 0.0.0.0:8080
+      TAT_SIGNING_KEY: /data/signing/weights.key
     volumes:
       - checkpoints:/data/checkpoints
       - logs:/data/logs
+      - signing-key:/data/signing:ro
     # The dashboard: http://127.0.0.1:8080 on the Docker host (DASHBOARD_PUBLISH=0.0.0.0 to share).
     ports:
       - "${DASHBOARD_PUBLISH:-127.0.0.1}:${DASHBOARD_PORT:-8080}:8080"
@@ -104,6 +126,8 @@ services:
         condition: service_healthy
       replay:
         condition: service_started
+      keys:
+        condition: service_completed_successfully
 
   evaluator:
     <<: *service
@@ -116,8 +140,10 @@ services:
       TAT_ALIVE_FILE: /tmp/tat-alive
       # The evaluations and the kept weights (best and every 10th) outlive the container.
       TAT_STORE: /data/eval
+      TAT_WEIGHTS_KEY: /data/weights-key/weights.pub
     volumes:
       - eval:/data/eval
+      - weights-key:/data/weights-key:ro
     healthcheck:
       test: ["CMD", "tat-healthcheck", "alive", "/tmp/tat-alive", "120"]
       interval: 30s
@@ -132,6 +158,8 @@ services:
         condition: service_healthy
       learner:
         condition: service_started
+      keys:
+        condition: service_completed_successfully
 
   # Scales with `--scale actor=N`: no container_name, no host ports, no hostname and no
   # TAT_ID, so replicas never collide; each takes the id of a free spool folder (or a new one
@@ -157,8 +185,10 @@ services:
       # One volume for every replica: each holds a folder of its own (flock-ed while it runs),
       # and a recreated container takes over a free one, its id and its unacknowledged episodes.
       TAT_SPOOL: /data/spool
+      TAT_WEIGHTS_KEY: /data/weights-key/weights.pub
     volumes:
       - spool:/data/spool
+      - weights-key:/data/weights-key:ro
     # An actor stops between rounds and keeps what is unacknowledged in its spool; this is
     # time for TensorFlow and its tat-server to go before compose kills it.
     stop_grace_period: 30s
@@ -174,6 +204,8 @@ services:
         condition: service_healthy
       learner:
         condition: service_started
+      keys:
+        condition: service_completed_successfully
 
 volumes:
   replay:
@@ -181,3 +213,5 @@ volumes:
   logs:
   spool:
   eval:
+  signing-key:
+  weights-key:

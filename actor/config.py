@@ -174,6 +174,9 @@ class ActorConfig:
     """host:port of a running tat-server (default: start a private one)."""
     spool_dir: Path = option(Path("spool"), flag="--spool", metavar="DIR")
     """Episodes wait in a folder under here until the replay acknowledges them."""
+    weights_key: Path | None = option(None, metavar="FILE")
+    """The learner's public key (weights.pub, `tat.bus.signing`): weights it did not sign are
+    refused (default: none, every weights taken unverified, with a warning at start)."""
     dt: float = 1.0
     """Seconds per step."""
     max_time: float = 1000.0

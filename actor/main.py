@@ -10,9 +10,10 @@ from tat.actor.spool import SpoolBusy, claim_spool
 from tat.bus.lifecycle import configure_logging, import_tensorflow, stop_on_signals
 from tat.bus.options import add_options, values
 from tat.bus.session import add_session_args, config_from_args, name_type, open_session
+from tat.bus.signing import SigningError
 
 OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "root_selection", "fast_fraction", "fast_nodes",
-           "forced_playouts", "graph_search", "reanalyse", "sim", "spool_dir", "dt", "max_time",
+           "forced_playouts", "graph_search", "reanalyse", "sim", "spool_dir", "weights_key", "dt", "max_time",
            "seed", "heartbeat_s", "retry_after_s", "tf_threads")
 """The ActorConfig fields that are `tat actor`'s options (`tat.bus.options`); --id is its own."""
 
@@ -57,4 +58,8 @@ def run(args: argparse.Namespace) -> int:
     if stop.is_set():
         return 0
     with open_session(config_from_args(args), "actor") as session:
-        return run_actor(config, session, stop, args.alive_file)
+        try:
+            return run_actor(config, session, stop, args.alive_file)
+        except SigningError as exc:  # --weights-key unreadable or no public key
+            print(f"tat actor: {exc}", file=sys.stderr)
+            return 2

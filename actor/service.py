@@ -30,6 +30,7 @@ from tat.actor.spool import BusSender, Spool
 from tat.bus.lifecycle import AliveFile, process_values
 from tat.bus.schemas import Episode, Metrics, encode
 from tat.bus.session import Keys, put_lossy
+from tat.bus.signing import load_verifier
 from tat.net.weights import Networks, WeightsFeed
 from tat.sim.client import parse_address
 from tat.sim.launcher import ServerConfig, TatServer
@@ -88,7 +89,7 @@ class ActorService:
         self.keys = Keys(config.run)
         head = "q" if config.agent == "dqn" else "policy_value"
         self.networks = Networks(heads=(head,))
-        self.feed = WeightsFeed(session, self.keys)
+        self.feed = WeightsFeed(session, self.keys, verifier=load_verifier(config.weights_key))
         self.sender = BusSender(session, self.keys, config.actor_id, Spool(config.spool_dir / config.actor_id),
                                 retry_after=config.retry_after_s)
         self.stats = ActorStats()
@@ -117,11 +118,19 @@ class ActorService:
         return False
 
     def swap_weights(self) -> bool:
-        """Load the newest weights if a newer version came in; True if it did."""
+        """Load the newest weights if a newer version came in; True if it did. Weights of an
+        architecture this actor does not know are refused (counted as "fingerprint", logged
+        once) and the actor goes on with what it has, waiting for the next version."""
+        from tat.net.network import WeightsMismatch
+
         weights = self.feed.take()
         if weights is None:
             return False
-        _, self.inference = self.networks.load(weights)
+        try:
+            _, self.inference = self.networks.load(weights)
+        except WeightsMismatch as exc:
+            self.feed.reject(weights, "fingerprint", str(exc))
+            return False
         self.stats.weights_version = weights.version
         self.global_episodes = weights.episodes
         log.info("playing with weights version %d", weights.version)
@@ -155,7 +164,7 @@ class ActorService:
         self._last_sims, self._last_beat = (now, simulations), now
         values = self.stats.values(self.config.agent, self.config.games, self.sender.pending)
         values["actor/weights_refused"] = float(sum(self.feed.refused.values()))  # another learner's versions
-        values["actor/weights_invalid"] = float(sum(self.feed.invalid.values()))  # bad checksum, schema, ...
+        values["actor/weights_invalid"] = float(sum(self.feed.invalid.values()))  # checksum, signature, ...
         values.update(process_values(self.children, (self.sender.spool.directory,)))
         metrics = Metrics("actor", self.config.actor_id, values, time.time())
         put_lossy(self.session, self.keys.metrics("actor", self.config.actor_id), encode(metrics))

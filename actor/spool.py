@@ -1,7 +1,7 @@
 """The actor's outbox: every episode is on disk until the replay acknowledges it.
 
-    send(episode): write <dir>/<id>.episode atomically (tmp file, fsync, rename, fsync dir),
-                   then publish it
+    send(episode): write <dir>/<id>.episode atomically (`write_atomically`: tmp file, fsync,
+                   rename, fsync dir), then publish it
     Ack(ids)     : delete those files
     finished.ledger: one line per episode ever spooled, kept (the books `tat chaos` checks)
     resend_due() : publish again every file older than `retry_after` without an ack
@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tat.bus.lifecycle import TMP_PREFIX, write_atomically
 from tat.bus.session import Keys, payload_of, reliable_publisher
 from tat.bus.schemas import Ack, Episode, SchemaError, decode, encode
 from tat.bus.wire import EPISODE_ID, NAME
@@ -42,7 +43,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 SUFFIX = ".episode"
-TMP_PREFIX = ".tmp-"
 MAX_PENDING = 2000
 """Unacknowledged episodes after which the actor pauses (~30 kB each: ~60 MB of spool)."""
 LEDGER = "finished.ledger"
@@ -67,19 +67,9 @@ class Spool:
         return self.directory / (episode_id + SUFFIX)
 
     def write(self, episode_id: str, payload: bytes) -> None:
-        """Store `payload` under `episode_id`; when this returns it survives a crash."""
-        final = self.path(episode_id)
-        tmp = self.directory / f"{TMP_PREFIX}{episode_id}-{os.getpid()}"
-        with open(tmp, "wb") as f:
-            f.write(payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
-        fd = os.open(self.directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)  # the rename itself must be on disk, not just the file's data
-        finally:
-            os.close(fd)
+        """Store `payload` under `episode_id`; when this returns it survives a crash or a power
+        cut (file and rename synced), so it may be published: the replay's ack deletes it."""
+        write_atomically(self.path(episode_id), payload)
         self._note_finished(episode_id)
 
     def _note_finished(self, episode_id: str) -> None:

@@ -30,12 +30,14 @@ import secrets
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tat.bus.session import Keys
+from tat.bus.lifecycle import write_atomically
+from tat.bus.session import Keys, check_name
+from tat.bus.wire import NAME
 
 if TYPE_CHECKING:
     import zenoh
@@ -89,7 +91,7 @@ ROLES: dict[str, Grant] = {
                    subscribe=lambda k: (k.acks, k.weights),
                    query=lambda k: (k.weights_latest, k.replay_positions)),
     "replay": Grant(put=lambda k: (k.acks, k.component_metrics("replay")),
-                    subscribe=lambda k: (k.trajectories, k.reanalysed_all),
+                    subscribe=lambda k: (k.trajectories, k.reanalysed_all, k.weights),  # versions bound reanalyse
                     serve=lambda k: (*_replay_queryables(k), k.replay_positions)),
     "evaluator": Grant(put=lambda k: (k.evals, k.component_metrics("eval")),
                        subscribe=lambda k: (k.weights,),
@@ -104,12 +106,32 @@ SERVICE_ROLES = {"learner": "learner", "actor": "actor", "replay": "replay", "ev
 """The role of each `tat <command>` that opens a session."""
 
 
-def access_control(run: str) -> dict:
-    """The router's `access_control` config for run `run`: deny by default, each role allowed
-    exactly its grant."""
+def actor_grant(actor: str) -> Grant:
+    """What actor `actor` may do when it has a password of its own: publish only its own
+    trajectory, reanalysed targets and metrics, receive only its own acks (so it can neither
+    publish under another actor's ids nor learn them), and read the weights and positions."""
+    return Grant(put=lambda k: (k.trajectory(actor), k.reanalysed(actor), k.metrics("actor", actor)),
+                 subscribe=lambda k: (k.ack(actor), k.weights),
+                 query=lambda k: (k.weights_latest, k.replay_positions))
+
+
+def grants(actors: Sequence[str] = ()) -> dict[str, Grant]:
+    """User name -> grant: the roles, and with `actors` (ids known in advance, as `tat run`
+    knows them) one user per actor in place of the shared actor role."""
+    if not actors:
+        return dict(ROLES)
+    clash = sorted(set(actors) & set(ROLES))
+    if clash:
+        raise ValueError(f"actor ids {clash} are role names")
+    return {**{r: g for r, g in ROLES.items() if r != "actor"}, **{a: actor_grant(check_name(a)) for a in actors}}
+
+
+def access_control(run: str, actors: Sequence[str] = ()) -> dict:
+    """The router's `access_control` config for run `run`: deny by default, each role (and
+    each of `actors`, see `grants`) allowed exactly its grant."""
     keys = Keys(run)
     rules, subjects, policies = [], [], []
-    for role, grant in ROLES.items():
+    for role, grant in grants(actors).items():
         ids = []
         for flow, message, exprs in grant.rules(keys):
             ids.append(f"{role}-{flow}-{message}")
@@ -135,10 +157,11 @@ class AccessFiles:
     def users(self) -> Path:
         return self.directory / "users"
 
-    def secret(self, role: str) -> Path:
-        if role not in ROLES:
-            raise ValueError(f"role {role!r} is not one of {', '.join(ROLES)}")
-        return self.directory / f"{role}.secret"
+    def secret(self, user: str) -> Path:
+        """The credentials file of `user`: a role, or an actor with a password of its own."""
+        if user not in ROLES and not NAME.fullmatch(user):
+            raise ValueError(f"user {user!r} is neither one of {', '.join(ROLES)} nor an actor id")
+        return self.directory / f"{user}.secret"
 
     @property
     def ca(self) -> Path:
@@ -158,14 +181,16 @@ class AccessFiles:
 
 
 def _write(path: Path, text: str, mode: int) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(path, mode)  # also when the file existed with other permissions
+    """Atomically and durably (the router and every service read these at each start), with
+    exactly `mode`, also when the file existed with other permissions."""
+    write_atomically(path, text, mode=mode)
 
 
-def write_access(directory: Path, run: str, for_containers: bool = False) -> AccessFiles:
-    """Fresh passwords for every role and the router's ACL for `run`, into `directory` (0700).
+def write_access(directory: Path, run: str, for_containers: bool = False, actors: Sequence[str] = (),
+                 keep_passwords: bool = False) -> AccessFiles:
+    """Fresh passwords for every role (and each of `actors`: `grants`) and the router's ACL
+    for `run`, into `directory` (0700). `keep_passwords` keeps the password of every user the
+    folder already has (a resumed run with more actors adds theirs).
 
     The files are 0600; `for_containers` makes them 0644 so that a container's own user
     (uid 10001 in deploy/Dockerfile) reads the ones bind-mounted into it, while on the host
@@ -177,12 +202,18 @@ def write_access(directory: Path, run: str, for_containers: bool = False) -> Acc
     files.directory.mkdir(parents=True, exist_ok=True)
     os.chmod(files.directory, 0o700)
     mode = 0o644 if for_containers else 0o600
-    passwords = {role: secrets.token_urlsafe(24) for role in ROLES}
-    _write(files.acl, json.dumps(access_control(run), indent=1) + "\n", mode)
+    kept = read_users(files) if keep_passwords and files.exists() else {}
+    passwords = {user: kept.get(user) or secrets.token_urlsafe(24) for user in grants(actors)}
+    _write(files.acl, json.dumps(access_control(run, actors), indent=1) + "\n", mode)
     _write(files.users, "".join(f"{role}:{pw}\n" for role, pw in passwords.items()), mode)
     for role, pw in passwords.items():
         _write(files.secret(role), f"{role}:{pw}\n", mode)
     return files
+
+
+def read_users(files: AccessFiles) -> dict[str, str]:
+    """User -> password of the router's dictionary."""
+    return dict(line.split(":", 1) for line in files.users.read_text().split() if ":" in line)
 
 
 def read_acl(files: AccessFiles) -> dict:

@@ -4,6 +4,10 @@ A service's `main` calls `configure_logging()` and `stop_on_signals()`, then run
 until the returned event is set. The loop polls the event (never blocks forever), so
 SIGTERM and SIGINT end it within one poll interval and the service closes its session and
 files in its own `finally` blocks.
+
+Every file a restart reads is written by `write_atomically` (the one caller of os.replace,
+through `replace_durably`; tests/test_durability.py keeps it so): after a crash or a power
+cut such a file holds its old content or its new one, never a torn or empty one.
 """
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ import logging
 import os
 import re
 import resource
+import secrets
 import signal
 import sys
 import tempfile
@@ -21,16 +26,54 @@ from pathlib import Path
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s"
 
 
-def write_atomically(path: Path, data: bytes | str) -> None:
-    """`data` into `path` through a synced temporary file and a rename: a crash leaves the
-    old file or the new one, never a torn one."""
+TMP_PREFIX = ".tmp-"
+"""How the temporary files of `write_atomically` begin: hidden, and never matched by the
+patterns readers list (`*.episode`, `*.weights`). A crash mid-write leaves one, a few bytes
+that nothing reads; the actor's spool removes them when it starts."""
+
+
+def write_atomically(path: Path, data: bytes | str, mode: int | None = None) -> None:
+    """`data` (text as UTF-8) into `path`, durably: a new temporary file in the same folder,
+    written, flushed and fsynced, renamed over `path`, then the folder fsynced so that the
+    rename is on disk too. A crash or power cut at any point leaves the old file or the new
+    one, never a torn or empty one; an error removes the temporary file and is raised.
+
+    `mode` gives the file exactly these permissions (the temporary is 0600 until then, so a
+    secret is never readable by others, not even for a moment); without it, the umask's, as
+    `open` would."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as out:
-        out.write(data.encode() if isinstance(data, str) else data)
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, path)
+    tmp = path.with_name(f"{TMP_PREFIX}{path.name[:200]}-{os.getpid()}-{secrets.token_hex(4)}")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666 if mode is None else 0o600)
+    try:
+        with os.fdopen(fd, "wb") as out:
+            if mode is not None:
+                os.fchmod(out.fileno(), mode)
+            out.write(data.encode() if isinstance(data, str) else data)
+            out.flush()
+            os.fsync(out.fileno())
+        replace_durably(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def replace_durably(source: Path, target: Path) -> None:
+    """Rename `source` (a complete, synced file or folder) over `target`, then fsync the
+    folders involved: when this returns, the rename survives a power cut."""
+    os.replace(source, target)
+    fsync_folder(Path(target).parent)
+    if Path(source).parent != Path(target).parent:
+        fsync_folder(Path(source).parent)
+
+
+def fsync_folder(path: Path) -> None:
+    """Put a folder's entries (the names created, renamed or removed in it) on disk."""
+    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def configure_logging(verbose: int = 0) -> None:

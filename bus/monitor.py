@@ -14,6 +14,8 @@ from tat.bus.session import Keys, payload_of
 if TYPE_CHECKING:
     import zenoh
 
+    from tat.bus.signing import Verifier
+
 STALE_S = 30.0
 """A component whose last metrics are older than this is reported as stale."""
 
@@ -28,11 +30,20 @@ class Seen:
         return time.time() - self.received
 
 
+def metrics_source(key: str, keys: Keys) -> tuple[str, str] | None:
+    """(component, id) of a metrics key tat/<run>/metrics/<component>/<id>, else None."""
+    prefix = f"{keys.root}/metrics/"
+    parts = key[len(prefix):].split("/") if key.startswith(prefix) else []
+    return (parts[0], parts[1]) if len(parts) == 2 else None
+
+
 class RunMonitor:
     """Subscribes to metrics/**, eval/* and weights of one run (thread-safe reads)."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, verifier: Verifier | None = None) -> None:
         self.keys = keys
+        self.verifier = verifier
+        """The learner's public key: weights it did not sign are bad messages, no version."""
         self._lock = threading.Lock()
         self._metrics: dict[tuple[str, str], Seen] = {}
         self._evals: dict[int, EvalResult] = {}
@@ -52,20 +63,30 @@ class RunMonitor:
             return None
 
     def _on_metrics(self, sample: zenoh.Sample) -> None:
+        """Metrics are filed under their key's component and id, and only if the payload says
+        the same: whoever may publish on one key cannot fake another component's figures."""
         m = self._decode(sample, Metrics)
-        if m is not None:
-            with self._lock:
-                self._metrics[(m.component, m.id)] = Seen(m)
+        if m is None:
+            return
+        if metrics_source(str(sample.key_expr), self.keys) != (m.component, m.id):
+            self.bad_messages += 1
+            return
+        with self._lock:
+            self._metrics[(m.component, m.id)] = Seen(m)
 
     def _on_eval(self, sample: zenoh.Sample) -> None:
         e = self._decode(sample, EvalResult)
-        if e is not None:
+        if e is not None and str(sample.key_expr) != self.keys.eval(e.version):
+            self.bad_messages += 1  # filed under its key's version or not at all
+        elif e is not None:
             with self._lock:
                 self._evals[e.version] = e
 
     def _on_weights(self, sample: zenoh.Sample) -> None:
         w = self._decode(sample, Weights)
-        if w is not None:
+        if w is not None and self.verifier is not None and not self.verifier.verify(w):
+            self.bad_messages += 1
+        elif w is not None:
             with self._lock:
                 self._versions.add(w.version)
 

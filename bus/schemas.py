@@ -1,7 +1,7 @@
 """Every message on the bus, as frozen dataclasses with validating msgpack codecs.
 
     encode(message) -> bytes                      any message below
-    decode(payload, Episode, max_size) -> Episode  raises SchemaError(reason, message)
+    decode(payload, Episode, max_size) -> Episode  raises SchemaError(reason, message), nothing else
 
 The envelope and field checks are `tat.bus.wire`'s; this module says what each message holds.
 The learner <-> replay queries and replies are in `tat.replay.messages`. Decoded arrays are
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from tat.bus.wire import (
     MAX_PAYLOAD,
     NAME,
     Fields,
+    Limits,
     SchemaError,
     pack,
     pack_array,
@@ -51,14 +53,35 @@ FINGERPRINT = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 WEIGHT_DTYPES = ("<f2", "<f4", "<f8", "|i1", "<i2", "<i4", "<i8", "|u1", "|b1")
 POLICY_TOL = 1e-3
 MAX_ACK_IDS = 4096
+MAX_ARRAYS = 4096
+"""Arrays of one Weights message."""
+MAX_WEIGHTS_BYTES = 16 * 1024 * 1024
+"""Wire bytes of one Weights message: 14 times ResNet-20's (1.1 MB; every preset's weights
+fit, tests/test_network.py), so a larger message is refused unread."""
+MAX_METRICS = 1024
+"""Values of one Metrics message."""
 
 M = TypeVar("M", bound="Message")
+log = logging.getLogger(__name__)
+
+BYTES_PER_MOVE = 240
+"""Wire bytes of one move of an Episode, at most: its state (map 169, gold 4, target 2, valid
+mask 10) and move (action 1, policy 40, reward 4, root value 4, trained 1), rounded up."""
+EPISODE_OVERHEAD = 16 * 1024
+"""Wire bytes of an Episode besides its moves: names, numbers, array headers, the timing map."""
+
+
+def episode_bytes(moves: int) -> int:
+    """The largest wire size of an Episode of `moves` moves (so of moves + 1 states)."""
+    return BYTES_PER_MOVE * (moves + 1) + EPISODE_OVERHEAD
 
 
 class Message:
     """Base of the messages: a type tag, field-wise equality that understands arrays."""
 
     TAG: ClassVar[str]
+    LIMITS: ClassVar[Limits] = Limits()
+    """What one message of this kind may hold (`tat.bus.wire.Limits`), checked while decoding."""
     __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
     """Every message is a dataclass; declared here so that `dataclasses.fields(self)` checks."""
     __hash__ = None  # type: ignore[assignment]  # arrays are mutable-typed; no hashing
@@ -90,9 +113,30 @@ def encode(message: Message) -> bytes:
     return pack(message.TAG, message.fields())
 
 
-def decode(payload: bytes | bytearray | memoryview, kind: type[M], max_size: int = MAX_PAYLOAD) -> M:
-    """Validate `payload` as a message of class `kind`, or raise SchemaError with a reason."""
-    f = unpack(payload, kind.TAG, max_size)
+def decode(payload: bytes | bytearray | memoryview, kind: type[M], max_size: int | None = None) -> M:
+    """Validate `payload` as a message of class `kind` within its `LIMITS` (and `max_size`
+    bytes), or raise SchemaError with a reason, and never another exception: whatever a peer
+    sends, a receiver that catches SchemaError goes on. A decoder's own fault (an exception
+    no check foresaw) is refused as reason "decoder_fault" and logged once per kind and
+    exception type, with its traceback: the fuzzers (tests/fuzz/) exist to find those."""
+    try:
+        return decode_strict(payload, kind, max_size)
+    except SchemaError:
+        raise
+    except Exception as exc:
+        fault = (kind.TAG, type(exc).__name__)
+        if fault not in _FAULTS_TOLD:
+            _FAULTS_TOLD.add(fault)
+            log.error("decoding a %s raised %s: refused; a check is missing here", kind.TAG, fault[1], exc_info=True)
+        raise SchemaError("decoder_fault", f"{kind.TAG}: {type(exc).__name__}: {str(exc)[:200]}") from None
+
+
+_FAULTS_TOLD: set[tuple[str, str]] = set()
+
+
+def decode_strict(payload: bytes | bytearray | memoryview, kind: type[M], max_size: int | None = None) -> M:
+    """`decode` without its net: raises whatever a decoder's fault raises (what fuzzing runs)."""
+    f = unpack(payload, kind.TAG, kind.LIMITS.at_most(max_size))
     message = kind.read(f)
     f.finish()
     return message
@@ -156,6 +200,7 @@ class Episode(Message):
     """One finished self-play episode of T moves, as an actor sends it to the replay."""
 
     TAG: ClassVar[str] = "episode"
+    LIMITS: ClassVar[Limits] = Limits(episode_bytes(MAX_MOVES), max_items=64, max_containers=64)
     id: str
     """Unique over the run (e.g. `<actor>.<boot>.<seq>`); the replay deduplicates on it."""
     actor: str
@@ -298,6 +343,7 @@ class StoredPositionsRequest(Message):
     search them again with its newest weights (MuZero Reanalyse)."""
 
     TAG: ClassVar[str] = "stored_positions_request"
+    LIMITS: ClassVar[Limits] = Limits(1024, max_items=16, max_containers=2)
     n: int
 
     def fields(self) -> dict[str, Any]:
@@ -316,6 +362,7 @@ class StoredPositions(Message):
     equal maps/gold/target[i] (a server of another --dt or --max-time would not)."""
 
     TAG: ClassVar[str] = "stored_positions"
+    LIMITS: ClassVar[Limits] = Limits(MAX_PAYLOAD, max_items=MAX_REANALYSE, max_containers=32)
     episode_ids: tuple[str, ...]
     moves: np.ndarray
     """int32[n]: t of each row."""
@@ -364,6 +411,7 @@ class Reanalysed(Message):
     until positions are searched again)."""
 
     TAG: ClassVar[str] = "reanalysed"
+    LIMITS: ClassVar[Limits] = Limits(256 * 1024, max_items=MAX_REANALYSE, max_containers=16)
     actor: str
     weights_version: int
     episode_ids: tuple[str, ...]
@@ -402,6 +450,7 @@ class Ack(Message):
     """The replay has durably stored (or already had) these episodes: the actor may forget them."""
 
     TAG: ClassVar[str] = "ack"
+    LIMITS: ClassVar[Limits] = Limits(1 << 20, max_items=MAX_ACK_IDS, max_containers=4)
     actor: str
     episode_ids: tuple[str, ...]
     replay: str
@@ -420,9 +469,11 @@ class Ack(Message):
 class Weights(Message):
     """A snapshot of the network: `tat.net.network.Weights`' fields (convert field-wise) plus
     the learner's progress at the snapshot, who published it, and a checksum of the arrays
-    that every decode verifies (a corrupted snapshot is refused, never loaded)."""
+    that every decode verifies (a corrupted snapshot is refused, never loaded), signed by the
+    learner's key (`tat.bus.signing`: consumers given its public key refuse anything else)."""
 
     TAG: ClassVar[str] = "weights"
+    LIMITS: ClassVar[Limits] = Limits(MAX_WEIGHTS_BYTES, max_items=MAX_ARRAYS, max_containers=2 * MAX_ARRAYS + 4)
     version: int
     fingerprint: str
     """Architecture hash (`tat.net.network.fingerprint`); receivers check it before loading."""
@@ -438,12 +489,16 @@ class Weights(Message):
     the first identity they see and refuse another's (`tat.net.weights.WeightsFeed`)."""
     boot: int = 0
     """How many times that learner has started (1 at the first start)."""
+    signature: bytes | None = None
+    """64 bytes: the learner's Ed25519 signature of `checksum()` (`tat.bus.signing`); None:
+    unsigned (a learner from before signing). Added later: optional, read only if present."""
 
     def fields(self) -> dict[str, Any]:
         return {"version": int(self.version), "fingerprint": self.fingerprint,
                 "arrays": [pack_array(a) for a in self.arrays], "episodes": int(self.episodes),
                 "train_time": float(self.train_time), "learner": self.learner, "boot": int(self.boot),
-                "checksum": self.checksum()}
+                "checksum": self.checksum(),
+                **({} if self.signature is None else {"signature": bytes(self.signature)})}
 
     def checksum(self) -> str:
         """BLAKE2b-128 of every field: the numbers and names, then the arrays."""
@@ -456,19 +511,31 @@ class Weights(Message):
         version = f.int("version", 0, MAX_VERSION)
         fingerprint = f.str("fingerprint", FINGERPRINT)
         arrays = []
-        for i, v in enumerate(f.list("arrays", 4096)):
+        for i, v in enumerate(f.list("arrays", MAX_ARRAYS)):
             a = read_array(v, f"weights.arrays[{i}]", WEIGHT_DTYPES)
             if a.dtype.kind == "f" and not np.isfinite(a).all():
                 raise f.fail("range", "arrays", f"array {i} has NaN or infinite values")
             arrays.append(a)
         weights = cls(version, fingerprint, tuple(arrays), f.int("episodes", 0, MAX_VERSION),
-                      f.float("train_time", 0.0), f.str("learner", NAME), f.int("boot", 0, MAX_VERSION))
+                      f.float("train_time", 0.0), f.str("learner", NAME), f.int("boot", 0, MAX_VERSION),
+                      _read_signature(f) if f.has("signature") else None)  # added later: optional
         if f.str("checksum", CHECKSUM) != weights.checksum():
             raise f.fail("checksum", "checksum", "the fields do not match the checksum (corrupted in transit or on disk)")
         return weights
 
 
 CHECKSUM = re.compile(r"[0-9a-f]{32}")
+SIGNATURE_BYTES = 64
+"""An Ed25519 signature."""
+
+
+def _read_signature(f: Fields) -> bytes:
+    v = f.take("signature")
+    if not isinstance(v, bytes):
+        raise f.fail("field_type", "signature", f"expected bin, got {type(v).__name__}")
+    if len(v) != SIGNATURE_BYTES:
+        raise f.fail("range", "signature", f"{len(v)} bytes, expected {SIGNATURE_BYTES}")
+    return v
 
 
 def arrays_checksum(arrays: tuple[np.ndarray, ...] | list[np.ndarray], head: str = "") -> str:
@@ -489,6 +556,7 @@ class Metrics(Message):
     """A component's current measurements; names are slash-namespaced (`replay/episodes`)."""
 
     TAG: ClassVar[str] = "metrics"
+    LIMITS: ClassVar[Limits] = Limits(160 * 1024, max_items=MAX_METRICS, max_containers=4)
     component: str
     id: str
     values: Mapping[str, float]
@@ -502,7 +570,7 @@ class Metrics(Message):
 
     @classmethod
     def read(cls, f: Fields) -> Metrics:
-        return cls(f.str("component", NAME), f.str("id", NAME), f.floats("values", 1024, finite=False),
+        return cls(f.str("component", NAME), f.str("id", NAME), f.floats("values", MAX_METRICS, finite=False),
                    f.float("timestamp", 0.0))
 
 
@@ -511,6 +579,7 @@ class EvalResult(Message):
     """Greedy evaluation of one weights version."""
 
     TAG: ClassVar[str] = "eval"
+    LIMITS: ClassVar[Limits] = Limits(1024, max_items=16, max_containers=2)
     version: int
     mean_return: float
     """Mean survival time in seconds."""

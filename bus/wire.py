@@ -7,10 +7,13 @@ A message on the wire is one msgpack map::
 with numpy arrays as {"dtype": "<f4", "shape": [T, 10], "data": <raw little-endian bytes>}.
 Never pickle: a payload is data, and decoding it must not be able to run code.
 
-Decoding trusts nothing: `unpack` bounds the size and rejects anything that is not one
-msgpack map, and `Fields` reads a map field by field, checking type, range, dtype and shape,
-and finally that no unknown field is left. Every failure is a `SchemaError` whose `reason`
-is a short tag (counted in the replay's metrics) and whose message says what broke.
+Decoding trusts nothing: `unpack` checks a kind's `Limits` before and while msgpack reads
+the bytes (the payload's size, then every string, bin, list and map length and the number of
+lists and maps), so no payload can make a receiver allocate more than a small multiple of
+its kind's bound; then `Fields` reads the map field by field, checking type, range, dtype
+and shape (every size bounded before an array is shaped), and finally that no unknown field
+is left. Every failure is a `SchemaError` whose `reason` is a short tag (counted in the
+replay's metrics) and whose message says what broke.
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ import builtins
 import math
 import re
 from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from typing import Any
 
 import msgpack
@@ -38,6 +42,9 @@ METRIC_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_./-]{0,127}")
 
 FLOAT_MAX = 1e15
 """Bound of plain float fields: far beyond any time, gold or return, but finite."""
+FLOAT_TOL = 1e-6
+"""Relative slack of a float32 value checked against a bound given in float64 (a reward of
+dt, sent as float32)."""
 
 
 class SchemaError(ValueError):
@@ -65,14 +72,53 @@ def _no_ext(code: int, data: bytes) -> Any:
     raise SchemaError("not_msgpack", f"msgpack extension type {code} is not allowed")
 
 
-def unpack(payload: bytes | bytearray | memoryview, tag: str, max_size: int = MAX_PAYLOAD) -> Fields:
-    """Check size, envelope, schema version and type tag; the remaining fields to read."""
+@dataclass(frozen=True)
+class Limits:
+    """What one message of a kind may hold, checked before any of it is built: bytes on the
+    wire, items of any one list or map, and lists and maps in all. Memory follows: strings and
+    bins cost their bytes, and the other objects are at most `max_containers` x `max_items`.
+    (Without the container bound, 1 MB of empty lists decodes into ~69 MB of Python lists.)"""
+
+    max_bytes: int = MAX_PAYLOAD
+    max_items: int = 4096
+    max_containers: int = 64
+
+    def at_most(self, max_bytes: int | None) -> Limits:
+        """These limits with the byte bound lowered to `max_bytes` (None: unchanged)."""
+        return self if max_bytes is None or max_bytes >= self.max_bytes else replace(self, max_bytes=max_bytes)
+
+
+class _ContainerBudget:
+    """msgpack's list and map hook: counts the containers built and stops past the budget."""
+
+    def __init__(self, budget: int) -> None:
+        self.left = budget
+
+    def __call__(self, container: Any) -> Any:
+        self.left -= 1
+        if self.left < 0:
+            raise SchemaError("too_complex", "more lists and maps than this kind of message has")
+        if isinstance(container, dict) and not all(isinstance(k, str) for k in container):
+            # msgpack lets bin keys through strict_map_key; none of ours is one, and a map
+            # mixing the two cannot even be sorted (found by tests/fuzz/decoders.py)
+            raise SchemaError("field_type", "a map key that is not a string")
+        return container
+
+
+def unpack(payload: bytes | bytearray | memoryview, tag: str, limits: Limits | int = Limits()) -> Fields:
+    """Check size, envelope, schema version and type tag; the remaining fields to read.
+    `limits` may be a plain byte bound (the other limits then are the defaults')."""
+    if isinstance(limits, int):
+        limits = Limits(max_bytes=limits)
     size = len(payload)
-    if size > max_size:
-        raise SchemaError("oversized", f"{size} bytes > limit {max_size}")
+    if size > limits.max_bytes:
+        raise SchemaError("oversized", f"{size} bytes > limit {limits.max_bytes}")
+    budget = _ContainerBudget(limits.max_containers)
     try:
-        # Length limits (strings, arrays, maps) default to the payload's own size.
-        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True, ext_hook=_no_ext, timestamp=0)
+        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True, ext_hook=_no_ext, timestamp=0,
+                              max_str_len=limits.max_bytes, max_bin_len=limits.max_bytes, max_ext_len=0,
+                              max_array_len=limits.max_items, max_map_len=limits.max_items,
+                              list_hook=budget, object_hook=budget)
     except SchemaError:
         raise
     except Exception as exc:  # msgpack raises many types (ExtraData, FormatError, ValueError...)
@@ -162,7 +208,7 @@ class Fields:
             raise self.fail("range", name, f"{len(v)} entries > limit {max_items}")
         out: dict[builtins.str, builtins.float] = {}
         for key, value in v.items():
-            if not METRIC_NAME.fullmatch(key):
+            if not isinstance(key, builtins.str) or not METRIC_NAME.fullmatch(key):
                 raise self.fail("range", name, f"key {key[:80]!r} does not match {METRIC_NAME.pattern}")
             bound = FLOAT_MAX if finite else math.inf
             out[key] = check_float(value, f"{self.where}.{name}[{key}]", -bound, bound, finite)
@@ -193,6 +239,9 @@ def check_float(v: Any, where: str, lo: float, hi: float, finite: bool = True) -
 
 ARRAY_KEYS = {"dtype", "shape", "data"}
 MAX_NDIM = 8
+MAX_DIM = 1 << 31
+"""Bound of each array dimension, checked before shaping: numpy refuses dimensions past its
+index type with a ValueError of its own, also for an empty array (shape [0, 2**63])."""
 
 
 def read_array(v: Any, where: str, dtypes: tuple[str, ...]) -> np.ndarray:
@@ -203,8 +252,9 @@ def read_array(v: Any, where: str, dtypes: tuple[str, ...]) -> np.ndarray:
     if dtype not in dtypes:
         raise SchemaError("dtype", f"{where}: dtype {dtype!r}, expected one of {list(dtypes)}")
     if (not isinstance(shape, list) or len(shape) > MAX_NDIM
-            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape)):
-        raise SchemaError("shape", f"{where}: shape {shape!r} is not a list of <= {MAX_NDIM} sizes")
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= MAX_DIM for s in shape)):
+        raise SchemaError("shape", f"{where}: shape {str(shape)[:80]} is not a list of <= {MAX_NDIM} sizes "
+                                   f"of at most {MAX_DIM}")
     if not isinstance(data, bytes):
         raise SchemaError("field_type", f"{where}: data is {type(data).__name__}, not bytes")
     dt = np.dtype(dtype)

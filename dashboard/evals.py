@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import asdict, dataclass
@@ -105,7 +106,9 @@ class EvalBoard:
             result = decode(payload_of(sample), EvalResult)
         except SchemaError:
             return
-        self.add(str(sample.key_expr).split("/")[1], result)
+        key = str(sample.key_expr).split("/")
+        if key[-1] == str(result.version):  # filed under its key's version or not at all
+            self.add(key[1], result)
 
     def _on_actor(self, sample: zenoh.Sample) -> None:
         run = str(sample.key_expr).split("/")[1]
@@ -175,7 +178,9 @@ class EvalBoard:
             log.warning("dashboard: skipped %d unreadable lines of %s", bad, path)
 
     def save(self) -> None:
-        """Append the results not written yet (called from the collector's thread)."""
+        """Append the results not written yet (called from the collector's thread), synced
+        before it returns, since a restart reloads the history. An append, not a replace
+        (`write_atomically`): a line a crash tore is one `_load` skips."""
         with self._lock:
             pending, self._unsaved = self._unsaved, []
             agents = dict(self._agents)
@@ -186,6 +191,8 @@ class EvalBoard:
             with open(self.history, "a") as out:
                 for p in pending:
                     out.write(history_line(p, agents.get(p.run, UNKNOWN)))
+                out.flush()
+                os.fsync(out.fileno())
         except OSError as exc:
             log.warning("dashboard: cannot append to %s: %s", self.history, exc)
 

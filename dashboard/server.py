@@ -8,10 +8,13 @@ The HTTP server (standard library `ThreadingHTTPServer`, a thread per connection
 `MAX_CONNECTIONS`) answers GET and HEAD only: the page and its static files (read once at
 start from dashboard/static/), and the API sections, which the `Collector` thread
 (`tat.dashboard.data`) prepares every second. Nothing here runs on the training
-thread, and no request can change the run.
+thread, and no request can change the run. What it refuses (`tat.dashboard.limits`): more
+than `MAX_PER_CLIENT` connections from one address, a request not complete within
+`REQUEST_DEADLINE_S`, a Host header that is not this server's.
 """
 from __future__ import annotations
 
+import io
 import json
 import logging
 import math
@@ -28,6 +31,8 @@ from tat.bus.wire import EPISODE_ID
 from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
 from tat.dashboard.data import Collector, DashboardData
 from tat.dashboard.evals import HISTORY_FILE, EvalBoard
+from tat.dashboard.limits import (MAX_PER_CLIENT, REQUEST_DEADLINE_S, ClientSlots, RequestReader, allowed_hosts,
+                                  host_refusal)
 from tat.dashboard.prometheus import CONTENT_TYPE, exposition
 from tat.dashboard.series import CAPACITY
 from tat.replay.client import ReplayClient
@@ -154,7 +159,33 @@ class Handler(BaseHTTPRequestHandler):
     server_version = "tat-dashboard"
     protocol_version = "HTTP/1.1"
     timeout = 10.0
-    """Seconds a connection may stay silent (idle or slow clients do not hold threads)."""
+    """Seconds a send may take (a client that does not read its answer does not hold a thread);
+    reading a request has `REQUEST_DEADLINE_S` in all (`RequestReader`)."""
+
+    def setup(self) -> None:
+        super().setup()
+        self.rfile.close()  # the standard reader, replaced by one under the request's deadline
+        self._reader = RequestReader(self.connection, self.timeout)
+        self.rfile = io.BufferedReader(self._reader)
+
+    def handle_one_request(self) -> None:
+        self._reader.start(REQUEST_DEADLINE_S)
+        super().handle_one_request()
+
+    def parse_request(self) -> bool:
+        """The standard parsing, then the Host check (`host_refusal`). A request announcing a
+        body is answered and its connection closed: the dashboard reads no body, and what is
+        left of it must not be taken for the next request."""
+        if not super().parse_request():
+            return False
+        if self.headers.get("Content-Length", "0").strip() != "0" or "Transfer-Encoding" in self.headers:
+            self.close_connection = True
+        refused = host_refusal(self.headers.get_all("Host", []), self.request_version, self.server.hosts)
+        if refused is not None:
+            self.close_connection = True
+            self._send(refused[0], _error(refused[1]), "application/json", self.command != "HEAD")
+            return False
+        return True
 
     def do_GET(self) -> None:
         self._serve(body=True)
@@ -204,6 +235,8 @@ class Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Type", kind)
         self.send_header("Content-Length", str(len(content)))
         self.send_header("Cache-Control", "no-store" if kind == "application/json" else "no-cache")
+        if self.close_connection:
+            self.send_header("Connection", "close")
         for k, v in {**SECURITY, **(extra or {})}.items():
             self.send_header(k, v)
         self.end_headers()
@@ -218,35 +251,72 @@ def _error(text: str) -> bytes:
     return json.dumps({"error": text}).encode()
 
 
+def _refusal(status: HTTPStatus, text: str = "") -> bytes:
+    """A whole answer, sent on a connection refused before its request is read."""
+    body = _error(text) if text else b""
+    kind = "Content-Type: application/json\r\n" if text else ""
+    return (f"HTTP/1.1 {status.value} {status.phrase}\r\n{kind}Content-Length: {len(body)}\r\n"
+            "Connection: close\r\n\r\n").encode() + body
+
+
+FULL = _refusal(HTTPStatus.SERVICE_UNAVAILABLE)
+"""The answer beyond `MAX_CONNECTIONS`."""
+TOO_MANY_FROM_CLIENT = _refusal(HTTPStatus.TOO_MANY_REQUESTS,
+                                f"more than {MAX_PER_CLIENT} connections at once from this address")
+"""The answer to a client address beyond `MAX_PER_CLIENT`."""
+
+
 # === The server ==========================================================================
 
 class DashboardServer(ThreadingHTTPServer):
-    """A threading HTTP server over one DashboardData, with a cap on connections."""
+    """A threading HTTP server over one DashboardData, with caps on connections: in all, and
+    per client address (`ClientSlots`). A connection beyond either is answered at once and
+    closed, before anything of it is read: it never waits for, nor takes, another's slot."""
 
     daemon_threads = True
     allow_reuse_address = True
+    request_queue_size = MAX_CONNECTIONS
+    """Connections the kernel holds until the accept loop takes them (socketserver's 5 would
+    leave a burst waiting for SYN retransmits instead of being answered, or refused, at once)."""
 
     def __init__(self, address: tuple[str, int], data: DashboardData, files: dict[str, tuple[bytes, str]]) -> None:
         self.address_family = socket.AF_INET6 if ":" in address[0] else socket.AF_INET
         self.data, self.files = data, files
+        self.hosts = allowed_hosts(address[0])
+        """Names a request's Host may give besides an IP address (`host_refusal`)."""
         self._slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
+        self._clients = ClientSlots(MAX_PER_CLIENT)
         super().__init__(address, Handler)
 
     def process_request(self, request: Any, client_address: Any) -> None:
-        if not self._slots.acquire(blocking=False):
-            try:
-                request.sendall(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
-            except OSError:
-                pass
-            self.shutdown_request(request)
+        client = client_address[0]
+        if not self._clients.take(client):
+            self._refuse(request, TOO_MANY_FROM_CLIENT)
             return
-        super().process_request(request, client_address)
+        if not self._slots.acquire(blocking=False):
+            self._clients.give_back(client)
+            self._refuse(request, FULL)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:  # no thread started: nothing else gives the slots back
+            self._slots.release()
+            self._clients.give_back(client)
+            raise
 
     def process_request_thread(self, request: Any, client_address: Any) -> None:
         try:
             super().process_request_thread(request, client_address)
         finally:
             self._slots.release()
+            self._clients.give_back(client_address[0])
+
+    def _refuse(self, request: socket.socket, reply: bytes) -> None:
+        try:
+            request.sendall(reply)
+        except OSError:
+            pass
+        self.shutdown_request(request)
 
     @property
     def url(self) -> str:

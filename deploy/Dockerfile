@@ -55,7 +55,7 @@ FROM ${PYTHON_IMAGE} AS runtime
 # an empty named volume on first mount, so the volumes are writable without a root step.
 RUN groupadd --gid 10001 tat \
  && useradd --uid 10001 --gid 10001 --create-home --home-dir /home/tat --shell /usr/sbin/nologin tat \
- && mkdir -p /data/replay /data/checkpoints /data/logs /data/spool /data/eval \
+ && mkdir -p /data/replay /data/checkpoints /data/logs /data/spool /data/eval /data/signing /data/weights-key \
  && chown -R 10001:10001 /data
 
 COPY --from=build /opt/venv /opt/venv

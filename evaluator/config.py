@@ -45,6 +45,9 @@ class EvalConfig:
     `tat.evaluator.kept`."""
     networks: tuple[str, ...] = field(default=tuple(NETWORKS))
     """Architectures the evaluator recognises by fingerprint."""
+    weights_key: Path | None = option(None, metavar="FILE")
+    """The learner's public key (weights.pub, `tat.bus.signing`): weights it did not sign are
+    refused (default: none, every weights taken unverified, with a warning at start)."""
 
     def __post_init__(self) -> None:
         check_name(self.run, "run")

@@ -15,6 +15,7 @@ from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, s
 from tat.bus.options import add_options, values
 from tat.bus.schemas import SchemaError
 from tat.bus.session import DEFAULT_RUN, add_session_args, config_from_args, open_session
+from tat.bus.signing import SigningError
 from tat.evaluator.config import EvalConfig
 from tat.dashboard.evals import ci95
 from tat.evaluator.curve import format_summary, selfplay_returns, summarise
@@ -27,7 +28,7 @@ from tat.sim.launcher import ServerConfig, TatServer
 if TYPE_CHECKING:
     from tat.net.network import Inference
 
-OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "heartbeat_s", "id")
+OPTIONS = ("episodes", "every", "keep_every", "dt", "max_time", "seed", "heartbeat_s", "weights_key", "id")
 """The EvalConfig fields that are `tat eval`'s options (`tat.bus.options`); --store, which
 --report takes several of, is its own."""
 SEARCH_OPTIONS = ("agent", "nodes", "rollout_weight", "rollout_policy", "root_selection", "graph_search")
@@ -265,7 +266,10 @@ def run(args: argparse.Namespace) -> int:
     store = ResultStore(config.store)
     try:
         with open_session(config_from_args(args), "eval") as session:
-            service = EvalService(config, session, store)
+            try:
+                service = EvalService(config, session, store)
+            except SigningError as exc:  # --weights-key unreadable or no public key
+                raise SystemExit(f"tat eval: {exc}") from None
             service.alive = AliveFile(args.alive_file)
             service.run(stop)
     finally:

@@ -22,6 +22,7 @@ import numpy as np
 import zenoh
 
 from tat.bus.session import Keys, put_lossy, put_reliable
+from tat.bus.signing import load_verifier
 from tat.net.network import Inference, WeightsMismatch
 from tat.bus.schemas import EvalResult, Metrics, Weights, encode
 from tat.sim.client import TatClient, step_all
@@ -99,7 +100,8 @@ class EvalService:
         self.networks = Networks(config.networks)
         self._done = -1  # newest version evaluated (or found in the store) by this process
         self.kept = KeptWeights(store.path.parent, config.keep_every)
-        self.feed = WeightsFeed(session, self.keys, accept=self._eligible, query_timeout=config.query_timeout)
+        self.feed = WeightsFeed(session, self.keys, accept=self._eligible, query_timeout=config.query_timeout,
+                                verifier=load_verifier(config.weights_key))
         self.children: tuple[int, ...] = ()
         """Its tat-server, whose CPU its metrics report."""
         self._beat_at = 0.0
@@ -133,8 +135,10 @@ class EvalService:
                     try:
                         self._evaluate(weights, server.address)
                     except WeightsMismatch as exc:  # another architecture cannot fix itself: skip it
-                        log.error("version %d not evaluated: %s", weights.version, exc)
-                        self._done = max(self._done, weights.version)
+                        # Counted and logged once; the next version is taken as usual (the feed
+                        # takes none at or below this one), and `_done` stays, so that a snapshot
+                        # of a huge version that cannot be loaded does not shut out the real ones.
+                        self.feed.reject(weights, "fingerprint", f"not evaluated: {exc}")
                     waited = None
                     continue
                 if self._done < 0 and (waited is None or time.monotonic() - waited >= c.wait_log_interval):

@@ -8,6 +8,12 @@ crash mid-write leaves only a `.tmp-*` directory, removed at the next save or lo
 and directories are fsynced before and after the rename, so a checkpoint that `save`
 returned survives a power cut. The newest `KEEP` checkpoints are kept: if the last one
 cannot be read, the one before it is used. No pickle: arrays load with allow_pickle=False.
+The weights and the optimizer's state are this project's arrays (np.savez), not Keras's own
+checkpoint format, so the folder rename is what makes them atomic.
+
+The small files beside them (`learner-identity`, `published-version`) are replaced whole by
+`write_atomically` (a synced temporary file, a rename, a synced folder), so a power cut never
+leaves one empty; one found unreadable anyway stops the learner, naming the file.
 """
 from __future__ import annotations
 
@@ -25,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from tat.bus.lifecycle import TMP_PREFIX, fsync_folder, replace_durably, write_atomically
 from tat.bus.wire import NAME
 
 log = logging.getLogger(__name__)
@@ -52,14 +59,6 @@ class Checkpoint:
     """DQN's target network."""
 
 
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _numbered(directory: Path) -> list[tuple[int, Path]]:
     """Complete checkpoints, oldest first."""
     out = []
@@ -71,8 +70,12 @@ def _numbered(directory: Path) -> list[tuple[int, Path]]:
 
 
 def _remove_partial(directory: Path) -> None:
-    for p in directory.glob(".tmp-*"):
-        shutil.rmtree(p, ignore_errors=True)
+    """Checkpoint folders a crash left half-made. Not the small files' temporaries: one found
+    may be a running learner's, written this moment (a crash leaves at most one per write
+    cut short, a few bytes, which nothing reads)."""
+    for p in directory.glob(TMP_PREFIX + "*"):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def newest_path(directory: Path) -> Path | None:
@@ -89,7 +92,7 @@ def save(directory: Path, ckpt: Checkpoint) -> Path:
     existing = _numbered(directory)
     seq = existing[-1][0] + 1 if existing else 1
     final = directory / f"{PREFIX}{seq:012d}"
-    tmp = directory / f".tmp-{final.name}-{os.getpid()}"
+    tmp = directory / f"{TMP_PREFIX}{final.name}-{os.getpid()}"
     tmp.mkdir()
     try:
         arrays: dict[str, Any] = {f"model/{i:04d}": a for i, a in enumerate(ckpt.model)}
@@ -105,12 +108,11 @@ def save(directory: Path, ckpt: Checkpoint) -> Path:
             json.dump(meta, f, indent=1, sort_keys=True)
             f.flush()
             os.fsync(f.fileno())
-        _fsync(tmp)
+        fsync_folder(tmp)
     except OSError:  # a full disk: leave no partial checkpoint behind, the previous ones stay
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    os.rename(tmp, final)
-    _fsync(directory)
+    replace_durably(tmp, final)  # `final` is new: the rename cannot land on an older checkpoint
     for _, old in existing[:max(0, len(existing) + 1 - KEEP)]:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -154,7 +156,12 @@ IDENTITY_FILE = "learner-identity"
 def start_identity(directory: Path | None, learner_id: str) -> tuple[str, int]:
     """(identity, start count) for a learner starting now: the checkpoint directory's identity
     with its count raised by one (saved before anything is published), or a new identity
-    (`<id>.<random hex>`) for a new directory or none."""
+    (`<id>.<random hex>`) for a new directory or none.
+
+    A file that is there but cannot be read (empty, garbled) raises CheckpointError naming
+    it, never a new identity in silence: receivers follow the identity they took versions
+    from, and a stranger's would be refused until the old one had been silent for a while.
+    It is written atomically, so only damage or a hand makes one."""
     fresh = f"{learner_id[:40]}.{secrets.token_hex(6)}"
     if directory is None:
         return fresh, 1
@@ -167,12 +174,10 @@ def start_identity(directory: Path | None, learner_id: str) -> tuple[str, int]:
     except FileNotFoundError:
         identity, boots = fresh, 0
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CheckpointError(f"{path} cannot be read ({exc}): receivers follow the identity it held; "
+        why = "it is empty" if path.is_file() and path.stat().st_size == 0 else str(exc)
+        raise CheckpointError(f"{path} cannot be read ({why}): receivers follow the identity it held; "
                               "restore it, or delete it together with the checkpoints to start a new run") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"identity": identity, "boots": boots + 1}) + "\n")
-    os.replace(tmp, path)
+    write_atomically(path, json.dumps({"identity": identity, "boots": boots + 1}) + "\n")
     return identity, boots + 1
 
 
@@ -181,15 +186,35 @@ PUBLISHED_FILE = "published-version"
 
 
 def published_version(directory: Path) -> int:
+    """The highest version published from `directory`, 0 if it has no record (a new run).
+
+    A record that is there but cannot be read (empty, garbled, unreadable) raises
+    CheckpointError naming the file rather than falling back: receivers refuse any version at
+    or below the highest they took, so a guess too low (0, or the checkpoint's version) would
+    have every version the restart publishes ignored in silence, and no guess is known to be
+    high enough. `record_published` writes it atomically, so only damage or a hand makes one."""
+    path = Path(directory) / PUBLISHED_FILE
     try:
-        return int((Path(directory) / PUBLISHED_FILE).read_text().strip())
-    except (OSError, ValueError):
+        text = path.read_text()
+    except FileNotFoundError:
         return 0
+    except OSError as exc:
+        raise CheckpointError(f"{path} cannot be read ({exc.strerror or exc}): {_UNKNOWN_VERSION}") from None
+    try:
+        version = int(text.strip())
+        if version < 0:
+            raise ValueError("negative")
+    except ValueError:
+        raise CheckpointError(f"{path} holds {text[:40]!r}, not a version: {_UNKNOWN_VERSION}") from None
+    return version
+
+
+_UNKNOWN_VERSION = ("a restart could number its versions below ones receivers already took, and they would ignore "
+                    "them; write into it a version at least as high as any this run published (the newest the "
+                    "dashboard shows, plus a margin: higher is safe), or delete the checkpoint directory to start "
+                    "a new run")
 
 
 def record_published(directory: Path, version: int) -> None:
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    tmp = directory / (PUBLISHED_FILE + ".tmp")
-    tmp.write_text(f"{version}\n")
-    os.replace(tmp, directory / PUBLISHED_FILE)
+    """Note `version` as published (before it goes out): atomically and durably."""
+    write_atomically(Path(directory) / PUBLISHED_FILE, f"{version}\n")

@@ -53,6 +53,10 @@ class LearnerConfig:
     """The architecture: default = ResNet-20 of §8.1, tiny = for tests."""
     checkpoint_dir: Path | None = option(None, metavar="DIR")
     """Write checkpoints here and resume from the newest (default: none, with a warning)."""
+    signing_key: Path | None = option(None, metavar="FILE")
+    """The private key (weights.key, `tat.bus.signing`) that signs every weights published
+    (default: <checkpoint-dir>/weights.key, made at the first start; without a checkpoint
+    directory either, the weights go out unsigned)."""
     log_dir: Path | None = option(None, metavar="DIR")
     """TensorBoard event files (default: none)."""
     checkpoint_every: float = option(300.0, metavar="SECONDS")

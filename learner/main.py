@@ -7,6 +7,7 @@ from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, s
 from tat.bus.options import add_options, values
 from tat.bus.session import add_session_args, open_session
 from tat.bus.session import config_from_args as session_config
+from tat.bus.signing import SigningError
 from tat.learner.checkpoint import CheckpointError
 from tat.learner.config import LearnerConfig
 
@@ -14,8 +15,8 @@ DEFAULT_DASHBOARD = "127.0.0.1:8080"
 """Loopback only: serving other machines takes an explicit --dashboard."""
 OPTIONS = ("agent", "schedule", "episodes_per_update", "replay_ratio", "publish_every", "weights_average", "value_mix",
            "value_bootstrap", "network",
-           "batch_size", "checkpoint_dir", "checkpoint_every", "log_dir", "dqn_epochs", "target_sync", "dashboard",
-           "id", "seed")
+           "batch_size", "checkpoint_dir", "checkpoint_every", "signing_key", "log_dir", "dqn_epochs", "target_sync",
+           "dashboard", "id", "seed")
 """The LearnerConfig fields that are `tat learner`'s options (`tat.bus.options`)."""
 
 
@@ -55,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     with open_session(session_config(args), "learner") as session:
         try:
             service = LearnerService(config, session)
-        except CheckpointError as exc:  # a checkpoint of another learner, an unreadable identity
+        except (CheckpointError, SigningError) as exc:  # another learner's checkpoint, an unreadable identity or key
             raise SystemExit(f"tat learner: {exc}") from None
         service.alive = AliveFile(args.alive_file)
         service.run(stop)

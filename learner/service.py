@@ -4,7 +4,9 @@ One thread owns the networks: it runs the schedule (`tat.learner.schedule`) step
 publishes a new `Weights` version after every update (BLOCK, on tat/<run>/weights) and
 keeps the newest payload for the `weights/latest` queryable, which zenoh answers from its
 own thread. Version 0 (the random initialisation) or, after a restart, the checkpoint's
-version is published at start, so actors can begin at once.
+version is published at start, so actors can begin at once. Every snapshot is signed
+(`tat.bus.signing`) with --signing-key, or else with the key pair the learner keeps in its
+checkpoint directory, so that consumers given the public key take no weights but these.
 
 With `config.dashboard`, the dashboard (`tat.dashboard.server`) serves the run's web page
 and JSON API from threads of its own, reading `summary`; it never blocks the loop.
@@ -29,6 +31,7 @@ from tat.actor.dqn_play import epsilon
 from tat.bus.lifecycle import AliveFile, process_values
 from tat.bus.schemas import Episode, Metrics, SchemaError, Weights, encode
 from tat.bus.session import Keys, put_lossy, reliable_publisher, serve_latest
+from tat.bus.signing import Signer, SigningError, make_pair
 from tat.dashboard.server import Dashboard, open_dashboard
 from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner import checkpoint
@@ -128,6 +131,8 @@ class LearnerService:
         self.keys = Keys(config.run)
         self.identity, self.boot = start_identity(config.checkpoint_dir, config.id)
         """Who publishes this run's versions (in every Weights), and how many starts it has had."""
+        self.signer = open_signer(config)
+        """Signs every Weights published; None: unsigned (no key and no checkpoint directory)."""
         self.net = config.network_config()
         self.summary = Summary()
         """Latest metrics and version history for a dashboard (thread-safe)."""
@@ -308,8 +313,9 @@ class LearnerService:
         p = self.progress
         w = get_weights(self.model, self.net, p.version)
         arrays = w.arrays if self.average is None else tuple(a.copy() for a in self.average.arrays)
-        payload = encode(Weights(w.version, w.fingerprint, arrays, episodes=p.episodes, train_time=p.train_time,
-                                 learner=self.identity, boot=self.boot))
+        weights = Weights(w.version, w.fingerprint, arrays, episodes=p.episodes, train_time=p.train_time,
+                          learner=self.identity, boot=self.boot)
+        payload = encode(weights if self.signer is None else self.signer.signed(weights))
         if self.config.checkpoint_dir is not None:  # before the put: the record is never behind the bus
             try:
                 record_published(self.config.checkpoint_dir, p.version)
@@ -367,6 +373,28 @@ class LearnerService:
                       encode(Metrics("learner", self.config.id, values, time.time())))
         except Exception:  # telemetry must never stop training
             log.warning("could not publish metrics", exc_info=True)
+
+
+def open_signer(config: LearnerConfig) -> Signer | None:
+    """The Signer of --signing-key, else of the pair in the checkpoint directory (made at the
+    first start, its public key's path logged for the consumers' --weights-key), else None.
+    SigningError for a key file that cannot be used."""
+    if config.signing_key is not None:
+        signer = Signer.load(config.signing_key)
+        log.info("signing weights with %s", config.signing_key)
+        return signer
+    if config.checkpoint_dir is None:
+        log.warning("no --signing-key and no --checkpoint-dir: weights go out unsigned, and consumers given a "
+                    "--weights-key refuse them")
+        return None
+    try:
+        files = make_pair(config.checkpoint_dir)
+    except OSError as exc:
+        raise SigningError(f"cannot make the signing key pair in {config.checkpoint_dir}: "
+                           f"{exc.strerror or exc}") from None
+    log.info("signing weights with %s (no --signing-key); consumers check them with --weights-key %s",
+             files.private, files.public)
+    return Signer.load(files.private)
 
 
 def _assign(variables: Sequence, arrays: Sequence[np.ndarray], what: str) -> None:

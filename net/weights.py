@@ -3,9 +3,11 @@
 Actors and the evaluator both start by asking `weights/latest` (the learner answers with
 its newest snapshot) and then listen on `weights` for every new version. `WeightsFeed`
 keeps only the newest version not yet taken, so a slow consumer skips versions instead
-of queueing them. `Networks` finds the architecture of received weights by their
-fingerprint among the known presets (`tat.net.network.PRESETS`), so receivers need no flag
-that could disagree with the learner's."""
+of queueing them. Given the learner's public key (`tat.bus.signing.Verifier`, `--weights-key`),
+it refuses every snapshot the learner did not sign before the snapshot counts for anything.
+`Networks` finds the architecture of received weights by their fingerprint among the known
+presets (`tat.net.network.PRESETS`), so receivers need no flag that could disagree with the
+learner's."""
 from __future__ import annotations
 
 import logging
@@ -20,6 +22,7 @@ from tat.bus.schemas import SchemaError, Weights, decode
 if TYPE_CHECKING:
     import zenoh
 
+    from tat.bus.signing import Verifier
     from tat.net.network import Inference
 
 log = logging.getLogger(__name__)
@@ -35,8 +38,17 @@ class WeightsFeed:
 
     def __init__(self, session: zenoh.Session, keys: Keys,
                  accept: Callable[[Weights], bool] = lambda w: True, query_timeout: float = 5.0,
-                 follow_timeout_s: float = FOLLOW_TIMEOUT_S, clock: Callable[[], float] = time.monotonic) -> None:
+                 follow_timeout_s: float = FOLLOW_TIMEOUT_S, clock: Callable[[], float] = time.monotonic,
+                 verifier: Verifier | None = None) -> None:
         self.session, self.keys, self.accept = session, keys, accept
+        self.verifier = verifier
+        """The learner's public key: weights it did not sign are refused. None: every snapshot
+        is taken unverified (said once, here)."""
+        if verifier is None:
+            log.warning("weights on %s are not verified (no --weights-key): whoever can publish there is "
+                        "followed", keys.weights)
+        else:
+            log.info("weights on %s are checked with the learner's public key %s", keys.weights, verifier.path)
         self.query_timeout = query_timeout
         self.newest_seen = -1
         self.learner: str | None = None
@@ -46,7 +58,9 @@ class WeightsFeed:
         self.refused: dict[str, int] = {}
         """Snapshots refused per other learner identity."""
         self.invalid: dict[str, int] = {}
-        """Payloads on the weights keys that were no valid Weights, by SchemaError reason."""
+        """Weights refused by reason: a SchemaError's for payloads that were no valid Weights,
+        "signature" for valid ones the learner did not sign (with a verifier), and what the
+        consumer refuses after taking them (`reject`, e.g. "fingerprint")."""
         self._lock = threading.Lock()
         self._pending: Weights | None = None
         self._taken = -1
@@ -59,7 +73,13 @@ class WeightsFeed:
         refused rather than let one large number capture the feed for good, until the
         followed learner has been silent for `follow_timeout_s` (then the feed follows the
         one that publishes). Without access control on the bus, whoever publishes first is
-        followed: turn it on where others can reach the router."""
+        followed: turn it on where others can reach the router. With a verifier, only weights
+        the learner signed get that far: an unsigned or forged one is refused first (counted
+        under "signature"), so no version number or identity it claims is believed."""
+        if self.verifier is not None and not self.verifier.verify(weights):
+            self.reject(weights, "signature", f"unsigned or not signed by the key in {self.verifier.path} "
+                                              f"(claims learner {weights.learner})")
+            return
         with self._lock:
             now = self.clock()
             if self.learner is not None and weights.learner != self.learner \
@@ -88,8 +108,7 @@ class WeightsFeed:
         try:
             self.offer(decode(payload_of(sample), Weights))
         except SchemaError as exc:
-            self._invalid(exc)
-            log.warning("ignored invalid weights on %s: %s", sample.key_expr, exc)
+            self._count(exc.reason, f"invalid weights on {sample.key_expr}: {exc}")
 
     def ask_latest(self) -> None:
         """Query the learner's newest snapshot (nothing happens while there is none)."""
@@ -98,12 +117,21 @@ class WeightsFeed:
         except BusError:
             pass  # no learner yet, or nothing published: the caller keeps waiting
         except SchemaError as exc:
-            self._invalid(exc)
-            log.warning("ignored invalid weights from %s: %s", self.keys.weights_latest, exc)
+            self._count(exc.reason, f"invalid weights from {self.keys.weights_latest}: {exc}")
 
-    def _invalid(self, exc: SchemaError) -> None:
+    def reject(self, weights: Weights, reason: str, why: str) -> None:
+        """Refuse `weights` for `reason` (the feed's own, or a consumer's that cannot use a
+        snapshot it took: "fingerprint"): counted in `invalid`, the first of each reason logged."""
+        self._count(reason, f"refused weights v{weights.version}: {why}")
+
+    def _count(self, reason: str, text: str) -> None:
+        """One more refusal for `reason`; logged the first time (a flood stays one line, the
+        count goes on in the consumer's metrics)."""
         with self._lock:
-            self.invalid[exc.reason] = self.invalid.get(exc.reason, 0) + 1
+            self.invalid[reason] = self.invalid.get(reason, 0) + 1
+            first = self.invalid[reason] == 1
+        if first:
+            log.warning("%s (further refusals for %r are counted, not logged)", text, reason)
 
     def take(self) -> Weights | None:
         """The newest weights not taken yet, or None."""

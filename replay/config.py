@@ -1,11 +1,12 @@
 """Configuration of the replay service (parsed only in `tat.replay.main`)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 from tat.bus.options import option
-from tat.bus.schemas import MAX_ACK_IDS
+from tat.bus.schemas import MAX_ACK_IDS, MAX_MOVES, episode_bytes
 from tat.bus.wire import MAX_PAYLOAD, NAME
 
 
@@ -25,6 +26,14 @@ class ReplayConfig:
     """DQN transition buffer: the most recent N moves (thesis §8.2.1)."""
     max_payload: int = option(MAX_PAYLOAD, metavar="BYTES")
     """Bigger episode payloads are rejected unread ("oversized"); also bounds replies."""
+    dt: float = 1.0
+    """The actors' seconds per step: a move's reward is at most this ("reward_range" beyond)."""
+    max_time: float = 1000.0
+    """The actors' episode cut in seconds: an episode of more than max_time / dt moves is
+    refused ("too_long"), and so is a payload larger than such an episode can be."""
+    weights_key: Path | None = option(None, metavar="FILE")
+    """The learner's public key (weights.pub, `tat.bus.signing`): reanalysed targets may claim
+    no newer weights than the newest version it signed (default: the newest version seen)."""
     metrics_interval: float = option(5.0, metavar="SECONDS")
     """Seconds between Metrics publications."""
     batch: int = 64
@@ -44,5 +53,19 @@ class ReplayConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.batch > MAX_ACK_IDS:
             raise ValueError(f"batch must be <= {MAX_ACK_IDS} (the ids of one Ack), got {self.batch}")
+        if not (self.dt > 0 and self.max_time > 0 and math.isfinite(self.max_time)):
+            raise ValueError(f"dt and max_time must be finite and > 0, got {self.dt} and {self.max_time}")
+        if self.max_moves > MAX_MOVES:
+            raise ValueError(f"max_time / dt is {self.max_moves} moves, more than an episode may have ({MAX_MOVES})")
         if self.metrics_interval <= 0:
             raise ValueError(f"metrics_interval must be > 0, got {self.metrics_interval}")
+
+    @property
+    def max_moves(self) -> int:
+        """Moves of the longest episode the actors can play: one step of dt each, up to the cut."""
+        return math.ceil(self.max_time / self.dt - 1e-9)  # the slack: max_time / dt a hair above a whole number
+
+    @property
+    def max_episode_bytes(self) -> int:
+        """Wire bytes of the largest episode the actors can send (and at most max_payload)."""
+        return min(self.max_payload, episode_bytes(self.max_moves))

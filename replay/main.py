@@ -8,7 +8,8 @@ from tat.bus.options import add_options, values
 from tat.bus.session import add_session_args, config_from_args, open_session
 from tat.replay.config import ReplayConfig
 
-OPTIONS = ("store", "window", "transitions", "id", "max_payload", "metrics_interval", "seed")
+OPTIONS = ("store", "window", "transitions", "id", "max_payload", "dt", "max_time", "weights_key",
+           "metrics_interval", "seed")
 """The ReplayConfig fields that are `tat replay`'s options (`tat.bus.options`)."""
 
 

@@ -38,7 +38,7 @@ from tat.bus.schemas import (
     state_fields,
 )
 from tat.sim.protocol import N_ACTIONS
-from tat.bus.wire import Fields, pack, pack_array
+from tat.bus.wire import MAX_PAYLOAD, Fields, Limits, pack, pack_array
 
 I64, F64 = "<i8", "<f8"
 MAX_BATCH = 1 << 16
@@ -54,6 +54,7 @@ class SampleRequest(Message):
     between (Positions.bootstrap), for n-step value targets (LearnerConfig.value_bootstrap)."""
 
     TAG: ClassVar[str] = "sample_request"
+    LIMITS: ClassVar[Limits] = Limits(4096, max_items=16, max_containers=2)
     n: int
     bootstrap: int = 0
 
@@ -71,6 +72,7 @@ class TransitionsRequest(Message):
     """Ask for `n` DQN transitions drawn uniformly from the replay's transition buffer."""
 
     TAG: ClassVar[str] = "transitions_request"
+    LIMITS: ClassVar[Limits] = Limits(4096, max_items=16, max_containers=2)
     n: int
 
     def fields(self) -> dict[str, Any]:
@@ -86,6 +88,7 @@ class EpisodesRequest(Message):
     """Ask for up to `limit` whole episodes with sequence number > `after`, oldest first."""
 
     TAG: ClassVar[str] = "episodes_request"
+    LIMITS: ClassVar[Limits] = Limits(4096, max_items=16, max_containers=2)
     after: int
     limit: int
 
@@ -99,6 +102,8 @@ class EpisodesRequest(Message):
 
 MAX_RETURN_ROWS = 100_000
 """Weights versions in one Returns reply."""
+MAX_BATCH_ITEMS = 100_000
+"""Episodes of one EpisodeBatch."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +111,7 @@ class ReturnsRequest(Message):
     """Ask for the self-play returns of every weights version >= `since`."""
 
     TAG: ClassVar[str] = "returns_request"
+    LIMITS: ClassVar[Limits] = Limits(4096, max_items=16, max_containers=2)
     since: int = 0
 
     def fields(self) -> dict[str, Any]:
@@ -340,6 +346,7 @@ class EpisodeBatch(Message):
     """Reply to EpisodesRequest: stored episodes with their sequence numbers, ascending."""
 
     TAG: ClassVar[str] = "episode_batch"
+    LIMITS: ClassVar[Limits] = Limits(MAX_PAYLOAD, max_items=MAX_BATCH_ITEMS, max_containers=MAX_BATCH_ITEMS + 2)
     items: tuple[tuple[int, Episode], ...]
     newest: int
     """Highest sequence number in the store (items may stop earlier: limit or size)."""
@@ -355,7 +362,7 @@ class EpisodeBatch(Message):
     @classmethod
     def read(cls, f: Fields) -> EpisodeBatch:
         items = []
-        for i, item in enumerate(f.list("items", 100_000)):
+        for i, item in enumerate(f.list("items", MAX_BATCH_ITEMS)):
             if not (isinstance(item, list) and len(item) == 2 and isinstance(item[0], int)
                     and not isinstance(item[0], bool) and isinstance(item[1], bytes)):
                 raise f.fail("field_type", "items", f"item {i} is not [seq, episode bytes]")

@@ -25,13 +25,15 @@ import numpy as np
 import zenoh
 
 from tat.bus.session import Keys, payload_of, put_lossy
-from tat.bus.schemas import (Ack, Episode, Metrics, Reanalysed, SchemaError, StoredPositionsRequest, decode,
-                             encode)
+from tat.bus.schemas import (Ack, Episode, Metrics, Reanalysed, SchemaError, StoredPositionsRequest, Weights,
+                             decode, encode)
+from tat.bus.signing import load_verifier
+from tat.bus.wire import FLOAT_TOL
 from tat.replay.config import ReplayConfig
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, ReturnsRequest, SampleRequest, TransitionsRequest
 from tat.replay.returns import ReturnsByVersion
 from tat.replay.stats import Stats
-from tat.replay.store import Store
+from tat.replay.store import CLASH, Store
 from tat.replay.window import MoveWindow
 from tat.bus.lifecycle import AliveFile, process_values
 
@@ -63,6 +65,11 @@ class ReplayService:
         self.failing_since: float | None = None
         """Monotonic time since when every write to the store has failed (disk full, read-only)."""
         self._failed_batches = 0
+        self._faults_told: set[str] = set()
+        self.verifier = load_verifier(config.weights_key)
+        self.newest_weights = -1
+        """The newest weights version the learner has published (signed, with a verifier) since
+        this replay started: no reanalysed target may claim a newer one."""
         self._answers: dict[str, Callable[[bytes], bytes]] = {
             "sample": self._sample, "transitions": self._transitions, "episodes": self._episodes,
             "returns": self._returns, "positions": self._positions}
@@ -95,6 +102,7 @@ class ReplayService:
     def _declare(self) -> list[Any]:
         k = self.keys
         return [self.session.declare_subscriber(k.trajectories, self._on_put("episode")),
+                self.session.declare_subscriber(k.weights, self._on_weights),
                 self.session.declare_subscriber(k.reanalysed_all, self._on_put("reanalysed")),
                 self.session.declare_queryable(k.replay_sample, self._on_query("sample")),
                 self.session.declare_queryable(k.replay_transitions, self._on_query("transitions")),
@@ -125,13 +133,24 @@ class ReplayService:
 
     def _on_put(self, kind: str) -> Callable[[zenoh.Sample], None]:
         """The subscriber callback of messages of `kind` (episode, reanalysed)."""
+        limit = self.config.max_episode_bytes if kind == "episode" else Reanalysed.LIMITS.max_bytes
+
         def on_sample(sample: zenoh.Sample) -> None:
             size = len(sample.payload)
-            if size > self.config.max_payload:  # do not even copy it
-                self._enqueue(("oversized", str(sample.key_expr), size))
+            if size > limit:  # do not even copy it
+                self._enqueue(("oversized", str(sample.key_expr), (size, limit)))
             else:
                 self._enqueue((kind, str(sample.key_expr), payload_of(sample)))
         return on_sample
+
+    def _on_weights(self, sample: zenoh.Sample) -> None:
+        """Note the learner's newest version (only the number: the arrays are not kept)."""
+        try:
+            weights = decode(payload_of(sample), Weights)
+        except SchemaError:
+            return
+        if self.verifier is None or self.verifier.check(weights.checksum(), weights.signature):
+            self.newest_weights = max(self.newest_weights, weights.version)
 
     def _on_query(self, kind: str) -> Callable[[zenoh.Query], None]:
         return lambda q: self._enqueue(("query", kind, q))
@@ -149,6 +168,7 @@ class ReplayService:
     # --- the loop -------------------------------------------------------------------
 
     def _loop(self, stop: threading.Event) -> None:
+        """Every message is handled on its own (`_isolated`): nothing a peer sends stops it."""
         next_metrics = time.monotonic()
         told_duplicates = 0
         while not stop.is_set():
@@ -159,7 +179,7 @@ class ReplayService:
                 if item[0] == "query":
                     self._answer(item[1], item[2])
                 elif item[0] == "reanalysed":
-                    self._reanalysed(item[1], item[2])
+                    self._isolated(item[1], self._reanalysed, item[1], item[2])
             # Copies dropped are told at once, not at the next heartbeat: they come in bursts
             # after an outage, which is when this replay may be the next to go.
             duplicates = self.stats.counts["duplicates"]
@@ -185,12 +205,12 @@ class ReplayService:
         """Validate, store in one transaction, then acknowledge every good episode."""
         good: list[tuple[Episode, bytes]] = []
         for kind, key, payload in items:
-            try:
-                if kind == "oversized":
-                    raise SchemaError("oversized", f"{payload} bytes > limit {self.config.max_payload}")
-                good.append((self._validate(key, payload), payload))
-            except SchemaError as exc:
-                self._rejected(key, exc)
+            if kind == "oversized":
+                self._rejected(key, SchemaError("oversized", f"{payload[0]} bytes > limit {payload[1]}"))
+                continue
+            episode = self._isolated(key, self._validate, key, payload)
+            if episode is not None:
+                good.append((episode, payload))
         if not good:
             return
         assert self.store is not None
@@ -205,6 +225,10 @@ class ReplayService:
             self.failing_since, self._failed_batches = None, 0
         acks: dict[str, list[str]] = defaultdict(list)
         for (ep, _), seq in zip(good, seqs):
+            if seq == CLASH:  # not acknowledged: whoever really played it keeps it and resends
+                self._rejected(self.keys.trajectory(ep.actor),
+                               SchemaError("id_clash", f"episode {ep.id} is stored with other contents"))
+                continue
             if seq is None:
                 self.stats.count("duplicates")
             else:
@@ -240,10 +264,32 @@ class ReplayService:
             log.warning("could not publish on %s", key, exc_info=True)
 
     def _validate(self, key: str, payload: bytes) -> Episode:
-        ep = decode(payload, Episode, self.config.max_payload)
+        """The episode in `payload`, if it is one the run's actors can have played."""
+        c = self.config
+        ep = decode(payload, Episode, c.max_episode_bytes)
         if ep.actor != Keys.last_chunk(key):
             raise SchemaError("actor_mismatch", f"episode of actor {ep.actor!r} published on {key}")
+        if ep.moves > c.max_moves:
+            raise SchemaError("too_long", f"{ep.moves} moves > {c.max_moves} (max_time {c.max_time} s / dt {c.dt} s)")
+        if ep.moves and float(ep.rewards.max()) > c.dt * (1 + FLOAT_TOL):
+            raise SchemaError("reward_range", f"a move's reward {float(ep.rewards.max())} s > dt = {c.dt} s")
         return ep
+
+    def _isolated(self, key: str, handle: Callable[..., Any], *args: Any) -> Any:
+        """`handle(*args)`, or None if the message was refused: a SchemaError is counted as
+        its reason, and any other exception (a check missing somewhere) as "handler_fault",
+        logged with its traceback once per exception type. Either way the loop goes on."""
+        try:
+            return handle(*args)
+        except SchemaError as exc:
+            self._rejected(key, exc)
+        except Exception as exc:
+            fault = type(exc).__name__
+            if fault not in self._faults_told:
+                self._faults_told.add(fault)
+                log.error("handling a message on %s raised %s: refused, going on", key, fault, exc_info=True)
+            self._rejected(key, SchemaError("handler_fault", f"{fault}: {str(exc)[:200]}"))
+        return None
 
     def _rejected(self, key: str, exc: SchemaError) -> None:
         n = self.stats.reject(exc.reason)
@@ -252,18 +298,18 @@ class ReplayService:
 
     def _reanalysed(self, key: str, payload: bytes) -> None:
         """New targets for stored positions (an actor's reanalyse), put in place in the window."""
+        message = decode(payload, Reanalysed)
+        if message.actor != Keys.last_chunk(key):
+            raise SchemaError("actor_mismatch", f"targets of actor {message.actor!r} published on {key}")
+        if message.weights_version > self.newest_weights:  # would win over every real target for good
+            raise SchemaError("version_ahead", f"targets of weights v{message.weights_version}, and the learner's "
+                                               f"newest is v{self.newest_weights}")
         try:
-            message = decode(payload, Reanalysed, self.config.max_payload)
-            if message.actor != Keys.last_chunk(key):
-                raise SchemaError("actor_mismatch", f"targets of actor {message.actor!r} published on {key}")
             applied, stale = self.window.reanalysed(message)
-        except SchemaError as exc:
-            self._rejected(key, exc)
         except ValueError as exc:
-            self._rejected(key, SchemaError("inconsistent", str(exc)))
-        else:
-            self.stats.count("reanalysed", applied)
-            self.stats.count("reanalysed_stale", stale)  # the episode left the window, or newer targets are in place
+            raise SchemaError("inconsistent", str(exc)) from None
+        self.stats.count("reanalysed", applied)
+        self.stats.count("reanalysed_stale", stale)  # the episode left the window, or newer targets are in place
 
     # --- queries --------------------------------------------------------------------
 

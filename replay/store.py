@@ -20,6 +20,9 @@ from tat.bus.schemas import Episode
 
 log = logging.getLogger(__name__)
 
+CLASH = -1
+"""`Store.add`'s answer for an episode whose id is stored with other contents."""
+
 FILENAME = "replay.sqlite3"
 
 SCHEMA = """
@@ -66,8 +69,11 @@ class Store:
     def add(self, batch: Sequence[tuple[Episode, bytes]]) -> list[int | None]:
         """Insert (episode, payload) pairs in one durable transaction.
 
-        Returns the new sequence number of each, or None for an id already stored (also a
-        duplicate inside the batch). On error nothing of the batch is stored.
+        Returns the new sequence number of each, None for a copy of an episode already stored
+        (also one inside the batch), or CLASH for another episode under a stored id: copies
+        are compared byte for byte (a resend is the spooled payload itself), so an id taken
+        by someone else's episode is told apart and never acknowledged as stored. On error
+        nothing of the batch is stored.
         """
         seqs: list[int | None] = []
         now = time.time()
@@ -76,8 +82,9 @@ class Store:
             for ep, payload in batch:
                 # Look first rather than INSERT OR IGNORE, which burns a sequence number per
                 # duplicate: without gaps, sequence number k is the k-th episode stored.
-                if self.db.execute("SELECT 1 FROM episodes WHERE id = ?", (ep.id,)).fetchone():
-                    seqs.append(None)
+                stored = self.db.execute("SELECT payload FROM episodes WHERE id = ?", (ep.id,)).fetchone()
+                if stored:
+                    seqs.append(None if bytes(stored[0]) == bytes(payload) else CLASH)
                     continue
                 cur = self.db.execute(
                     "INSERT INTO episodes (id, actor, agent, weights_version, moves,"
@@ -89,7 +96,7 @@ class Store:
             self.db.execute("ROLLBACK")
             raise
         for (ep, _), seq in zip(batch, seqs):
-            if seq is not None:
+            if seq is not None and seq != CLASH:
                 self.episodes += 1
                 self.moves += ep.moves
                 self.newest = max(self.newest, seq)

@@ -6,7 +6,10 @@ kills an actor mid-episode, an actor's tat-server, the replay, the learner, the 
 the router (kill -9, each restarted by `tat run`'s keeper), freezes the learner for a while
 (SIGSTOP: a slow consumer), freezes the replay for longer than the actors wait for an
 acknowledgement (so they send copies, which it must drop), or freezes the router (a network
-cut: every link goes silent, then comes back).
+cut: every link goes silent, then comes back). Meanwhile a rogue peer with an actor's password
+(`tat.rogue.RoguePeer`) sends bursts of hostile messages at seeded random moments: malformed,
+oversized, past the episode cut, rewards past dt, on another actor's key, forged weights,
+and other episodes under the ids of stored ones.
 
 Progress is read from disk, not from the bus under test: the replay's SQLite store, the
 actors' ledgers (`finished.ledger`, one line per episode spooled) and the learner's record of
@@ -19,7 +22,9 @@ The books, after a quiet settling time and a graceful stop of the actors: every 
 actor finished is stored exactly once or still in its spool (lost must be 0); duplicates the
 replay dropped (and there are some after a replay freeze); the published versions never went backwards and came from one learner
 identity; every actor ended on a recent version; the actors' memory stayed bounded while the
-learner was frozen; no process was left running. Written to <dir>/chaos.json.
+learner was frozen; no process was left running; nothing the rogue sent was stored or changed
+a stored episode, took an actor to its forged version, restarted a process or showed as a
+decoder's or handler's fault in a log. Written to <dir>/chaos.json.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -41,15 +47,18 @@ from typing import TYPE_CHECKING
 from tat.actor.spool import LEDGER, SUFFIX
 from tat.bus.lifecycle import rss_mb, stop_on_signals
 from tat.bus.monitor import RunMonitor
-from tat.bus.schemas import SchemaError, Weights, decode
-from tat.bus.session import Keys, payload_of
+from tat.bus.schemas import MAX_VERSION, SchemaError, Weights, decode
+from tat.bus.session import Keys, authenticate, make_config, payload_of
 from tat.evaluator.results import FILENAME as EVALS_FILENAME
 from tat.learner.checkpoint import published_version
+from tat.rogue import RoguePeer
 from tat.run import SMOKE, RunConfig, open_monitor, start_system
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, wait_for
 
 if TYPE_CHECKING:
     import zenoh
+
+    from tat.bus.signing import Verifier
 
 KINDS = ("kill-actor", "kill-server", "kill-replay", "kill-learner", "kill-evaluator", "kill-router", "stall-learner",
          "stall-replay", "cut-router")
@@ -92,6 +101,9 @@ class ChaosConfig:
     recovery_timeout_s: float = 180.0
     """A fault not recovered from within this long fails the run."""
     warmup_timeout_s: float = 180.0
+    rogue_bursts: int = 20
+    """Bursts of hostile messages a rogue peer with an actor's password sends at seeded random
+    moments over the duration (`tat.rogue.RoguePeer`); 0: no rogue."""
 
     def __post_init__(self) -> None:
         if self.faults < 1:
@@ -99,6 +111,8 @@ class ChaosConfig:
         if self.min_gap_s <= 0 or self.duration_s < self.min_gap_s * (self.faults - 1):
             raise ValueError(f"--duration {self.duration_s:g} s cannot hold {self.faults} faults "
                              f"{self.min_gap_s:g} s apart")
+        if self.rogue_bursts < 0:
+            raise ValueError(f"--rogue must be >= 0, not {self.rogue_bursts}")
         for name in ("stall_s", "cut_s", "replay_stall_s", "settle_s", "recovery_timeout_s", "warmup_timeout_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.removesuffix('_s').replace('_', '-')} must be > 0")
@@ -241,7 +255,7 @@ def process_group(pgid: int) -> list[tuple[int, str]]:
 class Chaos:
     def __init__(self, config: ChaosConfig, run: RunConfig) -> None:
         self.config, self.run = config, run
-        self.actors = [f"actor-{i}" for i in range(run.actors)]
+        self.actors = run.actor_ids
         self.books = Books(run, self.actors)
         self.faults = schedule(config, self.actors)
         self.events: list[str] = []
@@ -255,6 +269,11 @@ class Chaos:
         self._replay_dups = (0.0, 0.0)  # (sum over finished replay lives, current life's count)
         self._lock = threading.Lock()
         self.began = time.monotonic()
+        self.verifier: Verifier | None = None
+        """The run's public key, once the system has started: weights not signed by the
+        learner are no version of the books."""
+        self.rogue: RoguePeer | None = None
+        """The rogue peer, once the system has started (with `rogue_bursts`)."""
 
     def now(self) -> float:
         return time.monotonic() - self.began
@@ -271,8 +290,12 @@ class Chaos:
             w = decode(payload_of(sample), Weights)
         except SchemaError:
             return
+        if self.verifier is not None and not self.verifier.verify(w):
+            return
         with self._lock:
             self.versions.append((self.now(), w.learner, w.boot, w.version))
+        if self.rogue is not None:
+            self.rogue.learner = w.learner  # the identity it forges
 
     def watch(self, sup: Supervisor, monitor: RunMonitor, frozen: set[str]) -> None:
         version = self.books.published()
@@ -389,6 +412,8 @@ class Chaos:
                 self.say(event)
             self.watch(sup, monitor, frozen)
             t = self.now() - start
+            if self.rogue is not None and self.rogue.due(t):
+                self.rogue.send_burst()
             if pending and t >= pending[0].at_s and \
                     self.ready(pending[0], sup, frozen, overdue=t - pending[0].at_s > c.recovery_timeout_s):
                 fault = pending.pop(0)
@@ -462,8 +487,26 @@ def close_books(chaos: Chaos, sup: Supervisor, monitor: RunMonitor) -> dict:
         "learner_starts": max((boot for _, _, boot, _ in versions), default=0),
         "versions_backwards": backwards + record_backwards,
         "recent_version_floor": floor, "actors_playing": playing, "memory": memory,
-        "min_gap_s": c.min_gap_s,
+        "min_gap_s": c.min_gap_s, "rogue": rogue_books(chaos, sup, stored_list),
     }
+
+
+def rogue_books(chaos: Chaos, sup: Supervisor, stored: list[str]) -> dict:
+    """What the rogue sent and what came of it: nothing of it stored, every id it squatted
+    still holding its contents, no restart that no fault explains, no decoder's or handler's
+    fault in any log."""
+    rogue = chaos.rogue
+    if rogue is None:
+        return {}
+    faults = Counter(f.target for f in chaos.faults if f.injected_s is not None)
+    router_faults = faults["router"]
+    unexplained = {c.name: c.restarts for c in sup.children
+                   if c.restarts > faults[c.name] + router_faults + (1 if c.name == "learner" else 0)}
+    faulted = [str(log) for log in sorted(chaos.run.root.glob("logs/*.log"))
+               if any(tag in log.read_text(errors="replace") for tag in ("decoder_fault", "handler_fault"))]
+    return {"sent": dict(rogue.sent), "bursts_left": len(rogue.moments), "squatted": len(rogue.squatted),
+            "squatted_altered": rogue.altered(), "rogue_episodes_stored": sum(".rogue." in i for i in stored),
+            "restarts_no_fault_explains": unexplained, "logs_with_faults": faulted}
 
 
 def judge(report: dict, chaos: Chaos) -> dict[str, bool]:
@@ -487,6 +530,12 @@ def judge(report: dict, chaos: Chaos) -> dict[str, bool]:
             v >= b["recent_version_floor"] for v in b["actors_playing"].values()),
         "actors' memory stayed bounded while the learner was frozen": memory_ok,
         "no process was left running": not report["left_running"],
+        **({} if not b.get("rogue") else {
+            "nothing the rogue sent was stored, and no id it squatted changed":
+                b["rogue"]["rogue_episodes_stored"] == 0 and not b["rogue"]["squatted_altered"],
+            "no restart was caused by a message": not b["rogue"]["restarts_no_fault_explains"],
+            "no decoder or handler fault was logged": not b["rogue"]["logs_with_faults"],
+            "no actor took the forged version": all(v < MAX_VERSION for v in b["actors_playing"].values())}),
     }
 
 
@@ -504,7 +553,9 @@ def run_chaos(config: ChaosConfig, run: RunConfig) -> int:
         try:
             start_system(sup, run)
             session, monitor = open_monitor(run)
+            chaos.verifier = monitor.verifier
             weights_sub = session.declare_subscriber(Keys(run.run).weights, chaos.on_weights)
+            rogue_session = open_rogue(chaos) if config.rogue_bursts else None
             keeper = Keeper(sup, RestartPolicy(fast_s=5.0, max_fast_failures=10))
             try:
                 def faults() -> None:
@@ -526,6 +577,8 @@ def run_chaos(config: ChaosConfig, run: RunConfig) -> int:
                 weights_sub.undeclare()
                 monitor.close()
                 session.close()
+                if rogue_session is not None:
+                    rogue_session.close()
         except (RuntimeError, GiveUp) as exc:
             problems.append(str(exc))
         finally:
@@ -548,6 +601,22 @@ def run_chaos(config: ChaosConfig, run: RunConfig) -> int:
     return 0 if all(checks.values()) and not problems else 1
 
 
+def open_rogue(chaos: Chaos) -> zenoh.Session:
+    """The rogue's own session: actor-0 gone rogue, logged in with its password (the run is
+    secure, a password per actor: what it sends on another actor's keys the router drops)."""
+    import zenoh
+
+    run, c = chaos.run, chaos.config
+    rogue = run.actor_ids[0]
+    config = make_config([run.endpoint], [], mode="client")
+    if run.secure:
+        authenticate(config, run.access.secret(rogue))
+    session = zenoh.open(config)
+    chaos.rogue = RoguePeer(session, Keys(run.run), chaos.books.store_path, c.rogue_bursts, c.duration_s, c.seed,
+                            rogue=rogue, victim=run.actor_ids[-1], max_time=run.max_time)
+    return session
+
+
 def print_report(report: dict) -> None:
     print("\nfaults:")
     for f in report["faults"]:
@@ -565,6 +634,12 @@ def print_report(report: dict) -> None:
               f"{b['actors_playing']} (recent: >= {b['recent_version_floor']})")
         print("memory: " + ", ".join(f"{a} max {m['max_calm_mb']:.0f} MB, {m['max_while_learner_frozen_mb']:.0f} MB "
                                      "while the learner was frozen" for a, m in b["memory"].items()))
+        rogue = b.get("rogue") or {}
+        if rogue:
+            print(f"rogue: sent {sum(rogue['sent'].values())} messages ({', '.join(f'{k} {v}' for k, v in sorted(rogue['sent'].items()))}); "
+                  f"{rogue['rogue_episodes_stored']} of its episodes stored, {len(rogue['squatted_altered'])} of the "
+                  f"{rogue['squatted']} ids it squatted changed, restarts no fault explains: "
+                  f"{rogue['restarts_no_fault_explains'] or 'none'}")
     print(f"left running: {report['left_running'] or 'nothing'}")
     for problem in report["problems"]:
         print(f"  [FAILED] {problem}")
@@ -599,6 +674,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         f"resend time, {CHAOS_RUN.resend_after:g} s, and the sessions' 10 s lease)")
     p.add_argument("--settle", type=float, default=d.settle_s, metavar="S",
                    help="quiet seconds after the last fault before the books (default %(default)s)")
+    p.add_argument("--rogue", type=int, default=d.rogue_bursts, metavar="N",
+                   help="bursts of hostile messages a rogue peer with an actor's password sends meanwhile "
+                        "(default %(default)s; 0: none)")
     p.add_argument("--dir", type=Path, default=None, help="where the run lives (default: a new temporary folder)")
     p.set_defaults(func=_chaos)
 
@@ -607,7 +685,7 @@ def _chaos(args: argparse.Namespace) -> int:
     try:
         config = ChaosConfig(seed=args.seed, faults=args.faults, duration_s=args.duration, min_gap_s=args.min_gap,
                              stall_s=args.stall, cut_s=args.cut,
-                             replay_stall_s=args.replay_stall, settle_s=args.settle)
+                             replay_stall_s=args.replay_stall, settle_s=args.settle, rogue_bursts=args.rogue)
     except ValueError as exc:
         print(f"tat chaos: {exc}", file=sys.stderr)
         return 2

@@ -31,6 +31,7 @@ COMMANDS: tuple[str, ...] = (
     "tat.evaluator.export",
     "tat.evaluator.main",
     "tat.evaluator.play",
+    "tat.keys",
     "tat.learner.main",
     "tat.replay.main",
     "tat.router",

@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from tat.actor.config import ActorConfig
-from tat.bus.lifecycle import configure_logging, stop_on_signals, write_atomically
+from tat.bus.lifecycle import configure_logging, replace_durably, stop_on_signals, write_atomically
 from tat.bus.options import argv
 from tat.bus.schemas import AGENTS
 from tat.dashboard.evals import HISTORY_FILE, EvalPoint, ci95, history_line
@@ -696,7 +696,7 @@ def write_results(config: CompareConfig) -> dict[str, Path]:
                        paths["plot"].with_name("compare.tmp.png"),
                        title=f"tat compare: {budget} per leg, network-only evaluation per version",
                        selfplay={label: [r.selfplay for r in results if r.label == label] for label in labels})
-    drawn.replace(paths["plot"])
+    replace_durably(drawn, paths["plot"])  # drawn under another name by matplotlib, then renamed in place
     return paths
 
 

@@ -29,6 +29,7 @@ from tat.bus.lifecycle import configure_logging, stop_on_signals, write_atomical
 from tat.bus.monitor import RunMonitor
 from tat.bus.options import add_options, argv, default_of, dest_of, flag_of, option
 from tat.bus.session import Keys, authenticate, make_config
+from tat.bus.signing import KeyFiles, Verifier, make_pair
 from tat.bus.wire import NAME
 from tat.evaluator.config import EvalConfig
 from tat.learner.config import LearnerConfig, check_address
@@ -69,9 +70,10 @@ class RunConfig:
     """Where the learner's dashboard listens (host:port); None: no dashboard."""
     seed: int | None = None
     """Seeds every process (default: fresh entropy)."""
-    secure: bool = False
-    """Passwords and access control on the bus: each process may only do its role's part
-    (passwords in <dir>/access, `tat.bus.access`)."""
+    secure: bool = True
+    """Passwords and access control on the bus, made at the first start: each process may
+    only do its role's part, each actor only its own (passwords in <dir>/access,
+    `tat.bus.access`); --no-secure lets anyone who reaches the router in."""
     agent: str = default_of(ActorConfig, "agent")
     games: int = default_of(ActorConfig, "games")
     nodes: int = default_of(ActorConfig, "nodes")
@@ -130,9 +132,20 @@ class RunConfig:
     def access(self) -> AccessFiles:
         return AccessFiles(self.root / "access")
 
-    def credentials(self, role: str) -> list[str]:
-        """The --credentials arguments of a service of `role` (none without --secure)."""
-        return ["--credentials", str(self.access.secret(role))] if self.secure else []
+    @property
+    def signing(self) -> KeyFiles:
+        """The key pair that signs the learner's weights: made in <dir>/keys at the first start
+        (with or without --secure), kept by a resume."""
+        return KeyFiles(self.root / "keys")
+
+    def credentials(self, user: str) -> list[str]:
+        """The --credentials arguments of a service of role (or actor id) `user` (none without --secure)."""
+        return ["--credentials", str(self.access.secret(user))] if self.secure else []
+
+    @property
+    def actor_ids(self) -> list[str]:
+        """The actors' ids, each also its user name on a secure bus (`tat.bus.access.actor_grant`)."""
+        return [f"actor-{i}" for i in range(self.actors)]
 
 
 def service_problems(c: RunConfig) -> list[str]:
@@ -173,9 +186,8 @@ def start_router(sup: Supervisor, c: RunConfig) -> None:
     if port_open(c.port):
         raise RuntimeError(f"127.0.0.1:{c.port} is taken: is another run going? (choose --port)")
     protect = []
-    if c.secure:
-        if not c.access.exists():  # a resumed run keeps its passwords
-            write_access(c.access.directory, c.run)
+    if c.secure:  # a password per actor; a resumed run keeps the passwords it has
+        write_access(c.access.directory, c.run, actors=c.actor_ids, keep_passwords=True)
         protect = ["--access", str(c.access.directory)]
     sup.start("router", "router", "--listen", c.endpoint, *protect)
     wait_for(lambda: port_open(c.port), 30, "the router to listen", poll_s=0.2)
@@ -183,22 +195,27 @@ def start_router(sup: Supervisor, c: RunConfig) -> None:
 
 def start_services(sup: Supervisor, c: RunConfig) -> None:
     """Replay, learner and evaluator, then the actors, on the router at `c.endpoint` (several
-    runs with different names may share one router: their keys are tat/<run>/…)."""
+    runs with different names may share one router: their keys are tat/<run>/…). The learner
+    signs its weights with the run's private key, every other service checks them with the
+    public one (`tat.bus.signing`), the pair made here at the first start."""
     bus = ["--connect", c.endpoint, "--run", c.run]
-    replay = ReplayConfig(store=c.root / "replay", run=c.run)
-    sup.start("replay", "replay", *argv(replay, ("store",)), *bus, *c.credentials("replay"))
+    keys = make_pair(c.signing.directory)  # a resumed run keeps its pair
+    replay = service_config(c, ReplayConfig, store=c.root / "replay", weights_key=keys.public)
+    sup.start("replay", "replay", *argv(replay, (*forwarded(ReplayConfig), "store", "weights_key")), *bus,
+              *c.credentials("replay"))
     learner = service_config(c, LearnerConfig, checkpoint_dir=c.root / "learner", log_dir=c.root / "tensorboard",
-                             dashboard=c.dashboard, seed=c.seed)
+                             dashboard=c.dashboard, seed=c.seed, signing_key=keys.private)
     sup.start("learner", "learner", *argv(learner, (*forwarded(LearnerConfig), "checkpoint_dir", "log_dir",
-                                                    "dashboard", "seed")), *bus, *c.credentials("learner"))
-    evaluator = service_config(c, EvalConfig, store=c.root / "eval")
-    sup.start("eval", "eval", *argv(evaluator, (*forwarded(EvalConfig), "store")), *bus,
+                                                    "dashboard", "seed", "signing_key")),
+              *bus, *c.credentials("learner"))
+    evaluator = service_config(c, EvalConfig, store=c.root / "eval", weights_key=keys.public)
+    sup.start("eval", "eval", *argv(evaluator, (*forwarded(EvalConfig), "store", "weights_key")), *bus,
               *c.credentials("evaluator"))
-    for i in range(c.actors):
-        actor = service_config(c, ActorConfig, actor_id=f"actor-{i}", spool_dir=c.root / "spool",
-                               seed=None if c.seed is None else c.seed + 1 + i)
-        sup.start(f"actor-{i}", "actor", *argv(actor, (*forwarded(ActorConfig), "spool_dir", "seed")),
-                  "--id", actor.actor_id, *bus, *c.credentials("actor"))
+    for i, actor_id in enumerate(c.actor_ids):
+        actor = service_config(c, ActorConfig, actor_id=actor_id, spool_dir=c.root / "spool",
+                               seed=None if c.seed is None else c.seed + 1 + i, weights_key=keys.public)
+        sup.start(actor_id, "actor", *argv(actor, (*forwarded(ActorConfig), "spool_dir", "seed", "weights_key")),
+                  "--id", actor.actor_id, *bus, *c.credentials(actor.actor_id))
 
 
 FORWARDED: tuple[tuple[str, type, str], ...] = (
@@ -210,6 +227,7 @@ FORWARDED: tuple[tuple[str, type, str], ...] = (
     ("fast_nodes", ActorConfig, "fast_nodes"), ("forced_playouts", ActorConfig, "forced_playouts"),
     ("graph_search", ActorConfig, "graph_search"), ("reanalyse", ActorConfig, "reanalyse"),
     ("max_time", ActorConfig, "max_time"), ("max_time", EvalConfig, "max_time"),
+    ("max_time", ReplayConfig, "max_time"),
     ("resend_after", ActorConfig, "retry_after_s"),
     ("network", LearnerConfig, "network"), ("schedule", LearnerConfig, "schedule"),
     ("replay_ratio", LearnerConfig, "replay_ratio"), ("publish_every", LearnerConfig, "publish_every"),
@@ -242,7 +260,13 @@ def open_monitor(c: RunConfig) -> tuple[zenoh.Session, RunMonitor]:
     if c.secure:
         authenticate(config, c.access.secret("observer"))
     session = zenoh.open(config)
-    return session, RunMonitor(session, Keys(c.run))
+    return session, RunMonitor(session, Keys(c.run), verifier=run_verifier(c))
+
+
+def run_verifier(c: RunConfig) -> Verifier | None:
+    """The run's public key, to count only the weights its learner signed (None before the
+    first start has made it)."""
+    return Verifier.load(c.signing.public) if c.signing.public.is_file() else None
 
 
 def report_dead(sup: Supervisor) -> str | None:
@@ -521,6 +545,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"resuming the run in {config.root} with its settings ({config.root / RUN_FILE})", flush=True)
     else:
         save_settings(config)
+    if not config.secure:
+        print(f"tat run: warning: --no-secure: anyone who reaches 127.0.0.1:{config.port} may publish episodes, "
+              "acks and metrics into this run (the weights stay signed)", file=sys.stderr, flush=True)
     try:
         return run_system(config)
     except RuntimeError as exc:

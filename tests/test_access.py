@@ -142,6 +142,38 @@ def test_only_actors_publish_episodes_and_only_the_replay_acknowledges(router: i
         assert acks.payloads() == [b"ack 1"]
 
 
+def test_an_actor_with_its_own_password_publishes_and_hears_only_its_own_keys(tmp_path: Path) -> None:
+    """`tat run --secure` gives each actor a password of its own (`actor_grant`): actor-0 can
+    neither publish an episode under actor-1's key (squatting its ids) nor read actor-1's
+    acks (learning them), and a resume with more actors keeps every password it had."""
+    access = write_access(tmp_path / "access", RUN, actors=["actor-0", "actor-1"])
+    users = dict(line.split(":", 1) for line in access.users.read_text().split())
+    assert set(users) == {"learner", "replay", "evaluator", "observer", "actor-0", "actor-1"}
+    port = free_port()
+    proc = tat_process(["router", "--listen", endpoint(port), "--access", str(access.directory)], tmp_path / "r.log")
+    try:
+        wait_until(lambda: proc.poll() is not None or "listening" in (tmp_path / "r.log").read_text(), 20, "the router")
+        with login(port, access.secret("replay")) as replay, login(port, access.secret("actor-0")) as a0, \
+                login(port, access.secret("actor-1")) as a1:
+            episodes = Inbox(replay, KEYS.trajectories)
+            own_acks, others_acks = Inbox(a0, KEYS.ack("actor-0")), Inbox(a0, KEYS.ack("actor-1"))
+            acks_of_1 = Inbox(a1, KEYS.ack("actor-1"))
+            time.sleep(SETTLE_S)
+            reliable_publisher(a0, KEYS.trajectory("actor-1")).put(b"squat on actor-1")
+            reliable_publisher(a0, KEYS.trajectory("actor-0")).put(b"episode of actor-0")
+            put_reliable(replay, KEYS.ack("actor-1"), b"ack of actor-1")
+            put_reliable(replay, KEYS.ack("actor-0"), b"ack of actor-0")
+            wait_until(lambda: episodes.payloads() and own_acks.payloads() and acks_of_1.payloads(), 10, "the traffic")
+            time.sleep(SETTLE_S)
+            assert episodes.payloads() == [b"episode of actor-0"]
+            assert own_acks.payloads() == [b"ack of actor-0"] and others_acks.payloads() == []
+    finally:
+        stop(proc)
+    again = write_access(tmp_path / "access", RUN, actors=["actor-0", "actor-1", "actor-2"], keep_passwords=True)
+    kept = dict(line.split(":", 1) for line in again.users.read_text().split())
+    assert {u: kept[u] for u in users} == users and "actor-2" in kept
+
+
 def serve(session: zenoh.Session, key: str, payload: bytes) -> None:
     """A queryable on `key` answering `payload`."""
     def on_query(q: zenoh.Query) -> None:

@@ -87,7 +87,7 @@ ROUND_TRIPS = [
     Episode(**{**make_episode("actor-1", 3, moves=4).__dict__, "seed": 2**64 - 1}),
     Ack("actor-1", ("actor-1.x.1", "actor-1.x.2"), "replay-0"),
     Weights(12, "0123abcd", (np.ones((3, 3, 8, 16), np.float32), np.zeros(16, np.float32), np.arange(3)),
-            episodes=150, train_time=3600.5),
+            episodes=150, train_time=3600.5, signature=bytes(range(64))),
     Metrics("learner", "0", {"losses/value": 0.5, "steps": 10.0}, 1.7e9),
     EvalResult(version=4, mean_return=31.5, episodes=20, wall_time=12.0, train_time=7200.0),
     StoredPositionsRequest(64),

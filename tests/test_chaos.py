@@ -48,3 +48,7 @@ def test_the_system_survives_one_fault_of_every_kind_and_loses_nothing(tmp_path:
     assert books["stored_from_the_ledgers"] + books["still_spooled"] >= books["episodes_finished"]
     assert len(books["learner_identities"]) == 1 and books["learner_starts"] >= 2  # killed once, so started twice
     assert not report["left_running"]
+    rogue = books["rogue"]  # the rogue peer (tat.rogue) sent its bursts meanwhile, and none of it stuck
+    assert sum(rogue["sent"].values()) >= 100 and rogue["squatted"] >= 1
+    assert rogue["rogue_episodes_stored"] == 0 and not rogue["squatted_altered"]
+    assert not rogue["restarts_no_fault_explains"] and not rogue["logs_with_faults"]

@@ -28,8 +28,10 @@ from support.deploy import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_
 from tat.actor.config import ActorConfig
 from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access
 from tat.bus.options import dest_of
+from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 from tat.evaluator.config import EvalConfig
 from tat.learner.config import LearnerConfig
+from tat.replay.config import ReplayConfig
 from tat.run import FORWARDED, RunConfig
 from tat.sim.launcher import ENV_BINARY
 from tat.supervise import free_port
@@ -82,8 +84,18 @@ def test_no_container_names(services):
     assert [n for n, s in services.items() if "container_name" in s] == []
 
 
+def one_shots(services) -> set[str]:
+    """Services others wait for to complete (`service_completed_successfully`): they run once."""
+    return {dep for svc in services.values() for dep, how in (svc.get("depends_on") or {}).items()
+            if isinstance(how, dict) and how.get("condition") == "service_completed_successfully"}
+
+
 def test_every_service_restarts_and_has_a_healthcheck(services):
+    once = one_shots(services)
     for name, svc in services.items():
+        if name in once:  # done once it exits 0; a failure runs it again
+            assert svc.get("restart") == "on-failure" and "healthcheck" not in svc, name
+            continue
         assert svc.get("restart") in {"unless-stopped", "on-failure", "always"}, name
         check = svc.get("healthcheck", {})
         assert not check.get("disable") and check.get("test"), f"{name} has no health check"
@@ -117,6 +129,40 @@ def test_state_lives_on_named_volumes(compose, services):
         path = services[name]["environment"][var]
         mounts = {target: source for source, target, *_ in (v.split(":") for v in services[name]["volumes"])}
         assert mounts.get(path) in named, f"{name}: {var}={path} is not on a named volume"
+
+
+def mounts(svc: dict) -> dict[str, str]:
+    """Mount target -> volume of a service."""
+    return {target: source for source, target, *_ in (v.split(":") for v in svc.get("volumes", []))}
+
+
+def test_weights_are_signed_with_a_key_only_the_learner_mounts(compose, services):
+    """`keys` (`tat keys init`) makes the pair into two volumes before anything that needs it
+    starts: the learner mounts the private key's, every consumer only the public key's."""
+    keys = services["keys"]
+    args = build_parser({}).parse_args(keys["command"])
+    assert (args.command, args.verb) == ("keys", "init") and "keys" in one_shots(services)
+    private, public = mounts(keys)[str(args.directory)], mounts(keys)[str(args.public_dir)]
+    assert {private, public} <= set(compose["volumes"]) and private != public
+    signing_key = Path(services["learner"]["environment"]["TAT_SIGNING_KEY"])
+    assert signing_key.name == PRIVATE_FILE and mounts(services["learner"])[str(signing_key.parent)] == private
+    for name in ("evaluator", "actor", "replay"):
+        weights_key = Path(services[name]["environment"]["TAT_WEIGHTS_KEY"])
+        assert weights_key.name == PUBLIC_FILE and mounts(services[name])[str(weights_key.parent)] == public, name
+        assert private not in mounts(services[name]).values(), f"{name} must not reach the private key"
+    for name in ("learner", "evaluator", "actor", "replay"):
+        assert services[name]["depends_on"]["keys"]["condition"] == "service_completed_successfully", name
+        assert all(v.endswith(":ro") for v in services[name]["volumes"] if v.split(":")[0] in (private, public))
+
+
+def test_every_volume_is_a_folder_the_image_gives_its_user(services, stages):
+    """Docker copies a folder's ownership into an empty named volume: each mount target must
+    exist in the image, under the /data that the image's user owns."""
+    runs = " ".join(rest for ins, rest in stages[-1] if ins == "RUN")
+    made = set(re.search(r"mkdir -p ([^&]+)", runs).group(1).split())
+    assert f"chown -R {image_uid(stages)}:{image_uid(stages)} /data" in runs
+    for name, svc in services.items():
+        assert set(mounts(svc)) <= made, f"{name}: {set(mounts(svc)) - made} not made by deploy/Dockerfile"
 
 
 def test_ports_are_published_on_loopback_by_default(services):
@@ -314,7 +360,7 @@ def test_compose_defaults_are_tat_runs() -> None:
     """Every setting compose passes as ${TAT_X:-default} defaults to what `tat run` passes
     that service (`tat.run.FORWARDED`), or else to the service's own default: one set of
     defaults everywhere."""
-    commands = {ActorConfig: "actor", LearnerConfig: "learner", EvalConfig: "eval"}
+    commands = {ActorConfig: "actor", LearnerConfig: "learner", EvalConfig: "eval", ReplayConfig: "replay"}
     from_run = {(commands[owner], dest_of(owner, theirs)): getattr(RunConfig(), ours)
                 for ours, owner, theirs in FORWARDED}
     raw = yaml.safe_load(COMPOSE.read_text())["services"]

@@ -17,6 +17,7 @@ from pydantic import ValidationError  # the kubernetes client's models are pydan
 
 from support.deploy import DEPLOY, SERVICES, allowed_env, dockerfile_stages, image_uid, load_compose
 from tat.bus.access import SERVICE_ROLES, AccessFiles
+from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 
 K8S = DEPLOY / "k8s"
 
@@ -155,6 +156,26 @@ def test_learner_keeps_checkpoints_and_logs_on_a_claim(manifests):
     mounts = {m["mountPath"]: m["name"] for m in container["volumeMounts"]}
     for var in ("TAT_CHECKPOINT_DIR", "TAT_LOG_DIR"):
         assert mounts[next(e["value"] for e in container["env"] if e["name"] == var)] in claims, var
+
+
+def test_weights_are_signed_with_a_secret_whose_private_key_only_the_learner_mounts(manifests):
+    """The Secret tat-weights (`tat keys init`, deploy/README.md "Signed weights"): the
+    learner mounts its weights.key where TAT_SIGNING_KEY points, each consumer only its
+    weights.pub where TAT_WEIGHTS_KEY points, and nothing else mounts it."""
+    wants = {"learner": ("TAT_SIGNING_KEY", PRIVATE_FILE), "evaluator": ("TAT_WEIGHTS_KEY", PUBLIC_FILE),
+             "actor": ("TAT_WEIGHTS_KEY", PUBLIC_FILE), "replay": ("TAT_WEIGHTS_KEY", PUBLIC_FILE)}
+    for name, pod in pods(manifests).items():
+        container = pod["containers"][0]
+        secrets = {v["name"]: v["secret"] for v in pod.get("volumes", []) if "secret" in v}
+        if name not in wants:
+            assert all(s["secretName"] != "tat-weights" for s in secrets.values()), name
+            continue
+        var, item = wants[name]
+        path = Path(next(e["value"] for e in container["env"] if e["name"] == var))
+        mount = next(m for m in container["volumeMounts"] if m["mountPath"] == str(path.parent))
+        secret = secrets[mount["name"]]
+        assert mount["readOnly"] and secret["secretName"] == "tat-weights", name
+        assert secret["items"] == [{"key": item, "path": path.name}], f"{name} mounts more than its key"
 
 
 def service_target(manifests, service: str) -> tuple[str, int]:

@@ -292,10 +292,13 @@ def test_a_restart_never_publishes_a_version_it_published_before(tmp_path: Path)
         assert published_version(tmp_path) == 12
         second = LearnerService(config, session)
         assert second.progress.version == 13 and second.progress.steps == first.progress.steps
-        (tmp_path / "published-version").write_text("garbage")
+        (tmp_path / "published-version").write_text("")  # never v8 again in silence: receivers took v12
+        with pytest.raises(CheckpointError, match="published-version"):
+            LearnerService(config, session)
+        (tmp_path / "published-version").write_text("20\n")  # what the message asks for: high enough
         third = LearnerService(config, session)
-        assert third.progress.version == 7  # an unreadable record: the checkpoint's
-        assert first.identity == second.identity == third.identity and (first.boot, third.boot) == (1, 3)
+        assert third.progress.version == 21
+        assert first.identity == second.identity == third.identity and (first.boot, third.boot) == (1, 4)
         other = LearnerService(replace(config, checkpoint_dir=tmp_path / "other"), session)
         assert other.identity != first.identity and other.boot == 1
         (tmp_path / "learner-identity").write_text("{garbage")
@@ -342,8 +345,9 @@ def cluster(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> It
 
 
 def _checkpointed_version(directory: Path) -> int | None:
-    found = checkpoint.load_latest(directory)
-    return None if found is None else found[1].meta["progress"]["version"]
+    """Read only: load_latest would remove the running learner's half-written checkpoint."""
+    newest = checkpoint.newest_path(directory)
+    return None if newest is None else json.loads((newest / "meta.json").read_text())["progress"]["version"]
 
 
 @pytest.mark.slow

@@ -79,6 +79,20 @@ def test_no_retracing_within_a_bucket(tiny):
     assert probs.shape == (20, 10) and inference.trace_count == 2
 
 
+def test_every_presets_weights_message_fits_the_weights_bound_with_room():
+    """Weights are refused unread beyond MAX_WEIGHTS_BYTES (`tat.bus.schemas`); every known
+    architecture's snapshot must fit within a quarter of it."""
+    from tat.bus.schemas import Weights as WeightsMessage, MAX_WEIGHTS_BYTES, encode
+    from tat.net.architecture import PRESETS, preset
+
+    for name in PRESETS:
+        for head in ("policy_value", "q"):
+            config = preset(name, head)
+            w = get_weights(build_model(config), config, version=1)
+            size = len(encode(WeightsMessage(1, w.fingerprint, tuple(w.arrays), learner="l", boot=1)))
+            assert size <= MAX_WEIGHTS_BYTES / 4, (name, head, size)
+
+
 def test_weights_round_trip_with_version():
     tiny, other = build_model(TINY), build_model(TINY)
     obs, valid = _batch(4)

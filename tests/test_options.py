@@ -103,16 +103,19 @@ def test_the_environment_sets_options_built_from_a_config() -> None:
 SERVICES = (
     ("actor", ActorConfig, actor_main.OPTIONS,
      ActorConfig(agent="expi", games=3, nodes=9, rollout_weight=0.25, rollout_policy=1, actor_id="a", sim="h:1",
-                 spool_dir=Path("sp"), dt=0.5, max_time=60.0, seed=4, heartbeat_s=2.0, tf_threads=0)),
+                 spool_dir=Path("sp"), dt=0.5, max_time=60.0, seed=4, heartbeat_s=2.0, tf_threads=0,
+                 weights_key=Path("k/weights.pub"))),
     ("learner", LearnerConfig, learner_main.OPTIONS,
      LearnerConfig(agent="dqn", schedule="thesis", network="tiny", checkpoint_dir=Path("c"), log_dir=Path("l"),
                    checkpoint_every=0.0, episodes_per_update=3, replay_ratio=2.5, batch_size=8, dqn_epochs=2,
-                   target_sync=7, weights_average=0.99, publish_every=11, id="l2", seed=5, dashboard=None)),
+                   target_sync=7, weights_average=0.99, publish_every=11, id="l2", seed=5, dashboard=None,
+                   signing_key=Path("k/weights.key"))),
     ("replay", ReplayConfig, replay_main.OPTIONS,
      ReplayConfig(store=Path("r"), id="r2", window=10, transitions=20, max_payload=4096, metrics_interval=1.5,
                   seed=6)),
     ("eval", EvalConfig, eval_main.OPTIONS,
-     EvalConfig(store=Path("e"), id="e2", episodes=4, every=2, dt=0.5, max_time=60.0, seed=8, keep_every=3)),
+     EvalConfig(store=Path("e"), id="e2", episodes=4, every=2, dt=0.5, max_time=60.0, seed=8, keep_every=3,
+                weights_key=Path("k/weights.pub"))),
 )
 
 

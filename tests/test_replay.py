@@ -375,6 +375,44 @@ def test_malformed_and_oversized_messages_are_counted_and_serving_goes_on(cluste
     sub.undeclare()
 
 
+def test_every_attack_of_a_rogue_actor_is_refused_with_its_reason_and_the_replay_goes_on(cluster: Cluster) -> None:
+    """Issue 27's attacks (`tat.rogue`): each is refused in one step and counted under its
+    reason, nothing of them is stored, a stored episode keeps its contents when another one
+    comes under its id, and the replay stores and serves on."""
+    from collections import Counter
+
+    from tat.rogue import attacks, squat
+
+    metrics, sub = _metrics(cluster.session, cluster.keys)
+    honest = make_episode("honest", 1)
+    _publish_and_wait_acks(cluster.session, cluster.keys, [honest])
+    wait_until(lambda: bool(metrics), 10, "the replay's metrics")
+    before = dict(metrics[-1].values)
+    sent = attacks(cluster.keys, rogue="rogue", victim="honest") + [squat(cluster.keys, honest)]
+    publishers = {a.key: reliable_publisher(cluster.session, a.key) for a in sent}
+    for attack in sent:
+        publishers[attack.key].put(attack.payload)
+    want = Counter(a.reason for a in sent if a.reason)
+    assert len(want) >= 9
+
+    def counted() -> bool:
+        now = metrics[-1].values
+        return all(now.get(f"replay/rejected/{r}", 0) - before.get(f"replay/rejected/{r}", 0) >= n
+                   for r, n in want.items())
+    wait_until(counted, 15, f"the replay counting {dict(want)}")
+    assert cluster.replay.poll() is None
+    assert _stored(cluster.store, "rogue") == (0, 0)
+    with sqlite3.connect(f"file:{cluster.store / FILENAME}?mode=ro", uri=True) as db:
+        (payload,), = db.execute("SELECT payload FROM episodes WHERE id = ?", (honest.id,)).fetchall()
+    assert decode(payload, Episode) == honest
+    _publish_and_wait_acks(cluster.session, cluster.keys, [make_episode("honest", 2)])
+    assert _stored(cluster.store, "honest") == (2, 2)
+    assert cluster.client.sample(4) is not None
+    for publisher in publishers.values():
+        publisher.undeclare()
+    sub.undeclare()
+
+
 def test_sigterm_stops_the_replay_cleanly(tmp_path: Path, cluster: Cluster) -> None:
     proc = start_replay(tmp_path / "store", cluster.port, "other", tmp_path / "replay.log")
     client = ReplayClient(cluster.session, Keys("other"), timeout=2.0)

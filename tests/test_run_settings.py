@@ -1,16 +1,20 @@
 """`tat run`'s settings: checked before anything starts, saved in <dir>/run.json at the first
-start, and the saved ones used on resume, where a contradicting flag is refused in one line."""
+start, and the saved ones used on resume, where a contradicting flag is refused in one line;
+and the weights' signing keys, made in <dir>/keys at the first start and kept by a resume."""
 from __future__ import annotations
 
 import json
+import stat
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from tat.bus.schemas import Weights
+from tat.bus.signing import Signer, Verifier
 from tat.cli import build_parser
-from tat.run import RUN_FILE, RunConfig, RunSettingsError, resolve, save_settings
+from tat.run import RUN_FILE, RunConfig, RunSettingsError, resolve, save_settings, start_services
 
 
 def _resolve(*argv: str) -> tuple[RunConfig, bool]:
@@ -84,3 +88,30 @@ def test_the_services_check_their_settings_and_the_run_says_its_own_flag(field: 
         RunConfig(**{field: value})
     assert str(exc.value).startswith(flag + " "), str(exc.value)
     assert str(exc.value).count(flag) == 1  # said once even when two services check it (agent, max_time)
+
+
+class Recorder:
+    """A Supervisor that starts nothing: the command line of each service a run would start."""
+
+    def __init__(self) -> None:
+        self.started: dict[str, list[str]] = {}
+
+    def start(self, name: str, command: str, *args: str) -> None:
+        self.started[name] = [command, *args]
+
+
+def test_the_first_start_makes_the_signing_keys_and_a_resume_keeps_them(tmp_path: Path) -> None:
+    """Always, not only with --secure: the learner gets --signing-key, every consumer --weights-key."""
+    c, _ = _resolve("--dir", str(tmp_path / "r"), "--actors", "2")
+    first = Recorder()
+    start_services(first, c)
+    keys = c.signing
+    assert keys.directory == tmp_path / "r" / "keys" and stat.S_IMODE(keys.private.stat().st_mode) == 0o600
+    parse = build_parser({}).parse_args
+    assert parse(first.started["learner"]).signing_key == keys.private
+    for name in ("eval", "actor-0", "actor-1"):
+        assert parse(first.started[name]).weights_key == keys.public, name
+    pair = keys.private.read_bytes(), keys.public.read_bytes()
+    start_services(Recorder(), c)  # the resume
+    assert (keys.private.read_bytes(), keys.public.read_bytes()) == pair
+    assert Verifier.load(keys.public).verify(Signer.load(keys.private).signed(Weights(1, "fp", ())))

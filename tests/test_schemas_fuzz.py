@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from test_bus import ROUND_TRIPS
-from tat.bus.schemas import SchemaError, decode, encode
+from tat.bus.schemas import SchemaError, decode, decode_strict, encode
 
 pytestmark = pytest.mark.timeout(300)
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -28,7 +28,7 @@ hostile_values = st.recursive(
 
 def check(payload: bytes, kind: type) -> None:
     try:
-        message = decode(payload, kind)
+        message = decode_strict(payload, kind)  # without the net that turns a decoder's fault into a SchemaError
     except SchemaError:
         return
     assert isinstance(message, kind)

@@ -65,11 +65,16 @@ spec:
               value: "1000.0"
             - name: TAT_SPOOL
               value: /data/spool
+            - name: TAT_WEIGHTS_KEY
+              value: /data/weights-key/weights.pub
           # The spool outlives a crash of the container (the pod keeps an emptyDir), not the
           # pod: for spools that survive rescheduling, run actors as a StatefulSet with a claim.
           volumeMounts:
             - name: spool
               mountPath: /data/spool
+            - name: weights-key
+              mountPath: /data/weights-key
+              readOnly: true
           # Requests sized for K=16 games (tat run's default): the search, batched inference and the simulator.
           resources:
             requests: {cpu: "1", memory: 2Gi}
@@ -91,3 +96,9 @@ spec:
       volumes:
         - name: spool
           emptyDir: {}
+        # Only the public key of the Secret tat-weights: weights it does not verify are refused.
+        - name: weights-key
+          secret:
+            secretName: tat-weights
+            items:
+              - {key: weights.pub, path: weights.pub}

@@ -59,9 +59,14 @@ spec:
               value: "50"
             - name: TAT_STORE
               value: /data/eval
+            - name: TAT_WEIGHTS_KEY
+              value: /data/weights-key/weights.pub
           volumeMounts:
             - name: data
               mountPath: /data/eval
+            - name: weights-key
+              mountPath: /data/weights-key
+              readOnly: true
           resources:
             requests: {cpu: "1", memory: 2Gi}
             limits: {cpu: "2", memory: 4Gi}
@@ -83,3 +88,9 @@ spec:
         - name: data
           persistentVolumeClaim:
             claimName: evaluator
+        # Only the public key of the Secret tat-weights: weights it does not verify are refused.
+        - name: weights-key
+          secret:
+            secretName: tat-weights
+            items:
+              - {key: weights.pub, path: weights.pub}

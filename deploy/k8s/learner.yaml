@@ -1,4 +1,5 @@
-# The learner (`tat learner`): trains on the replay's data, publishes weights, writes
+# The learner (`tat learner`): trains on the replay's data, publishes weights signed with the
+# private key of the Secret tat-weights (deploy/README.md, "Signed weights"), writes
 # checkpoints and logs to its volume, serves the dashboard on 8080.
 apiVersion: v1
 kind: PersistentVolumeClaim
@@ -79,6 +80,8 @@ spec:
               value: /data/logs
             - name: TAT_DASHBOARD
               value: 0.0.0.0:8080
+            - name: TAT_SIGNING_KEY
+              value: /data/signing/weights.key
           ports:
             - name: dashboard
               containerPort: 8080
@@ -89,6 +92,9 @@ spec:
             - name: data
               mountPath: /data/logs
               subPath: logs
+            - name: signing-key
+              mountPath: /data/signing
+              readOnly: true
           resources:
             requests: {cpu: "2", memory: 4Gi}
             limits: {cpu: "4", memory: 16Gi}
@@ -113,6 +119,13 @@ spec:
         - name: data
           persistentVolumeClaim:
             claimName: learner
+        # Only the private key of the Secret, readable by the pod's group (fsGroup) alone.
+        - name: signing-key
+          secret:
+            secretName: tat-weights
+            defaultMode: 0440
+            items:
+              - {key: weights.key, path: weights.key}
 ---
 # The dashboard: `kubectl -n tat port-forward svc/dashboard 8080:8080`, then
 # http://127.0.0.1:8080 (or put an Ingress in front of this Service).

@@ -42,9 +42,16 @@ spec:
               value: /tmp/tat-alive
             - name: TAT_STORE
               value: /data/replay
+            - name: TAT_MAX_TIME  # the actors' episode cut: longer episodes are refused
+              value: "1000.0"
+            - name: TAT_WEIGHTS_KEY  # reanalysed targets claim no newer weights than the learner signed
+              value: /data/weights-key/weights.pub
           volumeMounts:
             - name: store
               mountPath: /data/replay
+            - name: weights-key
+              mountPath: /data/weights-key
+              readOnly: true
           resources:
             requests: {cpu: 500m, memory: 2Gi}
             limits: {cpu: "2", memory: 8Gi}
@@ -63,6 +70,13 @@ spec:
           securityContext:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
+      volumes:
+        # Only the public key of the Secret tat-weights.
+        - name: weights-key
+          secret:
+            secretName: tat-weights
+            items:
+              - {key: weights.pub, path: weights.pub}
   volumeClaimTemplates:
     - metadata:
         name: store

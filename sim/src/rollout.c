@@ -11,8 +11,16 @@ unsigned tat_rollout_action(const tat_world *w, tat_rng *rng, unsigned policy) {
 }
 
 tat_rollout_result tat_rollout_play(tat_world *w, tat_rng *rng, unsigned policy) {
-    tat_rollout_result r = {0.0, 0, 0};
+    return tat_rollout_play_for(w, rng, policy, 0);
+}
+
+tat_rollout_result tat_rollout_play_for(tat_world *w, tat_rng *rng, unsigned policy, uint32_t max_steps) {
+    tat_rollout_result r = {0.0, 0, 0, false};
     while (!tat_world_terminal(w) && !tat_world_truncated(w)) {
+        if (max_steps && r.steps >= max_steps) {
+            r.cut = true;
+            break;
+        }
         double before = tat_world_time(w);
         tat_step_result step = tat_world_step(w, rng, tat_rollout_action(w, rng, policy));
         r.steps++;

@@ -10,6 +10,7 @@
 #ifndef TAT_ROLLOUT_H
 #define TAT_ROLLOUT_H
 
+#include <stdbool.h>
 #include <stdint.h>
 
 #include "protocol.h"
@@ -21,6 +22,7 @@ typedef struct {
     double ret;        /* sum of the steps' (f32) rewards: seconds the main building stood */
     uint32_t steps;    /* steps played */
     uint32_t rejected; /* steps the world rejected: 0 unless something is wrong */
+    bool cut;          /* stopped by max_steps while the episode was still running */
 } tat_rollout_result;
 
 /* The action `policy` (TAT_ROLLOUT_*) plays in w's state: idle, or the k-th valid
@@ -34,5 +36,10 @@ unsigned tat_rollout_action(const tat_world *w, tat_rng *rng, unsigned policy);
  * ends: a rejected step, or a running episode whose clock no longer advances (dt below
  * the resolution of the clock), stops it early. An ended world gives 0 steps. */
 tat_rollout_result tat_rollout_play(tat_world *w, tat_rng *rng, unsigned policy);
+
+/* tat_rollout_play, but at most max_steps steps (0: no cap): a rollout of horizon
+ * max_steps * dt, whose return is the reward of the steps played (cut set when the
+ * episode was still running). tat-server's --rollout-budget. */
+tat_rollout_result tat_rollout_play_for(tat_world *w, tat_rng *rng, unsigned policy, uint32_t max_steps);
 
 #endif

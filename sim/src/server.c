@@ -1,12 +1,18 @@
 /* server.c — tat-server: TAT sessions over TCP (docs/protocol.md).
  *
- *   tat-server --port P [--host 127.0.0.1] [--dt 1.0] [--seed S] [--max-time 1000] [--once]
+ *   tat-server --port P [--host 127.0.0.1] [--dt 1.0] [--seed S] [--max-time 1000]
+ *              [--max-connections 64] [--rollout-budget 0] [--once]
  *
- * One single-threaded poll() loop serves any number of connections; each owns a
- * tat_session and a PRNG stream: a copy of the base stream, which is then jumped,
- * so with --seed the n-th connection's stream is reproducible. Input bytes may be
- * pipelined; replies are queued per connection and written when the socket is
- * writable. This file is the only place that logs or decides to exit. */
+ * One single-threaded poll() loop serves up to --max-connections connections (one
+ * more is accepted and closed at once, before its first output); each owns a
+ * tat_conn (conn.h: its session, input buffer and output queue) and a PRNG stream:
+ * a copy of the base stream, which is then jumped, so with --seed the n-th
+ * connection's stream is reproducible. Input bytes may be pipelined; each turn of
+ * the loop handles at most TURN_BUDGET work of each connection (an input plus the
+ * steps it simulated), so a client pipelining rollouts delays the others by one
+ * turn, not by all of them. When accept() runs out of descriptors or memory the
+ * listener rests ACCEPT_PAUSE_MS instead of spinning. This file is the only place
+ * that logs or decides to exit. */
 #include <arpa/inet.h>
 #include <ctype.h>
 #include <errno.h>
@@ -21,15 +27,20 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
+#include <time.h>
 #include <unistd.h>
 
-#include "encode.h"
-#include "session.h"
+#include "conn.h"
 
 enum {
-    READ_CHUNK = 512,           /* input bytes handled per read */
-    OUT_HIGH_WATER = 64 * 1024, /* stop reading a client whose replies pile up */
+    TURN_BUDGET = 4096,      /* work per connection per turn: inputs + steps (conn.h) */
+    ACCEPTS_PER_TURN = 64,   /* new connections taken per turn, so a flood cannot starve */
+    ACCEPT_PAUSE_MS = 100,   /* the listener's rest after accept() ran out of resources */
+    LOG_INTERVAL_MS = 1000,  /* at most one line per kind of trouble per interval */
+    FDS_RESERVED = 8,        /* descriptors besides the connections': stdio, pipe, listener */
+    DEFAULT_MAX_CONNECTIONS = 64,
 };
 
 /* The one piece of global state: the write end of the self-pipe that turns
@@ -46,12 +57,14 @@ typedef struct {
     bool has_seed;    /* --seed given */
     uint64_t seed;
     bool once;        /* exit when the first client disconnects */
+    uint64_t max_connections; /* --max-connections: connections served at once */
+    uint64_t rollout_budget;  /* --rollout-budget: steps per rollout, 0 none */
 } options;
 
 /* Print the usage line to f. */
 static void usage(FILE *f) {
     fprintf(f, "usage: tat-server --port P [--host 127.0.0.1] [--dt 1.0] [--seed S]"
-               " [--max-time 1000] [--once]\n");
+               " [--max-time 1000] [--max-connections 64] [--rollout-budget 0] [--once]\n");
 }
 
 /* Parse a whole-string double; false on garbage. */
@@ -95,7 +108,8 @@ static socklen_t parse_addr(const char *host, long port, struct sockaddr_storage
 
 /* Fill o from argv; false (with a message in err) on any bad flag. */
 static bool parse_options(int argc, char **argv, options *o, char *err, size_t errlen) {
-    *o = (options){.host = "127.0.0.1", .port = -1, .dt = 1.0, .max_time = 1000.0};
+    *o = (options){.host = "127.0.0.1", .port = -1, .dt = 1.0, .max_time = 1000.0,
+                   .max_connections = DEFAULT_MAX_CONNECTIONS};
     for (int i = 1; i < argc; i++) {
         const char *flag = argv[i];
         if (strcmp(flag, "--once") == 0) {
@@ -122,6 +136,10 @@ static bool parse_options(int argc, char **argv, options *o, char *err, size_t e
             ok = parse_double(v, &o->max_time) && o->max_time > 0;
         } else if (strcmp(flag, "--seed") == 0) {
             ok = o->has_seed = parse_u64(v, &o->seed);
+        } else if (strcmp(flag, "--max-connections") == 0) {
+            ok = parse_u64(v, &o->max_connections) && o->max_connections >= 1 && o->max_connections <= 1000000;
+        } else if (strcmp(flag, "--rollout-budget") == 0) {
+            ok = parse_u64(v, &o->rollout_budget) && o->rollout_budget <= UINT32_MAX;
         } else {
             snprintf(err, errlen, "unknown flag %s", flag);
             return false;
@@ -180,57 +198,87 @@ static int bound_port(int fd) {
     return ntohs(((struct sockaddr_in6 *)&ss)->sin6_port);
 }
 
+/* === Logging =============================================================== */
+
+/* One kind of trouble that can repeat as fast as clients make it: logged at most
+ * once per LOG_INTERVAL_MS, the next line counting what was left out. */
+typedef struct {
+    struct timespec next; /* no line before then */
+    unsigned long quiet;  /* events not logged since the last line */
+} log_limit;
+
+/* Monotonic now. */
+static struct timespec now(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return t;
+}
+
+/* t + ms. */
+static struct timespec after_ms(struct timespec t, long ms) {
+    t.tv_sec += ms / 1000;
+    t.tv_nsec += (ms % 1000) * 1000000L;
+    if (t.tv_nsec >= 1000000000L) {
+        t.tv_sec++;
+        t.tv_nsec -= 1000000000L;
+    }
+    return t;
+}
+
+/* Milliseconds from a to b, rounded up; <= 0 when b is not after a. */
+static long ms_between(struct timespec a, struct timespec b) {
+    long long ns = (long long)(b.tv_sec - a.tv_sec) * 1000000000LL + (b.tv_nsec - a.tv_nsec);
+    return ns <= 0 ? 0 : (long)((ns + 999999) / 1000000);
+}
+
+/* Log "tat-server: <line>" unless a line of this kind went out less than
+ * LOG_INTERVAL_MS ago (then it is only counted). */
+static void log_limited(log_limit *l, const char *line) {
+    struct timespec t = now();
+    if (ms_between(t, l->next) > 0) {
+        l->quiet++;
+        return;
+    }
+    if (l->quiet) fprintf(stderr, "tat-server: %s (%lu more since the last such line)\n", line, l->quiet);
+    else fprintf(stderr, "tat-server: %s\n", line);
+    l->quiet = 0;
+    l->next = after_ms(t, LOG_INTERVAL_MS);
+}
+
 /* === Connections =========================================================== */
 
 typedef struct {
     int fd;
-    tat_session *session;
-    uint8_t *out;     /* queued reply bytes: out[sent .. len) not yet written */
-    size_t len, sent, cap;
-    bool closing;     /* terminate or EOF seen: flush what is queued, then close */
-    bool first;       /* the server's first client (--once) */
+    tat_conn io;  /* session, unread input, unsent replies */
+    bool eof;     /* the client's EOF: flush what is queued, then close */
+    bool first;   /* the server's first client (--once) */
 } conn;
 
 typedef struct {
     int listen_fd;
     int signal_fd;     /* read end of the self-pipe */
     tat_params params; /* shared by every session */
+    uint32_t rollout_budget;
     tat_rng base;      /* the next connection's stream */
     conn *conns;
-    size_t count, cap;
+    size_t count, cap, max_conns;
     struct pollfd *pfds; /* 2 + cap entries */
     bool once, accepted_first, first_gone;
+    bool accept_paused;          /* the listener rests until accept_resume */
+    struct timespec accept_resume;
+    unsigned long accept_failures; /* failed accepts since the last success */
+    log_limit refusals, accept_errors, accept_recoveries, setup_errors;
 } server;
 
-/* Append bytes to c's output queue (moving the unsent bytes to the front first, so
- * a slow reader never grows it past the high-water mark); false when out of memory. */
-static bool conn_queue(conn *c, const uint8_t *bytes, size_t n) {
-    if (c->sent > 0 && c->len + n > c->cap) {
-        memmove(c->out, c->out + c->sent, c->len - c->sent);
-        c->len -= c->sent;
-        c->sent = 0;
-    }
-    if (c->len + n > c->cap) {
-        size_t cap = c->cap ? c->cap : 1024;
-        while (cap < c->len + n) cap *= 2;
-        uint8_t *p = realloc(c->out, cap);
-        if (!p) return false;
-        c->out = p;
-        c->cap = cap;
-    }
-    memcpy(c->out + c->len, bytes, n);
-    c->len += n;
-    return true;
-}
-
-/* Release connection i (swap-removed from the list). */
+/* Release connection i (swap-removed from the list). A descriptor is free again, so a
+ * listener resting after running out of them is polled at once. */
 static void conn_drop(server *sv, size_t i) {
     conn *c = &sv->conns[i];
     if (c->first) sv->first_gone = true;
     close(c->fd);
-    tat_session_free(c->session);
-    free(c->out);
+    tat_conn_free(&c->io);
     sv->conns[i] = sv->conns[--sv->count];
+    sv->accept_paused = false;
 }
 
 /* Room for one more connection (and its pollfd); false when out of memory. */
@@ -247,108 +295,193 @@ static bool server_reserve(server *sv) {
     return true;
 }
 
-/* Accept one client (room reserved by the caller): its session gets a copy of the
- * base stream, the base jumps, and the first output is queued. False when there is
- * nothing (more) to accept. */
-static bool accept_one(server *sv) {
-    int fd = accept(sv->listen_fd, NULL, NULL);
-    if (fd < 0) {
-        if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR)
-            fprintf(stderr, "tat-server: accept: %s\n", strerror(errno));
+/* === Accepting ============================================================= */
+
+typedef enum { ACCEPT_MORE, ACCEPT_DONE } accept_step;
+
+/* accept() errors that concern one pending connection (Linux passes the network's
+ * own errors through accept): the next one may be fine. */
+static bool per_connection_error(int err) {
+    switch (err) {
+    case EINTR: case ECONNABORTED: case EPROTO: case EPERM: case ENETDOWN: case ENOPROTOOPT:
+    case EHOSTDOWN: case EHOSTUNREACH: case EOPNOTSUPP: case ENETUNREACH:
+#ifdef ENONET
+    case ENONET:
+#endif
+        return true;
+    default:
         return false;
     }
+}
+
+/* The listener rests ACCEPT_PAUSE_MS after accept failed for want of resources
+ * (EMFILE, ENFILE, ENOBUFS, ENOMEM, or anything unexpected): it stays readable, so
+ * retrying at once would spin. One line per episode of failures, rate limited. */
+static void accept_pause(server *sv, const char *why) {
+    sv->accept_paused = true;
+    sv->accept_resume = after_ms(now(), ACCEPT_PAUSE_MS);
+    if (sv->accept_failures++ > 0) return;
+    char line[200];
+    snprintf(line, sizeof line, "accept: %s; pausing accepts %d ms at a time until one succeeds",
+             why, ACCEPT_PAUSE_MS);
+    log_limited(&sv->accept_errors, line);
+}
+
+/* A successful accept ends an episode of failures (and says so, rate limited). */
+static void accept_recovered(server *sv) {
+    if (sv->accept_failures == 0) return;
+    char line[120];
+    snprintf(line, sizeof line, "accepting again after %lu failed accepts", sv->accept_failures);
+    log_limited(&sv->accept_recoveries, line);
+    sv->accept_failures = 0;
+}
+
+/* Close a connection over the --max-connections cap before its first output: the
+ * client reads EOF where the 23 bytes would be. Logged at most once a second. */
+static void refuse(server *sv, int fd) {
+    close(fd);
+    char line[160];
+    snprintf(line, sizeof line, "refused a connection: %zu open, --max-connections %zu", sv->count,
+             sv->max_conns);
+    log_limited(&sv->refusals, line);
+}
+
+/* Set up an accepted fd as connection number count: its session gets a copy of the
+ * base stream, the base jumps, and the first output is queued. */
+static void admit(server *sv, int fd) {
     int one = 1;
     conn c = {.fd = fd};
-    uint8_t first[TAT_FIRST_OUTPUT_LEN];
-    size_t n = tat_encode_first_output(first);
     if (!set_nonblocking(fd) || setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one) != 0 ||
-        !(c.session = tat_session_new(&sv->params, &sv->base)) ||
-        !conn_queue(&c, first, n)) {
-        fprintf(stderr, "tat-server: dropping a new client: setup failed\n");
-        tat_session_free(c.session);
-        free(c.out);
+        !tat_conn_init(&c.io, &sv->params, &sv->base, sv->rollout_budget)) {
+        log_limited(&sv->setup_errors, "dropping a new client: setup failed");
         close(fd);
-        return true;
+        return;
     }
     tat_rng_jump(&sv->base);
     c.first = !sv->accepted_first;
     sv->accepted_first = true;
     sv->conns[sv->count++] = c;
-    return true;
 }
 
-/* Read what the client sent and answer each byte in order; false when the
- * connection is to be dropped now. */
+/* Accept one pending client; ACCEPT_DONE when there is nothing (more) to take now. */
+static accept_step accept_one(server *sv) {
+    if (!server_reserve(sv)) {
+        accept_pause(sv, strerror(ENOMEM));
+        return ACCEPT_DONE;
+    }
+    int fd = accept(sv->listen_fd, NULL, NULL);
+    if (fd < 0) {
+        int err = errno;
+        if (err == EAGAIN || err == EWOULDBLOCK) return ACCEPT_DONE;
+        if (per_connection_error(err)) return ACCEPT_MORE;
+        accept_pause(sv, strerror(err));
+        return ACCEPT_DONE;
+    }
+    accept_recovered(sv);
+    if (sv->count >= sv->max_conns) refuse(sv, fd);
+    else admit(sv, fd);
+    return ACCEPT_MORE;
+}
+
+/* Take at most ACCEPTS_PER_TURN pending clients. */
+static void accept_some(server *sv) {
+    for (int i = 0; i < ACCEPTS_PER_TURN && accept_one(sv) == ACCEPT_MORE; i++) {
+    }
+}
+
+/* === Reading and writing =================================================== */
+
+/* Read what the client sent into its input buffer; false when the connection is to
+ * be dropped now. */
 static bool conn_read(conn *c) {
-    uint8_t in[READ_CHUNK], reply[TAT_MAX_OUTPUT_LEN];
-    ssize_t got = read(c->fd, in, sizeof in);
+    size_t room = 0;
+    uint8_t *space = tat_conn_in_space(&c->io, &room);
+    ssize_t got = read(c->fd, space, room);
     if (got < 0) return errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR;
-    if (got == 0) {
-        c->closing = true; /* EOF: deliver what is queued, then close */
-        return true;
-    }
-    for (ssize_t i = 0; i < got && !c->closing; i++) {
-        bool close_now = false;
-        size_t n = tat_session_input(c->session, in[i], reply, &close_now);
-        if (close_now) c->closing = true;
-        else if (!conn_queue(c, reply, n)) return false;
-    }
+    if (got == 0) c->eof = true; /* deliver what is queued, then close */
+    else tat_conn_in_added(&c->io, (size_t)got);
     return true;
 }
 
 /* Write as much of the queue as the socket takes; false on a write error. */
 static bool conn_write(conn *c) {
-    while (c->sent < c->len) {
-        ssize_t put = write(c->fd, c->out + c->sent, c->len - c->sent);
+    size_t n = 0;
+    const uint8_t *p = tat_conn_unsent(&c->io, &n);
+    while (n > 0) {
+        ssize_t put = write(c->fd, p, n);
         if (put < 0) return errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR;
-        c->sent += (size_t)put;
+        tat_conn_sent(&c->io, (size_t)put);
+        p = tat_conn_unsent(&c->io, &n);
     }
     return true;
 }
 
-/* === Event loop ============================================================ */
+/* True when the connection takes no more input: EOF or terminate. */
+static bool conn_closing(const conn *c) { return c->eof || c->io.terminated; }
 
-/* The poll set: signal pipe, listener, then each connection. */
-static void build_pollset(server *sv) {
-    sv->pfds[0] = (struct pollfd){.fd = sv->signal_fd, .events = POLLIN};
-    sv->pfds[1] = (struct pollfd){.fd = sv->listen_fd, .events = POLLIN};
-    for (size_t i = 0; i < sv->count; i++) {
-        conn *c = &sv->conns[i];
-        short ev = 0;
-        if (!c->closing && c->len - c->sent < OUT_HIGH_WATER) ev |= POLLIN;
-        if (c->sent < c->len) ev |= POLLOUT;
-        sv->pfds[2 + i] = (struct pollfd){.fd = c->fd, .events = ev};
-    }
+/* Bytes queued and not yet written. */
+static size_t conn_unsent(const conn *c) {
+    size_t n = 0;
+    tat_conn_unsent(&c->io, &n);
+    return n;
 }
 
-/* Serve one connection after poll; false when it must be dropped. */
+/* === Event loop ============================================================ */
+
+/* The poll set: signal pipe, listener (unless resting), then each connection; true
+ * when some connection has input to handle without waiting. */
+static bool build_pollset(server *sv) {
+    if (sv->accept_paused && ms_between(now(), sv->accept_resume) == 0) sv->accept_paused = false;
+    sv->pfds[0] = (struct pollfd){.fd = sv->signal_fd, .events = POLLIN};
+    sv->pfds[1] = (struct pollfd){.fd = sv->accept_paused ? -1 : sv->listen_fd, .events = POLLIN};
+    bool ready = false;
+    for (size_t i = 0; i < sv->count; i++) {
+        conn *c = &sv->conns[i];
+        size_t unsent = conn_unsent(c);
+        short ev = 0;
+        if (!c->eof && tat_conn_wants_input(&c->io) && unsent < c->io.high_water) ev |= POLLIN;
+        if (unsent > 0) ev |= POLLOUT;
+        sv->pfds[2 + i] = (struct pollfd){.fd = c->fd, .events = ev};
+        ready = ready || tat_conn_ready(&c->io);
+    }
+    return ready;
+}
+
+/* poll()'s timeout: 0 when input waits, the listener's rest, or forever. */
+static int poll_timeout(const server *sv, bool ready) {
+    if (ready) return 0;
+    return sv->accept_paused ? (int)ms_between(now(), sv->accept_resume) : -1;
+}
+
+/* Serve one connection for a turn; false when it must be dropped. */
 static bool serve(conn *c, short revents) {
     if (revents & POLLNVAL) return false;
-    if ((revents & (POLLIN | POLLHUP | POLLERR)) && !c->closing && !conn_read(c)) return false;
-    if (!conn_write(c)) return false;
-    if (c->closing && c->sent == c->len) return false;
-    return !((revents & (POLLHUP | POLLERR)) && c->closing);
+    bool reading = !c->eof && tat_conn_wants_input(&c->io);
+    if (reading && (revents & (POLLIN | POLLHUP | POLLERR)) && !conn_read(c)) return false;
+    if (!tat_conn_consume(&c->io, TURN_BUDGET) || !conn_write(c)) return false;
+    if (conn_closing(c) && conn_unsent(c) == 0) return false;
+    return !((revents & (POLLHUP | POLLERR)) && conn_closing(c));
 }
 
 /* Run until a signal arrives or, with --once, the first client is gone. */
 static int run(server *sv) {
     for (;;) {
         if (sv->once && sv->first_gone) return 0;
-        build_pollset(sv); /* pfds has room: server_reserve ran before each accept */
+        bool ready = build_pollset(sv); /* pfds has room: server_reserve ran before each accept */
         size_t polled = sv->count;
-        if (poll(sv->pfds, 2 + polled, -1) < 0) {
+        if (poll(sv->pfds, 2 + polled, poll_timeout(sv, ready)) < 0) {
             if (errno == EINTR) continue;
             fprintf(stderr, "tat-server: poll: %s\n", strerror(errno));
             return 1;
         }
         if (sv->pfds[0].revents) return 0; /* SIGTERM or SIGINT */
         /* Walk backwards: conn_drop swaps the last connection into slot i. */
-        for (size_t i = polled; i-- > 0;)
-            if (sv->pfds[2 + i].revents && !serve(&sv->conns[i], sv->pfds[2 + i].revents))
+        for (size_t i = polled; i-- > 0;) {
+            short revents = sv->pfds[2 + i].revents;
+            if ((revents || tat_conn_ready(&sv->conns[i].io)) && !serve(&sv->conns[i], revents))
                 conn_drop(sv, i);
-        if (sv->pfds[1].revents & POLLIN)
-            while (server_reserve(sv) && accept_one(sv)) {
-            }
+        }
+        if (sv->pfds[1].revents & POLLIN) accept_some(sv);
     }
 }
 
@@ -379,6 +512,17 @@ static int install_signals(void) {
     return fds[0];
 }
 
+/* A note on stderr when the open-file limit cannot hold --max-connections
+ * connections: accepts will then rest whenever descriptors run out. */
+static void note_fd_limit(size_t max_conns) {
+    struct rlimit rl;
+    if (getrlimit(RLIMIT_NOFILE, &rl) != 0 || rl.rlim_cur == RLIM_INFINITY) return;
+    if (rl.rlim_cur >= (rlim_t)max_conns + FDS_RESERVED) return;
+    fprintf(stderr, "tat-server: note: the open-file limit (%llu) is below --max-connections %zu + %d;"
+                    " accepts pause while descriptors run out\n",
+            (unsigned long long)rl.rlim_cur, max_conns, FDS_RESERVED);
+}
+
 /* Close everything the server holds. */
 static void server_free(server *sv) {
     while (sv->count > 0) conn_drop(sv, sv->count - 1);
@@ -399,7 +543,8 @@ int main(int argc, char **argv) {
         usage(stderr);
         return 2;
     }
-    server sv = {.listen_fd = -1, .once = o.once};
+    server sv = {.listen_fd = -1, .once = o.once, .max_conns = (size_t)o.max_connections,
+                 .rollout_budget = (uint32_t)o.rollout_budget};
     if (!tat_params_init(&sv.params, o.dt, o.max_time)) {
         fprintf(stderr, "tat-server: bad --dt or --max-time\n");
         usage(stderr);
@@ -418,6 +563,7 @@ int main(int argc, char **argv) {
         server_free(&sv);
         return 1;
     }
+    note_fd_limit(sv.max_conns);
     printf("%d\n", bound_port(sv.listen_fd));
     fflush(stdout);
     int rc = run(&sv);

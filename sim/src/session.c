@@ -15,6 +15,8 @@ struct tat_session {
     tat_rng rng;              /* this connection's stream, never saved or restored */
     unsigned seed_left;       /* payload bytes of a seed input still to come, 0 when none */
     uint64_t seed;            /* the payload read so far, big-endian */
+    uint32_t rollout_budget;  /* steps per rollout, 0: to the episode's end */
+    uint64_t steps;           /* steps played: accepted actions and rollout steps */
 };
 
 /* === Lifecycle ============================================================= */
@@ -41,6 +43,10 @@ void tat_session_free(tat_session *s) {
     tat_world_free(s->scratch);
     free(s);
 }
+
+void tat_session_set_rollout_budget(tat_session *s, uint32_t steps) { s->rollout_budget = steps; }
+
+uint64_t tat_session_steps(const tat_session *s) { return s->steps; }
 
 /* Read-only accessors for tests and tools. */
 const tat_world *tat_session_world(const tat_session *s) { return s->world; }
@@ -72,8 +78,8 @@ static bool session_restore(tat_session *s) {
     return s->has_save && tat_world_copy(s->world, s->saved);
 }
 
-/* Play `policy` to the end on the scratch copy (allocated on first use, then reused:
- * its arrays keep their capacity) and answer with the unchanged current state whose
+/* Play `policy` to the end (or for the rollout budget's steps) on the scratch copy
+ * (allocated on first use, then reused: its arrays keep their capacity) and answer with the unchanged current state whose
  * reward is the return and whose O flag is set. The world and the save slot are not
  * touched; the PRNG runs on. An ended episode answers 0 without playing; an unknown
  * policy or a failed copy (out of memory) is rejected. */
@@ -83,7 +89,8 @@ static size_t session_rollout(tat_session *s, unsigned policy, uint8_t *out) {
         return tat_encode_state(s->world, 0.0f, TAT_FLAG_ROLLOUT, out);
     if (!s->scratch && !(s->scratch = tat_world_new(s->params))) return reply(s, 0.0f, true, out);
     if (!tat_world_copy(s->scratch, s->world)) return reply(s, 0.0f, true, out);
-    tat_rollout_result r = tat_rollout_play(s->scratch, &s->rng, policy);
+    tat_rollout_result r = tat_rollout_play_for(s->scratch, &s->rng, policy, s->rollout_budget);
+    s->steps += r.steps;
     return tat_encode_state(s->world, (float)r.ret, TAT_FLAG_ROLLOUT, out);
 }
 
@@ -94,6 +101,7 @@ static size_t session_rollout(tat_session *s, unsigned policy, uint8_t *out) {
 static size_t session_action(tat_session *s, unsigned action, uint8_t *out) {
     if (action >= TAT_ACTIONS) return reply(s, 0.0f, true, out);
     tat_step_result r = tat_world_step(s->world, &s->rng, action);
+    s->steps += !r.rejected;
     return reply(s, r.rejected ? 0.0f : r.reward, r.rejected, out);
 }
 

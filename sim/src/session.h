@@ -33,6 +33,15 @@ void tat_session_free(tat_session *s);
  * *close = false and replies with a regular output. */
 size_t tat_session_input(tat_session *s, uint8_t input, uint8_t *out, bool *close);
 
+/* Cap every later rollout of s at `steps` steps (0, the default: none, play to the
+ * episode's end): tat-server's --rollout-budget. The reply is then the return of
+ * the steps played. */
+void tat_session_set_rollout_budget(tat_session *s, uint32_t steps);
+
+/* Simulation steps s has played so far: accepted actions and every rollout step (the
+ * work its inputs cost; tat-server budgets a connection's turn with it). */
+uint64_t tat_session_steps(const tat_session *s);
+
 /* The current world, read-only (tests and tools). */
 const tat_world *tat_session_world(const tat_session *s);
 /* True once a save has succeeded. */

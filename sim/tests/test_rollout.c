@@ -358,4 +358,48 @@ TEST(rollout_stops_when_the_clock_stalls) {
     tw_close(&tw);
 }
 
+/* === Budgets ================================================================ */
+
+/* --rollout-budget: a rollout plays at most that many steps, its return theirs; the
+ * session counts every step it played, actions and rollouts alike. */
+TEST(rollout_budget_cuts_the_horizon) {
+    tat_params p;
+    ASSERT(tat_params_init(&p, 1.0, 1000.0));
+    tat_rng stream;
+    tat_rng_seed(&stream, 71);
+    tat_session *s = tat_session_new(&p, &stream);
+    ASSERT(s);
+    tat_session_set_rollout_budget(s, 10);
+    msg before = encode(tat_session_world(s), 0), r;
+    feed(s, ROLLOUT_RANDOM, &r);
+    ASSERT(reward_of(&r) == 10.0f); /* nothing reaches the main building by t = 10 */
+    ASSERT(r.bytes[TAT_OFF_FLAGS] & TAT_FLAG_ROLLOUT);
+    msg st = state_of(r);
+    ASSERT(msg_eq(&st, &before));
+    ASSERT_EQ_INT(tat_session_steps(s), 10);
+    feed(s, TAT_ACT_IDLE, &r);
+    feed(s, 10, &r); /* rejected: no step */
+    ASSERT_EQ_INT(tat_session_steps(s), 11);
+    tat_session_set_rollout_budget(s, 0);
+    feed(s, ROLLOUT_IDLE, &r);
+    ASSERT(reward_of(&r) > 20.0f);
+    ASSERT(tat_session_steps(s) > 11 + 20);
+    tat_session_free(s);
+}
+
+/* A budget beyond the episode's end changes nothing; tat_rollout_play_for says when it cut. */
+TEST(rollout_budget_beyond_the_end_plays_to_the_end) {
+    test_world tw;
+    tw_open(&tw, 1.0, 1);
+    ASSERT(tw.world);
+    tat_world *copy = tat_world_new(&tw.params);
+    ASSERT(copy && tat_world_copy(copy, tw.world));
+    tat_rollout_result cut = tat_rollout_play_for(copy, &tw.rng, TAT_ROLLOUT_IDLE, 3);
+    ASSERT(cut.cut && cut.steps == 3 && cut.ret == 3.0 && !tat_world_terminal(copy));
+    tat_rollout_result full = tat_rollout_play_for(tw.world, &tw.rng, TAT_ROLLOUT_IDLE, 100000);
+    ASSERT(!full.cut && tat_world_terminal(tw.world) && full.steps > 20 && full.steps < 100000);
+    tat_world_free(copy);
+    tw_close(&tw);
+}
+
 int main(void) { return RUN_TESTS(); }

@@ -339,6 +339,8 @@ TEST(bad_flags_exit_2) {
         {"--port", "70000", NULL},  {"--dt", "1", NULL},       {"--port", "0", "--dt", "0", NULL},
         {"--port", "0", "--dt", "nan", NULL}, {"--port", "0", "--max-time", "-1", NULL},
         {"--port", "0", "--seed", "-3", NULL}, {"--port", "0", "--host", "localhost", NULL},
+        {"--port", "0", "--max-connections", "0", NULL}, {"--port", "0", "--max-connections", "x", NULL},
+        {"--port", "0", "--rollout-budget", "-1", NULL}, {"--port", "0", "--rollout-budget", "4294967296", NULL},
     };
     for (size_t i = 0; i < sizeof cases / sizeof *cases; i++) {
         server_proc sp;
