@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast test-compose lint typecheck lock smoke chaos fuzz bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast test-compose k8s-secrets lint typecheck lock smoke chaos fuzz bench run clean
 
 all: sim venv
 
@@ -93,6 +93,20 @@ smoke: sim venv
 # minutes, more on the first run, which downloads the wheels): deploy/compose_test.py.
 test-compose: venv
 	$(BIN)/python deploy/compose_test.py
+
+# The two Secrets deploy/k8s needs (deploy/README.md, "Kubernetes"): the bus's passwords and
+# ACL (tat-access) and the weights' signing pair (tat-weights), made once into the git-ignored
+# deploy/access and deploy/keys and kept after; `kubectl apply` makes this safe to repeat.
+K8S_RUN ?= default
+ACCESS_FILES := acl.json users learner.secret actor.secret replay.secret evaluator.secret observer.secret
+k8s-secrets: venv
+	$(BIN)/tat access init deploy/access --run $(K8S_RUN) --for-containers --keep
+	$(BIN)/tat keys init deploy/keys
+	kubectl create namespace tat --dry-run=client -o yaml | kubectl apply -f -
+	kubectl -n tat create secret generic tat-access $(ACCESS_FILES:%=--from-file=deploy/access/%) \
+	  --dry-run=client -o yaml | kubectl apply -f -
+	kubectl -n tat create secret generic tat-weights --from-file=deploy/keys/weights.key \
+	  --from-file=deploy/keys/weights.pub --dry-run=client -o yaml | kubectl apply -f -
 
 # Fourteen faults at seeded random moments over 10 minutes, then the books (docs/reliability.md);
 # about 13 minutes. `make test` runs a short version (tests/test_chaos.py).

@@ -11,6 +11,8 @@
 # The learner signs its weights and every consumer checks them (deploy/README.md, "Signed
 # weights"): `keys` makes the key pair once, into the volume signing-key (the private key,
 # mounted by the learner alone) and weights-key (the public key, mounted by the consumers).
+# The bus has passwords and access control (deploy/README.md, "Access control"): `access`
+# makes them once, and each service logs in with its role's secret.
 
 x-service: &service
   image: ${TAT_IMAGE:-tat:0.1.0}
@@ -43,9 +45,32 @@ services:
     # A one-shot: its dependents wait for it to complete (service_completed_successfully).
     restart: on-failure
 
+  # Runs once per `up` and exits 0: the run's passwords and the router's access control made at
+  # the first (`tat access init --keep`), kept after; the ACL and the password dictionary go to
+  # the volume access, which only the router mounts, and each role's secret to a volume of its
+  # own, which only that role's containers mount (every replica of the actor shares one).
+  access:
+    <<: *service
+    command: ["access", "init", "/data/access", "--run", "${TAT_RUN:-default}", "--for-containers", "--keep",
+              "--role-dirs", "/data/roles"]
+    volumes:
+      - access:/data/access
+      - access-replay:/data/roles/replay
+      - access-learner:/data/roles/learner
+      - access-evaluator:/data/roles/evaluator
+      - access-actor:/data/roles/actor
+      - access-observer:/data/roles/observer
+    restart: on-failure
+
   router:
     <<: *service
-    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--access", "/data/access"]
+    # Only the router sees the ACL and the password dictionary.
+    volumes:
+      - access:/data/access:ro
+    depends_on:
+      access:
+        condition: service_completed_successfully
     # Loopback only by default; ROUTER_PUBLISH=0.0.0.0 lets actors on other machines in.
     ports:
       - "${ROUTER_PUBLISH:-127.0.0.1}:${ROUTER_PORT:-7447}:7447"
@@ -63,12 +88,14 @@ services:
     command: ["replay"]
     environment:
       <<: *bus
+      TAT_CREDENTIALS: /data/credentials/credentials
       TAT_STORE: /data/replay
       # The actors' episode cut: longer episodes are refused.
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_WEIGHTS_KEY: /data/weights-key/weights.pub
       TAT_ALIVE_FILE: /tmp/tat-alive
     volumes:
+      - access-replay:/data/credentials:ro
       - replay:/data/replay
       - weights-key:/data/weights-key:ro
     healthcheck:
@@ -79,6 +106,8 @@ services:
       start_period: 30s
     restart: unless-stopped
     depends_on:
+      access:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
       keys:
@@ -89,6 +118,7 @@ services:
     command: ["learner"]
     environment:
       <<: *bus
+      TAT_CREDENTIALS: /data/credentials/credentials
       # The defaults of `tat run` (tat/run.py RunConfig), one set everywhere.
       TAT_AGENT: ${TAT_AGENT:-expire}
       TAT_NETWORK: ${TAT_NETWORK:-default}
@@ -104,6 +134,7 @@ services:
       TAT_DASHBOARD: 0.0.0.0:8080
       TAT_SIGNING_KEY: /data/signing/weights.key
     volumes:
+      - access-learner:/data/credentials:ro
       - checkpoints:/data/checkpoints
       - logs:/data/logs
       - signing-key:/data/signing:ro
@@ -122,6 +153,8 @@ services:
     # Time to write a last checkpoint after SIGTERM.
     stop_grace_period: 60s
     depends_on:
+      access:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
       replay:
@@ -134,6 +167,7 @@ services:
     command: ["eval"]
     environment:
       <<: *bus
+      TAT_CREDENTIALS: /data/credentials/credentials
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       # `tat run --eval-episodes`: episodes per evaluated version.
       TAT_EPISODES: ${TAT_EVAL_EPISODES:-50}
@@ -142,6 +176,7 @@ services:
       TAT_STORE: /data/eval
       TAT_WEIGHTS_KEY: /data/weights-key/weights.pub
     volumes:
+      - access-evaluator:/data/credentials:ro
       - eval:/data/eval
       - weights-key:/data/weights-key:ro
     healthcheck:
@@ -154,6 +189,8 @@ services:
     # Time to finish the episode in play and let TensorFlow and its tat-server go.
     stop_grace_period: 30s
     depends_on:
+      access:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
       learner:
@@ -169,6 +206,7 @@ services:
     command: ["actor"]
     environment:
       <<: *bus
+      TAT_CREDENTIALS: /data/credentials/credentials
       TAT_AGENT: ${TAT_AGENT:-expire}
       TAT_GAMES: ${TAT_GAMES:-16}
       TAT_NODES: ${TAT_NODES:-64}
@@ -187,6 +225,7 @@ services:
       TAT_SPOOL: /data/spool
       TAT_WEIGHTS_KEY: /data/weights-key/weights.pub
     volumes:
+      - access-actor:/data/credentials:ro
       - spool:/data/spool
       - weights-key:/data/weights-key:ro
     # An actor stops between rounds and keeps what is unacknowledged in its spool; this is
@@ -200,6 +239,8 @@ services:
       start_period: 60s
     restart: on-failure
     depends_on:
+      access:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
       learner:
@@ -215,3 +256,9 @@ volumes:
   eval:
   signing-key:
   weights-key:
+  access:
+  access-replay:
+  access-learner:
+  access-evaluator:
+  access-actor:
+  access-observer:

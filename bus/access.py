@@ -61,6 +61,10 @@ class Grant:
     """Keys it sends queries to (and receives replies from)."""
     serve: KeySet = _none
     """Keys it declares queryables on (and receives queries and sends replies on)."""
+    subscribers_seen: KeySet | None = None
+    """Keys whose subscriber declarations it is told of (default: `put`'s). A declared publisher
+    sends only where it knows of a subscriber, so one that may put on a single key of a
+    wildcard (an actor on its own trajectory/<id>) must still hear of the wildcard subscriber."""
 
     def rules(self, keys: Keys) -> list[tuple[str, str, tuple[str, ...]]]:
         """(flow, message, key expressions) that this grant allows, as zenoh's ACL sees them
@@ -68,7 +72,8 @@ class Grant:
         out = []
         # A declared publisher sends only where the router has told it of a subscriber, so a
         # role that publishes receives the subscriber declarations on its keys.
-        for keyset, sent, received in ((self.put, ("put",), ("declare_subscriber",)),
+        for keyset, sent, received in ((self.put, ("put",), ()),
+                                       (self.subscribers_seen or self.put, (), ("declare_subscriber",)),
                                        (self.subscribe, ("declare_subscriber",), ("put",)),
                                        (self.query, ("query",), ("reply",)),
                                        (self.serve, ("declare_queryable", "reply"), ("query",))):
@@ -111,6 +116,7 @@ def actor_grant(actor: str) -> Grant:
     trajectory, reanalysed targets and metrics, receive only its own acks (so it can neither
     publish under another actor's ids nor learn them), and read the weights and positions."""
     return Grant(put=lambda k: (k.trajectory(actor), k.reanalysed(actor), k.metrics("actor", actor)),
+                 subscribers_seen=lambda k: (k.trajectories, k.reanalysed_all, k.component_metrics("actor")),
                  subscribe=lambda k: (k.ack(actor), k.weights),
                  query=lambda k: (k.weights_latest, k.replay_positions))
 

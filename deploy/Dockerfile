@@ -56,6 +56,8 @@ FROM ${PYTHON_IMAGE} AS runtime
 RUN groupadd --gid 10001 tat \
  && useradd --uid 10001 --gid 10001 --create-home --home-dir /home/tat --shell /usr/sbin/nologin tat \
  && mkdir -p /data/replay /data/checkpoints /data/logs /data/spool /data/eval /data/signing /data/weights-key \
+      /data/access /data/credentials /data/roles/replay /data/roles/learner /data/roles/evaluator \
+      /data/roles/actor /data/roles/observer \
  && chown -R 10001:10001 /data
 
 COPY --from=build /opt/venv /opt/venv

@@ -26,7 +26,7 @@ import yaml
 from support.deploy import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags, subparsers,
                         dockerfile_stages, image_uid, load_compose, registered_commands)
 from tat.actor.config import ActorConfig
-from tat.bus.access import SERVICE_ROLES, AccessFiles, write_access
+from tat.bus.access import SERVICE_ROLES, AccessFiles
 from tat.bus.options import dest_of
 from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 from tat.evaluator.config import EvalConfig
@@ -207,34 +207,39 @@ def test_docker_compose_validates_the_file():
     assert proc.returncode == 0, proc.stderr
 
 
-def test_the_access_override_gives_every_service_its_role(tmp_path):
-    """deploy/compose.access.yml over the base file: the router applies the ACL, each client
-    logs in with its own role's secret and keeps the base file's settings."""
-    binary = shutil.which("docker-compose")
-    if binary is None:
-        pytest.skip("docker-compose not installed (`make deps-system` or apt-get install docker-compose)")
-    files = write_access(tmp_path / "access", "default", for_containers=True)
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("TAT_", "COMPOSE_", "DOCKER_"))}
-    env["ACCESS_DIR"] = str(files.directory)
-    proc = subprocess.run([binary, "-f", str(COMPOSE), "-f", str(DEPLOY / "compose.access.yml"), "config"],
-                          cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    merged = yaml.safe_load(proc.stdout)
-    sources = {name: Path(spec["file"]) for name, spec in merged["secrets"].items()}
-    router = merged["services"]["router"]
+def test_compose_runs_with_access_control_by_default(services, tmp_path):
+    """`access` (`tat access init --keep --role-dirs`) makes the passwords and the ACL at the
+    first `up` and keeps them after; only the router mounts the ACL and the dictionary, and
+    each service mounts only its own role's secret, where its TAT_CREDENTIALS points."""
+    init = services["access"]
+    args = build_parser({}).parse_args(init["command"])
+    assert (args.command, args.verb, args.keep, args.for_containers) == ("access", "init", True, True)
+    assert "access" in one_shots(services)
+    router = services["router"]
     access_dir = router["command"][router["command"].index("--access") + 1]
-    mounted = {m["target"]: sources[m["source"]] for m in router["secrets"]}
-    assert mounted == {"acl.json": files.acl, "users": files.users}
-    assert AccessFiles(Path(access_dir)).acl.name == "acl.json" and AccessFiles(Path(access_dir)).users.name == "users"
+    assert mounts(router)[access_dir] == mounts(init)[str(args.directory)] == "access"
+    assert [name for name, svc in services.items() if "access" in mounts(svc).values()] == ["access", "router"]
     for name, command in SERVICES.items():
         if name == "router":
             continue
-        svc = merged["services"][name]
-        assert svc["environment"]["TAT_CREDENTIALS"] == "/run/secrets/credentials", name
-        assert svc["environment"]["TAT_CONNECT"] == "tcp/router:7447", name  # the base's settings stay
-        (secret,) = svc["secrets"]
-        assert secret["target"] == "credentials"
-        assert sources[secret["source"]] == files.secret(SERVICE_ROLES[command]), name
+        svc, role = services[name], SERVICE_ROLES[command]
+        credentials = Path(svc["environment"]["TAT_CREDENTIALS"])
+        volume = mounts(svc)[str(credentials.parent)]
+        assert volume == mounts(init)[str(args.role_dirs / role)], name
+        assert [n for n, other in services.items() if volume in mounts(other).values()] == ["access", name]
+        assert f"{volume}:{credentials.parent}:ro" in svc["volumes"], name
+        assert svc["depends_on"]["access"]["condition"] == "service_completed_successfully", name
+    # What the one-shot does, for real: a secret per role where compose mounts it, and kept on the next start.
+    cmd = [sys.executable, "-m", "tat.cli", "access", "init", str(tmp_path / "a"), "--for-containers", "--keep",
+           "--role-dirs", str(tmp_path / "roles")]
+    for _ in range(2):
+        subprocess.run(cmd, check=True, capture_output=True, timeout=60)
+        files = AccessFiles(tmp_path / "a")
+        for role in set(SERVICE_ROLES.values()):
+            assert (tmp_path / "roles" / role / "credentials").read_text() == files.secret(role).read_text()
+    first = files.users.read_text()
+    subprocess.run(cmd, check=True, capture_output=True, timeout=60)
+    assert files.users.read_text() == first  # --keep: the passwords a volume has survive every `up`
     assert "--credentials" in cli_flags("actor") and "--access" in cli_flags("router")
 
 

@@ -37,7 +37,8 @@ def models() -> dict[tuple[str, str], type]:
 
     return {("apps/v1", "Deployment"): client.V1Deployment, ("apps/v1", "StatefulSet"): client.V1StatefulSet,
             ("v1", "Service"): client.V1Service, ("v1", "ConfigMap"): client.V1ConfigMap,
-            ("v1", "PersistentVolumeClaim"): client.V1PersistentVolumeClaim, ("v1", "Namespace"): client.V1Namespace}
+            ("v1", "PersistentVolumeClaim"): client.V1PersistentVolumeClaim, ("v1", "Namespace"): client.V1Namespace,
+            ("networking.k8s.io/v1", "NetworkPolicy"): client.V1NetworkPolicy}
 
 
 @pytest.fixture(scope="module")
@@ -209,37 +210,33 @@ def test_kustomize_build_is_valid(kustomization):
             assert doc["metadata"]["namespace"] == kustomization["namespace"]
 
 
-def test_the_secure_overlay_gives_every_workload_its_role(manifests):
-    """deploy/k8s-secure = deploy/k8s + the access component: the router applies the ACL
-    from the Secret tat-access, each other workload mounts only its role's secret."""
-    kubectl = shutil.which("kubectl")
-    if kubectl is None:
-        pytest.skip("kubectl not installed: the overlay is not built")
-    proc = subprocess.run([kubectl, "kustomize", str(DEPLOY / "k8s-secure")], capture_output=True, text=True,
-                          timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    docs = [d for d in yaml.safe_load_all(proc.stdout) if d]
-    for doc in docs:
-        validate(doc)
-    built = {d["metadata"]["name"]: d for d in docs if d["kind"] in ("Deployment", "StatefulSet")}
-    assert set(built) == set(workloads(manifests))
+def test_every_workload_logs_in_with_its_role_and_only_the_runs_pods_reach_the_router(manifests):
+    """Access control is on in the base (deploy/README.md, "Access control"): the router
+    applies the ACL from the Secret tat-access, each other workload mounts only its role's
+    secret where TAT_CREDENTIALS points, and a NetworkPolicy admits only the run's pods."""
     for name, command in SERVICES.items():
-        pod = built[name]["spec"]["template"]["spec"]
+        pod = pods(manifests)[name]
         (container,) = pod["containers"]
-        mount = next(m for m in container["volumeMounts"] if m["name"] == "access")
-        assert mount["mountPath"] == "/run/secrets/tat" and mount["readOnly"]
         volume = next(v for v in pod["volumes"] if v["name"] == "access")["secret"]
         assert volume["secretName"] == "tat-access"
         items = {i["key"]: i["path"] for i in volume["items"]}
-        base = workloads(manifests)[name]["spec"]["template"]["spec"]
-        assert {v["name"] for v in base.get("volumes", [])} | {"access"} == {v["name"] for v in pod["volumes"]}
+        mount = next(m for m in container["volumeMounts"] if m["name"] == "access")
+        assert mount["readOnly"]
         if name == "router":
             args = container["args"]
             files = AccessFiles(Path(args[args.index("--access") + 1]))
+            assert mount["mountPath"] == str(files.directory)
             assert items == {files.acl.name: files.acl.name, files.users.name: files.users.name}
-            assert args[:3] == base["containers"][0]["args"][:3]  # still the base's router
-            continue
-        env = {e["name"]: e.get("value") for e in container["env"]}
-        assert env["TAT_CREDENTIALS"] == "/run/secrets/tat/credentials"
-        assert items == {f"{SERVICE_ROLES[command]}.secret": "credentials"}, name
-        assert {e["name"] for e in base["containers"][0]["env"]} < set(env)  # the base's settings stay
+        else:
+            credentials = Path(next(e["value"] for e in container["env"] if e["name"] == "TAT_CREDENTIALS"))
+            assert mount["mountPath"] == str(credentials.parent)
+            assert items == {f"{SERVICE_ROLES[command]}.secret": credentials.name}, name
+    policy = manifests[("NetworkPolicy", "router")]["spec"]
+    router_labels = manifests[("Deployment", "router")]["spec"]["template"]["metadata"]["labels"]
+    assert policy["podSelector"]["matchLabels"].items() <= router_labels.items()
+    assert policy["policyTypes"] == ["Ingress"]
+    (rule,) = policy["ingress"]
+    (peer,) = rule["from"]
+    assert set(peer) == {"podSelector"}  # pods of this namespace only, no ipBlock, no other namespace
+    for name, pod in workloads(manifests).items():
+        assert peer["podSelector"]["matchLabels"].items() <= pod["spec"]["template"]["metadata"]["labels"].items(), name

@@ -33,6 +33,8 @@ spec:
           image: tat:0.1.0
           args: ["actor"]
           env:
+            - name: TAT_CREDENTIALS  # its role's password (the Secret tat-access)
+              value: /data/credentials/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
             - name: TAT_RUN
@@ -70,6 +72,9 @@ spec:
           # The spool outlives a crash of the container (the pod keeps an emptyDir), not the
           # pod: for spools that survive rescheduling, run actors as a StatefulSet with a claim.
           volumeMounts:
+            - name: access
+              mountPath: /data/credentials
+              readOnly: true
             - name: spool
               mountPath: /data/spool
             - name: weights-key
@@ -94,6 +99,12 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
+        # Only its role's secret of tat-access (deploy/README.md, "Access control").
+        - name: access
+          secret:
+            secretName: tat-access
+            items:
+              - {key: actor.secret, path: credentials}
         - name: spool
           emptyDir: {}
         # Only the public key of the Secret tat-weights: weights it does not verify are refused.

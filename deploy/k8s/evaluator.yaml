@@ -47,6 +47,8 @@ spec:
           image: tat:0.1.0
           args: ["eval"]
           env:
+            - name: TAT_CREDENTIALS  # its role's password (the Secret tat-access)
+              value: /data/credentials/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
             - name: TAT_RUN
@@ -62,6 +64,9 @@ spec:
             - name: TAT_WEIGHTS_KEY
               value: /data/weights-key/weights.pub
           volumeMounts:
+            - name: access
+              mountPath: /data/credentials
+              readOnly: true
             - name: data
               mountPath: /data/eval
             - name: weights-key
@@ -85,6 +90,12 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
+        # Only its role's secret of tat-access (deploy/README.md, "Access control").
+        - name: access
+          secret:
+            secretName: tat-access
+            items:
+              - {key: evaluator.secret, path: credentials}
         - name: data
           persistentVolumeClaim:
             claimName: evaluator

@@ -52,6 +52,8 @@ spec:
           image: tat:0.1.0
           args: ["learner"]
           env:
+            - name: TAT_CREDENTIALS  # its role's password (the Secret tat-access)
+              value: /data/credentials/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
             - name: TAT_RUN
@@ -86,6 +88,9 @@ spec:
             - name: dashboard
               containerPort: 8080
           volumeMounts:
+            - name: access
+              mountPath: /data/credentials
+              readOnly: true
             - name: data
               mountPath: /data/checkpoints
               subPath: checkpoints
@@ -116,6 +121,12 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
+        # Only its role's secret of tat-access (deploy/README.md, "Access control").
+        - name: access
+          secret:
+            secretName: tat-access
+            items:
+              - {key: learner.secret, path: credentials}
         - name: data
           persistentVolumeClaim:
             claimName: learner

@@ -34,6 +34,8 @@ spec:
           image: tat:0.1.0
           args: ["replay"]
           env:
+            - name: TAT_CREDENTIALS  # its role's password (the Secret tat-access)
+              value: /data/credentials/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
             - name: TAT_RUN
@@ -47,6 +49,9 @@ spec:
             - name: TAT_WEIGHTS_KEY  # reanalysed targets claim no newer weights than the learner signed
               value: /data/weights-key/weights.pub
           volumeMounts:
+            - name: access
+              mountPath: /data/credentials
+              readOnly: true
             - name: store
               mountPath: /data/replay
             - name: weights-key
@@ -71,6 +76,12 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
+        # Only its role's secret of tat-access (deploy/README.md, "Access control").
+        - name: access
+          secret:
+            secretName: tat-access
+            items:
+              - {key: replay.secret, path: credentials}
         # Only the public key of the Secret tat-weights.
         - name: weights-key
           secret:

@@ -33,7 +33,12 @@ spec:
       containers:
         - name: router
           image: tat:0.1.0
-          args: ["router", "--listen", "tcp/0.0.0.0:7447"]
+          args: ["router", "--listen", "tcp/0.0.0.0:7447", "--access", "/data/access"]
+          # The ACL and the password dictionary of the Secret tat-access, and nothing else of it.
+          volumeMounts:
+            - name: access
+              mountPath: /data/access
+              readOnly: true
           ports:
             - name: zenoh
               containerPort: 7447
@@ -50,6 +55,13 @@ spec:
           securityContext:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
+      volumes:
+        - name: access
+          secret:
+            secretName: tat-access
+            items:
+              - {key: acl.json, path: acl.json}
+              - {key: users, path: users}
 ---
 # In-cluster address of the router: tcp/router:7447 (the ConfigMap's TAT_CONNECT). For
 # actors outside the cluster make it `type: LoadBalancer` or NodePort (deploy/README.md).
@@ -68,3 +80,27 @@ spec:
     - name: zenoh
       port: 7447
       targetPort: zenoh
+---
+# Only the run's own pods reach the router (and so the bus): everything else in the cluster,
+# and outside it, is dropped before zenoh sees a byte. An actor outside the cluster needs a
+# rule of its own here (deploy/README.md, "Across machines").
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: router
+  labels:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: router
+spec:
+  podSelector:
+    matchLabels:
+      app.kubernetes.io/name: tat
+      app.kubernetes.io/component: router
+  policyTypes: ["Ingress"]
+  ingress:
+    - from:
+        - podSelector:
+            matchLabels:
+              app.kubernetes.io/name: tat
+      ports:
+        - port: zenoh

@@ -16,6 +16,7 @@ tests/test_fuzz.py on every run).
 """
 from __future__ import annotations
 
+import copy
 import math
 import random
 import sys
@@ -79,26 +80,31 @@ def _nodes(value: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
     return found
 
 
+def _extreme(rng: random.Random) -> Any:
+    """A copy of one of EXTREMES: a later mutation must not grow the table's own lists."""
+    return copy.deepcopy(rng.choice(EXTREMES))
+
+
 def _mutate_structure(doc: Any, rng: random.Random) -> Any:
     """`doc` with one value replaced by an extreme, dropped, duplicated or given a sibling."""
     path = rng.choice(_nodes(doc))
     if not path:
-        return rng.choice(EXTREMES)
+        return _extreme(rng)
     parent = doc
     for step in path[:-1]:
         parent = parent[step]
     last = path[-1]
     action = rng.randrange(4)
     if action == 0 or not isinstance(parent, (dict, list)):
-        parent[last] = rng.choice(EXTREMES)
+        parent[last] = _extreme(rng)
     elif action == 1:
         del parent[last]
     elif action == 2 and isinstance(parent, list):
         parent.insert(last, parent[last])
     elif isinstance(parent, dict):
-        parent[rng.choice(["extra", b"extra", 7, "schema", "type", "data", "shape"])] = rng.choice(EXTREMES)
+        parent[rng.choice(["extra", b"extra", 7, "schema", "type", "data", "shape"])] = _extreme(rng)
     else:
-        parent.append(rng.choice(EXTREMES))
+        parent.append(_extreme(rng))
     return doc
 
 
