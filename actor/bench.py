@@ -32,7 +32,7 @@ from tat.actor.link import TatLink, open_links, serve_in_batches
 from tat.actor.selfplay import BatchedSearch
 from tat.actor.simulator import TatEnvironment
 from tat.sim.client import TatClient
-from tat.sim.launcher import TatServer
+from tat.sim.launcher import ServerConfig, TatServer
 
 THESIS_EPISODE_S = 8 * 60 + 53  # §8.2.2: one EXPI episode took 8 min 53 s
 
@@ -95,7 +95,7 @@ class Actor:
     def __init__(self, inference, k: int, cfg: SearchBenchConfig, *, max_time: float = 1000.0,
                  link: bool = True, pipeline: bool = True, batch_server: bool = True) -> None:
 
-        self.server = TatServer(seed=cfg.seed, max_time=max_time).start()
+        self.server = TatServer(ServerConfig.for_clients(k, seed=cfg.seed, max_time=max_time)).start()
         if batch_server:
             pid = self.server.pid
             assert pid is not None  # started above

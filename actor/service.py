@@ -201,7 +201,8 @@ def run_actor(config: ActorConfig, session: zenoh.Session, stop: threading.Event
         if config.sim:
             address = parse_address(config.sim)
         else:
-            server = TatServer(ServerConfig(dt=config.dt, seed=config.seed, max_time=config.max_time)).start()
+            server = TatServer(ServerConfig.for_clients(config.games + config.reanalyse_slots, dt=config.dt,
+                                                        seed=config.seed, max_time=config.max_time)).start()
             address = server.address
             pid = server.pid
             assert pid is not None  # started above

@@ -97,6 +97,7 @@ ROLES: dict[str, Grant] = {
                    query=lambda k: (k.weights_latest, k.replay_positions)),
     "replay": Grant(put=lambda k: (k.acks, k.component_metrics("replay")),
                     subscribe=lambda k: (k.trajectories, k.reanalysed_all, k.weights),  # versions bound reanalyse
+                    query=lambda k: (k.weights_latest,),  # at start: the version that bounds reanalyse
                     serve=lambda k: (*_replay_queryables(k), k.replay_positions)),
     "evaluator": Grant(put=lambda k: (k.evals, k.component_metrics("eval")),
                        subscribe=lambda k: (k.weights,),

@@ -242,6 +242,9 @@ MAX_NDIM = 8
 MAX_DIM = 1 << 31
 """Bound of each array dimension, checked before shaping: numpy refuses dimensions past its
 index type with a ValueError of its own, also for an empty array (shape [0, 2**63])."""
+MAX_ARRAY_BYTES = 1 << 40
+"""Bound of an array's size were its empty dimensions 1: numpy refuses to shape an empty
+array whose other dimensions multiply past its index type ([0, 2**31, 2**31, 2**31])."""
 
 
 def read_array(v: Any, where: str, dtypes: tuple[str, ...]) -> np.ndarray:
@@ -258,6 +261,8 @@ def read_array(v: Any, where: str, dtypes: tuple[str, ...]) -> np.ndarray:
     if not isinstance(data, bytes):
         raise SchemaError("field_type", f"{where}: data is {type(data).__name__}, not bytes")
     dt = np.dtype(dtype)
+    if math.prod(max(s, 1) for s in shape) * dt.itemsize > MAX_ARRAY_BYTES:  # numpy's own limit, also when empty
+        raise SchemaError("shape", f"{where}: shape {shape} of {dtype} is larger than any message")
     count = math.prod(shape)
     if count * dt.itemsize != len(data):
         raise SchemaError("shape", f"{where}: {len(data)} data bytes for shape {shape} of {dtype}")

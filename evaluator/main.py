@@ -192,7 +192,7 @@ def evaluate_once(store: Path, which: str, episodes: int, dt: float | None, max_
         return evaluate_with_search(inference, search, heading, weights.version, episodes, dt, max_time, seed, as_json)
     from tat.evaluator.searched import episode_seeds
 
-    with TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time)) as server:
+    with TatServer(ServerConfig.for_clients(episodes, dt=dt, seed=seed, max_time=max_time)) as server:
         # with --seed, the episode seeds --with-search gives the network alone: the same worlds
         returns, moves = play_greedy(inference, server.address, episodes,
                                      episode_seeds(seed, episodes) if seed is not None else ())

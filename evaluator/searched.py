@@ -89,7 +89,7 @@ def same_seeds(inference: Inference, search: SearchConfig, episodes: int, seed: 
     """Both metrics of one network, each on a fresh tat-server seeded with `seed`."""
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, not {episodes}")
-    server = ServerConfig(dt=dt, seed=seed, max_time=max_time)
+    server = ServerConfig.for_clients(episodes, dt=dt, seed=seed, max_time=max_time)
     seeds = episode_seeds(seed, episodes)
     with TatServer(server) as greedy_server:
         greedy, greedy_moves = play_greedy(inference, greedy_server.address, episodes, seeds)

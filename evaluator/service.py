@@ -120,7 +120,7 @@ class EvalService:
 
     def run(self, stop: threading.Event) -> None:
         c = self.config
-        server = TatServer(ServerConfig(dt=c.dt, seed=c.seed, max_time=c.max_time)).start()
+        server = TatServer(ServerConfig.for_clients(c.episodes, dt=c.dt, seed=c.seed, max_time=c.max_time)).start()
         self.children = () if server.pid is None else (server.pid,)
         try:
             log.info("evaluator %s on %s/: %d episodes per version, every %d", c.id, self.keys.root, c.episodes, c.every)

@@ -63,7 +63,9 @@ class ReplayConfig:
     @property
     def max_moves(self) -> int:
         """Moves of the longest episode the actors can play: one step of dt each, up to the cut."""
-        return math.ceil(self.max_time / self.dt - 1e-9)  # the slack: max_time / dt a hair above a whole number
+        # One more: the server steps to min(t + dt, max_time), and where dt is no binary
+        # fraction the sums fall a hair short of the cut and leave one sliver of a step.
+        return math.ceil(self.max_time / self.dt - 1e-9) + 1
 
     @property
     def max_episode_bytes(self) -> int:

@@ -6,6 +6,7 @@ import argparse
 from tat.bus.lifecycle import AliveFile, configure_logging, stop_on_signals
 from tat.bus.options import add_options, values
 from tat.bus.session import add_session_args, config_from_args, open_session
+from tat.bus.signing import SigningError
 from tat.replay.config import ReplayConfig
 
 OPTIONS = ("store", "window", "transitions", "id", "max_payload", "dt", "max_time", "weights_key",
@@ -45,7 +46,10 @@ def run(args: argparse.Namespace) -> int:
                          "(choose another --store)") from None
     stop = stop_on_signals()
     with open_session(config_from_args(args), "replay") as session:
-        service = ReplayService(config, session)
+        try:
+            service = ReplayService(config, session)
+        except SigningError as exc:
+            raise SystemExit(f"tat replay: {exc}") from None
         service.alive = AliveFile(args.alive_file)
         service.run(stop)
     return 0

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from tat.bus.session import Keys, payload_of, put_lossy
+from tat.bus.session import Keys, payload_of, put_lossy, query
 from tat.bus.schemas import (Ack, Episode, Metrics, Reanalysed, SchemaError, StoredPositionsRequest, Weights,
                              decode, encode)
 from tat.bus.signing import load_verifier
@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 POLL_S = 0.2
 REQUEST_MAX = 4096
 """Bytes of a learner request; they are a few numbers."""
+LATEST_WEIGHTS_TIMEOUT_S = 10.0
 REPLY_OVERHEAD = 4096
 """Envelope bytes kept free when filling an EpisodeBatch up to max_payload."""
 
@@ -86,6 +87,7 @@ class ReplayService:
             self._load_window()
             self.returns = ReturnsByVersion(self.store.returns_by_version())
             entities = self._declare()
+            threading.Thread(target=self._ask_latest_weights, name="latest-weights", daemon=True).start()
             try:
                 log.info("replay %s ready on %s/ (%d episodes, %d positions)",
                          self.config.id, self.keys.root, self.store.episodes, self.store.moves)
@@ -144,16 +146,34 @@ class ReplayService:
         return on_sample
 
     def _on_weights(self, sample: zenoh.Sample) -> None:
+        self._note_weights(payload_of(sample))
+
+    def _note_weights(self, payload: bytes) -> None:
         """Note the learner's newest version (only the number: the arrays are not kept)."""
         try:
-            weights = decode(payload_of(sample), Weights)
+            weights = decode(payload, Weights)
         except SchemaError:
             return
         if self.verifier is None or self.verifier.check(weights.checksum(), weights.signature):
             self.newest_weights = max(self.newest_weights, weights.version)
 
+    def _ask_latest_weights(self) -> None:
+        """At start, the learner's newest snapshot, so that a restarted replay does not refuse
+        every reanalysed target until the learner's next publication (none while it is down)."""
+        try:
+            self._note_weights(query(self.session, self.keys.weights_latest, b"", LATEST_WEIGHTS_TIMEOUT_S))
+        except Exception:  # no learner yet (BusError), the session closing: its next publication tells
+            pass
+
     def _on_query(self, kind: str) -> Callable[[zenoh.Query], None]:
-        return lambda q: self._enqueue(("query", kind, q))
+        def on_query(q: zenoh.Query) -> None:
+            size = 0 if q.payload is None else len(q.payload)
+            if size > REQUEST_MAX:  # refused before it takes a place in the inbox
+                with q:
+                    q.reply_err(f"bad_request: oversized: {size} bytes > limit {REQUEST_MAX}".encode())
+                return
+            self._enqueue(("query", kind, q))
+        return on_query
 
     def _enqueue(self, item: tuple[Any, ...]) -> None:
         while not self._closing.is_set():
@@ -269,6 +289,8 @@ class ReplayService:
         ep = decode(payload, Episode, c.max_episode_bytes)
         if ep.actor != Keys.last_chunk(key):
             raise SchemaError("actor_mismatch", f"episode of actor {ep.actor!r} published on {key}")
+        if not ep.id.startswith(ep.actor + "."):  # else one actor could take another's future ids
+            raise SchemaError("actor_mismatch", f"episode id {ep.id!r} is not one of actor {ep.actor!r}'s")
         if ep.moves > c.max_moves:
             raise SchemaError("too_long", f"{ep.moves} moves > {c.max_moves} (max_time {c.max_time} s / dt {c.dt} s)")
         if ep.moves and float(ep.rewards.max()) > c.dt * (1 + FLOAT_TOL):

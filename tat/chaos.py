@@ -295,7 +295,7 @@ class Chaos:
         with self._lock:
             self.versions.append((self.now(), w.learner, w.boot, w.version))
         if self.rogue is not None:
-            self.rogue.learner = w.learner  # the identity it forges
+            self.rogue.learner, self.rogue.fingerprint = w.learner, w.fingerprint  # what it forges
 
     def watch(self, sup: Supervisor, monitor: RunMonitor, frozen: set[str]) -> None:
         version = self.books.published()

@@ -81,7 +81,7 @@ def attacks(keys: Keys, rogue: str = "rogue", victim: str = "actor-0", dt: float
         Attack("oversized", mine, b"\0" * (cut * 240 + 64 * 1024), "oversized"),
         Attack("not-msgpack", mine, b"\xc1garbage", "not_msgpack"),
         Attack("reward-3600-s", mine, encode(episode(rogue, seq + 1, reward=3600.0)), "reward_range"),
-        Attack("past-the-cut", mine, encode(episode(rogue, seq + 2, moves=cut + 1)), "too_long"),
+        Attack("past-the-cut", mine, encode(episode(rogue, seq + 2, moves=cut + 2)), "too_long"),  # + 1 is a sliver
         Attack("someone-elses-key", keys.trajectory(victim), encode(episode(rogue, seq + 3)), "actor_mismatch"),
         Attack("reanalysed-not-a-map", keys.reanalysed(rogue), msgpack.packb([1, 2, 3]), "not_a_map"),
         Attack("reanalysed-version-2**53", keys.reanalysed(rogue),
@@ -98,10 +98,11 @@ def squat(keys: Keys, stored: Episode, seq: int = 0) -> Attack:
     return Attack("squat-stored-id", keys.trajectory(stored.actor), encode(fake), "id_clash")
 
 
-def forged_weights(keys: Keys, learner: str, version: int = MAX_VERSION) -> Attack:
-    """Weights with a valid checksum, the real learner's identity and a far version, signed
-    with a key of the rogue's own: every consumer with the run's public key refuses them."""
-    forged = Weights(version, "tiny/policy_value", (np.zeros(4, np.float32),), learner=learner, boot=1)
+def forged_weights(keys: Keys, learner: str, fingerprint: str, version: int = MAX_VERSION) -> Attack:
+    """Weights with a valid checksum, the real learner's identity and architecture and a far
+    version, signed with a key of the rogue's own: on a secure bus the router drops them (an
+    actor may not publish weights); a consumer they reach refuses them by their signature."""
+    forged = Weights(version, fingerprint, (np.zeros(4, np.float32),), learner=learner, boot=1)
     return Attack("forged-weights-v2**53", keys.weights, encode(Signer(Ed25519PrivateKey.generate()).signed(forged)),
                   "signature")
 
@@ -134,8 +135,8 @@ class RoguePeer:
         self.sent: Counter[str] = Counter()
         self.squatted: dict[str, str] = {}
         """Stored episode id -> SHA-256 of its stored payload when it was squatted."""
-        self.learner = "unknown"
-        """The learner identity to forge (`tat chaos` tells it the one it sees)."""
+        self.learner, self.fingerprint = "unknown", "unknown"
+        """The learner identity and architecture to forge (`tat chaos` tells it those it sees)."""
 
     def due(self, elapsed_s: float) -> bool:
         """Whether a burst is due `elapsed_s` after the start (then it is taken off the list)."""
@@ -145,7 +146,8 @@ class RoguePeer:
         return False
 
     def send_burst(self) -> None:
-        batch = [self.rng.choice(self.items) for _ in range(self.burst)] + [forged_weights(self.keys, self.learner)]
+        batch = [self.rng.choice(self.items) for _ in range(self.burst)]
+        batch.append(forged_weights(self.keys, self.learner, self.fingerprint))
         stored = stored_sample(self.store)
         if stored is not None:
             episode_id, actor, payload = stored

@@ -153,20 +153,25 @@ def test_an_actor_with_its_own_password_publishes_and_hears_only_its_own_keys(tm
     proc = tat_process(["router", "--listen", endpoint(port), "--access", str(access.directory)], tmp_path / "r.log")
     try:
         wait_until(lambda: proc.poll() is not None or "listening" in (tmp_path / "r.log").read_text(), 20, "the router")
-        with login(port, access.secret("replay")) as replay, login(port, access.secret("actor-0")) as a0, \
-                login(port, access.secret("actor-1")) as a1:
-            episodes = Inbox(replay, KEYS.trajectories)
+        with login(port, access.secret("replay")) as replay:
+            episodes = Inbox(replay, KEYS.trajectories)  # subscribed before the actors connect, as in tat run
+            time.sleep(SETTLE_S)
+            a0, a1 = login(port, access.secret("actor-0")), login(port, access.secret("actor-1"))
             own_acks, others_acks = Inbox(a0, KEYS.ack("actor-0")), Inbox(a0, KEYS.ack("actor-1"))
             acks_of_1 = Inbox(a1, KEYS.ack("actor-1"))
             time.sleep(SETTLE_S)
-            reliable_publisher(a0, KEYS.trajectory("actor-1")).put(b"squat on actor-1")
-            reliable_publisher(a0, KEYS.trajectory("actor-0")).put(b"episode of actor-0")
+            squat, own = reliable_publisher(a0, KEYS.trajectory("actor-1")), reliable_publisher(a0, KEYS.trajectory("actor-0"))
+            time.sleep(SETTLE_S)  # declared a while before they put, as an actor's publisher is
+            squat.put(b"squat on actor-1")
+            own.put(b"episode of actor-0")
             put_reliable(replay, KEYS.ack("actor-1"), b"ack of actor-1")
             put_reliable(replay, KEYS.ack("actor-0"), b"ack of actor-0")
             wait_until(lambda: episodes.payloads() and own_acks.payloads() and acks_of_1.payloads(), 10, "the traffic")
             time.sleep(SETTLE_S)
             assert episodes.payloads() == [b"episode of actor-0"]
             assert own_acks.payloads() == [b"ack of actor-0"] and others_acks.payloads() == []
+            a0.close()
+            a1.close()
     finally:
         stop(proc)
     again = write_access(tmp_path / "access", RUN, actors=["actor-0", "actor-1", "actor-2"], keep_passwords=True)

@@ -46,6 +46,14 @@ def test_an_array_dimension_past_numpys_limit_is_refused_before_shaping() -> Non
         decode_strict(msgpack.packb(doc, use_bin_type=True), Episode)
 
 
+def test_an_empty_array_numpy_could_not_shape_is_refused() -> None:
+    """Every dimension within MAX_DIM and no data, yet past numpy's size limit: "array is too big"."""
+    doc = {"schema": SCHEMA_VERSION, "type": "episode", "id": "e", "actor": "a", "agent": "expi",
+           "weights_version": 0, "actions": {"dtype": "|u1", "shape": [0, 2**31, 2**31, 2**31], "data": b""}}
+    with pytest.raises(SchemaError, match="shape"):
+        decode_strict(msgpack.packb(doc, use_bin_type=True), Episode)
+
+
 def test_a_payload_of_lists_costs_little_memory_before_it_is_refused() -> None:
     """1 MB of empty lists decoded whole was ~69 MB of Python lists; the container budget stops
     the decoder a few dozen lists in, whatever the byte bound of the kind."""

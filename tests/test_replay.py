@@ -18,7 +18,7 @@ import zenoh
 
 from support.bus import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
 from tat.supervise import WaitTimeout
-from tat.bus.session import BusError, Keys, make_config, payload_of, query, reliable_publisher
+from tat.bus.session import BusError, Keys, make_config, payload_of, put_reliable, query, reliable_publisher
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.config import ReplayConfig
 from tat.replay.service import ReplayService
@@ -410,6 +410,35 @@ def test_every_attack_of_a_rogue_actor_is_refused_with_its_reason_and_the_replay
     assert cluster.client.sample(4) is not None
     for publisher in publishers.values():
         publisher.undeclare()
+    sub.undeclare()
+
+
+def test_the_cut_allows_the_sliver_of_a_step_the_server_may_add() -> None:
+    """The server steps to min(t + dt, max_time): at dt = 0.1 the sums fall short of 10 s
+    and a truncated episode has 101 moves, the last a sliver (seen on the real server)."""
+    assert ReplayConfig(store=Path("s"), dt=0.1, max_time=10.0).max_moves == 101
+    assert ReplayConfig(store=Path("s")).max_moves == 1001
+
+
+def test_reanalysed_targets_of_weights_newer_than_the_learners_are_refused(cluster: Cluster) -> None:
+    """No target may claim weights the learner has not published (one of 2**53 would win over
+    every real target for good): refused as version_ahead until such a version is out."""
+    from tat.bus.schemas import Weights
+
+    metrics, sub = _metrics(cluster.session, cluster.keys)
+    wait_until(lambda: bool(metrics), 10, "the replay's metrics")
+    before = metrics[-1].values.get("replay/rejected/version_ahead", 0)
+    targets = encode(Reanalysed("ahead", 7, ("ahead.t.0",), np.zeros(1, np.int32), np.full((1, 10), 0.1, np.float32),
+                                np.zeros(1, np.float32)))
+    put_reliable(cluster.session, cluster.keys.reanalysed("ahead"), targets)
+    wait_until(lambda: metrics[-1].values.get("replay/rejected/version_ahead", 0) > before, 10, "version_ahead")
+    put_reliable(cluster.session, cluster.keys.weights,
+                 encode(Weights(9, "v:0", (np.zeros(2, np.float32),), learner="l", boot=1)))
+    time.sleep(1.0)
+    seen = metrics[-1].values.get("replay/rejected/version_ahead", 0)
+    put_reliable(cluster.session, cluster.keys.reanalysed("ahead"), targets)
+    wait_until(lambda: metrics[-1].values.get("replay/reanalysed_stale", 0) >= 1, 10, "a target taken (stale here)")
+    assert metrics[-1].values.get("replay/rejected/version_ahead", 0) == seen
     sub.undeclare()
 
 

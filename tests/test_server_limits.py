@@ -214,3 +214,18 @@ def test_rollout_budget_caps_each_rollout(start: Callable[..., Server]) -> None:
             returns.append(struct.unpack(">f", rollout[:4])[0])
     assert returns[0] == 10.0  # ten 1 s steps: nothing reaches the main building by t = 10
     assert returns[1] > 20.0  # to the episode's end: the idle main building falls at about 25 s
+
+
+def test_a_private_server_admits_every_game_of_its_owner() -> None:
+    """An actor opens one connection per game and the evaluator one per episode: their
+    servers are started for that many (`ServerConfig.for_clients`), past the default cap."""
+    from tat.sim.client import TatClient
+    from tat.sim.launcher import ServerConfig, TatServer
+
+    with TatServer(ServerConfig.for_clients(70, seed=1)) as server:
+        clients = [TatClient(*server.address, timeout=10.0) for _ in range(70)]
+        try:
+            assert all(c.header is not None for c in clients)  # each read its first output
+        finally:
+            for c in clients:
+                c.close()

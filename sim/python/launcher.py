@@ -63,6 +63,10 @@ def _number(value: float) -> str:
     return str(int(value)) if value.is_integer() else repr(value)
 
 
+SPARE_CONNECTIONS = 8
+"""Connections a private server allows beyond its owner's count (a reconnect, a probe)."""
+
+
 @dataclass(frozen=True)
 class ServerConfig:
     """Options passed to tat-server; None leaves the server's default."""
@@ -78,6 +82,14 @@ class ServerConfig:
     """0 = let the OS pick; the chosen port is read back from stdout."""
     once: bool = False
     """Exit when the first client disconnects."""
+    max_connections: int | None = None
+    """Connections served at once (server default 64); a process that opens one per game
+    or episode sets its count here (`for_clients`)."""
+
+    @staticmethod
+    def for_clients(n: int, **options: object) -> ServerConfig:
+        """The config of a private server for `n` connections at once, with a few to spare."""
+        return ServerConfig(max_connections=n + SPARE_CONNECTIONS, **options)  # type: ignore[arg-type]
 
     def argv(self) -> list[str]:
         """Command-line options for the binary."""
@@ -90,6 +102,8 @@ class ServerConfig:
             args += ["--max-time", _number(self.max_time)]
         if self.once:
             args.append("--once")
+        if self.max_connections is not None:
+            args += ["--max-connections", str(int(self.max_connections))]
         return args
 
 
