@@ -53,8 +53,8 @@ FINGERPRINT = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 WEIGHT_DTYPES = ("<f2", "<f4", "<f8", "|i1", "<i2", "<i4", "<i8", "|u1", "|b1")
 POLICY_TOL = 1e-3
 MAX_ACK_IDS = 4096
-MAX_ARRAYS = 4096
-"""Arrays of one Weights message."""
+MAX_ARRAYS = 512
+"""Arrays of one Weights message (ResNet-20's has 109)."""
 MAX_WEIGHTS_BYTES = 16 * 1024 * 1024
 """Wire bytes of one Weights message: 14 times ResNet-20's (1.1 MB; every preset's weights
 fit, tests/test_network.py), so a larger message is refused unread."""

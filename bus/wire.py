@@ -74,10 +74,12 @@ def _no_ext(code: int, data: bytes) -> Any:
 
 @dataclass(frozen=True)
 class Limits:
-    """What one message of a kind may hold, checked before any of it is built: bytes on the
-    wire, items of any one list or map, and lists and maps in all. Memory follows: strings and
-    bins cost their bytes, and the other objects are at most `max_containers` x `max_items`.
-    (Without the container bound, 1 MB of empty lists decodes into ~69 MB of Python lists.)"""
+    """What one message of a kind may hold, checked while msgpack reads it: bytes on the wire,
+    items of any one list or map, and lists and maps finished in all. Memory follows: strings
+    and bins cost their bytes, and lists and maps at most (max_containers + the 1,024 msgpack
+    may hold open, nested) x max_items slots, since msgpack sizes a list by its header (a few
+    MB transient for metrics, ~8 MB for weights). Without these bounds, 1 MB of empty lists
+    decoded into ~65 MB of Python lists."""
 
     max_bytes: int = MAX_PAYLOAD
     max_items: int = 4096

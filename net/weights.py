@@ -64,6 +64,7 @@ class WeightsFeed:
         self._lock = threading.Lock()
         self._pending: Weights | None = None
         self._taken = -1
+        self._taken_before = -1
         self._subscriber = session.declare_subscriber(keys.weights, self._on_sample)
 
     def offer(self, weights: Weights) -> None:
@@ -121,7 +122,12 @@ class WeightsFeed:
 
     def reject(self, weights: Weights, reason: str, why: str) -> None:
         """Refuse `weights` for `reason` (the feed's own, or a consumer's that cannot use a
-        snapshot it took: "fingerprint"): counted in `invalid`, the first of each reason logged."""
+        snapshot it took: "fingerprint"): counted in `invalid`, the first of each reason logged.
+        A refused snapshot that was taken no longer counts as taken, so that an unusable one of
+        a huge version does not shut out the real versions after it."""
+        with self._lock:
+            if weights.version == self._taken:
+                self._taken = self._taken_before
         self._count(reason, f"refused weights v{weights.version}: {why}")
 
     def _count(self, reason: str, text: str) -> None:
@@ -138,7 +144,7 @@ class WeightsFeed:
         with self._lock:
             weights, self._pending = self._pending, None
             if weights is not None:
-                self._taken = weights.version
+                self._taken_before, self._taken = self._taken, weights.version
             return weights
 
     def close(self) -> None:

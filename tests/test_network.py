@@ -82,7 +82,7 @@ def test_no_retracing_within_a_bucket(tiny):
 def test_every_presets_weights_message_fits_the_weights_bound_with_room():
     """Weights are refused unread beyond MAX_WEIGHTS_BYTES (`tat.bus.schemas`); every known
     architecture's snapshot must fit within a quarter of it."""
-    from tat.bus.schemas import Weights as WeightsMessage, MAX_WEIGHTS_BYTES, encode
+    from tat.bus.schemas import Weights as WeightsMessage, MAX_ARRAYS, MAX_WEIGHTS_BYTES, encode
     from tat.net.architecture import PRESETS, preset
 
     for name in PRESETS:
@@ -91,6 +91,7 @@ def test_every_presets_weights_message_fits_the_weights_bound_with_room():
             w = get_weights(build_model(config), config, version=1)
             size = len(encode(WeightsMessage(1, w.fingerprint, tuple(w.arrays), learner="l", boot=1)))
             assert size <= MAX_WEIGHTS_BYTES / 4, (name, head, size)
+            assert len(w.arrays) <= MAX_ARRAYS / 4, (name, head, len(w.arrays))
 
 
 def test_weights_round_trip_with_version():

@@ -227,3 +227,20 @@ def test_a_learner_without_a_signing_key_signs_with_its_own_pair(tmp_path: Path)
     assert open_signer(LearnerConfig()) is None  # nowhere to keep a key: unsigned, with a warning
     with pytest.raises(SigningError, match="cannot read the signing key"):
         open_signer(LearnerConfig(signing_key=tmp_path / "missing.key"))
+
+
+def test_a_taken_snapshot_refused_as_unusable_does_not_shut_out_later_versions(bus) -> None:
+    """A consumer that took a snapshot it cannot load (an unknown architecture, of a huge
+    version) refuses it (`reject`), and the real versions after it are still taken."""
+    _, client = bus
+    feed = WeightsFeed(client, Keys("sign"))
+    try:
+        feed.offer(snapshot(2**40, fingerprint="unknown"))
+        huge = feed.take()
+        assert huge is not None and huge.version == 2**40
+        feed.reject(huge, "fingerprint", "not loadable")
+        feed.offer(snapshot(3))
+        taken = feed.take()
+        assert taken is not None and taken.version == 3 and feed.invalid == {"fingerprint": 1}
+    finally:
+        feed.close()
