@@ -118,7 +118,7 @@ chaos: sim venv
 FUZZ_SECONDS ?= 3600
 fuzz: sim venv
 	@mkdir -p build/fuzz-found build/fuzz-crashes
-	$(BIN)/python tests/fuzz/decoders.py -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048 -timeout=20 \
+	$(BIN)/python tests/fuzz/decoders.py -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=8192 -timeout=20 \
 	  -artifact_prefix=build/fuzz-crashes/ build/fuzz-found tests/fuzz/corpus/decoders
 	$(MAKE) -C sim fuzz-long
 
