@@ -42,16 +42,21 @@ def connect(port: int, source: str = "127.0.0.1") -> socket.socket:
     return socket.create_connection(("127.0.0.1", port), timeout=5, source_address=(source, 0))
 
 
-def read_answer(sock: socket.socket) -> tuple[int, bytes]:
-    """(status, body) of the answer on `sock`, read until the server closes; status 0 when
-    the server reset the connection before answering (a refused request it never read)."""
+def read_all(sock: socket.socket) -> bytes:
+    """Everything the server sends on `sock` until it closes (or resets) the connection."""
     data = b""
     try:
         while chunk := sock.recv(65536):
             data += chunk
     except ConnectionResetError:
         pass
-    head, _, body = data.partition(b"\r\n\r\n")
+    return data
+
+
+def read_answer(sock: socket.socket) -> tuple[int, bytes]:
+    """(status, body) of the answer on `sock`, read until the server closes; status 0 when
+    the server reset the connection before answering (a refused request it never read)."""
+    head, _, body = read_all(sock).partition(b"\r\n\r\n")
     return (int(head.split()[1]) if head else 0), body
 
 
@@ -148,12 +153,7 @@ def test_a_body_is_never_read_as_the_next_request(port: int) -> None:
     with connect(port) as sock:
         sock.sendall(f"POST /api HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: {len(smuggled)}\r\n\r\n"
                      f"{smuggled}".encode())
-        data = b""
-        try:
-            while chunk := sock.recv(65536):
-                data += chunk
-        except ConnectionResetError:
-            pass
+        data = read_all(sock)
     assert data.startswith(b"HTTP/1.1 405 ") and data.count(b"HTTP/1.1 ") == 1, data  # answered, then closed
 
 
