@@ -414,7 +414,9 @@ def run_comparison(config: CompareConfig, stop: threading.Event) -> int:
     todo = [leg for leg in legs if not leg.progress().get("done")]
     with Supervisor(config.directory / "logs") as routers:
         if todo:
-            start_router(routers, config.shared)  # one router for every leg
+            # One router for every leg, without access control: an ACL is made for one run, and
+            # each leg is a run of its own (the weights stay signed, each leg by its own learner).
+            start_router(routers, replace(config.shared, secure=False))
         router_keeper = Keeper(routers)
         waves = [todo] if config.side_by_side else [[leg] for leg in todo]
         for wave in waves:

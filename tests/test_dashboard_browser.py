@@ -69,7 +69,8 @@ def live_run(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> I
     root = tmp_path_factory.mktemp("dashboard-run")
     c = RunConfig(agent="expire", actors=1, games=2, nodes=8, network="tiny", run="dash", directory=root,
                   port=free_port(), schedule="thesis", episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1,
-                  dashboard=f"127.0.0.1:{free_port()}")
+                  dashboard=f"127.0.0.1:{free_port()}",
+                  secure=False)  # actor-9 joins mid-run: a password per actor is made for those known at the start
     with Supervisor(root / "logs", grace_s=20) as sup:
         start_system(sup, c)
         run = LiveRun(sup, c, dashboard_url(c.dashboard))

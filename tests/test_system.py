@@ -29,7 +29,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from tat.bus.session import Keys, payload_of, reliable_publisher
+from tat.bus.session import Keys, authenticate, make_config, payload_of, reliable_publisher
 from tat.learner import checkpoint
 from tat.evaluator.results import ResultStore
 from tat.replay.store import FILENAME
@@ -154,12 +154,17 @@ def the_loop_closes(s: System) -> None:
 
 
 def bad_messages_are_rejected(s: System) -> None:
-    publisher = reliable_publisher(s.session, s.keys.trajectory("intruder"))
-    try:
-        publisher.put(b"\xc1 not msgpack at all")
-        publisher.put(b"\0" * (MAX_PAYLOAD + 1))
-    finally:
-        publisher.undeclare()
+    """An actor gone bad (logged in with actor-0's password: the run is secure) sends garbage
+    and a payload past the limit on its own key; the replay counts both and goes on."""
+    config = make_config([s.c.endpoint], [], mode="client")
+    authenticate(config, s.c.access.secret(ACTORS[0]))
+    with zenoh.open(config) as rogue:
+        publisher = reliable_publisher(rogue, s.keys.trajectory(ACTORS[0]))
+        try:
+            publisher.put(b"\xc1 not msgpack at all")
+            publisher.put(b"\0" * (MAX_PAYLOAD + 1))
+        finally:
+            publisher.undeclare()
     s.wait(lambda: s.replay_metric("replay/rejected/not_msgpack") >= 1
            and s.replay_metric("replay/rejected/oversized") >= 1, "replay/rejected/<reason> in the metrics")
     before = s.stored()
