@@ -238,12 +238,15 @@ def the_learner_resumes(s: System) -> None:
     reached = max(s.versions_since(t0))
     path, ckpt = checkpoint.load_latest(s.c.root / "learner")
     saved = int(ckpt.meta["progress"]["version"])
+    # The record is written before each put: never behind the bus, and one ahead of what the
+    # bus saw when the kill came between the two.
+    recorded = checkpoint.published_version(s.c.root / "learner")
     offset, t1 = s.log_size("learner"), time.time()
     s.restart("learner")
     logged, on_bus = first_published_after(s, offset, t1)
-    # Versions up to `reached` went out after that checkpoint: the restart numbers on above them.
-    assert version < saved and logged == on_bus and (on_bus == saved if reached <= saved else on_bus > reached), \
-        (version, saved, reached, logged, on_bus)
+    # Versions up to `recorded` went out after that checkpoint: the restart numbers on above them.
+    assert version < saved and reached <= recorded and logged == on_bus and \
+        on_bus == (recorded + 1 if recorded > saved else saved), (version, saved, reached, recorded, logged, on_bus)
     s.wait(lambda: max(s.versions_since(t1)) > saved, "training to go on after the restart")
     say(f"learner kill -9 after publishing v{reached}; newest checkpoint {path.name} holds v{saved}; restarted, "
         f"it published v{on_bus} first, then up to v{max(s.versions_since(t1))} "
