@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast test-compose k8s-secrets lint typecheck lock smoke chaos fuzz bench run clean
+.PHONY: all venv new-venv sim deps-system test test-c test-py test-fast test-compose k8s-secret-files k8s-secrets lint typecheck lock smoke chaos fuzz bench run clean
 
 all: sim venv
 
@@ -94,19 +94,35 @@ smoke: sim venv
 test-compose: venv
 	$(BIN)/python deploy/compose_test.py
 
-# The two Secrets deploy/k8s needs (deploy/README.md, "Kubernetes"): the bus's passwords and
-# ACL (tat-access) and the weights' signing pair (tat-weights), made once into the git-ignored
-# deploy/access and deploy/keys and kept after; `kubectl apply` makes this safe to repeat.
+# The three Secrets deploy/k8s needs (deploy/README.md, "Kubernetes"): the bus's passwords and
+# ACL (tat-access), a password per actor pod actor-0 .. actor-<K8S_ACTORS - 1> (tat-actors: the
+# most replicas the actor StatefulSet may have) and the weights' signing pair (tat-weights).
+# `k8s-secret-files` makes the files once into the git-ignored deploy/access and deploy/keys,
+# kept after (a larger K8S_ACTORS adds passwords), and renders the Secrets into deploy/secrets
+# without a cluster (tests/test_deploy_k8s.py checks them against the manifests); `k8s-secrets`
+# applies them (`kubectl apply`: safe to repeat).
 K8S_RUN ?= default
-ACCESS_FILES := acl.json users learner.secret actor.secret replay.secret evaluator.secret observer.secret
-k8s-secrets: venv
-	$(BIN)/tat access init deploy/access --run $(K8S_RUN) --for-containers --keep
-	$(BIN)/tat keys init deploy/keys
-	kubectl create namespace tat --dry-run=client -o yaml | kubectl apply -f -
-	kubectl -n tat create secret generic tat-access $(ACCESS_FILES:%=--from-file=deploy/access/%) \
-	  --dry-run=client -o yaml | kubectl apply -f -
-	kubectl -n tat create secret generic tat-weights --from-file=deploy/keys/weights.key \
-	  --from-file=deploy/keys/weights.pub --dry-run=client -o yaml | kubectl apply -f -
+K8S_ACTORS ?= 64
+K8S_ACCESS ?= deploy/access
+K8S_KEYS ?= deploy/keys
+K8S_SECRETS ?= deploy/secrets
+ACCESS_FILES := acl.json users learner.secret replay.secret evaluator.secret observer.secret
+k8s-secret-files: venv
+	$(BIN)/tat access init $(K8S_ACCESS) --run $(K8S_RUN) --for-containers --keep --actors $(K8S_ACTORS)
+	$(BIN)/tat keys init $(K8S_KEYS)
+	mkdir -p $(K8S_SECRETS) && chmod 700 $(K8S_SECRETS)
+	kubectl create namespace tat --dry-run=client -o yaml > $(K8S_SECRETS)/namespace.yaml
+	kubectl -n tat create secret generic tat-access $(ACCESS_FILES:%=--from-file=$(K8S_ACCESS)/%) \
+	  --dry-run=client -o yaml > $(K8S_SECRETS)/tat-access.yaml
+	kubectl -n tat create secret generic tat-actors \
+	  $$(seq 0 $$(($(K8S_ACTORS) - 1)) | sed 's|.*|--from-file=$(K8S_ACCESS)/actor-&.secret|') \
+	  --dry-run=client -o yaml > $(K8S_SECRETS)/tat-actors.yaml
+	kubectl -n tat create secret generic tat-weights --from-file=$(K8S_KEYS)/weights.key \
+	  --from-file=$(K8S_KEYS)/weights.pub --dry-run=client -o yaml > $(K8S_SECRETS)/tat-weights.yaml
+
+k8s-secrets: k8s-secret-files
+	kubectl apply -f $(K8S_SECRETS)/namespace.yaml
+	kubectl apply -f $(K8S_SECRETS)/tat-access.yaml -f $(K8S_SECRETS)/tat-actors.yaml -f $(K8S_SECRETS)/tat-weights.yaml
 
 # Fourteen faults at seeded random moments over 10 minutes, then the books (docs/reliability.md);
 # about 13 minutes. `make test` runs a short version (tests/test_chaos.py).
@@ -125,6 +141,12 @@ fuzz: sim venv
 bench: sim venv
 	$(MAKE) -C sim bench
 	$(BIN)/tat bench
+
+# The capacity ramp alone (issue 28, ~10 min): router, replay and learner under 16 to 1,024
+# synthetic actors; its tables replace the "capacity" section of docs/benchmarks.md.
+.PHONY: bench-capacity
+bench-capacity: sim venv
+	$(BIN)/tat bench --only capacity
 
 run: sim venv
 	$(BIN)/tat run

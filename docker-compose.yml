@@ -6,7 +6,9 @@
 #
 # Settings reach the services as TAT_<FLAG> variables, the same names as the `tat` flags
 # (--connect -> TAT_CONNECT). Host-side knobs that are no flag (where to publish ports) have
-# no TAT_ prefix: ROUTER_PUBLISH, ROUTER_PORT, DASHBOARD_PUBLISH, DASHBOARD_PORT. See deploy/README.md.
+# no TAT_ prefix: ROUTER_PUBLISH, ROUTER_PORT (the router's TLS endpoint), ROUTER_TLS_HOSTS (names
+# its certificate is for), DASHBOARD_PUBLISH, DASHBOARD_PORT, ACTOR_SLOTS (how many actor
+# passwords `access` makes: the most replicas; default 64). See deploy/README.md.
 #
 # The learner signs its weights and every consumer checks them (deploy/README.md, "Signed
 # weights"): `keys` makes the key pair once, into the volume signing-key (the private key,
@@ -48,11 +50,15 @@ services:
   # Runs once per `up` and exits 0: the run's passwords and the router's access control made at
   # the first (`tat access init --keep`), kept after; the ACL and the password dictionary go to
   # the volume access, which only the router mounts, and each role's secret to a volume of its
-  # own, which only that role's containers mount (every replica of the actor shares one).
+  # own, which only that role's containers mount. Actors have a password each (ACTOR_SLOTS of
+  # them, actor-0 ..), allowed only their own episodes and acks; each replica takes a free one.
   access:
     <<: *service
+    # The router's TLS certificate (a CA of the run's own) is for the names other machines' actors
+    # connect to: ROUTER_TLS_HOSTS, comma-separated, besides the host's own loopback.
     command: ["access", "init", "/data/access", "--run", "${TAT_RUN:-default}", "--for-containers", "--keep",
-              "--role-dirs", "/data/roles"]
+              "--actors", "${ACTOR_SLOTS:-64}", "--role-dirs", "/data/roles",
+              "--tls-host", "localhost,127.0.0.1,${ROUTER_TLS_HOSTS:-}"]
     volumes:
       - access:/data/access
       - access-replay:/data/roles/replay
@@ -64,16 +70,18 @@ services:
 
   router:
     <<: *service
-    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--access", "/data/access"]
-    # Only the router sees the ACL and the password dictionary.
+    # Plain TCP on 7447 for the services of this project's private network, TLS on 7448 for
+    # everything from outside it: only 7448 is published.
+    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--listen", "tls/0.0.0.0:7448", "--access", "/data/access"]
+    # Only the router sees the ACL, the password dictionary and its certificate's key.
     volumes:
       - access:/data/access:ro
     depends_on:
       access:
         condition: service_completed_successfully
-    # Loopback only by default; ROUTER_PUBLISH=0.0.0.0 lets actors on other machines in.
+    # Loopback only by default; ROUTER_PUBLISH=0.0.0.0 lets actors on other machines in (over TLS).
     ports:
-      - "${ROUTER_PUBLISH:-127.0.0.1}:${ROUTER_PORT:-7447}:7447"
+      - "${ROUTER_PUBLISH:-127.0.0.1}:${ROUTER_PORT:-7448}:7448"
     healthcheck:
       test: ["CMD", "tat-healthcheck", "tcp", "127.0.0.1:7447"]
       interval: 10s
@@ -198,15 +206,16 @@ services:
       keys:
         condition: service_completed_successfully
 
-  # Scales with `--scale actor=N`: no container_name, no host ports, no hostname and no
-  # TAT_ID, so replicas never collide; each takes the id of a free spool folder (or a new one
-  # from its hostname) and starts its own tat-server inside its container.
+  # Scales with `--scale actor=N` (N ≤ ACTOR_SLOTS): no container_name, no host ports, no
+  # hostname and no TAT_ID, so replicas never collide; each takes the first actor id of the pool
+  # whose spool folder no live replica holds, logs in with that actor's password, and starts
+  # its own tat-server inside its container.
   actor:
     <<: *service
     command: ["actor"]
     environment:
       <<: *bus
-      TAT_CREDENTIALS: /data/credentials/credentials
+      TAT_CREDENTIALS_POOL: /data/credentials
       TAT_AGENT: ${TAT_AGENT:-expire}
       TAT_GAMES: ${TAT_GAMES:-16}
       TAT_NODES: ${TAT_NODES:-64}
@@ -221,7 +230,7 @@ services:
       TAT_MAX_TIME: ${TAT_MAX_TIME:-1000.0}
       TAT_ALIVE_FILE: /tmp/tat-alive
       # One volume for every replica: each holds a folder of its own (flock-ed while it runs),
-      # and a recreated container takes over a free one, its id and its unacknowledged episodes.
+      # and a recreated container takes over a free one, its id, password and unacknowledged episodes.
       TAT_SPOOL: /data/spool
       TAT_WEIGHTS_KEY: /data/weights-key/weights.pub
     volumes:

@@ -27,7 +27,7 @@ import os
 import secrets
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -192,6 +192,26 @@ def claim_spool(root: Path, actor_id: str | None, new_id: Callable[[], str]) -> 
     if fd is None:
         raise SpoolBusy(f"the new actor id {fresh!r} is already held in {root}")
     return SpoolClaim(fresh, root / fresh, fd)
+
+
+def claim_pooled_spool(root: Path, pool: Sequence[str], actor_id: str | None) -> SpoolClaim:
+    """The spool of an actor that logs in with one of the per-actor passwords of `pool` (ids
+    in order): `actor_id`'s if given (ValueError if the pool has no password for it), else
+    the first id of the pool that no live process holds, so replicas sharing one spool volume
+    take one password each and a recreated container takes over a stopped one's id, password
+    and unacknowledged episodes. SpoolBusy if every id is held."""
+    if actor_id is not None:
+        if actor_id not in pool:
+            raise ValueError(f"the credentials pool has no password for actor id {actor_id!r} "
+                             f"(it has {pool[0]} .. {pool[-1]}: `tat access init --actors N --keep` adds more)")
+        return claim_spool(root, actor_id, lambda: actor_id)
+    for candidate in pool:
+        try:
+            return claim_spool(root, candidate, lambda: candidate)
+        except SpoolBusy:
+            continue
+    raise SpoolBusy(f"each of the pool's {len(pool)} actor passwords is in use by a live actor: "
+                    "make more with `tat access init --actors N --keep` (docker-compose.yml: ACTOR_SLOTS)")
 
 
 class SpooledSender:

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tat.bus.lifecycle import write_atomically
-from tat.bus.session import Keys, check_name
+from tat.bus.session import Keys, check_name, read_secret
 from tat.bus.wire import NAME
 
 if TYPE_CHECKING:
@@ -122,6 +122,14 @@ def actor_grant(actor: str) -> Grant:
                  query=lambda k: (k.weights_latest, k.replay_positions))
 
 
+def actor_slots(count: int) -> list[str]:
+    """The ids of `count` actors known in advance: actor-0 .. actor-<count - 1>, as `tat run`
+    names its actors and a Kubernetes StatefulSet its pods."""
+    if count < 0:
+        raise ValueError(f"the number of actors must be ≥ 0, not {count}")
+    return [f"actor-{i}" for i in range(count)]
+
+
 def grants(actors: Sequence[str] = ()) -> dict[str, Grant]:
     """User name -> grant: the roles, and with `actors` (ids known in advance, as `tat run`
     knows them) one user per actor in place of the shared actor role."""
@@ -183,8 +191,39 @@ class AccessFiles:
     def router_key(self) -> Path:
         return self.directory / "router.key"
 
+    @property
+    def router_hosts(self) -> Path:
+        """The hosts router.pem is valid for, one a line (so that a changed list makes a new one)."""
+        return self.directory / "router.hosts"
+
     def exists(self) -> bool:
         return self.acl.is_file() and self.users.is_file()
+
+
+def _natural(name: str) -> tuple[str, int]:
+    stem, _, number = name.rpartition("-")
+    return (stem, int(number)) if number.isdigit() else (name, -1)
+
+
+def pool_ids(directory: Path) -> list[str]:
+    """The actor ids of a folder of actor credentials (`<id>.secret` files, each naming its own
+    id as its user: `tat access init --actors N --role-dirs`), in order (actor-2 before
+    actor-10); ValueError if it has none or a file names another user."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise ValueError(f"the credentials pool {directory} is not a folder")
+    ids = []
+    for path in directory.glob("*.secret"):
+        user = path.name.removesuffix(".secret")
+        if user in ROLES or not NAME.fullmatch(user):
+            continue
+        if read_secret(path)[0] != user:
+            raise ValueError(f"{path} holds the credentials of another user than {user!r}")
+        ids.append(user)
+    if not ids:
+        raise ValueError(f"the credentials pool {directory} holds no actor's <id>.secret "
+                         "(write them with `tat access init --actors N --role-dirs DIR`)")
+    return sorted(ids, key=_natural)
 
 
 def _write(path: Path, text: str, mode: int) -> None:
@@ -251,10 +290,18 @@ def protect(config: zenoh.Config, files: AccessFiles) -> None:
             "listen_private_key": str(files.router_key.resolve())}))
 
 
-def write_tls(files: AccessFiles, hosts: list[str], for_containers: bool = False) -> None:
+def tls_hosts(files: AccessFiles) -> list[str] | None:
+    """The hosts the router's certificate was made for (`write_tls`), or None if it has none."""
+    if not (files.router_certificate.is_file() and files.ca.is_file() and files.router_hosts.is_file()):
+        return None
+    return files.router_hosts.read_text().split()
+
+
+def write_tls(files: AccessFiles, hosts: list[str], for_containers: bool = False, keep_ca: bool = False) -> None:
     """A CA of its own (ca.pem, and ca.key to sign more) and a router certificate for
     `hosts` (names or IP addresses the actors connect to), made with the openssl command;
-    each key 0600 (0644 `for_containers`, as `write_access`)."""
+    each key 0600 (0644 `for_containers`, as `write_access`). `keep_ca` signs the new router
+    certificate with the CA the folder has, if it has one, so clients keep trusting it."""
 
     if shutil.which("openssl") is None:
         raise ValueError("TLS certificates need the openssl command (apt-get install openssl)")
@@ -272,8 +319,9 @@ def write_tls(files: AccessFiles, hosts: list[str], for_containers: bool = False
         if done.returncode != 0:
             raise ValueError(f"openssl {args[0]} failed: {done.stderr.strip()[-300:]}")
 
-    openssl("req", "-x509", *curve, "-keyout", str(d / "ca.key"), "-out", str(files.ca), "-days", "3650",
-            "-subj", "/CN=tat bus CA")
+    if not (keep_ca and files.ca.is_file() and (d / "ca.key").is_file()):
+        openssl("req", "-x509", *curve, "-keyout", str(d / "ca.key"), "-out", str(files.ca), "-days", "3650",
+                "-subj", "/CN=tat bus CA")
     with tempfile.TemporaryDirectory() as tmp:
         ext = Path(tmp) / "ext.cnf"
         ext.write_text(f"subjectAltName={','.join(names)}\nbasicConstraints=CA:FALSE\n"
@@ -287,3 +335,4 @@ def write_tls(files: AccessFiles, hosts: list[str], for_containers: bool = False
     os.chmod(files.router_certificate, 0o644)
     os.chmod(d / "ca.key", 0o600)  # signs router certificates: never for a container
     os.chmod(files.router_key, 0o644 if for_containers else 0o600)
+    write_atomically(files.router_hosts, "".join(f"{h}\n" for h in hosts), mode=0o644)

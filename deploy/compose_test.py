@@ -31,6 +31,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -322,6 +323,35 @@ def keep_restarted_logs(steps: Steps, containers: list[str]) -> dict[str, int]:
     return restarted
 
 
+def over_tls(steps: Steps, port: int) -> int:
+    """What an actor on another machine does: trust the run's CA (ca.pem from the volume
+    access), log in with a role's password (here the observer's) on the published tls/
+    endpoint, and fetch the newest weights; their version, or Failed."""
+    import zenoh
+
+    from tat.bus.schemas import Weights, decode
+    from tat.bus.session import Keys, authenticate, make_config, query, trust
+
+    def cat(volume: str, path: str) -> str:
+        return steps.run(["docker", "run", "--rm", "--entrypoint", "cat", "-v", f"{PROJECT}_{volume}:/v:ro", IMAGE,
+                          f"/v/{path}"], 120, f"copy {path} out of {volume}").stdout
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ca, secret = Path(tmp) / "ca.pem", Path(tmp) / "observer.secret"
+        ca.write_text(cat("access", "ca.pem"))
+        secret.write_text(cat("access-observer", "credentials"))
+        secret.chmod(0o600)
+        config = make_config([f"tls/127.0.0.1:{port}"], [], mode="client")
+        trust(config, ca)
+        authenticate(config, secret)
+        try:
+            with zenoh.open(config) as session:
+                weights = decode(query(session, Keys(SETTINGS["TAT_RUN"]).weights_latest, b""), Weights)
+        except Exception as exc:  # noqa: BLE001 - whatever it is, the test says so in one line
+            raise Failed(f"no weights from the router's TLS endpoint 127.0.0.1:{port}: {exc}") from None
+    return weights.version
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="compose_test", description=__doc__.split("\n\n")[0])
     parser.add_argument("--keep", action="store_true", help="leave the engine, containers and images (debugging)")
@@ -395,6 +425,8 @@ def main(argv: list[str] | None = None) -> int:
             sorted({a["id"] for a in api(dashboard, "actors")["actors"] if not a["stale"]})))
         report["actors_playing_s"] = round(time.monotonic() - t0, 1)
         report["actor_ids"] = live
+        # Each replica logged in with a password of its own, taken from the pool (ACTOR_SLOTS).
+        assert set(live) == {f"actor-{i}" for i in range(ACTORS)}, f"not the pool's first ids: {live}"
         say(f"{len(live)} actors live {report['actors_playing_s']:.0f} s after `up`: {', '.join(live)}")
         report["disk_peak_mb"] = disk_mb(engine.root)
 
@@ -413,6 +445,9 @@ def main(argv: list[str] | None = None) -> int:
             return versions if len(rows) >= ACTORS and all(v is not None and v >= 1 for v in versions) else None
         versions = wait("every actor playing a weights version >= 1", 420, playing_new)
         say(f"every actor plays a new version: {sorted(versions)}")
+        report["tls_weights_version"] = over_tls(steps, router)
+        say(f"from the host over TLS (the published port, the run's CA, the observer's password): weights "
+            f"v{report['tls_weights_version']}")
 
         before = books()
         steps.run([*compose, "restart", "replay"], 300, "docker compose restart replay")

@@ -26,7 +26,7 @@ import yaml
 from support.deploy import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags, subparsers,
                         dockerfile_stages, image_uid, load_compose, registered_commands)
 from tat.actor.config import ActorConfig
-from tat.bus.access import SERVICE_ROLES, AccessFiles
+from tat.bus.access import SERVICE_ROLES, AccessFiles, pool_ids
 from tat.bus.options import dest_of
 from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 from tat.evaluator.config import EvalConfig
@@ -168,7 +168,36 @@ def test_every_volume_is_a_folder_the_image_gives_its_user(services, stages):
 def test_ports_are_published_on_loopback_by_default(services):
     assert services["learner"]["ports"] == ["127.0.0.1:8080:8080"]
     assert services["learner"]["environment"]["TAT_DASHBOARD"].endswith(":8080")
-    assert services["router"]["ports"] == ["127.0.0.1:7447:7447"]
+    assert services["router"]["ports"] == ["127.0.0.1:7448:7448"]
+
+
+def test_the_router_is_published_over_tls_only(services, tmp_path):
+    """Inside the project's network the services speak plain TCP to 7447; what comes from
+    outside reaches only 7448, a tls/ endpoint whose certificate `access` makes, by a CA of
+    the run's own, for the host's loopback and ROUTER_TLS_HOSTS; a changed list makes a new
+    certificate from the same CA, an unchanged one keeps it."""
+    router = services["router"]
+    args = build_parser({}).parse_args(router["command"])
+    assert sorted(args.listen) == ["tcp/0.0.0.0:7447", "tls/0.0.0.0:7448"]
+    published = [p.rsplit(":", 1)[1] for p in router["ports"]]
+    assert published == ["7448"], "the plain-TCP endpoint must stay inside the project's network"
+    assert all(svc["environment"]["TAT_CONNECT"].startswith("tcp/router:7447")
+               for name, svc in services.items() if "TAT_CONNECT" in svc.get("environment", {}))
+    init = build_parser({}).parse_args(services["access"]["command"])
+    assert [h for group in init.tls_host for h in group] == ["localhost", "127.0.0.1"]  # ROUTER_TLS_HOSTS unset
+    cmd = [sys.executable, "-m", "tat.cli", "access", "init", str(tmp_path / "a"), "--keep", "--tls-host"]
+    subprocess.run([*cmd, "localhost,127.0.0.1,"], check=True, capture_output=True, timeout=60)
+    files = AccessFiles(tmp_path / "a")
+    ca, cert = files.ca.read_bytes(), files.router_certificate.read_bytes()
+    subprocess.run([*cmd, "localhost,127.0.0.1,"], check=True, capture_output=True, timeout=60)
+    assert (files.ca.read_bytes(), files.router_certificate.read_bytes()) == (ca, cert)
+    subprocess.run([*cmd, "localhost,127.0.0.1,router.example.org"], check=True, capture_output=True, timeout=60)
+    assert files.ca.read_bytes() == ca and files.router_certificate.read_bytes() != cert
+    sans = subprocess.run(["openssl", "x509", "-noout", "-ext", "subjectAltName", "-in", str(files.router_certificate)],
+                          check=True, capture_output=True, text=True).stdout
+    assert "DNS:router.example.org" in sans and "IP Address:127.0.0.1" in sans
+    subprocess.run(["openssl", "verify", "-CAfile", str(files.ca), str(files.router_certificate)], check=True,
+                   capture_output=True)
 
 
 def test_the_services_read_the_deployed_environment(services, monkeypatch):
@@ -223,20 +252,29 @@ def test_compose_runs_with_access_control_by_default(services, tmp_path):
         if name == "router":
             continue
         svc, role = services[name], SERVICE_ROLES[command]
-        credentials = Path(svc["environment"]["TAT_CREDENTIALS"])
+        env = svc["environment"]
+        # The actor's replicas take one password each from the pool of --actors N.
+        credentials = Path(env["TAT_CREDENTIALS_POOL"]) / "x" if name == "actor" else Path(env["TAT_CREDENTIALS"])
         volume = mounts(svc)[str(credentials.parent)]
         assert volume == mounts(init)[str(args.role_dirs / role)], name
         assert [n for n, other in services.items() if volume in mounts(other).values()] == ["access", name]
         assert f"{volume}:{credentials.parent}:ro" in svc["volumes"], name
         assert svc["depends_on"]["access"]["condition"] == "service_completed_successfully", name
-    # What the one-shot does, for real: a secret per role where compose mounts it, and kept on the next start.
+    assert "TAT_CREDENTIALS" not in services["actor"]["environment"]
+    # What the one-shot does, for real: a secret per role where compose mounts it, one per actor
+    # slot in the actor's, and kept on the next start.
+    slots = int(args.actors)
+    assert slots >= 8, "ACTOR_SLOTS' default must cover `--scale actor=8`"
     cmd = [sys.executable, "-m", "tat.cli", "access", "init", str(tmp_path / "a"), "--for-containers", "--keep",
-           "--role-dirs", str(tmp_path / "roles")]
+           "--actors", "3", "--role-dirs", str(tmp_path / "roles")]
     for _ in range(2):
         subprocess.run(cmd, check=True, capture_output=True, timeout=60)
         files = AccessFiles(tmp_path / "a")
-        for role in set(SERVICE_ROLES.values()):
+        for role in set(SERVICE_ROLES.values()) - {"actor"}:
             assert (tmp_path / "roles" / role / "credentials").read_text() == files.secret(role).read_text()
+        assert pool_ids(tmp_path / "roles" / "actor") == ["actor-0", "actor-1", "actor-2"]
+        assert sorted(p.name for p in (tmp_path / "roles" / "actor").iterdir()) == [
+            "actor-0.secret", "actor-1.secret", "actor-2.secret"]
     first = files.users.read_text()
     subprocess.run(cmd, check=True, capture_output=True, timeout=60)
     assert files.users.read_text() == first  # --keep: the passwords a volume has survive every `up`

@@ -87,7 +87,7 @@ def test_every_manifest_matches_the_kubernetes_schema(manifests):
 
 
 def test_the_validator_rejects_mistakes(manifests):
-    actor = manifests[("Deployment", "actor")]
+    actor = manifests[("StatefulSet", "actor")]
     container = actor["spec"]["template"]["spec"]["containers"][0]
     broken = [{**actor, "spec": {**actor["spec"], "replicas": "8"}},
               {**actor, "spec": {**actor["spec"], "replica": 8}}]
@@ -122,6 +122,8 @@ def test_container_env_is_cli_flags_set_as_in_compose(manifests, services):
         assert not pod["containers"][0].get("envFrom"), "env by name: each container gets its own flags"
         env = {}
         for e in pod["containers"][0].get("env", []):
+            if "fieldRef" in e.get("valueFrom", {}):  # the pod's own name: see test_actor_statefulset
+                continue
             ref = e.get("valueFrom", {}).get("configMapKeyRef")
             assert not ref or (ref["name"] == "tat-settings" and ref["key"] in settings), e
             env[e["name"]] = settings[ref["key"]] if ref else e["value"]
@@ -130,12 +132,23 @@ def test_container_env_is_cli_flags_set_as_in_compose(manifests, services):
         assert env == services[name].get("environment", {}), f"{name}: compose and k8s differ"
 
 
-def test_actor_deployment(manifests):
-    actor = manifests[("Deployment", "actor")]
+def test_actor_statefulset(manifests):
+    """Each actor pod is actor-<ordinal>: its id (TAT_ID from its own name, which compose's
+    replicas leave unset to claim one), the name of its password in the pool, and a spool
+    claim of its own; the governing Service is headless."""
+    actor = manifests[("StatefulSet", "actor")]
     assert actor["spec"]["replicas"] == 8
+    assert actor["spec"]["podManagementPolicy"] == "Parallel"
+    assert manifests[("Service", actor["spec"]["serviceName"])]["spec"]["clusterIP"] == "None"
     pod = actor["spec"]["template"]["spec"]
     assert "hostname" not in pod, "the id comes from the pod name; a fixed hostname collides"
-    assert "TAT_ID" not in {e["name"] for e in pod["containers"][0].get("env", [])}
+    (container,) = pod["containers"]
+    env = {e["name"]: e for e in container["env"]}
+    assert env["TAT_ID"]["valueFrom"] == {"fieldRef": {"fieldPath": "metadata.name"}}
+    spool = env["TAT_SPOOL"]["value"]
+    claims = {t["metadata"]["name"] for t in actor["spec"]["volumeClaimTemplates"]}
+    assert {m["mountPath"]: m["name"] for m in container["volumeMounts"]}[spool] in claims
+    assert pod["securityContext"]["fsGroup"] == pod["securityContext"]["runAsGroup"]
 
 
 def test_replay_is_a_statefulset_with_its_own_volume(manifests):
@@ -218,16 +231,21 @@ def test_every_workload_logs_in_with_its_role_and_only_the_runs_pods_reach_the_r
         pod = pods(manifests)[name]
         (container,) = pod["containers"]
         volume = next(v for v in pod["volumes"] if v["name"] == "access")["secret"]
-        assert volume["secretName"] == "tat-access"
-        items = {i["key"]: i["path"] for i in volume["items"]}
+        items = {i["key"]: i["path"] for i in volume.get("items", [])}
         mount = next(m for m in container["volumeMounts"] if m["name"] == "access")
         assert mount["readOnly"]
         if name == "router":
+            assert volume["secretName"] == "tat-access"
             args = container["args"]
             files = AccessFiles(Path(args[args.index("--access") + 1]))
             assert mount["mountPath"] == str(files.directory)
             assert items == {files.acl.name: files.acl.name, files.users.name: files.users.name}
+        elif name == "actor":  # every actor's password and nothing else (test_k8s_secret_files_...)
+            assert volume["secretName"] == "tat-actors" and "items" not in volume
+            pool = next(e["value"] for e in container["env"] if e["name"] == "TAT_CREDENTIALS_POOL")
+            assert mount["mountPath"] == pool
         else:
+            assert volume["secretName"] == "tat-access"
             credentials = Path(next(e["value"] for e in container["env"] if e["name"] == "TAT_CREDENTIALS"))
             assert mount["mountPath"] == str(credentials.parent)
             assert items == {f"{SERVICE_ROLES[command]}.secret": credentials.name}, name
@@ -240,3 +258,40 @@ def test_every_workload_logs_in_with_its_role_and_only_the_runs_pods_reach_the_r
     assert set(peer) == {"podSelector"}  # pods of this namespace only, no ipBlock, no other namespace
     for name, pod in workloads(manifests).items():
         assert peer["podSelector"]["matchLabels"].items() <= pod["spec"]["template"]["metadata"]["labels"].items(), name
+
+
+def test_k8s_secret_files_hold_what_the_manifests_mount(manifests, tmp_path):
+    """`make k8s-secret-files` (what `make k8s-secrets` applies), rendered without a cluster:
+    each Secret has every key a workload mounts from it, tat-access no actor's password and no
+    private key but the learner's signing key in tat-weights, tat-actors one password per actor
+    pod, each the one the router's dictionary has for it; a second run keeps the passwords and
+    a larger K8S_ACTORS adds to them."""
+    import base64
+
+    if shutil.which("kubectl") is None:
+        pytest.skip("kubectl not installed: `make k8s-secret-files` renders the Secrets with it")
+    access, keys, out = tmp_path / "access", tmp_path / "keys", tmp_path / "secrets"
+
+    def render(actors: int) -> dict[str, dict[str, str]]:
+        subprocess.run(["make", "--no-print-directory", "-C", str(DEPLOY.parent), "k8s-secret-files",
+                        f"K8S_ACCESS={access}", f"K8S_KEYS={keys}", f"K8S_SECRETS={out}", f"K8S_ACTORS={actors}"],
+                       check=True, capture_output=True, timeout=120)
+        docs = [yaml.safe_load(f.read_text()) for f in sorted(out.glob("tat-*.yaml"))]
+        return {d["metadata"]["name"]: {k: base64.b64decode(v).decode() for k, v in d["data"].items()} for d in docs}
+
+    secrets = render(3)
+    assert set(secrets) == {"tat-access", "tat-actors", "tat-weights"}
+    assert set(secrets["tat-actors"]) == {"actor-0.secret", "actor-1.secret", "actor-2.secret"}
+    users = dict(line.split(":", 1) for line in secrets["tat-access"]["users"].split())
+    for key, text in secrets["tat-actors"].items():
+        user, _, password = text.strip().partition(":")
+        assert key == f"{user}.secret" and users[user] == password
+    assert "actor" not in users, "with a password per actor the shared actor role is gone"
+    assert not any(k.startswith("actor") or k.endswith(".key") for k in secrets["tat-access"])
+    for name, pod in pods(manifests).items():
+        for volume in (v["secret"] for v in pod.get("volumes", []) if "secret" in v):
+            wanted = {i["key"] for i in volume.get("items", [])}
+            assert wanted <= set(secrets[volume["secretName"]]), f"{name}: {wanted - set(secrets[volume['secretName']])}"
+    more = render(5)
+    assert set(more["tat-actors"]) == {f"actor-{i}.secret" for i in range(5)}
+    assert all(more["tat-actors"][k] == v for k, v in secrets["tat-actors"].items()), "--keep kept them"

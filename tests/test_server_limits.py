@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tat.sim.client import ServerFullError, TatClient
+
 FIRST_OUTPUT_LEN = 23
 HEADER_LEN = 13
 FLAG_SPARSE, FLAG_REJECTED, FLAG_ROLLOUT = 0x02, 0x08, 0x10
@@ -140,6 +142,8 @@ def test_connections_over_the_cap_are_refused(start: Callable[..., Server]) -> N
     elapsed = time.monotonic() - t0
     kept[0].sendall(bytes([IDLE]))  # the three served ones are untouched
     assert struct.unpack(">f", read_reply(kept[0])[:4])[0] == 1.0
+    with pytest.raises(ServerFullError, match=r"refused the connection .* --max-connections"):
+        TatClient("127.0.0.1", server.port, timeout=TIMEOUT_S)  # what the Python client says of it
     kept.pop().close()
     deadline = time.monotonic() + TIMEOUT_S
     while not served(server.port):  # a slot is free again once the server saw the close

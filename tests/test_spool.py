@@ -14,7 +14,9 @@ from pathlib import Path
 import pytest
 
 from support.bus import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
-from tat.actor.spool import LEDGER, SUFFIX, TMP_PREFIX, Spool, SpoolBusy, SpooledSender, claim_spool
+from tat.actor.spool import (LEDGER, SUFFIX, TMP_PREFIX, Spool, SpoolBusy, SpooledSender, claim_pooled_spool,
+                             claim_spool)
+from tat.bus.access import pool_ids, write_access
 from tat.replay.store import FILENAME
 from tat.bus.schemas import Ack, Episode, SchemaError, decode
 
@@ -282,3 +284,49 @@ def test_an_actor_without_an_id_never_takes_a_named_actors_spool(tmp_path: Path)
     assert idless.actor_id == "host-1" and Spool(idless.directory).ids() == []
     back = claim_spool(tmp_path, "actor-0", lambda: "unused")
     assert Spool(back.directory).ids() == ["actor-0.b.1"]
+
+
+def test_replicas_take_one_password_each_from_the_pool(tmp_path: Path) -> None:
+    """docker-compose.yml's replicas share one spool volume and one folder of actor passwords
+    (`tat access init --actors N --role-dirs`): each takes the first id no live replica holds,
+    a stopped one's id (with its spool) goes to the next, and a full pool says how to grow it."""
+    access = write_access(tmp_path / "access", "r", actors=[f"actor-{i}" for i in range(11)])
+    pool_dir = tmp_path / "pool"
+    pool_dir.mkdir()
+    for i in (10, 2, 0, 1):  # a 10 between 1 and 2 would be a plain sort's order
+        (pool_dir / f"actor-{i}.secret").write_text(access.secret(f"actor-{i}").read_text())
+    (pool_dir / "credentials").write_text("actor:stale\n")  # not an <id>.secret: ignored
+    pool = pool_ids(pool_dir)
+    assert pool == ["actor-0", "actor-1", "actor-2", "actor-10"]
+    spools = tmp_path / "spool"
+    claims = [claim_pooled_spool(spools, pool, None) for _ in pool]
+    assert [c.actor_id for c in claims] == pool
+    with pytest.raises(SpoolBusy, match="each of the pool's 4 actor passwords is in use.*--actors N --keep"):
+        claim_pooled_spool(spools, pool, None)
+    Spool(claims[1].directory).write("actor-1.b.1", b"left unacknowledged")
+    os.close(claims[1].fd)  # actor-1's container stopped
+    again = claim_pooled_spool(spools, pool, None)
+    assert again.actor_id == "actor-1" and Spool(again.directory).ids() == ["actor-1.b.1"]
+    assert claim_spool(spools, None, lambda: "host-1").actor_id == "host-1", "an id-less actor leaves pool spools"
+    with pytest.raises(ValueError, match="no password for actor id 'actor-7'"):
+        claim_pooled_spool(spools, pool, "actor-7")
+    os.close(claims[3].fd)
+    assert claim_pooled_spool(spools, pool, "actor-10").directory == spools / "actor-10"
+
+
+def test_a_pool_file_must_hold_its_own_actor(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="holds no actor's"):
+        pool_ids(tmp_path)
+    (tmp_path / "actor-0.secret").write_text("actor-1:pw\n")  # copied under the wrong name
+    with pytest.raises(ValueError, match="another user than 'actor-0'"):
+        pool_ids(tmp_path)
+    with pytest.raises(ValueError, match="not a folder"):
+        pool_ids(tmp_path / "missing")
+
+
+def test_tat_actor_refuses_a_bad_pool_at_once(tmp_path: Path) -> None:
+    """Before TensorFlow loads: one line, exit 2."""
+    for extra, said in (([], "holds no actor's"), (["--credentials", str(tmp_path / "x")], "not both")):
+        done = subprocess.run([PYTHON, "-m", "tat.cli", "actor", "--credentials-pool", str(tmp_path),
+                               "--spool", str(tmp_path / "spool"), *extra], capture_output=True, text=True, timeout=30)
+        assert done.returncode == 2 and said in done.stderr and "Traceback" not in done.stderr, done.stderr

@@ -1,15 +1,33 @@
-# Self-play actors (`tat actor`). Each pod starts its own tat-server inside its container
-# and takes its id from its hostname, the pod name, so replicas never collide:
-# `kubectl -n tat scale deploy/actor --replicas=32` is all scaling takes.
-apiVersion: apps/v1
-kind: Deployment
+# Self-play actors (`tat actor`): a StatefulSet, so each pod has a stable name, actor-0 ..,
+# which is its actor id, whose own password (the Secret tat-actors: `make k8s-secrets
+# K8S_ACTORS=N`) lets it publish only its own episodes and hear only its own acks, and a spool
+# of its own that follows it across restarts and reschedules. Each pod starts its own
+# tat-server inside its container. `kubectl -n tat scale statefulset/actor --replicas=32` is
+# all scaling takes (up to K8S_ACTORS; a pod beyond says so and exits).
+apiVersion: v1
+kind: Service
 metadata:
   name: actor
   labels:
     app.kubernetes.io/name: tat
     app.kubernetes.io/component: actor
 spec:
+  clusterIP: None  # the StatefulSet's governing Service: names only, actors have no port
+  selector:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: actor
+---
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: actor
+  labels:
+    app.kubernetes.io/name: tat
+    app.kubernetes.io/component: actor
+spec:
+  serviceName: actor
   replicas: 8
+  podManagementPolicy: Parallel  # actors are independent: start and scale them all at once
   selector:
     matchLabels:
       app.kubernetes.io/name: tat
@@ -26,6 +44,7 @@ spec:
         runAsNonRoot: true
         runAsUser: 10001
         runAsGroup: 10001
+        fsGroup: 10001  # makes the fresh spool volume writable by the non-root user
         seccompProfile:
           type: RuntimeDefault
       containers:
@@ -33,8 +52,10 @@ spec:
           image: tat:0.1.0
           args: ["actor"]
           env:
-            - name: TAT_CREDENTIALS  # its role's password (the Secret tat-access)
-              value: /data/credentials/credentials
+            - name: TAT_ID  # actor-<ordinal>: the name of its password in the pool
+              valueFrom: {fieldRef: {fieldPath: metadata.name}}
+            - name: TAT_CREDENTIALS_POOL  # every actor's password (the Secret tat-actors); it uses its own
+              value: /data/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
             - name: TAT_RUN
@@ -69,8 +90,7 @@ spec:
               value: /data/spool
             - name: TAT_WEIGHTS_KEY
               value: /data/weights-key/weights.pub
-          # The spool outlives a crash of the container (the pod keeps an emptyDir), not the
-          # pod: for spools that survive rescheduling, run actors as a StatefulSet with a claim.
+          # The spool is the pod's own claim: what is unacknowledged survives a reschedule.
           volumeMounts:
             - name: access
               mountPath: /data/credentials
@@ -99,17 +119,20 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
-        # Only its role's secret of tat-access (deploy/README.md, "Access control").
+        # The actors' passwords only (deploy/README.md, "Access control"), none of tat-access.
         - name: access
           secret:
-            secretName: tat-access
-            items:
-              - {key: actor.secret, path: credentials}
-        - name: spool
-          emptyDir: {}
+            secretName: tat-actors
         # Only the public key of the Secret tat-weights: weights it does not verify are refused.
         - name: weights-key
           secret:
             secretName: tat-weights
             items:
               - {key: weights.pub, path: weights.pub}
+  volumeClaimTemplates:
+    - metadata:
+        name: spool
+      spec:
+        accessModes: ["ReadWriteOnce"]
+        resources:
+          requests: {storage: 1Gi}

@@ -63,6 +63,11 @@ class ConnectionClosedError(ConnectionError):
     """The server closed the connection while replies were still owed."""
 
 
+class ServerFullError(ConnectionClosedError):
+    """The server closed a new connection before its first output: it serves as many
+    clients as its --max-connections allows (its log says "refused a connection")."""
+
+
 class RolloutRejectedError(RuntimeError):
     """The server rejected a ROLLOUT of a known policy (it could not copy the world)."""
 
@@ -302,7 +307,15 @@ class TatClient:
     def _read_header(self) -> Header:
         """Read the first output: 3 bytes tell how many health floats follow."""
         while self._w < 3:
-            self._fill("the first output")
+            try:
+                self._fill("the first output")
+            except ConnectionClosedError as exc:
+                if self._w == 0:  # closed before a byte: how tat-server refuses one over its cap
+                    raise ServerFullError(
+                        f"{self._where()} refused the connection (closed it before its first output): it is "
+                        "serving as many clients as its --max-connections allows; wait for one to close, "
+                        "or start it with a larger --max-connections") from exc
+                raise
         want = first_output_length(self._buf[2])  # at most 3 + 4 * 255, fits the buffer
         while self._w < want:
             self._fill("the first output")
