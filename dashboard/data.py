@@ -23,6 +23,7 @@ from typing import Any
 from tat.bus.monitor import STALE_S, RunMonitor, Seen
 from tat.bus.schemas import AGENTS
 from tat.dashboard.board import EpisodeShelf, EpisodeSource
+from tat.dashboard.bottleneck import BottleneckWatch
 from tat.dashboard.evals import BASELINES, EvalBoard, EvalPoint, SelfPlayPoint
 from tat.dashboard.series import Series, downsample, finite
 from tat.dashboard.summary import Summary
@@ -62,6 +63,7 @@ class DashboardData:
         self._versions = Series()
         self._newest_version = -1
         self._learner_updated = 0.0
+        self._bottleneck = BottleneckWatch()
         self._replay = {name: Series() for name in REPLAY_SERIES}
         self._replay_seen = 0.0
         self._actor_sims = Series()
@@ -112,6 +114,7 @@ class DashboardData:
         hours = metrics.get("learner/train_time", 0.0) / 3600.0
         if updated > self._learner_updated:
             self._learner_updated = updated
+            self._bottleneck.add(metrics, updated)
             for name, points in self._learner.items():
                 if name in metrics:
                     points.add(hours, metrics[name])
@@ -123,7 +126,8 @@ class DashboardData:
         series["versions"] = _Frozen(self._versions)
         return {"id": self.learner_id, "agent": self.agent, "updated": updated or None, "x": "train_hours",
                 "latest": {k: finite(v) for k, v in sorted(metrics.items())},
-                "newest_version": self._newest_version, "_series": series}
+                "newest_version": self._newest_version, "_series": series,
+                "bottleneck": self._bottleneck.verdict(metrics.get("learner/replay_ratio_target"))}
 
     def _refresh_actors(self, now: float) -> dict[str, Any]:
         seen = self.monitor.components("actor")
@@ -208,6 +212,7 @@ class DashboardData:
                      "latest": None if ev is None else {"version": ev.version, "mean_return": finite(ev.mean_return),
                                                         "train_hours": finite(ev.train_time / 3600.0)}},
             "episode": next(iter(self.shelf.ids()[-1:]), None),
+            "bottleneck": learner["bottleneck"],
             "health": health(now, learner, actors, replay, self.started,
                              evaluation=eval_health(ev, self.evals.best(self.run), learner["newest_version"],
                                                     evaluation_every(evaluators))
@@ -313,6 +318,9 @@ def health(now: float, learner: dict, actors: dict, replay: dict, started: float
     losses = {k: v for k, v in learner["latest"].items() if k.startswith("losses/")}
     if any(v is None for v in losses.values()):
         out.append((2, "a loss is NaN or infinite: " + ", ".join(k for k, v in losses.items() if v is None)))
+    bound = learner.get("bottleneck")
+    if bound and bound["level"] == "warn":
+        out.append((1, bound["text"]))
     t = actors["total"]
     if t["live"] == 0 and (warm or t["stale"]):
         out.append((2, f"no live actor ({t['stale']} stale)"))

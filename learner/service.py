@@ -349,6 +349,8 @@ class LearnerService:
             b = self.bootstrap
             values["learner/bootstrapped_fraction"] = b.bootstrapped / b.rows
             values["learner/bootstrap_shift_s"] = b.shift / max(b.bootstrapped, 1)
+        if self.config.schedule == "continuous":  # the ratio it keeps: what the dashboard's bottleneck reads
+            values["learner/replay_ratio_target"] = float(self.config.replay_ratio)
         if self.config.dqn:
             values["learner/target_syncs"] = float(p.target_syncs)
             values["learner/epsilon"] = epsilon(p.episodes)

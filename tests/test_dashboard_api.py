@@ -22,6 +22,7 @@ from support.learn import play_uniform
 from tat.bus.session import Keys, make_config, put_lossy, put_reliable
 from tat.cli import build_parser
 from tat.dashboard.board import EpisodeShelf, NoSuchEpisode
+from tat.dashboard.bottleneck import BottleneckWatch
 from tat.dashboard.data import (EVAL_QUIET_S, FORGET_S, DashboardData, actor_row, eval_health, evaluation_every,
                                 evaluator_health, health)
 from tat.dashboard.evals import EvalBoard, EvalPoint
@@ -371,3 +372,56 @@ def test_a_non_editable_install_ships_the_page(tmp_path: Path) -> None:
     wanted = {"tat/dashboard/static/" + p.relative_to(STATIC).as_posix() for p in STATIC.rglob("*") if p.is_file()}
     wanted.add("tat/dashboard/README.md")  # served at /docs, the page's documentation link
     assert wanted and wanted <= names, sorted(wanted - names)
+
+
+def learner_reports(watch_or_summary, seconds: int, positions_per_s: float, samples_per_s: float, busy: float,
+                    start: float = 1000.0) -> None:
+    """A learner's reports every 5 s, as its metrics carry them."""
+    for i in range(seconds // 5 + 1):
+        t = start + 5.0 * i
+        metrics = {"learner/samples": samples_per_s * 5 * i, "learner/positions": positions_per_s * 5 * i,
+                   "learner/busy_fraction": busy, "learner/replay_ratio_target": 8.0}
+        if isinstance(watch_or_summary, Summary):
+            watch_or_summary.record_metrics(metrics, when=t)
+        else:
+            watch_or_summary.add(metrics, t)
+
+
+def test_the_bottleneck_is_named_from_the_learners_reports() -> None:
+    """Busy and short of the ratio: the learner; at the ratio: the actors; idle and short: the
+    replay's answers. Under a minute of reports, or a learner without a ratio: no verdict."""
+    cases = {("learner", "warn"): (50.0, 200.0, 0.97), ("actors", "ok"): (50.0, 400.0, 0.44),
+             ("replay", "warn"): (50.0, 100.0, 0.30)}
+    for (part, level), (positions, samples, busy) in cases.items():
+        watch = BottleneckWatch()
+        learner_reports(watch, 120, positions, samples, busy)
+        verdict = watch.verdict(8.0)
+        assert (verdict["part"], verdict["level"]) == (part, level), verdict
+        assert verdict["replay_ratio"] == pytest.approx(samples / positions)
+        assert verdict["positions_per_s"] == pytest.approx(positions)
+        if part == "learner":
+            assert verdict["text"].endswith("add a learner accelerator or lower --replay-ratio")
+            assert verdict["needed_samples_per_s"] == pytest.approx(8.0 * positions)
+    short = BottleneckWatch()
+    learner_reports(short, 40, 50.0, 200.0, 0.97)
+    assert short.verdict(8.0) is None and watch.verdict(None) is None
+    restarted = BottleneckWatch()
+    learner_reports(restarted, 120, 50.0, 200.0, 0.97)
+    learner_reports(restarted, 30, 50.0, 400.0, 0.44, start=2000.0)  # counters back at a checkpoint's: anew
+    assert restarted.verdict(8.0) is None
+
+
+def test_the_dashboard_shows_a_learner_bound_run() -> None:
+    """Through the collector: the verdict in the summary (the header's "bound by" chip) and,
+    for a learner that cannot keep the ratio, a warning with its duty cycle."""
+    summary = Summary()
+    data = DashboardData("r", "expire", summary, FakeMonitor({}), EvalBoard("r", "expire"))  # type: ignore[arg-type]
+    for i in range(25):
+        learner_reports(summary, 5 * i, 50.0, 200.0, 0.97)  # one report more at each refresh
+        data.refresh()
+    doc = data.section("summary")
+    assert doc["bottleneck"]["part"] == "learner"
+    (warning,) = [h for h in doc["health"] if "bottleneck" in h["text"]]
+    assert warning["level"] == "warn" and warning["text"].startswith("the learner is the bottleneck")
+    assert "in gradient steps 97% of the time" in warning["text"]
+    assert "4.0 samples per new position of the 8 asked" in warning["text"]

@@ -100,6 +100,10 @@ function renderHeader(s) {
     ["learner", `${fmt(s.learner_state.samples_per_s, 0)} samples/s` +
       (s.learner_state.busy_fraction == null ? "" : `, busy ${fmt(100 * s.learner_state.busy_fraction, 0)}%`)],
   ];
+  if (s.bottleneck) {  // dashboard/bottleneck.py: which part bounds the run over the last minutes
+    chips.push(["bound by", `${s.bottleneck.part} (learner busy ${fmt(100 * s.bottleneck.busy_fraction, 0)}%, ` +
+      `ratio ${fmt(s.bottleneck.replay_ratio, 1)} of ${fmt(s.bottleneck.replay_ratio_target, 1)})`]);
+  }
   if (s.learner_state.disk_mb != null) chips.push(["checkpoints", `${fmt(s.learner_state.disk_mb, 1)} MB on disk`]);
   $("headline").replaceChildren(...chips.map(([k, v]) => {
     const d = el("div", "", "chip");
