@@ -34,12 +34,15 @@ new-venv:
 	$(PYTHON) -m venv $(VENV)
 
 # Regenerate both locks from pyproject.toml, keeping every version the old lock has (delete a
-# line, or the file, to let uv pick anew).
+# line, or the file, to let uv pick anew); then the GPU image's TensorFlow and CUDA wheels
+# (deploy/requirements-gpu.in) within requirements.lock's versions, for the image's platform.
 lock: venv
 	$(BIN)/uv pip compile pyproject.toml --python-version 3.11 --generate-hashes --no-header --quiet \
 	  -c requirements-test.lock -o requirements.lock
 	$(BIN)/uv pip compile pyproject.toml --extra test --python-version 3.11 --generate-hashes --no-header \
 	  --quiet -c requirements-test.lock -o requirements-test.lock
+	$(BIN)/uv pip compile deploy/requirements-gpu.in --python-version 3.11 --python-platform x86_64-manylinux_2_28 \
+	  --generate-hashes --no-header --quiet -c requirements.lock -o requirements-gpu.lock
 
 sim:
 	$(MAKE) -C sim

@@ -1,5 +1,6 @@
 # One image for every Python service: `docker run tat:0.1.0 <command>` runs `tat <command>`.
 # Build from the repository root:  docker build -f deploy/Dockerfile -t tat:0.1.0 .
+# The learner's GPU variant:       docker build -f deploy/Dockerfile --build-arg TF_VARIANT=gpu -t tat:0.1.0-gpu .
 #
 # Stage `build` has the compilers; stage `runtime` gets only the venv and tat-server, so the
 # image carries no gcc. Both stages use the same base so the venv's interpreter path matches.
@@ -42,6 +43,23 @@ COPY replay/ replay/
 COPY bench/ bench/
 RUN pip install --no-deps . ${PIP_OFFLINE_ARGS} \
  && pip check
+
+# --build-arg TF_VARIANT=gpu: the learner's GPU image (deploy/README.md, "A learner on a GPU").
+# Once the CPU tree has passed `pip check`, tensorflow-cpu gives way to the same version of
+# tensorflow with the CUDA libraries as wheels (requirements-gpu.lock, hashed too; the host
+# gives only the driver). The package still names tensorflow-cpu: the one complaint `pip
+# check` may then make. The default, cpu, installs nothing more.
+ARG TF_VARIANT=cpu
+COPY requirements-gpu.lock ./
+RUN case "${TF_VARIANT}" in \
+      cpu) ;; \
+      gpu) pip uninstall --yes tensorflow-cpu \
+           && pip install --require-hashes -r requirements-gpu.lock ${PIP_OFFLINE_ARGS} \
+           && broken="$(pip check | grep -v -e '^tat .* requires tensorflow-cpu, which is not installed' \
+                                           -e '^No broken requirements found' || true)" \
+           && if [ -n "${broken}" ]; then echo "${broken}" >&2; exit 1; fi ;; \
+      *) echo "TF_VARIANT must be cpu or gpu, not ${TF_VARIANT}" >&2; exit 1 ;; \
+    esac
 
 # Inside the venv so the runtime stage gets it with one COPY; stdlib only (see the script).
 COPY deploy/healthcheck.py /opt/venv/bin/tat-healthcheck

@@ -8,6 +8,10 @@ actions, returns-to-go). TensorFlow keeps its default threads (every core), as i
 `tat learner`. Per batch size: the graph is traced and run a few times untimed, then
 timed in chunks of about a second; the median chunk is reported.
 
+The device is the learner's (`tat.learner.device`): --accelerator, --mixed-precision and
+--xla as `tat learner` takes them, the one chosen reported under "device". On a GPU, e.g.
+`python -m tat.learner.bench --accelerator gpu --batch 256 --batch 512 --batch 1024`.
+
 Prints one JSON document (bench/ puts it in docs/benchmarks.md).
 """
 from __future__ import annotations
@@ -16,15 +20,20 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from tat.bus.schemas import MAX_FIELD_BYTE
-from tat.learner.config import network_config
+from tat.bus.options import add_options, values
+from tat.learner.config import LearnerConfig, network_config
+from tat.learner.device import Device, DeviceError, choose, decide
 from tat.replay.messages import Positions
 
 POOL = 8192
 """Positions to draw batches from."""
+DEVICE_OPTIONS = ("accelerator", "mixed_precision", "xla")
+"""The LearnerConfig fields that choose the device, options here as in `tat learner`."""
 
 
 def random_positions(n: int, rng: np.random.Generator):
@@ -41,17 +50,20 @@ def random_positions(n: int, rng: np.random.Generator):
                      actions=np.zeros(n, np.uint8), window=n)
 
 
-def samples_per_s(batch_size: int, seconds: float, network: str, seed: int) -> dict:
-    """Median samples/s of `train_batch` over timed chunks of about a second."""
+def samples_per_s(batch_size: int, seconds: float, network: str, seed: int, device: Device | None = None) -> dict:
+    """Median samples/s of `train_batch` over timed chunks of about a second, on `device`
+    (default: the CPU in float32 without XLA, as `tat learner` trains on a CPU)."""
     import keras
 
-    from tat.learner.training import PolicyValueTrainer, make_optimizer
+    from tat.learner.training import PolicyValueTrainer, loss_scaled, make_optimizer
     from tat.net.network import build_model
 
+    device = replace(device or decide("cpu", "off", "off", None, ()), batch_size=batch_size)
     keras.utils.set_random_seed(seed)
     net = network_config(network, "expire")
-    model = build_model(net)
-    trainer = PolicyValueTrainer(model, net, make_optimizer())
+    model = build_model(net, device.dtype_policy)
+    trainer = PolicyValueTrainer(model, net, loss_scaled(make_optimizer(), device.mixed_precision),
+                                 xla_batch=device.xla_batch)
     rng = np.random.default_rng(seed)
     pool = random_positions(POOL, rng)
     batches = [pool.take(rng.integers(0, POOL, batch_size)) for _ in range(16)]
@@ -78,9 +90,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="timed seconds per batch size")
     parser.add_argument("--network", default="default")
     parser.add_argument("--seed", type=int, default=1)
+    add_options(parser, LearnerConfig, DEVICE_OPTIONS)  # `tat learner`'s own, written once
     args = parser.parse_args(argv)
-    rows = [samples_per_s(b, args.seconds, args.network, args.seed) for b in args.batch or (32, 256)]
-    json.dump({"network": args.network, "rows": rows}, sys.stdout, indent=1)
+    try:
+        device = choose(**values(args, LearnerConfig, DEVICE_OPTIONS))
+    except DeviceError as exc:
+        parser.exit(2, f"{parser.prog}: {exc}\n")
+    rows = [samples_per_s(b, args.seconds, args.network, args.seed, device) for b in args.batch or (32, 256)]
+    used = {k: v for k, v in device.as_dict().items() if k != "batch_size"}  # each row has its batch
+    json.dump({"network": args.network, "device": used, "rows": rows}, sys.stdout, indent=1)
     print()
     return 0
 

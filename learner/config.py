@@ -7,6 +7,7 @@ from pathlib import Path
 from tat.bus.schemas import AGENTS, MAX_MOVES
 from tat.bus.options import option
 from tat.bus.session import check_name
+from tat.learner.device import ACCELERATORS, SWITCHES, check_settings
 from tat.net.architecture import PRESETS, NetworkConfig, preset
 from tat.sim.client import parse_address
 
@@ -67,8 +68,20 @@ class LearnerConfig:
     """Continuous schedule: most samples trained per position stored (a DQN sample counts
     once per epoch). 1.0 uses each position about once, as the thesis schedule does; at 8 one
     actor's ~10 positions/s keep the learner ~7% busy, on the core the actor leaves free."""
-    batch_size: int = option(32, metavar="B")
-    """Positions (or transitions) per gradient step (§8.1: 32)."""
+    batch_size: int | None = option(None, metavar="B", none="auto")
+    """Positions (or transitions) per gradient step; auto: 32 on a CPU (§8.1), 512 on a GPU.
+    `tat.learner.device.BATCH_SIZES` holds them. --publish-every and --weights-average count
+    steps, so at 512 a version holds 16 times the samples of one at 32."""
+    accelerator: str = option("auto", choices=ACCELERATORS)
+    """Where to train: auto = the first GPU TensorFlow sees, else the CPU; gpu = a GPU or stop
+    with an error; cpu = the CPU even when a GPU is visible. `tat.learner.device` decides."""
+    mixed_precision: str = option("auto", choices=SWITCHES)
+    """float16 compute with float32 weights and a scaled loss: auto = on a GPU of compute
+    capability 7.0 or more (tensor cores), off on a CPU. The weights published stay float32."""
+    xla: str = option("auto", choices=SWITCHES)
+    """Compile the training step with XLA: auto = on a GPU, off on a CPU. On this project's
+    2-core CPU it was up to 1.3x faster at batch 32 on a busy machine, after a compilation of
+    ~20 s at start (deploy/README.md): on is worth measuring, not yet the default."""
     learning_rate: float = 1e-3
     """Adam's learning rate (§8.1)."""
     beta_1: float = 0.9
@@ -129,7 +142,10 @@ class LearnerConfig:
             raise ValueError(f"network must be one of {', '.join(sorted(NETWORKS))}, not {self.network!r}")
         check_name(self.run, "run")
         check_name(self.id, "id")
-        check_positive(self, ("episodes_per_update", "replay_ratio", "batch_size", "learning_rate",
+        check_settings(self.accelerator, self.mixed_precision, self.xla)
+        if self.batch_size is not None:
+            check_positive(self, ("batch_size",))
+        check_positive(self, ("episodes_per_update", "replay_ratio", "learning_rate",
                                "dqn_epochs", "target_sync", "publish_every", "poll_interval",
                                "metrics_interval", "page", "sample_chunk", "query_timeout"))
         if not 0.0 <= self.value_mix <= 1.0:

@@ -10,13 +10,14 @@ from tat.bus.session import config_from_args as session_config
 from tat.bus.signing import SigningError
 from tat.learner.checkpoint import CheckpointError
 from tat.learner.config import LearnerConfig
+from tat.learner.device import DeviceError, choose
 
 DEFAULT_DASHBOARD = "127.0.0.1:8080"
 """Loopback only: serving other machines takes an explicit --dashboard."""
 OPTIONS = ("agent", "schedule", "episodes_per_update", "replay_ratio", "publish_every", "weights_average", "value_mix",
            "value_bootstrap", "network",
            "batch_size", "checkpoint_dir", "checkpoint_every", "signing_key", "log_dir", "dqn_epochs", "target_sync",
-           "dashboard", "id", "seed")
+           "dashboard", "id", "seed", "accelerator", "mixed_precision", "xla")
 """The LearnerConfig fields that are `tat learner`'s options (`tat.bus.options`)."""
 
 
@@ -48,6 +49,10 @@ def run(args: argparse.Namespace) -> int:
         config = config_from_args(args)
     except ValueError as exc:
         raise SystemExit(f"tat learner: {exc}") from None
+    try:  # before the session: a GPU asked for and missing is one line, not a traceback
+        device = choose(config.accelerator, config.mixed_precision, config.xla, config.batch_size)
+    except DeviceError as exc:
+        raise SystemExit(f"tat learner: {exc}") from None
     if stop.is_set():
         return 0
 
@@ -55,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
     with open_session(session_config(args), "learner") as session:
         try:
-            service = LearnerService(config, session)
+            service = LearnerService(config, session, device)
         except (CheckpointError, SigningError) as exc:  # another learner's checkpoint, an unreadable identity or key
             raise SystemExit(f"tat learner: {exc}") from None
         service.alive = AliveFile(args.alive_file)

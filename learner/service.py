@@ -13,6 +13,10 @@ and JSON API from threads of its own, reading `summary`; it never blocks the loo
 
 Checkpoints are written every `checkpoint_every` seconds (or after every update when it is
 0) and once more when `stop` is set (SIGTERM); a start resumes from the newest one.
+
+The device (`tat.learner.device`: CPU or GPU, mixed precision, XLA, the batch size) is chosen
+once, before the networks are built; the weights are float32 on every device, so checkpoints
+and published weights are the same whichever trained them.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import keras
@@ -37,9 +41,11 @@ from tat.dashboard.summary import Summary, VersionRecord
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError, published_version, record_published, start_identity
 from tat.learner.config import LearnerConfig
+from tat.learner.device import Device, choose
 from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, make_schedule
 from tat.learner.summary import ScalarWriter
-from tat.learner.training import LossTotals, PolicyValueTrainer, QTrainer, ValueBootstrap, WeightAverage, make_optimizer
+from tat.learner.training import (LossTotals, PolicyValueTrainer, QTrainer, ValueBootstrap, WeightAverage,
+                                  loss_scaled, make_optimizer)
 from tat.net.network import build_model, get_weights, model_fingerprint
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.messages import Positions, Transitions
@@ -66,17 +72,24 @@ class ReplayTrainer:
         self._warned = float("-inf")  # monotonic time of the last replay warning
 
     @property
+    def batch_size(self) -> int:
+        """Positions per gradient step: the config's, auto resolved for the device (`LearnerService`)."""
+        if self.config.batch_size is None:
+            raise ValueError("ReplayTrainer needs a batch size, not auto: tat.learner.device chooses it")
+        return self.config.batch_size
+
+    @property
     def samples_per_batch(self) -> int:
-        return self.config.batch_size * (self.config.dqn_epochs if self.config.dqn else 1)
+        return self.batch_size * (self.config.dqn_epochs if self.config.dqn else 1)
 
     def train_episodes(self, episodes: Sequence[Episode]) -> Trained:
         assert isinstance(self.trainer, PolicyValueTrainer)
         data = Positions.from_episodes(episodes)
-        steps = self.trainer.train_pass(data, self.config.batch_size, self.rng, self.totals)
+        steps = self.trainer.train_pass(data, self.batch_size, self.rng, self.totals)
         return Trained(len(data), steps)
 
     def train_sampled(self, batches: int) -> Trained:
-        b = self.config.batch_size
+        b = self.batch_size
         try:
             if isinstance(self.trainer, QTrainer):
                 t = self.client.transitions(batches * b)
@@ -124,9 +137,12 @@ class ReplayTrainer:
 class LearnerService:
     """One learner on one zenoh session; `run(stop)` trains until `stop` is set."""
 
-    def __init__(self, config: LearnerConfig, session: zenoh.Session) -> None:
+    def __init__(self, config: LearnerConfig, session: zenoh.Session, device: Device | None = None) -> None:
         self.alive = AliveFile(None)
         """Set by `tat learner --alive-file`; touched every turn of the loop."""
+        self.device = device or choose(config.accelerator, config.mixed_precision, config.xla, config.batch_size)
+        """Where and how the networks train (`tat.learner.device`); DeviceError if it cannot be had."""
+        config = replace(config, batch_size=self.device.batch_size)  # auto resolved: the trainers read it
         self.config, self.session = config, session
         self.keys = Keys(config.run)
         self.identity, self.boot = start_identity(config.checkpoint_dir, config.id)
@@ -153,15 +169,19 @@ class LearnerService:
         c = self.config
         if c.seed is not None:
             keras.utils.set_random_seed(c.seed)
-        self.model = build_model(self.net)
+        d = self.device
+        self.model = build_model(self.net, d.dtype_policy)
         self.fingerprint = model_fingerprint(self.model, self.net)
         self.optimizer = make_optimizer(c.learning_rate, c.beta_1, c.beta_2)
+        """Adam, whose variables checkpoints keep; the trainers step with it `loss_scaled`."""
+        stepping = loss_scaled(self.optimizer, d.mixed_precision)
         self.target: keras.Model | None = None
         if c.dqn:
-            self.target = build_model(self.net)
-            trainer: PolicyValueTrainer | QTrainer = QTrainer(self.model, self.target, self.net, self.optimizer)
+            self.target = build_model(self.net, d.dtype_policy)
+            trainer: PolicyValueTrainer | QTrainer = QTrainer(self.model, self.target, self.net, stepping,
+                                                              xla_batch=d.xla_batch)
         else:
-            trainer = PolicyValueTrainer(self.model, self.net, self.optimizer, value_mix=c.value_mix)
+            trainer = PolicyValueTrainer(self.model, self.net, stepping, value_mix=c.value_mix, xla_batch=d.xla_batch)
         self.bootstrap = ValueBootstrap(build_model(self.net), self.net) if c.value_bootstrap and not c.dqn else None
         self.trainer = ReplayTrainer(c, self.client, trainer, self.rng, self.totals, self.bootstrap)
         self._restore()
@@ -240,9 +260,9 @@ class LearnerService:
         queryable = serve_latest(self.session, self.keys.weights_latest, lambda: self._latest)
         dashboard = None
         try:
-            log.info("learner %s (%s, %s schedule, %s network) on %s/, identity %s, start %d", self.config.id,
-                     self.config.agent, self.config.schedule, self.config.network, self.keys.root, self.identity,
-                     self.boot)
+            log.info("learner %s (%s, %s schedule, %s network) on %s/, identity %s, start %d; training on %s",
+                     self.config.id, self.config.agent, self.config.schedule, self.config.network, self.keys.root,
+                     self.identity, self.boot, self.device.describe())
             dashboard = self._open_dashboard()
             self._publish()
             self._loop(stop, writer)

@@ -12,10 +12,18 @@ so they are divided by value_scale like every value target. The targets of one t
 step are computed once and the batch is fitted `epochs` times (§8.2.1's "10 epochs").
 
 Every step is one tf.function with a None batch dimension, so batches of any size (the last,
-short batch of a pass) reuse one graph.
+short batch of a pass) reuse one graph. With `xla_batch` the steps on batches of that many
+rows run through a second graph compiled by XLA (`Step`).
+
+Mixed precision (`tat.learner.device`): the model computes in float16 and its heads in float32,
+and the optimizer is `loss_scaled`: the loss is multiplied before the gradient, so that small
+float16 gradients do not flush to zero, and divided back out (a step with an inf or a NaN is
+skipped and the scale halved). `optimizer.scale_loss` is the identity for a plain optimizer,
+so one step serves both.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import keras
@@ -53,6 +61,31 @@ def make_optimizer(learning_rate: float = 1e-3, beta_1: float = 0.9, beta_2: flo
     return keras.optimizers.Adam(learning_rate=learning_rate, beta_1=beta_1, beta_2=beta_2)
 
 
+def loss_scaled(optimizer: keras.optimizers.Optimizer, mixed_precision: bool) -> keras.optimizers.Optimizer:
+    """The optimizer a trainer steps with: `optimizer` wrapped in a dynamic loss scale under
+    mixed precision, else `optimizer` itself. Checkpoints keep the inner optimizer's variables
+    only (the same on every device); a restored learner's scale starts again at 2**15."""
+    return keras.optimizers.LossScaleOptimizer(optimizer) if mixed_precision else optimizer
+
+
+class Step:
+    """A training step as tf.functions: the ordinary graph for batches of any size and, with
+    `xla_batch`, one compiled by XLA (jit_compile) for batches of exactly that many rows. XLA
+    compiles once per shape, seconds each time (20 s here on a busy CPU), so odd sizes (the
+    thesis schedule's short last batch of every pass) take the ordinary graph instead."""
+
+    def __init__(self, fn: Callable, signature: Callable[[int | None], list[tf.TensorSpec]],
+                 xla_batch: int | None = None) -> None:
+        self.xla_batch = xla_batch
+        self.plain = tf.function(fn, input_signature=signature(None))
+        self.compiled = None if xla_batch is None else tf.function(fn, input_signature=signature(xla_batch),
+                                                                   jit_compile=True)
+
+    def __call__(self, *tensors: tf.Tensor):
+        rows = tensors[0].shape[0]
+        return (self.compiled if self.compiled is not None and rows == self.xla_batch else self.plain)(*tensors)
+
+
 # === Training data ==================================================================
 
 @dataclass
@@ -85,7 +118,7 @@ class PolicyValueTrainer:
     """Adam steps on the AlphaZero loss of a policy_value model."""
 
     def __init__(self, model: keras.Model, config: NetworkConfig, optimizer: keras.optimizers.Optimizer,
-                 value_mix: float = 0.0) -> None:
+                 value_mix: float = 0.0, xla_batch: int | None = None) -> None:
         self.value_mix = value_mix
         """LearnerConfig.value_mix: the share of the search's root value in the value target."""
         if config.head != "policy_value":
@@ -93,10 +126,13 @@ class PolicyValueTrainer:
         self.model, self.config, self.optimizer = model, config, optimizer
         optimizer.build(model.trainable_variables)  # its variables exist before a restore
         a = config.actions
-        spec = [tf.TensorSpec((None, *config.input_shape), tf.float32), tf.TensorSpec((None, a), tf.bool),
-                tf.TensorSpec((None, a), tf.float32), tf.TensorSpec((None,), tf.float32)]
-        self._train = tf.function(self._train_step, input_signature=spec)
-        self._eval = tf.function(self._losses, input_signature=spec)
+
+        def spec(n: int | None) -> list[tf.TensorSpec]:
+            return [tf.TensorSpec((n, *config.input_shape), tf.float32), tf.TensorSpec((n, a), tf.bool),
+                    tf.TensorSpec((n, a), tf.float32), tf.TensorSpec((n,), tf.float32)]
+
+        self._train = Step(self._train_step, spec, xla_batch)
+        self._eval = tf.function(self._losses, input_signature=spec(None))
 
     def _losses(self, obs, valid, policy, value, training: bool = False) -> dict[str, tf.Tensor]:
         out = self.model(obs, training=training)
@@ -107,8 +143,9 @@ class PolicyValueTrainer:
     def _train_step(self, obs, valid, policy, value) -> dict[str, tf.Tensor]:
         with tf.GradientTape() as tape:
             losses = self._losses(obs, valid, policy, value, training=True)
+            scaled = self.optimizer.scale_loss(losses["losses/total"])
         variables = self.model.trainable_variables
-        self.optimizer.apply_gradients(zip(tape.gradient(losses["losses/total"], variables), variables))
+        self.optimizer.apply_gradients(zip(tape.gradient(scaled, variables), variables))
         return losses
 
     def _tensors(self, batch: Positions) -> list[tf.Tensor]:
@@ -214,7 +251,7 @@ class QTrainer:
     """Candidate and target Q networks; Adam steps on the candidate, copies into the target."""
 
     def __init__(self, candidate: keras.Model, target: keras.Model, config: NetworkConfig,
-                 optimizer: keras.optimizers.Optimizer) -> None:
+                 optimizer: keras.optimizers.Optimizer, xla_batch: int | None = None) -> None:
         if config.head != "q":
             raise ValueError("QTrainer needs a q network")
         self.model, self.target, self.config, self.optimizer = candidate, target, config, optimizer
@@ -223,7 +260,12 @@ class QTrainer:
         rows = tf.TensorSpec((None,), tf.float32)
         self._targets = tf.function(self._target_values, input_signature=[
             rows, obs, tf.TensorSpec((None, config.actions), tf.bool), tf.TensorSpec((None,), tf.bool)])
-        self._train = tf.function(self._train_step, input_signature=[obs, tf.TensorSpec((None,), tf.int32), rows])
+
+        def step_spec(n: int | None) -> list[tf.TensorSpec]:
+            return [tf.TensorSpec((n, *config.input_shape), tf.float32), tf.TensorSpec((n,), tf.int32),
+                    tf.TensorSpec((n,), tf.float32)]
+
+        self._train = Step(self._train_step, step_spec, xla_batch)
         self.sync_target()  # §4.1.3: both start from the same random initialisation
 
     def sync_target(self) -> None:
@@ -243,8 +285,9 @@ class QTrainer:
     def _train_step(self, obs, actions, targets) -> tf.Tensor:
         with tf.GradientTape() as tape:
             loss = self._q_loss(obs, actions, targets, training=True)
+            scaled = self.optimizer.scale_loss(loss)
         variables = self.model.trainable_variables
-        self.optimizer.apply_gradients(zip(tape.gradient(loss, variables), variables))
+        self.optimizer.apply_gradients(zip(tape.gradient(scaled, variables), variables))
         return loss
 
     def targets(self, t: Transitions) -> np.ndarray:

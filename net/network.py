@@ -24,6 +24,11 @@ losses equally). Train on `seconds / value_scale` (`value_target`); `Inference` 
 Initialisation: the policy logits' and the value's dense layers start with zero kernels, so
 version 0 has a uniform prior and the constant value `initial_value` everywhere.
 
+Precision: `build_model(config, dtype="mixed_float16")` computes the body in float16 (a GPU
+learner, `tat.learner.device`); the input scaling and the heads stay float32, so the losses
+and every output are float32, and the variables are float32 under either policy: the same
+weights, fingerprint and checkpoints.
+
 Weights travel as `Weights` (version + architecture fingerprint + list of numpy arrays); a
 receiver with another architecture raises `WeightsMismatch` instead of loading garbage.
 """
@@ -45,41 +50,50 @@ from tat.net.architecture import HEADS, PRESETS, NetworkConfig, preset  # noqa: 
 
 # === The model ======================================================================
 
-def _conv_bn(x, filters: int, kernel: int, stride: int, name: str, momentum: float):
+def _conv_bn(x, filters: int, kernel: int, stride: int, name: str, momentum: float, dtype: str):
     x = layers.Conv2D(filters, kernel, strides=stride, padding="same", use_bias=False,
-                      kernel_initializer="he_normal", name=f"{name}_conv")(x)
-    return layers.BatchNormalization(momentum=momentum, name=f"{name}_bn")(x)
+                      kernel_initializer="he_normal", name=f"{name}_conv", dtype=dtype)(x)
+    return layers.BatchNormalization(momentum=momentum, name=f"{name}_bn", dtype=dtype)(x)
 
 
-def _basic_block(x, filters: int, stride: int, name: str, momentum: float):
+def _basic_block(x, filters: int, stride: int, name: str, momentum: float, dtype: str):
     """conv-bn-relu-conv-bn, plus the skip (projected when the shape changes), then relu."""
     shortcut = x
     if stride != 1 or x.shape[-1] != filters:
-        shortcut = _conv_bn(x, filters, 1, stride, f"{name}_proj", momentum)
-    y = layers.Activation("relu", name=f"{name}_relu1")(_conv_bn(x, filters, 3, stride, f"{name}_a", momentum))
-    y = _conv_bn(y, filters, 3, 1, f"{name}_b", momentum)
-    return layers.Activation("relu", name=f"{name}_out")(layers.Add(name=f"{name}_add")([y, shortcut]))
+        shortcut = _conv_bn(x, filters, 1, stride, f"{name}_proj", momentum, dtype)
+    y = layers.Activation("relu", name=f"{name}_relu1", dtype=dtype)(
+        _conv_bn(x, filters, 3, stride, f"{name}_a", momentum, dtype))
+    y = _conv_bn(y, filters, 3, 1, f"{name}_b", momentum, dtype)
+    added = layers.Add(name=f"{name}_add", dtype=dtype)([y, shortcut])
+    return layers.Activation("relu", name=f"{name}_out", dtype=dtype)(added)
 
 
-def build_model(config: NetworkConfig) -> keras.Model:
-    """The Keras model: observation [B, board, board, planes] -> dict of head outputs (scaled)."""
+def build_model(config: NetworkConfig, dtype: str = "float32") -> keras.Model:
+    """The Keras model: observation [B, board, board, planes] -> dict of head outputs (scaled,
+    float32). `dtype` is the Keras dtype policy of the body: float32, or mixed_float16 for
+    float16 compute on float32 variables."""
     obs = keras.Input(config.input_shape, name="observation")
     m = config.batch_norm_momentum
     x = layers.Rescaling(1.0 / np.asarray(config.input_divisors, np.float32), name="input_scale")(obs)
-    x = layers.Activation("relu", name="stem_relu")(_conv_bn(x, config.filters[0], 3, 1, "stem", m))
+    stem = _conv_bn(x, config.filters[0], 3, 1, "stem", m, dtype)
+    x = layers.Activation("relu", name="stem_relu", dtype=dtype)(stem)
     for stage, filters in enumerate(config.filters):
         for block in range(config.blocks_per_stage):
             stride = 2 if stage > 0 and block == 0 else 1
-            x = _basic_block(x, filters, stride, f"s{stage}b{block}", m)
-    x = layers.GlobalAveragePooling2D(name="pool")(x)
+            x = _basic_block(x, filters, stride, f"s{stage}b{block}", m, dtype)
+    x = layers.GlobalAveragePooling2D(name="pool", dtype=dtype)(x)
+    # The heads in float32 under any policy: the losses mask logits with -1e9, beyond float16's
+    # range, and outputs that are float32 need no casts anywhere downstream.
     if config.head == "q":
-        outputs = {"q": layers.Dense(config.actions, name="q")(x)}
+        outputs = {"q": layers.Dense(config.actions, name="q", dtype="float32")(x)}
     else:
         start = keras.initializers.Constant(config.initial_value / config.value_scale)
-        value = layers.Dense(1, kernel_initializer="zeros", bias_initializer=start, name="value_dense")(x)
+        value = layers.Dense(1, kernel_initializer="zeros", bias_initializer=start, name="value_dense",
+                             dtype="float32")(x)
         outputs = {
-            "policy_logits": layers.Dense(config.actions, kernel_initializer="zeros", name="policy_logits")(x),
-            "value": layers.Reshape((), name="value")(value),
+            "policy_logits": layers.Dense(config.actions, kernel_initializer="zeros", name="policy_logits",
+                                          dtype="float32")(x),
+            "value": layers.Reshape((), name="value", dtype="float32")(value),
         }
     return keras.Model(obs, outputs, name=f"resnet{config.depth}_{config.head}")
 
