@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tat.actor.bench import SearchBenchConfig
+from tat.bench.capacity import TITLE as CAPACITY_TITLE
+from tat.bench.capacity import CapacityConfig, capacity_markdown as capacity_section
 from tat.bench.loop import loop_markdown as section
 from tat.machine import machine_description
 
@@ -34,6 +36,10 @@ class BenchConfig:
     """Repetitions of a search sweep configuration stop at 3 or after this many seconds."""
     episode_games: int = SearchBenchConfig.episode_games
     """K of the search section's whole-episode run (the longest part, ~2-3 min)."""
+    capacity_actors: tuple[int, ...] = CapacityConfig.actors
+    """N synthetic actors of each step of the capacity ramp."""
+    capacity_window_s: float = CapacityConfig.window_s
+    """Seconds of each measured window of the capacity ramp."""
     output: Path = REPO / "docs" / "benchmarks.md"
 
 
@@ -272,8 +278,14 @@ def loop_markdown(config: BenchConfig) -> str:
     return section()
 
 
+def capacity_markdown(config: BenchConfig) -> str:
+    """Router, replay and learner under N synthetic actors (`tat.bench.capacity`, ~10 min)."""
+    return capacity_section(CapacityConfig(actors=config.capacity_actors, window_s=config.capacity_window_s))
+
+
 SECTIONS = {"simulator": ("## Simulator", simulator_markdown), "search": (SEARCH_TITLE, search_markdown),
-            "loop": ("## The distributed training loop", loop_markdown)}
+            "loop": ("## The distributed training loop", loop_markdown),
+            "capacity": (CAPACITY_TITLE, capacity_markdown)}
 
 
 def replace_sections(old: str, new: dict[str, str]) -> str:
@@ -311,6 +323,23 @@ def add_bench_args(parser: argparse.ArgumentParser) -> None:
                         help="run only this section (repeatable); the file's other sections are kept")
     parser.add_argument("--search-seconds", type=float, default=BenchConfig.search_seconds)
     parser.add_argument("--episode-games", type=int, default=BenchConfig.episode_games)
+    parser.add_argument("--capacity-actors", type=actor_counts, default=BenchConfig.capacity_actors, metavar="N,N,...",
+                        help="capacity section: synthetic actors of each step of the ramp (default "
+                             f"{','.join(map(str, BenchConfig.capacity_actors))}; it stops early at a bound)")
+    parser.add_argument("--capacity-window", type=float, default=BenchConfig.capacity_window_s, metavar="SECONDS",
+                        help=f"capacity section: seconds of each step's measured window (default "
+                             f"{BenchConfig.capacity_window_s:g}, after a warm-up)")
+
+
+def actor_counts(text: str) -> tuple[int, ...]:
+    """argparse type of --capacity-actors: positive integers separated by commas."""
+    try:
+        counts = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        counts = ()
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of positive integers such as 16,64,256")
+    return counts
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -321,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     config = BenchConfig(episodes=args.episodes, output=args.output, search_seconds=args.search_seconds,
-                         episode_games=args.episode_games)
+                         episode_games=args.episode_games, capacity_actors=args.capacity_actors,
+                         capacity_window_s=args.capacity_window)
     for binary in ("bench_sim", "bench_tcp", "echo_server", "tat-server"):
         if not (SIM_BUILD / binary).exists():
             print(f"missing sim/build/{binary}: run `make -C sim` first", file=sys.stderr)

@@ -4,11 +4,18 @@ A Python session opened in router mode routes for every client connected to it; 
 until SIGTERM or SIGINT. Actors, the replay and the learner connect to it in client mode.
 With --access DIR (written by `tat access init`) it lets in only clients with a password of
 DIR/users and allows each only its role's messages (`tat.bus.access`).
+
+Every client is a session of its own (an actor, the replay, the learner, a dashboard):
+--max-sessions raises zenoh's default of 1,000, which is below what a few hundred actors and
+their tools reach (the capacity bench, `tat bench --only capacity`, stopped there at 1,024
+actors), and the open-file limit is raised to hold them.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import resource
 from pathlib import Path
 
 from tat.bus.access import AccessFiles, protect
@@ -19,6 +26,10 @@ log = logging.getLogger(__name__)
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 POLL_S = 0.5
+MAX_SESSIONS = 10_000
+"""Sessions the router holds at once (zenoh's transport/unicast/max_sessions, default 1,000)."""
+SPARE_FILES = 64
+"""Open files a router needs besides one socket per session (listeners, logs, the runtime)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -31,14 +42,34 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="another router to connect to, repeatable")
     p.add_argument("--access", type=Path, default=None, metavar="DIR",
                    help="authenticate clients and apply the access control of DIR (`tat access init DIR`)")
+    p.add_argument("--max-sessions", type=int, default=MAX_SESSIONS, metavar="N",
+                   help=f"clients connected at once, each a session (default {MAX_SESSIONS:,}; zenoh's own is 1,000)")
     p.add_argument("-v", "--verbose", action="count", default=0)
     p.set_defaults(func=run)
+
+
+def raise_open_file_limit(wanted: int) -> int:
+    """The soft open-file limit raised towards `wanted` (as far as the hard limit allows); the
+    limit now in force."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    target = wanted if hard == resource.RLIM_INFINITY else min(wanted, hard)
+    if soft != resource.RLIM_INFINITY and soft < target:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+        return target
+    return soft
 
 
 def run(args: argparse.Namespace) -> int:
     configure_logging(args.verbose)
     listen = args.listen or [DEFAULT_LISTEN]
+    if args.max_sessions < 1:
+        raise SystemExit(f"tat router: --max-sessions must be at least 1, not {args.max_sessions}")
     config = make_config(list(args.connect), listen, mode="router")
+    config.insert_json5("transport/unicast/max_sessions", json.dumps(args.max_sessions))
+    files = raise_open_file_limit(args.max_sessions + SPARE_FILES)
+    if files < args.max_sessions + SPARE_FILES:
+        log.warning("the open-file limit (%d) holds fewer than --max-sessions %d clients: raise it (ulimit -Hn)",
+                    files, args.max_sessions)
     if args.access is not None:
         try:
             protect(config, AccessFiles(args.access))

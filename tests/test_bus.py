@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from support.bus import endpoint, free_port, make_episode, start_router, stop, wait_until
+from support.bus import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
+from tat.cli import build_parser
+from tat.supervise import port_open
 from tat.bus.lifecycle import process_values
 from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
@@ -417,3 +419,39 @@ def test_process_values_count_cpu_memory_and_the_data_directories_on_disk(tmp_pa
     assert values["process/disk_mb"] == pytest.approx(524_288 / 2**20)  # 0.5 MB: both files, nothing else
     assert values["process/cpu_s"] > 0 and 10 < values["process/rss_mb"] < 100_000
     assert "process/disk_mb" not in process_values() and "process/children_cpu_s" not in process_values()
+
+
+def test_the_router_holds_as_many_sessions_as_it_is_told(tmp_path: Path) -> None:
+    """zenoh's own limit is 1,000 sessions, below a few hundred actors and their tools (the
+    capacity bench stopped there): `tat router --max-sessions` sets it, and a router told 3
+    lets a fourth client in only once one of the three has gone."""
+    from tat.router import MAX_SESSIONS, raise_open_file_limit
+
+    assert build_parser({}).parse_args(["router"]).max_sessions == MAX_SESSIONS >= 4096
+    assert raise_open_file_limit(256) >= 256
+    port = free_port()
+    proc = tat_process(["router", "--listen", endpoint(port), "--max-sessions", "3"], tmp_path / "router.log")
+    try:
+        wait_until(lambda: port_open(port) or proc.poll() is not None, 30, "the router to listen")
+
+        def client() -> zenoh.Session:
+            config = make_config([endpoint(port)], [], mode="client")
+            config.insert_json5("connect/timeout_ms", "3000")
+            return zenoh.open(config)
+
+        held = [client() for _ in range(3)]
+        with pytest.raises(zenoh.ZError):
+            client()
+        held.pop().close()
+        deadline = time.monotonic() + 10
+        while True:  # the router frees the slot once it has seen the close
+            try:
+                held.append(client())
+                break
+            except zenoh.ZError:
+                assert time.monotonic() < deadline, "no session after one closed"
+                time.sleep(0.2)
+        for session in held:
+            session.close()
+    finally:
+        assert stop(proc) == 0
