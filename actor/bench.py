@@ -13,7 +13,8 @@ real episodes (the early, idle-like game) with an untrained network:
               time of the first move (M = 500 fresh), per move, per game's episode;
 * network   - the bare compiled network per batch, the floor of the network share.
 
-Prints one JSON document (bench/main.py turns it into docs/benchmarks.md).
+Prints one JSON document (bench/main.py turns it into docs/benchmarks.md). The actor at its
+own defaults (EXPIRE, M = 64, the Gumbel root, rollouts) is profiled by `tat.actor.profile`.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ import os
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -93,8 +95,9 @@ class Actor:
     """One server, K worlds on it and a BatchedSearch over them (a context manager)."""
 
     def __init__(self, inference, k: int, cfg: SearchBenchConfig, *, max_time: float = 1000.0,
-                 link: bool = True, pipeline: bool = True, batch_server: bool = True) -> None:
-
+                 link: bool = True, pipeline: bool = True, batch_server: bool = True,
+                 search: SearchConfig | None = None) -> None:
+        """`search`: the search's settings (default: EXPI at `cfg.nodes_per_move`)."""
         self.server = TatServer(ServerConfig.for_clients(k, seed=cfg.seed, max_time=max_time)).start()
         if batch_server:
             pid = self.server.pid
@@ -112,7 +115,7 @@ class Actor:
         except BaseException:
             self.server.stop()
             raise
-        search = expi(nodes_per_move=cfg.nodes_per_move)
+        search = search or expi(nodes_per_move=cfg.nodes_per_move)
         self.driver = BatchedSearch(self.envs, NetworkEvaluator(inference), search,
                                     np.random.default_rng(cfg.seed), pipeline=pipeline)
 
@@ -176,7 +179,7 @@ def sweep(cfg: SearchBenchConfig, inferences: dict) -> list[dict]:
     return rows
 
 
-ABLATION = (
+ABLATION: tuple[tuple[str, dict[str, Any]], ...] = (
     ("TatClient adapter (full decode of every reply), calls one by one", dict(link=False, pipeline=False, batch_server=False)),
     ("TatLink raw replies, calls one by one", dict(link=True, pipeline=False, batch_server=False)),
     ("TatLink, pipelined across the games", dict(link=True, pipeline=True, batch_server=False)),

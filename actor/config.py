@@ -11,6 +11,7 @@ from pathlib import Path
 
 from tat.bus.options import option
 from tat.bus.schemas import AGENTS
+from tat.net.architecture import ENGINES
 
 ROOTS = ("uct", "gumbel")
 """Root selections of the search (SearchConfig.root_selection)."""
@@ -191,6 +192,12 @@ class ActorConfig:
     """TensorFlow's intra- and inter-op threads, 0 = one per core. One is faster
     for the actor's K-row network calls even with idle cores, and N actors then share the
     cores without oversubscribing them (docs/benchmarks.md, the loop section)."""
+    inference: str = option("tflite", choices=ENGINES)
+    """The network's inference engine: tflite (TensorFlow Lite with XNNPACK, shipped with
+    TensorFlow; the default: at K = 16 on one core it needs 0.5-0.6 of TensorFlow's time per
+    state, its outputs within 1e-5 of TensorFlow's, docs/benchmarks.md) or tf (TensorFlow's
+    compiled graphs). Where tflite cannot run or cannot reproduce a version, the actor logs why
+    and plays on tf."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
@@ -210,6 +217,8 @@ class ActorConfig:
                            fast_nodes=self.fast_nodes, forced_playouts=self.forced_playouts)
         if self.tf_threads < 0:
             raise ValueError("--tf-threads must be >= 0")
+        if self.inference not in ENGINES:
+            raise ValueError(f"--inference must be one of {', '.join(ENGINES)}, not {self.inference!r}")
         if not 0.0 <= self.reanalyse < 1.0 or self.reanalyse_slots >= self.games:
             raise ValueError(f"--reanalyse must leave some of the {self.games} games playing (a share in [0, 1) "
                              f"of at most {self.games - 1} slots), not {self.reanalyse}")

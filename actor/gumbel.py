@@ -63,7 +63,11 @@ def visit_schedule(m: int, n: int) -> list[int]:
 
 
 class GumbelRoot:
-    """One move's root selection; the tree's arrays are passed in at each step."""
+    """One move's root selection; the tree's arrays are passed in at each step.
+
+    `select` runs at every simulation, so it reads the arrays once as Python lists and scores
+    the considered actions in a loop (as `tat.actor.tree.uct_action`): with at most 10 actions a
+    numpy call costs more than its arithmetic. The per-move methods share its arithmetic."""
 
     def __init__(self, prior: np.ndarray, valid: np.ndarray, value: float, budget: int, base: np.ndarray,
                  rng: np.random.Generator, config: GumbelConfig = GumbelConfig()) -> None:
@@ -78,53 +82,80 @@ class GumbelRoot:
         order = np.argsort(-(self.gumbel + self.logits), kind="stable")
         self.considered = np.sort(order[:m])
         self.schedule = visit_schedule(m, max(budget, 1))
+        prior = np.exp(self.logits - self.logits[self.valid].max()) * self.valid
+        self.prior = prior / prior.sum()
+        """The prior renormalised over the valid actions (weights of v_mix)."""
+        self._actions: list[int] = np.flatnonzero(self.valid).tolist()
+        self._considered: list[int] = self.considered.tolist()
+        self._prior: list[float] = self.prior.tolist()
+        self._logits: list[float] = self.logits.tolist()
+        self._gumbel: list[float] = self.gumbel.tolist()
+        self._base: list[float] = self.base.tolist()
 
-    def _move_visits(self, child_n: np.ndarray) -> np.ndarray:
-        return np.asarray(child_n, dtype=np.float64) - self.base
+    def _completed(self, n: list[float], w: list[float]) -> tuple[dict[int, float], float]:
+        """`completed_q` of each valid action, from the counts and sums as lists; and v_mix."""
+        prior, total, weighted, mass = self._prior, 0.0, 0.0, 0.0
+        for a in self._actions:
+            if n[a] > 0:
+                total += n[a]
+                weighted += prior[a] * (w[a] / n[a])
+                mass += prior[a]
+        v_mix = (self.value + total * (weighted / max(mass, _EPS))) / (1.0 + total) if total > 0 else self.value
+        return {a: w[a] / n[a] if n[a] > 0 else v_mix for a in self._actions}, v_mix
 
-    def sigma(self, q01: np.ndarray, child_n: np.ndarray) -> np.ndarray:
-        return (self.config.c_visit + float(np.max(child_n))) * self.config.c_scale * q01
+    def _score(self, n: list[float], w: list[float]) -> dict[int, float]:
+        """logit + sigma(normalised completed q) of each valid action."""
+        q, _ = self._completed(n, w)
+        lo, hi = min(q.values()), max(q.values())
+        spread = hi - lo if hi - lo > _EPS * max(1.0, abs(hi)) else 0.0
+        scale = (self.config.c_visit + max(n)) * self.config.c_scale
+        logits = self._logits
+        return {a: logits[a] + scale * ((qa - lo) / spread if spread else 0.0) for a, qa in q.items()}
+
+    def _visits(self, n: list[float]) -> list[float]:
+        """This move's visits of each considered action."""
+        base = self._base
+        return [n[a] - base[a] for a in self._considered]
+
+    def _best(self, n: list[float], w: list[float], visits: list[float], due: float | None) -> int:
+        """The considered action with the highest g + score among those with `due` visits this
+        move (None: the most visited), the lowest id on a tie."""
+        if due is None:
+            due = max(visits)
+        elif due not in visits:  # past the schedule (budget grown) or out of step: the least visited
+            due = min(visits)
+        score, gumbel = self._score(n, w), self._gumbel
+        best, best_score = -1, -math.inf
+        for a, v in zip(self._considered, visits):
+            if v == due and gumbel[a] + score[a] > best_score:
+                best, best_score = a, gumbel[a] + score[a]
+        return best
 
     def completed_q(self, child_n: np.ndarray, child_w: np.ndarray) -> np.ndarray:
         """Every valid action's q (seconds): its mean where visited, else v_mix."""
-        n = np.asarray(child_n, dtype=np.float64)
-        visited = self.valid & (n > 0)
-        q = np.where(visited, np.asarray(child_w, dtype=np.float64) / np.maximum(n, 1), 0.0)
-        prior = np.exp(self.logits - self.logits[self.valid].max()) * self.valid
-        prior /= prior.sum()
-        total = n[visited].sum()
-        if visited.any():
-            weighted = float((prior[visited] * q[visited]).sum() / max(prior[visited].sum(), _EPS))
-            v_mix = (self.value + total * weighted) / (1.0 + total)
-        else:
-            v_mix = self.value
-        return np.where(visited, q, v_mix)
+        q, v_mix = self._completed(np.asarray(child_n, np.float64).tolist(), np.asarray(child_w).tolist())
+        completed = np.full(self.valid.shape, v_mix)
+        completed[list(q)] = list(q.values())
+        return completed
 
     def _scores(self, child_n: np.ndarray, child_w: np.ndarray) -> np.ndarray:
         """logit + sigma(normalised completed q) per action (-inf where invalid)."""
-        q = self.completed_q(child_n, child_w)
-        lo, hi = q[self.valid].min(), q[self.valid].max()
-        q01 = (q - lo) / (hi - lo) if hi - lo > _EPS * max(1.0, abs(hi)) else np.zeros_like(q)
-        return np.where(self.valid, self.logits + self.sigma(q01, child_n), -np.inf)
+        score = self._score(np.asarray(child_n, np.float64).tolist(), np.asarray(child_w).tolist())
+        scores = np.full(self.valid.shape, -np.inf)
+        scores[list(score)] = list(score.values())
+        return scores
 
     def select(self, child_n: np.ndarray, child_w: np.ndarray) -> int:
         """The root action of the next simulation."""
-        visits = self._move_visits(child_n)[self.considered]
-        k = int(visits.sum())
-        target = self.schedule[min(k, len(self.schedule) - 1)]
-        due = visits == target
-        if not due.any():  # past the schedule (budget grown) or out of step: the least visited
-            due = visits == visits.min()
-        score = (self.gumbel + self._scores(child_n, child_w))[self.considered]
-        return int(self.considered[np.flatnonzero(due)[np.argmax(score[due])]])
+        n = child_n.tolist()
+        visits = self._visits(n)
+        return self._best(n, child_w.tolist(), visits, self.schedule[min(int(sum(visits)), len(self.schedule) - 1)])
 
     def action(self, child_n: np.ndarray, child_w: np.ndarray) -> int:
         """The move: among the most visited considered actions (the last phase's survivors),
         the highest g + logit + sigma(q)."""
-        visits = self._move_visits(child_n)[self.considered]
-        top = visits == visits.max()
-        score = (self.gumbel + self._scores(child_n, child_w))[self.considered]
-        return int(self.considered[np.flatnonzero(top)[np.argmax(score[top])]])
+        n = np.asarray(child_n, np.float64).tolist()
+        return self._best(n, np.asarray(child_w).tolist(), self._visits(n), None)
 
     def policy(self, child_n: np.ndarray, child_w: np.ndarray) -> np.ndarray:
         """The training target: softmax(logit + sigma(completed q)) over the valid actions."""

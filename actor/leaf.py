@@ -14,7 +14,7 @@ import numpy as np
 from tat.actor.simulator import Outcome
 
 if TYPE_CHECKING:  # TensorFlow is imported only by those who build a network
-    from tat.net.network import Inference
+    from tat.net.lite import Engine
 
 
 @dataclass(frozen=True)
@@ -56,9 +56,10 @@ def evaluate_requests(evaluator: Evaluator, requests: list[Request]) -> tuple[np
 
 
 class NetworkEvaluator:
-    """The policy/value network through `tat.net.network.Inference` (compiled, bucketed)."""
+    """The policy/value network through an inference engine (`tat.net.lite.make_inference`:
+    TensorFlow's compiled graphs or TensorFlow Lite's interpreters, bucketed alike)."""
 
-    def __init__(self, inference: Inference) -> None:
+    def __init__(self, inference: Engine) -> None:
         if inference.config.head != "policy_value":
             raise ValueError("the search needs a policy_value network, not a Q network")
         self.inference = inference

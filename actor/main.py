@@ -16,7 +16,7 @@ from tat.bus.signing import SigningError
 
 OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "root_selection", "fast_fraction", "fast_nodes",
            "forced_playouts", "graph_search", "reanalyse", "sim", "spool_dir", "weights_key", "dt", "max_time",
-           "seed", "heartbeat_s", "retry_after_s", "tf_threads")
+           "seed", "heartbeat_s", "retry_after_s", "tf_threads", "inference")
 """The ActorConfig fields that are `tat actor`'s options (`tat.bus.options`); --id is its own."""
 
 

@@ -14,6 +14,8 @@ redundant if it duplicates a prime or if everything below it does.
 """
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,20 +32,21 @@ SIMILAR = 0.9
 # === Equations 7.2-7.4 ==============================================================
 
 
-def similarity(p: np.ndarray, q: np.ndarray) -> float:
+def similarity(p: Sequence[float], q: Sequence[float]) -> float:
     """Equation 7.2: cosine similarity of two outcome-count vectors over the same domain."""
-    p, q = np.asarray(p, dtype=np.float64), np.asarray(q, dtype=np.float64)
-    norm = np.linalg.norm(p) * np.linalg.norm(q)
-    return float(p @ q / norm) if norm > 0 else 0.0
+    norm = math.sqrt(sum(a * a for a in p)) * math.sqrt(sum(b * b for b in q))
+    return float(sum(a * b for a, b in zip(p, q)) / norm) if norm > 0 else 0.0
 
 
-def confidence(p: np.ndarray, q: np.ndarray) -> float:
+def confidence(p: Sequence[float], q: Sequence[float]) -> float:
     """Equation 7.3: the smallest outcome count of either node - the scarcest evidence."""
-    return float(min(np.min(p), np.min(q)))
+    return float(min(min(p), min(q)))
 
 
-def redundancy(p: np.ndarray, q: np.ndarray) -> float:
-    """Equation 7.4 for a non-prime: similarity pulled towards [sim > 0.9] by confidence."""
+def redundancy(p: Sequence[float], q: Sequence[float]) -> float:
+    """Equation 7.4 for a non-prime: similarity pulled towards [sim > 0.9] by confidence.
+    In plain Python: a domain has a few outcomes, and this runs for many chance nodes after
+    every simulation (numpy's calls cost more than its arithmetic at that size)."""
     sim = similarity(p, q)
     conf = confidence(p, q)
     return sim + (float(sim > SIMILAR) - sim) * conf / (1.0 + abs(conf))
@@ -64,10 +67,10 @@ class DomainClass:
         return [self.prime, *self.others]
 
 
-def outcome_counts(ref: ChanceRef, keys: list[Key]) -> np.ndarray:
+def outcome_counts(ref: ChanceRef, keys: list[Key]) -> list[int]:
     """How often each outcome was sampled: the visit count of the decision child."""
     outcomes = ref[0].children[ref[1]]
-    return np.array([outcomes[k].N for k in keys], dtype=np.float64)
+    return [outcomes[k].N for k in keys]
 
 
 class RedundancyIndex:
@@ -168,20 +171,19 @@ class RedundancyIndex:
 
 def _refresh_chance(node: DecisionNode, action: int) -> None:
     """child_R = max(own R, visit-weighted mean R of the decision children)."""
-    outcomes = node.children.get(action)
-    propagated = 0.0
-    if outcomes:
-        visits = np.array([d.N for d in outcomes.values()], dtype=np.float64)
-        if visits.sum() > 0:
-            propagated = float(np.array([d.R for d in outcomes.values()]) @ visits / visits.sum())
-    node.child_R[action] = max(node.own_R[action], propagated)
+    visits, weighted = 0, 0.0
+    for child in node.children.get(action, {}).values():
+        visits += child.N
+        weighted += child.R * child.N
+    node.child_R[action] = max(float(node.own_R[action]), weighted / visits if visits > 0 else 0.0)
 
 
 def _decision_redundancy(node: DecisionNode) -> float:
     """A decision node is as redundant as its least redundant valid chance node."""
     if node.terminal:
         return 0.0
-    return float(node.child_R[node.valid].min())
+    r = node.child_R.tolist()
+    return min(r[a] for a in node.actions)
 
 
 def _propagate(node: DecisionNode, action: int) -> None:

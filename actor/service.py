@@ -38,7 +38,7 @@ from tat.sim.launcher import ServerConfig, TatServer
 if TYPE_CHECKING:
     import zenoh
 
-    from tat.net.network import Inference
+    from tat.net.lite import Engine
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +65,8 @@ class ActorStats:
     """Stored positions searched again and sent (--reanalyse)."""
     reanalyse_mismatched: int = 0
     """Stored positions the server did not rebuild to their stored state."""
+    weights_load_s: float = float("nan")
+    """Seconds the newest version took to reach the inference engine (`Networks.load_s`)."""
 
     def values(self, agent: str, games: int, spooled: int) -> dict[str, float]:
         return {"actor/episodes": self.episodes, "actor/moves": self.moves,
@@ -75,6 +77,7 @@ class ActorStats:
                 "actor/weights_lag": max(0, self.newest_version - self.weights_version),
                 "actor/games": games, "actor/spooled": spooled, "actor/last_return": self.last_return,
                 "actor/reanalysed": self.reanalysed, "actor/reanalyse_mismatched": self.reanalyse_mismatched,
+                "actor/weights_load_s": self.weights_load_s,
                 f"actor/agent/{agent}": 1.0, "actor/uptime_s": time.time() - self.started}
 
 
@@ -88,12 +91,12 @@ class ActorService:
         self.session = session
         self.keys = Keys(config.run)
         head = "q" if config.agent == "dqn" else "policy_value"
-        self.networks = Networks(heads=(head,))
+        self.networks = Networks(heads=(head,), engine=config.inference, threads=config.tf_threads)
         self.feed = WeightsFeed(session, self.keys, verifier=load_verifier(config.weights_key))
         self.sender = BusSender(session, self.keys, config.actor_id, Spool(config.spool_dir / config.actor_id),
                                 retry_after=config.retry_after_s)
         self.stats = ActorStats()
-        self.inference: Inference | None = None
+        self.inference: Engine | None = None
         """The network of the newest weights: None until `wait_for_weights` has them."""
         self.global_episodes = 0
         self._last_beat = 0.0
@@ -127,13 +130,15 @@ class ActorService:
         if weights is None:
             return False
         try:
-            _, self.inference = self.networks.load(weights)
+            _, self.inference = self.networks.serve(weights)
         except WeightsMismatch as exc:
             self.feed.reject(weights, "fingerprint", str(exc))
             return False
         self.stats.weights_version = weights.version
+        self.stats.weights_load_s = self.networks.load_s
         self.global_episodes = weights.episodes
-        log.info("playing with weights version %d", weights.version)
+        log.info("playing with weights version %d (%s engine, loaded in %.0f ms)", weights.version,
+                 type(self.inference).__name__, 1e3 * self.networks.load_s)
         return True
 
     # --- episodes and heartbeats -------------------------------------------------------

@@ -35,6 +35,8 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.error
+import urllib.request
 from contextlib import closing
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -601,9 +603,6 @@ def dashboard_verdict(port: int) -> dict:
     """What the learner's dashboard says bounds the run (`tat.dashboard.bottleneck`), as a
     user sees it at the end of the window: {"answered", "bottleneck" (None until it has a
     minute of the learner's reports)}."""
-    import urllib.error
-    import urllib.request
-
     try:
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/summary", timeout=10) as reply:
             return {"answered": True, "bottleneck": json.loads(reply.read()).get("bottleneck")}

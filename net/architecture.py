@@ -7,6 +7,8 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 HEADS = ("policy_value", "q")
+ENGINES = ("tf", "tflite")
+"""Inference engines (`tat.net.lite`): TensorFlow's compiled graphs, or TensorFlow Lite with XNNPACK."""
 
 TAT_INPUT_DIVISORS: tuple[float, ...] = (500.0, 100.0, 500.0, 100.0, 500.0, 32.0, 1.0, 50.0)
 """What the network divides each channel of the thesis's [13, 13, 8] tensor by (§8.1 keeps raw

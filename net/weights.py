@@ -18,11 +18,13 @@ from typing import TYPE_CHECKING
 
 from tat.bus.session import BusError, Keys, payload_of, query
 from tat.bus.schemas import SchemaError, Weights, decode
+from tat.net.architecture import ENGINES
 
 if TYPE_CHECKING:
     import zenoh
 
     from tat.bus.signing import Verifier
+    from tat.net.lite import Engine
     from tat.net.network import Inference
 
 log = logging.getLogger(__name__)
@@ -152,13 +154,26 @@ class WeightsFeed:
 
 
 class Networks:
-    """One model per known architecture (preset × head), found by the weights' fingerprint."""
+    """One model per known architecture (preset × head), found by the weights' fingerprint.
+    `load` gives TensorFlow's engine over it; `serve` the inference engine `engine` ("tf" or
+    "tflite": `tat.net.lite`). An engine that cannot run here, or cannot reproduce a version's
+    outputs within `tat.net.lite.TOLERANCE`, gives way to TensorFlow's for that architecture,
+    saying why in the log."""
 
-    def __init__(self, presets: tuple[str, ...] | None = None, heads: tuple[str, ...] = ("policy_value", "q")) -> None:
+    def __init__(self, presets: tuple[str, ...] | None = None, heads: tuple[str, ...] = ("policy_value", "q"),
+                 engine: str = "tf", threads: int = 1) -> None:
         from tat.net.network import PRESETS
+        if engine not in ENGINES:
+            raise ValueError(f"inference engine must be one of {', '.join(ENGINES)}, not {engine!r}")
         self.presets = tuple(PRESETS) if presets is None else presets
         self.heads = heads
+        self.engine = engine
+        self.threads = threads
+        """The engine's threads (0: one per core); TensorFlow's are set process-wide instead."""
+        self.load_s = 0.0
+        """Seconds the last `serve` took (the weights into the model, and into the engine's copy)."""
         self._known: dict[str, tuple[str, Inference]] | None = None
+        self._engines: dict[str, Engine] = {}
 
     def _build(self) -> dict[str, tuple[str, Inference]]:
         from tat.net.network import Inference, build_model, model_fingerprint, preset
@@ -171,7 +186,7 @@ class Networks:
         return known
 
     def load(self, weights: Weights) -> tuple[str, Inference]:
-        """(architecture name, an Inference holding `weights`); WeightsMismatch if unknown."""
+        """(architecture name, TensorFlow's engine holding `weights`); WeightsMismatch if unknown."""
         from tat.net.network import Weights as NetWeights
         from tat.net.network import WeightsMismatch, set_weights
         if self._known is None:
@@ -183,3 +198,29 @@ class Networks:
         name, inference = found
         set_weights(inference.model, inference.config, NetWeights(weights.version, weights.fingerprint, weights.arrays))
         return name, inference
+
+    def serve(self, weights: Weights) -> tuple[str, Engine]:
+        """`load`, then (architecture name, the engine `self.engine` holding `weights`);
+        `load_s` says how long both took."""
+        began = time.perf_counter()
+        name, inference = self.load(weights)
+        served = self._serve(weights.fingerprint, name, inference)
+        self.load_s = time.perf_counter() - began
+        return name, served
+
+    def _serve(self, fingerprint: str, name: str, inference: Inference) -> Engine:
+        """The engine of `fingerprint`'s model, holding the weights just set on the model."""
+        if self.engine == "tf":
+            return inference
+        from tat.net.lite import EngineMismatch, EngineUnavailable, LiteInference
+        lite = self._engines.get(fingerprint)
+        try:
+            if lite is None:
+                lite = self._engines[fingerprint] = LiteInference(inference.model, inference.config, self.threads)
+            elif isinstance(lite, LiteInference):
+                lite.refresh()
+        except (EngineUnavailable, EngineMismatch) as exc:
+            log.error("the %s inference engine cannot serve %s (%s): TensorFlow's serves it from now on",
+                      self.engine, name, exc)
+            lite = self._engines[fingerprint] = inference
+        return lite
