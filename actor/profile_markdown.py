@@ -1,14 +1,14 @@
-"""docs/benchmarks.md's subsection on the actor at its defaults, from `tat.actor.profile`'s JSON."""
+"""docs/benchmarks.md's section on the actor at its defaults, from `tat.actor.profile`'s JSON."""
 from __future__ import annotations
 
-TITLE = "### The actor at its defaults: where a simulation's time goes, and a second inference engine"
+TITLE = "## The actor at its defaults (issue 28, part 5): profile, a second inference engine, the search's hot path"
 
 TARGET = 1.5
 """Issue 28: simulations per core-second at the defaults, after / before."""
 
 
 def markdown(r: dict) -> str:
-    """The subsection (a title, then tables), for the JSON `tat.actor.profile.run` returned."""
+    """The section (a title, then tables), for the JSON `tat.actor.profile.run` returned."""
     cfg, s = r["config"], r["search"]
     names = list(r["variants"])
     first, last = names[0], names[-1]
@@ -40,7 +40,7 @@ def _label(name: str, variants: dict) -> str:
 
 def _profile_table(profiles: dict, first: str, last: str, variants: dict) -> list[str]:
     before, after = profiles[first], profiles.get(last, profiles[first])
-    rows = ["#### Where one simulation's time goes (manual timers over the first moves)", "",
+    rows = ["### Where one simulation's time goes (manual timers over the first moves)", "",
             f"| part | {_label(first, variants)} µs/sim | share | {last} µs/sim | share |",
             "|---|---:|---:|---:|---:|"]
     for b, a in zip(before["timers"], after["timers"]):
@@ -57,7 +57,7 @@ def _profile_table(profiles: dict, first: str, last: str, variants: dict) -> lis
 
 def _python_table(profiles: dict, first: str, last: str) -> list[str]:
     before, after = profiles[first], profiles.get(last, profiles[first])
-    rows = ["#### The search's Python, split by cProfile (shares of its profiled time, scaled to the timers)", "",
+    rows = ["### The search's Python, split by cProfile (shares of its profiled time, scaled to the timers)", "",
             f"| part | {first} µs/sim | share | {last} µs/sim | share |", "|---|---:|---:|---:|---:|"]
     for b, a in zip(before["python"], after["python"]):
         rows.append(f"| {b['part']} | {b['us_per_sim']:,.0f} | {b['share']:.0%} | {a['us_per_sim']:,.0f} "
@@ -68,7 +68,7 @@ def _python_table(profiles: dict, first: str, last: str) -> list[str]:
 def _side_by_side(r: dict, first: str) -> list[str]:
     moves, episodes = r["moves"]["medians"], r["episodes"]["medians"]
     base, base_e = moves[first]["sims_per_core_s"], episodes[first]
-    rows = ["#### Side by side", "",
+    rows = ["### Side by side", "",
             "| variant | engine | search code | sims per core-second (first moves) | × | whole episodes: "
             "sims per core-second | episodes per core-second | positions per core-second | × |",
             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
@@ -101,7 +101,7 @@ def _side_by_side(r: dict, first: str) -> list[str]:
 
 def _network_lines(r: dict) -> list[str]:
     engines = [k for k in r["network"][0] if k != "batch"]
-    rows = ["#### The bare network (µs per state, engines alternated call by call)", "",
+    rows = ["### The bare network (µs per state, engines alternated call by call)", "",
             "| batch | " + " | ".join(engines) + " | × |", "|---:|" + "---:|" * (len(engines) + 1)]
     for n in r["network"]:
         rows.append(f"| {n['batch']} | " + " | ".join(f"{n[e]:,.0f}" for e in engines)
