@@ -97,11 +97,12 @@ smoke: sim venv
 test-compose: venv
 	$(BIN)/python deploy/compose_test.py
 
-# The three Secrets deploy/k8s needs (deploy/README.md, "Kubernetes"): the bus's passwords and
-# ACL (tat-access), a password per actor pod actor-0 .. actor-<K8S_ACTORS - 1> (tat-actors: the
-# most replicas the actor StatefulSet may have) and the weights' signing pair (tat-weights).
+# The three Secrets and the ConfigMap deploy/k8s needs (deploy/README.md, "Kubernetes"): the
+# bus's passwords, ACL and router certificate (tat-access), a password per actor pod actor-0 ..
+# actor-<K8S_ACTORS - 1> (tat-actors: the most replicas the actor StatefulSet may have), the
+# weights' signing pair (tat-weights) and the CA certificate (the ConfigMap tat-ca).
 # `k8s-secret-files` makes the files once into the git-ignored deploy/access and deploy/keys,
-# kept after (a larger K8S_ACTORS adds passwords), and renders the Secrets into deploy/secrets
+# kept after (a larger K8S_ACTORS adds passwords), and renders them into deploy/secrets
 # without a cluster (tests/test_deploy_k8s.py checks them against the manifests); `k8s-secrets`
 # applies them (`kubectl apply`: safe to repeat).
 K8S_RUN ?= default
@@ -109,9 +110,13 @@ K8S_ACTORS ?= 64
 K8S_ACCESS ?= deploy/access
 K8S_KEYS ?= deploy/keys
 K8S_SECRETS ?= deploy/secrets
-ACCESS_FILES := acl.json users learner.secret replay.secret evaluator.secret observer.secret
+# The router's certificate is for its Service's names (and K8S_TLS_HOSTS, comma-separated, for
+# actors outside the cluster); every pod checks it with the CA of the ConfigMap tat-ca.
+K8S_TLS_HOSTS ?=
+ACCESS_FILES := acl.json users router.pem router.key learner.secret replay.secret evaluator.secret observer.secret
 k8s-secret-files: venv
-	$(BIN)/tat access init $(K8S_ACCESS) --run $(K8S_RUN) --for-containers --keep --actors $(K8S_ACTORS)
+	$(BIN)/tat access init $(K8S_ACCESS) --run $(K8S_RUN) --for-containers --keep --actors $(K8S_ACTORS) \
+	  --tls-host "router,router.tat,router.tat.svc,router.tat.svc.cluster.local,$(K8S_TLS_HOSTS)"
 	$(BIN)/tat keys init $(K8S_KEYS)
 	mkdir -p $(K8S_SECRETS) && chmod 700 $(K8S_SECRETS)
 	kubectl create namespace tat --dry-run=client -o yaml > $(K8S_SECRETS)/namespace.yaml
@@ -122,10 +127,13 @@ k8s-secret-files: venv
 	  --dry-run=client -o yaml > $(K8S_SECRETS)/tat-actors.yaml
 	kubectl -n tat create secret generic tat-weights --from-file=$(K8S_KEYS)/weights.key \
 	  --from-file=$(K8S_KEYS)/weights.pub --dry-run=client -o yaml > $(K8S_SECRETS)/tat-weights.yaml
+	kubectl -n tat create configmap tat-ca --from-file=$(K8S_ACCESS)/ca.pem --dry-run=client -o yaml \
+	  > $(K8S_SECRETS)/tat-ca.yaml
 
 k8s-secrets: k8s-secret-files
 	kubectl apply -f $(K8S_SECRETS)/namespace.yaml
-	kubectl apply -f $(K8S_SECRETS)/tat-access.yaml -f $(K8S_SECRETS)/tat-actors.yaml -f $(K8S_SECRETS)/tat-weights.yaml
+	kubectl apply -f $(K8S_SECRETS)/tat-access.yaml -f $(K8S_SECRETS)/tat-actors.yaml -f $(K8S_SECRETS)/tat-weights.yaml \
+	  -f $(K8S_SECRETS)/tat-ca.yaml
 
 # Fourteen faults at seeded random moments over 10 minutes, then the books (docs/reliability.md);
 # about 13 minutes. `make test` runs a short version (tests/test_chaos.py).

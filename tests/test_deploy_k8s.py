@@ -20,6 +20,9 @@ from tat.bus.access import SERVICE_ROLES, AccessFiles
 from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 
 K8S = DEPLOY / "k8s"
+CLUSTER_ONLY = ("TAT_CONNECT", "TAT_TLS_CA")
+"""Settings where Kubernetes differs from compose: a cluster's pods span its nodes, so they reach
+the router over TLS; compose's services share one host and speak TCP inside its network."""
 
 
 @pytest.fixture(scope="module")
@@ -124,12 +127,15 @@ def test_container_env_is_cli_flags_set_as_in_compose(manifests, services):
         for e in pod["containers"][0].get("env", []):
             if "fieldRef" in e.get("valueFrom", {}):  # the pod's own name: see test_actor_statefulset
                 continue
+            if e["name"] in CLUSTER_ONLY:  # TLS inside the cluster: test_the_pods_speak_tls_to_the_router
+                continue
             ref = e.get("valueFrom", {}).get("configMapKeyRef")
             assert not ref or (ref["name"] == "tat-settings" and ref["key"] in settings), e
             env[e["name"]] = settings[ref["key"]] if ref else e["value"]
         assert set(env) <= allowed_env(SERVICES[name]), f"{name}: {set(env) - allowed_env(SERVICES[name])}"
         # The same settings as compose's defaults: one system, two ways to run it.
-        assert env == services[name].get("environment", {}), f"{name}: compose and k8s differ"
+        compose = {k: v for k, v in services[name].get("environment", {}).items() if k not in CLUSTER_ONLY}
+        assert env == compose, f"{name}: compose and k8s differ"
 
 
 def test_actor_statefulset(manifests):
@@ -208,7 +214,7 @@ def test_services_reach_the_router_and_the_dashboard(manifests):
     assert service_target(manifests, "router") == ("router", 7447)
     assert service_target(manifests, "dashboard") == ("learner", 8080)
     settings = manifests[("ConfigMap", "tat-settings")]["data"]
-    assert settings["TAT_CONNECT"] == f"tcp/router:{manifests[('Service', 'router')]['spec']['ports'][0]['port']}"
+    assert settings["TAT_CONNECT"] == f"tls/router:{manifests[('Service', 'router')]['spec']['ports'][0]['port']}"
 
 
 def test_kustomize_build_is_valid(kustomization):
@@ -239,7 +245,8 @@ def test_every_workload_logs_in_with_its_role_and_only_the_runs_pods_reach_the_r
             args = container["args"]
             files = AccessFiles(Path(args[args.index("--access") + 1]))
             assert mount["mountPath"] == str(files.directory)
-            assert items == {files.acl.name: files.acl.name, files.users.name: files.users.name}
+            assert items == {f.name: f.name for f in (files.acl, files.users, files.router_certificate,
+                                                     files.router_key)}
         elif name == "actor":  # every actor's password and nothing else (test_k8s_secret_files_...)
             assert volume["secretName"] == "tat-actors" and "items" not in volume
             pool = next(e["value"] for e in container["env"] if e["name"] == "TAT_CREDENTIALS_POOL")
@@ -260,6 +267,28 @@ def test_every_workload_logs_in_with_its_role_and_only_the_runs_pods_reach_the_r
         assert peer["podSelector"]["matchLabels"].items() <= pod["spec"]["template"]["metadata"]["labels"].items(), name
 
 
+def test_the_pods_speak_tls_to_the_router(manifests):
+    """The router listens on TLS only, with the certificate and key of tat-access; every other
+    workload connects over tls/ to the router Service and checks its certificate with the CA of
+    the ConfigMap tat-ca, mounted where TAT_TLS_CA points."""
+    settings = manifests[("ConfigMap", "tat-settings")]["data"]
+    router = pods(manifests)["router"]["containers"][0]
+    args = router["args"]
+    listens = [args[i + 1] for i, a in enumerate(args) if a == "--listen"]
+    assert listens == ["tls/0.0.0.0:7447"]
+    assert settings["TAT_CONNECT"] == "tls/router:7447"
+    for name, pod in pods(manifests).items():
+        if name == "router":
+            continue
+        (container,) = pod["containers"]
+        env = {e["name"]: e for e in container["env"]}
+        assert env["TAT_CONNECT"]["valueFrom"]["configMapKeyRef"]["key"] == "TAT_CONNECT", name
+        ca = Path(env["TAT_TLS_CA"]["value"])
+        mount = next(m for m in container["volumeMounts"] if m["mountPath"] == str(ca.parent))
+        volume = next(v for v in pod["volumes"] if v["name"] == mount["name"])
+        assert mount["readOnly"] and volume["configMap"]["name"] == "tat-ca", name
+
+
 def test_k8s_secret_files_hold_what_the_manifests_mount(manifests, tmp_path):
     """`make k8s-secret-files` (what `make k8s-secrets` applies), rendered without a cluster:
     each Secret has every key a workload mounts from it, tat-access no actor's password and no
@@ -277,21 +306,33 @@ def test_k8s_secret_files_hold_what_the_manifests_mount(manifests, tmp_path):
                         f"K8S_ACCESS={access}", f"K8S_KEYS={keys}", f"K8S_SECRETS={out}", f"K8S_ACTORS={actors}"],
                        check=True, capture_output=True, timeout=120)
         docs = [yaml.safe_load(f.read_text()) for f in sorted(out.glob("tat-*.yaml"))]
-        return {d["metadata"]["name"]: {k: base64.b64decode(v).decode() for k, v in d["data"].items()} for d in docs}
+        return {d["metadata"]["name"]: {k: base64.b64decode(v).decode() if d["kind"] == "Secret" else v
+                                        for k, v in d["data"].items()} for d in docs}
 
     secrets = render(3)
-    assert set(secrets) == {"tat-access", "tat-actors", "tat-weights"}
+    assert set(secrets) == {"tat-access", "tat-actors", "tat-weights", "tat-ca"}
+    assert set(secrets["tat-ca"]) == {"ca.pem"} and "PRIVATE" not in secrets["tat-ca"]["ca.pem"]
+    (out / "ca.pem").write_text(secrets["tat-ca"]["ca.pem"])
+    (out / "router.pem").write_text(secrets["tat-access"]["router.pem"])
+    subprocess.run(["openssl", "verify", "-CAfile", str(out / "ca.pem"), str(out / "router.pem")], check=True,
+                   capture_output=True)
+    sans = subprocess.run(["openssl", "x509", "-noout", "-ext", "subjectAltName", "-in", str(out / "router.pem")],
+                          check=True, capture_output=True, text=True).stdout
+    assert "DNS:router," in sans and "DNS:router.tat.svc.cluster.local" in sans, sans
     assert set(secrets["tat-actors"]) == {"actor-0.secret", "actor-1.secret", "actor-2.secret"}
     users = dict(line.split(":", 1) for line in secrets["tat-access"]["users"].split())
     for key, text in secrets["tat-actors"].items():
         user, _, password = text.strip().partition(":")
         assert key == f"{user}.secret" and users[user] == password
     assert "actor" not in users, "with a password per actor the shared actor role is gone"
-    assert not any(k.startswith("actor") or k.endswith(".key") for k in secrets["tat-access"])
+    assert not any(k.startswith("actor") for k in secrets["tat-access"])
+    assert [k for k in secrets["tat-access"] if k.endswith(".key")] == ["router.key"], "never ca.key"
     for name, pod in pods(manifests).items():
         for volume in (v["secret"] for v in pod.get("volumes", []) if "secret" in v):
             wanted = {i["key"] for i in volume.get("items", [])}
             assert wanted <= set(secrets[volume["secretName"]]), f"{name}: {wanted - set(secrets[volume['secretName']])}"
+        for volume in (v["configMap"] for v in pod.get("volumes", []) if "configMap" in v):
+            assert volume["name"] in secrets, f"{name} mounts the ConfigMap {volume['name']}, which nothing makes"
     more = render(5)
     assert set(more["tat-actors"]) == {f"actor-{i}.secret" for i in range(5)}
     assert all(more["tat-actors"][k] == v for k, v in secrets["tat-actors"].items()), "--keep kept them"

@@ -58,6 +58,8 @@ spec:
               value: /data/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
+            - name: TAT_TLS_CA  # the run's CA, which signed the router's certificate (the ConfigMap tat-ca)
+              value: /data/ca/ca.pem
             - name: TAT_RUN
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
             - name: TAT_ALIVE_FILE
@@ -92,6 +94,9 @@ spec:
               value: /data/weights-key/weights.pub
           # The spool is the pod's own claim: what is unacknowledged survives a reschedule.
           volumeMounts:
+            - name: ca
+              mountPath: /data/ca
+              readOnly: true
             - name: access
               mountPath: /data/credentials
               readOnly: true
@@ -119,6 +124,10 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
+        # The CA certificate clients check the router's with (public; `make k8s-secrets` makes it).
+        - name: ca
+          configMap:
+            name: tat-ca
         # The actors' passwords only (deploy/README.md, "Access control"), none of tat-access.
         - name: access
           secret:

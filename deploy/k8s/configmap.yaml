@@ -7,7 +7,7 @@ metadata:
 data:
   # --run: the name all data, checkpoints and metrics are filed under.
   TAT_RUN: default
-  # --connect: the router Service of router.yaml.
-  TAT_CONNECT: tcp/router:7447
+  # --connect: the router Service of router.yaml, over TLS (the CA is the ConfigMap tat-ca).
+  TAT_CONNECT: tls/router:7447
   # --agent: the learner and the actors must train and play the same agent.
   TAT_AGENT: expire

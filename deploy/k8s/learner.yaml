@@ -56,6 +56,8 @@ spec:
               value: /data/credentials/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
+            - name: TAT_TLS_CA  # the run's CA, which signed the router's certificate (the ConfigMap tat-ca)
+              value: /data/ca/ca.pem
             - name: TAT_RUN
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
             - name: TAT_AGENT
@@ -88,6 +90,9 @@ spec:
             - name: dashboard
               containerPort: 8080
           volumeMounts:
+            - name: ca
+              mountPath: /data/ca
+              readOnly: true
             - name: access
               mountPath: /data/credentials
               readOnly: true
@@ -121,6 +126,10 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
+        # The CA certificate clients check the router's with (public; `make k8s-secrets` makes it).
+        - name: ca
+          configMap:
+            name: tat-ca
         # Only its role's secret of tat-access (deploy/README.md, "Access control").
         - name: access
           secret:

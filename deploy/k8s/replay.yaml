@@ -38,6 +38,8 @@ spec:
               value: /data/credentials/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
+            - name: TAT_TLS_CA  # the run's CA, which signed the router's certificate (the ConfigMap tat-ca)
+              value: /data/ca/ca.pem
             - name: TAT_RUN
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_RUN}}
             - name: TAT_ALIVE_FILE
@@ -49,6 +51,9 @@ spec:
             - name: TAT_WEIGHTS_KEY  # reanalysed targets claim no newer weights than the learner signed
               value: /data/weights-key/weights.pub
           volumeMounts:
+            - name: ca
+              mountPath: /data/ca
+              readOnly: true
             - name: access
               mountPath: /data/credentials
               readOnly: true
@@ -76,6 +81,10 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: ["ALL"]}
       volumes:
+        # The CA certificate clients check the router's with (public; `make k8s-secrets` makes it).
+        - name: ca
+          configMap:
+            name: tat-ca
         # Only its role's secret of tat-access (deploy/README.md, "Access control").
         - name: access
           secret:

@@ -33,7 +33,8 @@ spec:
       containers:
         - name: router
           image: tat:0.1.0
-          args: ["router", "--listen", "tcp/0.0.0.0:7447", "--access", "/data/access"]
+          # TLS only: the pods of a cluster talk across its nodes (the certificate and key from tat-access).
+          args: ["router", "--listen", "tls/0.0.0.0:7447", "--access", "/data/access"]
           # The ACL and the password dictionary of the Secret tat-access, and nothing else of it.
           volumeMounts:
             - name: access
@@ -62,6 +63,8 @@ spec:
             items:
               - {key: acl.json, path: acl.json}
               - {key: users, path: users}
+              - {key: router.pem, path: router.pem}
+              - {key: router.key, path: router.key}
 ---
 # In-cluster address of the router: tcp/router:7447 (the ConfigMap's TAT_CONNECT). For
 # actors outside the cluster make it `type: LoadBalancer` or NodePort (deploy/README.md).
