@@ -184,6 +184,9 @@ NOT_READ_AT_RESTART = {
     ("evaluator/export.py", "export", "write_text"): "model.json beside an export (Keras's own model.save), for people "
                                                      "and other tools; no service reads it",
     ("bench/main.py", "run", "write_text"): "a benchmark's markdown report",
+    ("bench/capacity.py", "*", "*"): "the capacity ramp's scratch files in its own temporary folder (worker specs, "
+                                     "reports, the result); a ramp is never resumed",
+    ("bench/sampling.py", "measure", "shutil.copytree"): "a throwaway copy of a store for one measurement",
     ("bus/access.py", "write_tls", "write_text"): "the openssl extensions file, in a temporary folder",
     ("deploy/compose_test.py", "*", "*"): "the compose test's scratch files, logs and report",
 }
