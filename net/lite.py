@@ -32,7 +32,7 @@ import tensorflow as tf
 import keras
 
 from tat.net.architecture import ENGINES, NetworkConfig
-from tat.net.network import DEFAULT_BUCKETS, Inference
+from tat.net.network import DEFAULT_BUCKETS, BucketedEngine, Inference
 
 TOLERANCE = 1e-5
 """Largest gap allowed between two engines' outputs (`output_gaps`)."""
@@ -173,7 +173,7 @@ class _Layout:
 # === The engine ==================================================================
 
 
-class LiteInference:
+class LiteInference(BucketedEngine):
     """`Inference`'s interface through TensorFlow Lite: one interpreter per batch bucket.
 
     The Keras `model` stays the source of the weights: after `set_weights` on it, `refresh()`
@@ -244,34 +244,6 @@ class LiteInference:
                 outputs = {"policy_logits": by_shape[(self.config.actions,)], "value": by_shape[()]}
             found = self._interpreters[bucket] = (interpreter, source, outputs)
         return found
-
-    def warm_up(self, up_to: int | None = None) -> None:
-        """Build the interpreter of every bucket up to `up_to` rows (all by default), run twice."""
-        for b in self.buckets:
-            if up_to is None or b <= self.bucket(up_to):
-                obs = np.zeros((b, *self.config.input_shape), np.float32)
-                valid = np.ones((b, self.config.actions), bool)
-                for _ in range(2):
-                    self(obs, valid)
-
-    def bucket(self, n: int) -> int:
-        """The padded batch size used for n rows (n <= the largest bucket)."""
-        for b in self.buckets:
-            if b >= n:
-                return b
-        return self.buckets[-1]
-
-    def __call__(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(probs [n, A], value seconds [n]) or, for the Q head, (masked Q [n, A], argmax [n])."""
-        obs = np.asarray(obs, dtype=np.float32)
-        valid = np.asarray(valid, dtype=bool)
-        n = obs.shape[0]
-        if obs.shape[1:] != self.config.input_shape or valid.shape != (n, self.config.actions):
-            raise ValueError(f"expected obs [n, {self.config.input_shape}] and valid [n, "
-                             f"{self.config.actions}], got {obs.shape} and {valid.shape}")
-        step = self.buckets[-1]
-        parts = [self._run(obs[i:i + step], valid[i:i + step]) for i in range(0, max(n, 1), step)]
-        return (np.concatenate([p[0] for p in parts])[:n], np.concatenate([p[1] for p in parts])[:n])
 
     def _run(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = obs.shape[0]

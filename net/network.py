@@ -176,7 +176,50 @@ def _first_difference(mine: list[tuple], theirs: list[tuple]) -> str:
 DEFAULT_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 
-class Inference:
+class BucketedEngine:
+    """What every inference engine of the actors shares: a batch of n rows is zero-padded to the
+    smallest bucket >= n (larger batches are split into chunks of the largest bucket) and run
+    by the engine's `_run`; `warm_up` runs every bucket twice. Outputs are numpy, values in
+    seconds. Subclasses set `config` and `buckets` and implement `_run`."""
+
+    config: NetworkConfig
+    buckets: tuple[int, ...]
+
+    def warm_up(self, up_to: int | None = None) -> None:
+        """Run every bucket up to `up_to` rows (all by default) twice through `__call__`, so
+        that no later call pays for a trace, an interpreter or a first-run setup (the first
+        run of a graph on numpy input costs ~10x a steady one)."""
+        for b in self.buckets:
+            if up_to is None or b <= self.bucket(up_to):
+                obs = np.zeros((b, *self.config.input_shape), np.float32)
+                valid = np.ones((b, self.config.actions), bool)
+                for _ in range(2):
+                    self(obs, valid)
+
+    def bucket(self, n: int) -> int:
+        """The padded batch size used for n rows (n <= the largest bucket)."""
+        for b in self.buckets:
+            if b >= n:
+                return b
+        return self.buckets[-1]
+
+    def __call__(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(probs [n, A], value seconds [n]) or, for the Q head, (masked Q [n, A], argmax [n])."""
+        obs = np.asarray(obs, dtype=np.float32)
+        valid = np.asarray(valid, dtype=bool)
+        n = obs.shape[0]
+        if obs.shape[1:] != self.config.input_shape or valid.shape != (n, self.config.actions):
+            raise ValueError(f"expected obs [n, {self.config.input_shape}] and valid [n, "
+                             f"{self.config.actions}], got {obs.shape} and {valid.shape}")
+        step = self.buckets[-1]
+        parts = [self._run(obs[i:i + step], valid[i:i + step]) for i in range(0, max(n, 1), step)]
+        return (np.concatenate([p[0] for p in parts])[:n], np.concatenate([p[1] for p in parts])[:n])
+
+    def _run(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+class Inference(BucketedEngine):
     """Forward passes through one concrete graph per batch bucket, so nothing retraces.
 
     A batch of n rows is zero-padded to the smallest bucket >= n (larger batches are split
@@ -213,40 +256,10 @@ class Inference:
             self._graphs[bucket] = graph
         return graph
 
-    def warm_up(self, up_to: int | None = None) -> None:
-        """Trace every bucket up to `up_to` rows (all by default) and run it twice through
-        `__call__`, so that no later call pays for a trace or for oneDNN's first-run setup
-        (the first run of a graph on numpy input costs ~10x a steady one)."""
-        for b in self.buckets:
-            if up_to is None or b <= self.bucket(up_to):
-                obs = np.zeros((b, *self.config.input_shape), np.float32)
-                valid = np.ones((b, self.config.actions), bool)
-                for _ in range(2):
-                    self(obs, valid)
-
     @property
     def traces(self) -> int:
         """Traces tf.function itself counts (a cross-check of `trace_count`)."""
         return self._function.experimental_get_tracing_count()
-
-    def bucket(self, n: int) -> int:
-        """The padded batch size used for n rows (n <= the largest bucket)."""
-        for b in self.buckets:
-            if b >= n:
-                return b
-        return self.buckets[-1]
-
-    def __call__(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(probs [n, A], value seconds [n]) or, for the Q head, (masked Q [n, A], argmax [n])."""
-        obs = np.asarray(obs, dtype=np.float32)
-        valid = np.asarray(valid, dtype=bool)
-        n = obs.shape[0]
-        if obs.shape[1:] != self.config.input_shape or valid.shape != (n, self.config.actions):
-            raise ValueError(f"expected obs [n, {self.config.input_shape}] and valid [n, "
-                             f"{self.config.actions}], got {obs.shape} and {valid.shape}")
-        step = self.buckets[-1]
-        parts = [self._run(obs[i:i + step], valid[i:i + step]) for i in range(0, max(n, 1), step)]
-        return (np.concatenate([p[0] for p in parts])[:n], np.concatenate([p[1] for p in parts])[:n])
 
     def _run(self, obs: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = obs.shape[0]
