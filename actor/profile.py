@@ -32,7 +32,7 @@ import time
 import types
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 from functools import partial
 from pathlib import Path
 
@@ -198,6 +198,21 @@ def _module_at(revision: str, name: str) -> types.ModuleType:
     return _loaded[key]
 
 
+def _older_config(older: type, newer: type) -> Callable[..., object]:
+    """Builds `older` from the keywords today's code passes: a field `older` lacks is dropped when
+    it holds `newer`'s default (the setting did not exist then, and its default is the old
+    behaviour), and refused otherwise, so that a profile never runs a setting the old code ignores."""
+    known = {f.name for f in fields(older)}
+    defaults = {f.name: f.default for f in fields(newer)}
+
+    def build(**keywords: object) -> object:
+        for name in set(keywords) - known:
+            if keywords[name] != defaults.get(name, MISSING):
+                raise ValueError(f"{older.__module__} has no {name}; it runs only with {name} at its default")
+        return older(**{k: v for k, v in keywords.items() if k in known})
+    return build
+
+
 @contextmanager
 def search_code(revision: str | None) -> Iterator[None]:
     """Searches made inside use the Gumbel root and EXPIRE index of git `revision` (None: the
@@ -206,10 +221,11 @@ def search_code(revision: str | None) -> Iterator[None]:
         yield
         return
     gumbel, redundancy = (_module_at(revision, name) for name in SEARCH_MODULES)
-    taken = {"GumbelRoot": gumbel, "GumbelConfig": gumbel, "RedundancyIndex": redundancy}
+    taken = {"GumbelRoot": gumbel.GumbelRoot, "GumbelConfig": _older_config(gumbel.GumbelConfig, mcts.GumbelConfig),
+             "RedundancyIndex": redundancy.RedundancyIndex}
     saved = {name: getattr(mcts, name) for name in taken}
-    for name, module in taken.items():
-        setattr(mcts, name, getattr(module, name))
+    for name, value in taken.items():
+        setattr(mcts, name, value)
     try:
         yield
     finally:

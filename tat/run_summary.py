@@ -72,7 +72,7 @@ def stop_summary(run: str, root: Path, records: Sequence[EvalRecord], curve: Pat
     names = f"--run {run}" + (f" --dir {shlex.quote(str(root))}" if own_dir else "")
     commands = []
     if records:
-        commands.append(("export the best weights", f"tat export {names} --version best --out DIR"))
+        commands.append(("export the best weights", f"tat export {names} --version best --out exported-{run}"))
         commands.append(("every evaluation", f"tat eval --report {names}"))
     commands.append(("TensorBoard", f"tat tensorboard {names}"))
     commands.append(("resume", f"tat run --dir {shlex.quote(str(root))}"))

@@ -115,7 +115,7 @@ def test_the_stop_summary_of_a_run_with_evaluations(tmp_path: Path) -> None:
     assert ">= 37 s: first at 6 min, held from 6 min" in lines[2]
     assert lines[3] == "the last three: v50 41.0 s, v60 40.0 s, v70 44.5 s"
     assert f"  curve:       {root / CURVE_FILE}" in lines
-    assert f"  export the best weights: tat export --run r --dir {root} --version best --out DIR" in lines
+    assert f"  export the best weights: tat export --run r --dir {root} --version best --out exported-r" in lines
     assert f"  TensorBoard:             tat tensorboard --run r --dir {root}" in lines
     assert len(lines) <= 24  # one screen
 
@@ -133,7 +133,7 @@ def test_the_stop_summary_in_the_default_directory_names_the_run_only() -> None:
         "  evaluations: runs/r/eval",
         "  logs:        runs/r/logs",
         "  tensorboard: runs/r/tensorboard",
-        "  export the best weights: tat export --run r --version best --out DIR",
+        "  export the best weights: tat export --run r --version best --out exported-r",
         "  every evaluation:        tat eval --report --run r",
         "  TensorBoard:             tat tensorboard --run r",
         "  resume:                  tat run --dir runs/r"])
