@@ -97,7 +97,9 @@ smoke: sim venv
 test-compose: venv
 	$(BIN)/python deploy/compose_test.py
 
-# The three Secrets and the ConfigMap deploy/k8s needs (deploy/README.md, "Kubernetes"): the
+# deploy/k8s makes its credentials itself, inside the cluster (the Job `credentials`: `tat access
+# cluster`). These two targets are for bringing your own, made on your machine and applied
+# before the manifests (the Job then keeps them). The three Secrets and the ConfigMap: the
 # bus's passwords, ACL and router certificate (tat-access), a password per actor pod actor-0 ..
 # actor-<K8S_ACTORS - 1> (tat-actors: the most replicas the actor StatefulSet may have), the
 # weights' signing pair (tat-weights) and the CA certificate (the ConfigMap tat-ca).

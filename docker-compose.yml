@@ -30,10 +30,12 @@ x-service: &service
       max-size: "10m"
       max-file: "3"
 
-# Every client of the bus: where the router is, and which run the data belongs to.
-# TAT_CONNECT is overridable for actors on another machine (deploy/README.md).
+# Every client of the bus: where the router is (over TLS, checked with the run's CA, which
+# `access` puts beside each role's secret), and which run the data belongs to. TAT_CONNECT is
+# overridable for actors on another machine (deploy/README.md).
 x-bus: &bus
-  TAT_CONNECT: ${TAT_CONNECT:-tcp/router:7447}
+  TAT_CONNECT: ${TAT_CONNECT:-tls/router:7447}
+  TAT_TLS_CA: /data/credentials/ca.pem
   TAT_RUN: ${TAT_RUN:-default}
 
 services:
@@ -50,15 +52,17 @@ services:
   # Runs once per `up` and exits 0: the run's passwords and the router's access control made at
   # the first (`tat access init --keep`), kept after; the ACL and the password dictionary go to
   # the volume access, which only the router mounts, and each role's secret to a volume of its
-  # own, which only that role's containers mount. Actors have a password each (ACTOR_SLOTS of
-  # them, actor-0 ..), allowed only their own episodes and acks; each replica takes a free one.
+  # own, which only that role's containers mount, beside the run's CA certificate. Actors have a
+  # password each (ACTOR_SLOTS of them, actor-0 ..), allowed only their own episodes and acks;
+  # each replica takes a free one.
   access:
     <<: *service
-    # The router's TLS certificate (a CA of the run's own) is for the names other machines' actors
-    # connect to: ROUTER_TLS_HOSTS, comma-separated, besides the host's own loopback.
+    # The router's TLS certificate (a CA of the run's own) is for its name in the project's
+    # network, the host's loopback and the names other machines' actors connect to:
+    # ROUTER_TLS_HOSTS, comma-separated.
     command: ["access", "init", "/data/access", "--run", "${TAT_RUN:-default}", "--for-containers", "--keep",
               "--actors", "${ACTOR_SLOTS:-64}", "--role-dirs", "/data/roles",
-              "--tls-host", "localhost,127.0.0.1,${ROUTER_TLS_HOSTS:-}"]
+              "--tls-host", "router,localhost,127.0.0.1,${ROUTER_TLS_HOSTS:-}"]
     volumes:
       - access:/data/access
       - access-replay:/data/roles/replay
@@ -70,9 +74,8 @@ services:
 
   router:
     <<: *service
-    # Plain TCP on 7447 for the services of this project's private network, TLS on 7448 for
-    # everything from outside it: only 7448 is published.
-    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--listen", "tls/0.0.0.0:7448", "--access", "/data/access"]
+    # TLS only, inside the project's network too: a password never crosses a link in the clear.
+    command: ["router", "--listen", "tls/0.0.0.0:7447", "--access", "/data/access"]
     # Only the router sees the ACL, the password dictionary and its certificate's key.
     volumes:
       - access:/data/access:ro
@@ -81,7 +84,7 @@ services:
         condition: service_completed_successfully
     # Loopback only by default; ROUTER_PUBLISH=0.0.0.0 lets actors on other machines in (over TLS).
     ports:
-      - "${ROUTER_PUBLISH:-127.0.0.1}:${ROUTER_PORT:-7448}:7448"
+      - "${ROUTER_PUBLISH:-127.0.0.1}:${ROUTER_PORT:-7448}:7447"
     healthcheck:
       test: ["CMD", "tat-healthcheck", "tcp", "127.0.0.1:7447"]
       interval: 10s

@@ -4,11 +4,18 @@ Writes DIR/acl.json and DIR/users for `tat router --access DIR`, and one DIR/<ro
 per role for the services' `--credentials` (`tat.bus.access` says which role may do what);
 with --actors N, a password per actor in place of the shared one (`tat actor
 --credentials-pool`). `tat run` does this by itself in the run's directory.
+
+`tat access cluster` makes the same as Kubernetes Secrets, inside the cluster
+(`tat.cluster_secrets`).
 """
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 from pathlib import Path
+
+from tat import cluster_secrets
 
 from tat.bus.access import SERVICE_ROLES, AccessFiles, actor_slots, read_users, tls_hosts, write_access, write_tls
 from tat.bus.lifecycle import write_atomically
@@ -45,6 +52,23 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                       help="files readable by any user (0644), so that containers bind-mounting them can read "
                            "them; DIR itself stays 0700, reachable by you only (docker-compose.yml)")
     init.set_defaults(func=run_init)
+    cluster = verbs.add_parser(
+        "cluster", help="make the run's credentials as Kubernetes Secrets, or keep the ones there (deploy/k8s's Job)",
+        description="Make the run's passwords, access control, router certificate and weights signing pair as the "
+                    "Secrets tat-access, tat-actors, tat-weights and the ConfigMap tat-ca (deploy/k8s's Job "
+                    "`credentials` runs this at first start). Made once, kept after: safe at every start. Inside "
+                    "a pod it uses the pod's service account; elsewhere give --api (kubectl proxy).")
+    cluster.add_argument("--run", default=DEFAULT_RUN, type=run_name,
+                         help=f"the run whose keys the roles may use (default {DEFAULT_RUN})")
+    cluster.add_argument("--actors", type=int, default=64, metavar="N",
+                         help="a password for each of actor-0 .. actor-<N-1>: the most actor replicas (default 64)")
+    cluster.add_argument("--tls-host", action="append", default=[], metavar="HOST", type=host_list, required=True,
+                         help="a name or address the router's certificate is for (repeatable, or comma-separated)")
+    cluster.add_argument("--api", default=None, metavar="URL",
+                         help="the API server, e.g. http://127.0.0.1:8001 of `kubectl proxy` (default: the pod's "
+                              "own, with its service account)")
+    cluster.add_argument("--namespace", default="tat", help="with --api: the namespace (default tat)")
+    cluster.set_defaults(func=run_cluster)
 
 
 def run_init(args: argparse.Namespace) -> int:
@@ -90,6 +114,20 @@ def run_init(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_cluster(args: argparse.Namespace) -> int:
+    hosts = [h for group in args.tls_host for h in group]
+    try:
+        api = (cluster_secrets.Api(args.api.rstrip("/"), args.namespace) if args.api
+               else cluster_secrets.Api.in_cluster(os.environ))
+        with tempfile.TemporaryDirectory(prefix="tat-credentials-") as work:
+            print(cluster_secrets.ensure(api, args.run, args.actors, hosts, Path(work)), flush=True)
+    except cluster_secrets.ClusterError as exc:
+        raise SystemExit(f"tat access cluster: {exc}") from None
+    except ValueError as exc:
+        raise SystemExit(f"tat access cluster: {exc}") from None
+    return 0
+
+
 def host_list(text: str) -> list[str]:
     """argparse type of --tls-host: one host or several separated by commas (empty items, as
     an unset variable leaves in docker-compose.yml's list, are skipped)."""
@@ -102,10 +140,13 @@ def host_list(text: str) -> list[str]:
 
 def _copy_to_role_dirs(files: AccessFiles, role_dirs: Path, actors: list[str], mode: int) -> None:
     """Each service role's secret to role_dirs/<role>/credentials; with per-actor passwords,
-    role_dirs/actor/ holds one <id>.secret per actor instead (and nothing else)."""
+    role_dirs/actor/ holds one <id>.secret per actor instead (and no other secret). Each
+    folder also gets the run's CA certificate (public), if there is one, as ca.pem."""
     for role in sorted(set(SERVICE_ROLES.values()) | {"observer"}):
         folder = role_dirs / role
         folder.mkdir(parents=True, exist_ok=True)
+        if files.ca.is_file():
+            write_atomically(folder / files.ca.name, files.ca.read_bytes(), mode=0o644)
         if role == "actor" and actors:
             (folder / "credentials").unlink(missing_ok=True)  # a shared password the router no longer takes
             for stale in folder.glob("*.secret"):

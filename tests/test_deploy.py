@@ -116,7 +116,7 @@ def test_bus_settings_are_shared(services):
     clients = [n for n in SERVICES if n != "router"]
     for name in clients:
         env = services[name]["environment"]
-        assert env["TAT_CONNECT"] == f"tcp/router:{port}", name
+        assert env["TAT_CONNECT"] == f"tls/router:{port}", name
         assert services[name]["depends_on"]["router"]["condition"] == "service_healthy", name
     assert len({services[n]["environment"]["TAT_RUN"] for n in clients}) == 1
     assert services["learner"]["environment"]["TAT_AGENT"] == services["actor"]["environment"]["TAT_AGENT"]
@@ -168,23 +168,35 @@ def test_every_volume_is_a_folder_the_image_gives_its_user(services, stages):
 def test_ports_are_published_on_loopback_by_default(services):
     assert services["learner"]["ports"] == ["127.0.0.1:8080:8080"]
     assert services["learner"]["environment"]["TAT_DASHBOARD"].endswith(":8080")
-    assert services["router"]["ports"] == ["127.0.0.1:7448:7448"]
+    assert services["router"]["ports"] == ["127.0.0.1:7448:7447"]
 
 
-def test_the_router_is_published_over_tls_only(services, tmp_path):
-    """Inside the project's network the services speak plain TCP to 7447; what comes from
-    outside reaches only 7448, a tls/ endpoint whose certificate `access` makes, by a CA of
-    the run's own, for the host's loopback and ROUTER_TLS_HOSTS; a changed list makes a new
-    certificate from the same CA, an unchanged one keeps it."""
+def test_the_router_speaks_tls_only_inside_and_outside(services, tmp_path):
+    """The router listens on one tls/ endpoint, which the project's network reaches as
+    router:7447 and the host as its published 7448; its certificate, made by `access` with a CA
+    of the run's own, is for `router`, the host's loopback and ROUTER_TLS_HOSTS, and every
+    client of the bus checks it with the CA its role's volume holds. A changed list makes a
+    new certificate from the same CA, an unchanged one keeps it."""
     router = services["router"]
     args = build_parser({}).parse_args(router["command"])
-    assert sorted(args.listen) == ["tcp/0.0.0.0:7447", "tls/0.0.0.0:7448"]
-    published = [p.rsplit(":", 1)[1] for p in router["ports"]]
-    assert published == ["7448"], "the plain-TCP endpoint must stay inside the project's network"
-    assert all(svc["environment"]["TAT_CONNECT"].startswith("tcp/router:7447")
-               for name, svc in services.items() if "TAT_CONNECT" in svc.get("environment", {}))
+    assert args.listen == ["tls/0.0.0.0:7447"]
+    assert [p.split(":", 1)[1] for p in router["ports"]] == ["7448:7447"]
+    clients = {name: svc for name, svc in services.items() if "TAT_CONNECT" in svc.get("environment", {})}
+    assert set(clients) == {"replay", "learner", "evaluator", "actor"}
+    for name, svc in clients.items():
+        env = svc["environment"]
+        assert env["TAT_CONNECT"] == "tls/router:7447", name
+        ca = Path(env["TAT_TLS_CA"])
+        role_volume = next(v.split(":")[0] for v in svc["volumes"] if v.split(":")[1] == str(ca.parent))
+        assert role_volume.startswith("access-") and role_volume != "access", name
     init = build_parser({}).parse_args(services["access"]["command"])
-    assert [h for group in init.tls_host for h in group] == ["localhost", "127.0.0.1"]  # ROUTER_TLS_HOSTS unset
+    assert [h for group in init.tls_host for h in group] == ["router", "localhost", "127.0.0.1"]  # no ROUTER_TLS_HOSTS
+    roles = tmp_path / "roles"
+    subprocess.run([sys.executable, "-m", "tat.cli", "access", "init", str(tmp_path / "r"), "--actors", "2",
+                    "--role-dirs", str(roles), "--tls-host", "router"], check=True, capture_output=True, timeout=60)
+    for role in ("replay", "learner", "evaluator", "actor", "observer"):
+        assert (roles / role / "ca.pem").read_bytes() == AccessFiles(tmp_path / "r").ca.read_bytes(), role
+    assert pool_ids(roles / "actor") == ["actor-0", "actor-1"], "the CA beside the pool is no password"
     cmd = [sys.executable, "-m", "tat.cli", "access", "init", str(tmp_path / "a"), "--keep", "--tls-host"]
     subprocess.run([*cmd, "localhost,127.0.0.1,"], check=True, capture_output=True, timeout=60)
     files = AccessFiles(tmp_path / "a")

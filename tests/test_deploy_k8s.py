@@ -21,8 +21,9 @@ from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 
 K8S = DEPLOY / "k8s"
 CLUSTER_ONLY = ("TAT_CONNECT", "TAT_TLS_CA")
-"""Settings where Kubernetes differs from compose: a cluster's pods span its nodes, so they reach
-the router over TLS; compose's services share one host and speak TCP inside its network."""
+"""Settings where Kubernetes differs from compose: both speak TLS to the router, but a pod reads
+the address from the ConfigMap and the CA from the ConfigMap tat-ca, a compose service both
+from its environment and its role's volume."""
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +42,10 @@ def models() -> dict[tuple[str, str], type]:
     return {("apps/v1", "Deployment"): client.V1Deployment, ("apps/v1", "StatefulSet"): client.V1StatefulSet,
             ("v1", "Service"): client.V1Service, ("v1", "ConfigMap"): client.V1ConfigMap,
             ("v1", "PersistentVolumeClaim"): client.V1PersistentVolumeClaim, ("v1", "Namespace"): client.V1Namespace,
-            ("networking.k8s.io/v1", "NetworkPolicy"): client.V1NetworkPolicy}
+            ("networking.k8s.io/v1", "NetworkPolicy"): client.V1NetworkPolicy,
+            ("batch/v1", "Job"): client.V1Job, ("v1", "ServiceAccount"): client.V1ServiceAccount,
+            ("rbac.authorization.k8s.io/v1", "Role"): client.V1Role,
+            ("rbac.authorization.k8s.io/v1", "RoleBinding"): client.V1RoleBinding}
 
 
 @pytest.fixture(scope="module")
@@ -114,6 +118,7 @@ def test_every_container_has_resources_probes_and_its_command(manifests, stages)
         for c in pod.get("initContainers", []) + pod["containers"]:
             for kind in ("requests", "limits"):
                 assert {"cpu", "memory"} <= set(c["resources"][kind]), f"{name}/{c['name']}: {kind}"
+        for c in pod["containers"]:  # an init container has no probes: it runs to its end
             assert c.get("livenessProbe") and c.get("readinessProbe"), f"{name}/{c['name']}: probes"
             assert "command" not in c, "args only: the image's ENTRYPOINT is tat"
             assert c["args"][0] == SERVICES[name]
@@ -238,9 +243,11 @@ def test_every_workload_logs_in_with_its_role_and_only_the_runs_pods_reach_the_r
     for name, command in SERVICES.items():
         pod = pods(manifests)[name]
         (container,) = pod["containers"]
-        volume = next(v for v in pod["volumes"] if v["name"] == "access")["secret"]
+        access = "credential" if name == "actor" else "access"
+        volume = next(v for v in pod["volumes"] if v["name"] == access)
+        volume = volume.get("secret", volume)
         items = {i["key"]: i["path"] for i in volume.get("items", [])}
-        mount = next(m for m in container["volumeMounts"] if m["name"] == "access")
+        mount = next(m for m in container["volumeMounts"] if m["name"] == access)
         assert mount["readOnly"]
         if name == "router":
             assert volume["secretName"] == "tat-access"
@@ -249,8 +256,8 @@ def test_every_workload_logs_in_with_its_role_and_only_the_runs_pods_reach_the_r
             assert mount["mountPath"] == str(files.directory)
             assert items == {f.name: f.name for f in (files.acl, files.users, files.router_certificate,
                                                      files.router_key)}
-        elif name == "actor":  # every actor's password and nothing else (test_k8s_secret_files_...)
-            assert volume["secretName"] == "tat-actors" and "items" not in volume
+        elif name == "actor":  # its own password alone (test_an_actor_pod_takes_its_own_password_only)
+            assert "secret" not in volume and volume["emptyDir"]["medium"] == "Memory"
             pool = next(e["value"] for e in container["env"] if e["name"] == "TAT_CREDENTIALS_POOL")
             assert mount["mountPath"] == pool
         else:
@@ -338,3 +345,99 @@ def test_k8s_secret_files_hold_what_the_manifests_mount(manifests, tmp_path):
     more = render(5)
     assert set(more["tat-actors"]) == {f"actor-{i}.secret" for i in range(5)}
     assert all(more["tat-actors"][k] == v for k, v in secrets["tat-actors"].items()), "--keep kept them"
+
+
+def init_script(pod: dict) -> tuple[dict, str]:
+    (init,) = pod["initContainers"]
+    assert init["command"][:2] == ["sh", "-c"]
+    return init, init["command"][2]
+
+
+def test_an_actor_pod_takes_its_own_password_only(manifests, tmp_path):
+    """The pool of every actor's password (the Secret tat-actors) is mounted by the actor pod's
+    init container alone, which copies the pod's own password into memory, where the actor's
+    container finds it; a pod with no password in the pool says so and fails (the kubelet
+    retries it). The script is run here as written, on a pool folder of two passwords."""
+    pod = pods(manifests)["actor"]
+    init, script = init_script(pod)
+    (actor,) = pod["containers"]
+    volumes = {v["name"]: v for v in pod["volumes"]}
+    init_mounts = {m["name"]: m["mountPath"] for m in init["volumeMounts"]}
+    actor_mounts = {m["name"]: m["mountPath"] for m in actor["volumeMounts"]}
+    pool = next(n for n in init_mounts if volumes[n].get("secret", {}).get("secretName") == "tat-actors")
+    own = next(n for n in init_mounts if n != pool)
+    assert pool not in actor_mounts, "the actor's container never mounts the pool"
+    assert all(volumes.get(n, {}).get("secret", {}).get("secretName") != "tat-actors" for n in actor_mounts)
+    assert volumes[own]["emptyDir"]["medium"] == "Memory" and actor_mounts[own] == init_mounts[own]
+    env = {e["name"]: e for e in init["env"]}
+    assert env["TAT_ID"]["valueFrom"]["fieldRef"]["fieldPath"] == "metadata.name"
+    assert "$(" not in script, "Kubernetes would expand $(NAME) in a command"
+    folder, into = tmp_path / "pool", tmp_path / "own"
+    folder.mkdir()
+    into.mkdir()
+    for i in range(2):
+        (folder / f"actor-{i}.secret").write_text(f"actor-{i}:pw{i}\n")
+    local = script.replace(init_mounts[pool], str(folder)).replace(init_mounts[own], str(into))
+
+    def run(pod_name: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["sh", "-c", local], env={"TAT_ID": pod_name, "PATH": "/usr/bin:/bin"},
+                              capture_output=True, text=True, timeout=10)
+
+    taken = run("actor-1")
+    assert taken.returncode == 0, taken.stderr
+    assert [p.name for p in into.iterdir()] == ["actor-1.secret"]
+    assert (into / "actor-1.secret").read_text() == "actor-1:pw1\n"
+    beyond = run("actor-2")
+    assert beyond.returncode == 1 and "pod actor-2 has no password in the Secret tat-actors" in beyond.stderr
+
+
+def test_the_credentials_job_makes_what_the_pods_mount_and_may_touch_nothing_else(manifests):
+    """The Job `credentials` (`tat access cluster`) makes, in the cluster, the four objects the
+    workloads mount; its Role grants the few verbs it uses on those names alone; it is the one
+    pod with a service account token; the router certificate is for the router Service's
+    names; there are passwords for at least the actor StatefulSet's replicas."""
+    from tat.cluster_secrets import OBJECTS
+
+    job = manifests[("Job", "credentials")]["spec"]["template"]["spec"]
+    (container,) = job["containers"]
+    args = container["args"]
+    assert args[:2] == ["access", "cluster"]
+    hosts = args[args.index("--tls-host") + 1].split(",")
+    service = manifests[("Service", "router")]["metadata"]["name"]
+    namespace = "tat"
+    assert hosts == [service, f"{service}.{namespace}", f"{service}.{namespace}.svc",
+                     f"{service}.{namespace}.svc.cluster.local"]
+    assert int(args[args.index("--actors") + 1]) >= manifests[("StatefulSet", "actor")]["spec"]["replicas"]
+    assert job["automountServiceAccountToken"] is True and job["serviceAccountName"] == "credentials"
+    assert job["securityContext"]["runAsNonRoot"] is True
+    work = next(v for v in job["volumes"] if v["name"] == "work")
+    assert work["emptyDir"]["medium"] == "Memory"
+    tmpdir = next(e["value"] for e in container["env"] if e["name"] == "TMPDIR")
+    assert {"name": "work", "mountPath": tmpdir} in container["volumeMounts"]
+    for name, pod in pods(manifests).items():
+        assert pod["automountServiceAccountToken"] is False, name
+    assert manifests[("ServiceAccount", "credentials")]["automountServiceAccountToken"] is False
+    binding = manifests[("RoleBinding", "credentials")]
+    assert binding["roleRef"] == {"apiGroup": "rbac.authorization.k8s.io", "kind": "Role", "name": "credentials"}
+    assert binding["subjects"] == [{"kind": "ServiceAccount", "name": "credentials"}]
+    granted: dict[tuple[str, str], set[str]] = {}
+    for rule in manifests[("Role", "credentials")]["rules"]:
+        assert rule["apiGroups"] == [""]
+        for resource in rule["resources"]:
+            for name in rule.get("resourceNames", ["*"]):
+                granted.setdefault((resource, name), set()).update(rule["verbs"])
+    wanted = {(o.kind, o.name): {"get", "delete"} for o in OBJECTS}
+    assert {k: v for k, v in granted.items() if k[1] != "*"} == wanted
+    assert {k: v for k, v in granted.items() if k[1] == "*"} == {("secrets", "*"): {"create"},
+                                                                 ("configmaps", "*"): {"create"}}
+    mounted = {v["secret"]["secretName"] for p in pods(manifests).values() for v in p["volumes"] if "secret" in v}
+    mounted |= {v["configMap"]["name"] for p in pods(manifests).values() for v in p["volumes"] if "configMap" in v}
+    assert mounted - {"tat-settings"} == {o.name for o in OBJECTS}
+
+
+def test_the_makefile_and_the_job_put_the_same_files_into_tat_access():
+    from tat.cluster_secrets import ACCESS_KEYS
+
+    makefile = (DEPLOY.parent / "Makefile").read_text()
+    line = next(l for l in makefile.splitlines() if l.startswith("ACCESS_FILES :="))
+    assert tuple(line.split(":=", 1)[1].split()) == ACCESS_KEYS

@@ -1,9 +1,10 @@
 # Self-play actors (`tat actor`): a StatefulSet, so each pod has a stable name, actor-0 ..,
-# which is its actor id, whose own password (the Secret tat-actors: `make k8s-secrets
-# K8S_ACTORS=N`) lets it publish only its own episodes and hear only its own acks, and a spool
+# which is its actor id, whose own password (from the Secret tat-actors, made by the Job
+# credentials) lets it publish only its own episodes and hear only its own acks, and a spool
 # of its own that follows it across restarts and reschedules. Each pod starts its own
 # tat-server inside its container. `kubectl -n tat scale statefulset/actor --replicas=32` is
-# all scaling takes (up to K8S_ACTORS; a pod beyond says so and exits).
+# all scaling takes (up to the 64 passwords credentials.yaml makes; a pod beyond says so in
+# its init container's log and waits).
 apiVersion: v1
 kind: Service
 metadata:
@@ -47,6 +48,36 @@ spec:
         fsGroup: 10001  # makes the fresh spool volume writable by the non-root user
         seccompProfile:
           type: RuntimeDefault
+      # The pool of every actor's password is mounted here only: the init container copies the
+      # pod's own into memory, and the actor's container never sees its neighbours' passwords.
+      initContainers:
+        - name: credential
+          image: tat:0.1.0
+          command:
+            - sh
+            - -c
+            - |
+              own="/data/pool/$TAT_ID.secret"
+              if [ ! -f "$own" ]; then
+                echo "pod $TAT_ID has no password in the Secret tat-actors: scale down, or make more (deploy/README.md)" >&2
+                exit 1
+              fi
+              cp "$own" /data/credentials/ && echo "took the password of $TAT_ID"
+          env:
+            - name: TAT_ID
+              valueFrom: {fieldRef: {fieldPath: metadata.name}}
+          volumeMounts:
+            - name: pool
+              mountPath: /data/pool
+              readOnly: true
+            - name: credential
+              mountPath: /data/credentials
+          resources:
+            requests: {cpu: 10m, memory: 16Mi}
+            limits: {cpu: 100m, memory: 64Mi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: ["ALL"]}
       containers:
         - name: actor
           image: tat:0.1.0
@@ -54,7 +85,7 @@ spec:
           env:
             - name: TAT_ID  # actor-<ordinal>: the name of its password in the pool
               valueFrom: {fieldRef: {fieldPath: metadata.name}}
-            - name: TAT_CREDENTIALS_POOL  # every actor's password (the Secret tat-actors); it uses its own
+            - name: TAT_CREDENTIALS_POOL  # its own password alone, put there by the init container
               value: /data/credentials
             - name: TAT_CONNECT
               valueFrom: {configMapKeyRef: {name: tat-settings, key: TAT_CONNECT}}
@@ -97,7 +128,7 @@ spec:
             - name: ca
               mountPath: /data/ca
               readOnly: true
-            - name: access
+            - name: credential
               mountPath: /data/credentials
               readOnly: true
             - name: spool
@@ -128,10 +159,14 @@ spec:
         - name: ca
           configMap:
             name: tat-ca
-        # The actors' passwords only (deploy/README.md, "Access control"), none of tat-access.
-        - name: access
+        # The actors' passwords only (deploy/README.md, "Access control"), none of tat-access:
+        # mounted by the init container alone.
+        - name: pool
           secret:
             secretName: tat-actors
+        # The pod's own password, in memory.
+        - name: credential
+          emptyDir: {medium: Memory, sizeLimit: 1Mi}
         # Only the public key of the Secret tat-weights: weights it does not verify are refused.
         - name: weights-key
           secret:

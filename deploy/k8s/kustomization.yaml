@@ -19,6 +19,7 @@ labels:
 resources:
   - namespace.yaml
   - configmap.yaml
+  - credentials.yaml
   - router.yaml
   - replay.yaml
   - learner.yaml
