@@ -180,7 +180,8 @@ def sweep(cfg: SearchBenchConfig, inferences: dict) -> list[dict]:
 
 
 ABLATION: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("TatClient adapter (full decode of every reply), calls one by one", dict(link=False, pipeline=False, batch_server=False)),
+    ("TatClient adapter (full decode of every reply), calls one by one",
+     dict(link=False, pipeline=False, batch_server=False)),
     ("TatLink raw replies, calls one by one", dict(link=True, pipeline=False, batch_server=False)),
     ("TatLink, pipelined across the games", dict(link=True, pipeline=True, batch_server=False)),
     ("TatLink, pipelined, server SCHED_BATCH (the default)", dict(link=True, pipeline=True, batch_server=True)),

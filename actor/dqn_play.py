@@ -12,12 +12,11 @@ from typing import Any
 
 import numpy as np
 
+from tat.actor.episodes import state_arrays
 from tat.bus.schemas import Episode
 from tat.sim.client import TatClient, step_all
 from tat.sim.observation import to_batch
 from tat.sim.protocol import INPUT_RESET
-
-from tat.actor.episodes import state_arrays
 
 
 def epsilon(episode: int, start: float = 2.0, slope: float = 0.0005, low: float = 0.05, high: float = 1.0) -> float:

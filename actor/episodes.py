@@ -7,9 +7,8 @@ from typing import Any, Protocol, cast
 
 import numpy as np
 
-from tat.bus.schemas import Episode
-
 from tat.actor.game import Trajectory
+from tat.bus.schemas import Episode
 
 
 class Observed(Protocol):

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tat.sim.protocol import SEED_LIMIT, move_seed
 from tat.actor.config import SearchConfig
-from tat.actor.simulator import RESET, Environment, Outcome, SeededEnvironment
 from tat.actor.leaf import Request
 from tat.actor.mcts import Need, Search, drive
+from tat.actor.simulator import RESET, Environment, Outcome, SeededEnvironment
+from tat.sim.protocol import SEED_LIMIT, move_seed
 
 _RESET_CALL = bytes((RESET,))
 

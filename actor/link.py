@@ -27,13 +27,22 @@ from typing import Any
 
 import numpy as np
 
-from tat.sim.observation import encode_raw, to_tensor
-from tat.sim.protocol import (FLAG_REJECTED, FLAG_TERMINAL, FLAG_TRUNCATED, INPUT_TERMINATE,
-                              MAX_MESSAGE_LEN, N_ACTIONS, Observation,
-                              decode_first_output, decode_observation, first_output_length,
-                              message_length, seed_input)
-
 from tat.actor.simulator import ACTION_CALLS, RESET, RESTORE, ROLLOUT_CALLS, SAVE, ActionRejected, Call, replies_of
+from tat.sim.observation import encode_raw, to_tensor
+from tat.sim.protocol import (
+    FLAG_REJECTED,
+    FLAG_TERMINAL,
+    FLAG_TRUNCATED,
+    INPUT_TERMINATE,
+    MAX_MESSAGE_LEN,
+    N_ACTIONS,
+    Observation,
+    decode_first_output,
+    decode_observation,
+    first_output_length,
+    message_length,
+    seed_input,
+)
 
 BUFFER_SIZE = 1 << 16
 _REWARD = struct.Struct(">f")

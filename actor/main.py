@@ -24,9 +24,9 @@ from tat.bus.options import add_options, values
 from tat.bus.session import add_session_args, config_from_args, name_type, open_session
 from tat.bus.signing import SigningError
 
-OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "root_selection", "fast_fraction", "fast_nodes",
-           "forced_playouts", "gumbel_q_floor", "graph_search", "reanalyse", "sim", "spool_dir", "weights_key", "dt", "max_time",
-           "seed", "heartbeat_s", "retry_after_s", "tf_threads", "inference")
+OPTIONS = ("agent", "games", "nodes", "rollout_weight", "rollout_policy", "root_selection", "fast_fraction",
+           "fast_nodes", "forced_playouts", "gumbel_q_floor", "graph_search", "reanalyse", "sim", "spool_dir",
+           "weights_key", "dt", "max_time", "seed", "heartbeat_s", "retry_after_s", "tf_threads", "inference")
 """The ActorConfig fields that are `tat actor`'s options (`tat.bus.options`); --id is its own."""
 RESTART_ENV = "TAT_RESTART"
 """How many times the supervisor has restarted this process: tat.supervise.RESTART_ENV, which

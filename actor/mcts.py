@@ -30,12 +30,21 @@ import numpy as np
 
 from tat.actor.config import SearchConfig
 from tat.actor.gumbel import GumbelConfig, GumbelRoot
-from tat.sim.protocol import seed_input
-from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
 from tat.actor.leaf import Request
 from tat.actor.redundancy import ChanceRef, RedundancyIndex
-from tat.actor.tree import (DecisionNode, Key, add_dirichlet_noise, backup, choose_action, forced_action,
-                            pruned_policy, uct_action, visit_policy)
+from tat.actor.simulator import ACTION_CALLS, RESTORE, ROLLOUT_CALLS, SAVE, Call, Environment, Outcome, run_call
+from tat.actor.tree import (
+    DecisionNode,
+    Key,
+    add_dirichlet_noise,
+    backup,
+    choose_action,
+    forced_action,
+    pruned_policy,
+    uct_action,
+    visit_policy,
+)
+from tat.sim.protocol import seed_input
 
 Need = Call | Request | None
 """What a search or a game waits for: an environment call, an evaluation, or nothing."""

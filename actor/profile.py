@@ -41,10 +41,10 @@ import numpy as np
 from tat.actor import mcts
 from tat.actor.bench import Actor, SearchBenchConfig, pin_one_core
 from tat.actor.config import ActorConfig
-from tat.actor.profile_markdown import markdown
 from tat.actor.leaf import Evaluator
-from tat.actor.simulator import CONTROL_MASK, ROLLOUT, Call, Outcome, PipelinedEnvironment
+from tat.actor.profile_markdown import markdown
 from tat.actor.selfplay import run_pipelined
+from tat.actor.simulator import CONTROL_MASK, ROLLOUT, Call, Outcome, PipelinedEnvironment
 
 
 @dataclass(frozen=True)

@@ -13,14 +13,16 @@ def markdown(r: dict) -> str:
     names = list(r["variants"])
     first, last = names[0], names[-1]
     command = (f"python -m tat.actor.profile --core {cfg['core']} --moves {cfg['moves']} --repeats {cfg['repeats']} "
-               f"--episode-repeats {cfg['episode_repeats']}" + (f" --before {cfg['before'][:12]}" if cfg["before"] else ""))
+               f"--episode-repeats {cfg['episode_repeats']}"
+               + (f" --before {cfg['before'][:12]}" if cfg["before"] else ""))
     lines = [
         TITLE, "",
         f"Measured on {r.get('measured', 'an unrecorded date')}, {r.get('machine', 'an unrecorded machine')}.", "",
         f"Command: `taskset -c {cfg['core']} nice -n 5 {command}`. The actor's defaults (`ActorConfig()`): "
         f"{'EXPIRE' if s['redundancy'] else 'EXPI'}, K = {r['games']} games, M = {s['nodes_per_move']}, "
         f"the {s['root_selection']} root, rollouts at weight {s['rollout_weight']:g}; ResNet-20 with random "
-        "weights of a trained network's scale (`tat.net.engine_bench.random_network`: normalised batch norms, random heads), "
+        "weights of a trained network's scale (`tat.net.engine_bench.random_network`: normalised batch norms, "
+        "random heads), "
         "from the start of real episodes. One process and its tat-server on one core; a core-second is "
         "the actor's CPU time plus its server's. The variants run the same seeds, alternated "
         f"({cfg['repeats']} runs each of the first {cfg['moves']} moves of every game, "

@@ -138,7 +138,8 @@ class ReanalyseJobs:
         return None
 
 
-def reanalysed_message(actor: str, weights_version: int, results: list[tuple[Position, np.ndarray, float]]) -> Reanalysed:
+def reanalysed_message(actor: str, weights_version: int,
+                       results: list[tuple[Position, np.ndarray, float]]) -> Reanalysed:
     return Reanalysed(actor, int(weights_version), tuple(p.episode_id for p, _, _ in results),
                       np.array([p.move for p, _, _ in results], np.int32),
                       np.stack([policy for _, policy, _ in results]).astype(np.float32),

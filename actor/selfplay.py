@@ -25,10 +25,10 @@ from typing import cast
 import numpy as np
 
 from tat.actor.config import SearchConfig
-from tat.actor.simulator import Call, Environment, Outcome, PipelinedEnvironment, run_call
-from tat.actor.leaf import Evaluator, Request, stack_requests
 from tat.actor.game import Game, Sample, Trajectory
+from tat.actor.leaf import Evaluator, Request, stack_requests
 from tat.actor.reanalyse import Position, Reanalysis
+from tat.actor.simulator import Call, Environment, Outcome, PipelinedEnvironment, run_call
 
 __all__ = ["BatchStats", "BatchedSearch", "Game", "Sample", "SearchCounts", "Trajectory",
            "run_pipelined", "run_sequential"]

@@ -20,9 +20,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tat.actor.config import ActorConfig
+from tat.actor.dqn_play import play_dqn
 from tat.actor.episodes import to_episode
 from tat.actor.leaf import NetworkEvaluator
-from tat.actor.dqn_play import play_dqn
 from tat.actor.link import TatLink, serve_in_batches
 from tat.actor.reanalyse import Position, PositionFeed, ReanalyseJobs, reanalysed_message
 from tat.actor.selfplay import BatchedSearch, SearchCounts

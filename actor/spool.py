@@ -33,8 +33,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tat.bus.lifecycle import TMP_PREFIX, write_atomically
-from tat.bus.session import Keys, payload_of, reliable_publisher
 from tat.bus.schemas import Ack, Episode, SchemaError, decode, encode
+from tat.bus.session import Keys, payload_of, reliable_publisher
 from tat.bus.wire import EPISODE_ID, NAME
 
 if TYPE_CHECKING:

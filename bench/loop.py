@@ -34,12 +34,12 @@ from typing import Any
 import numpy as np
 
 from tat.actor.config import ActorConfig
-from tat.machine import machine_description
 from tat.bench.watch import Arrivals, Heartbeats, cpu_jiffies, log_times, others_cores, wait_quiet
 from tat.bus.options import default_of
 from tat.bus.schemas import Episode, decode
 from tat.bus.session import BusError, Keys, make_config, query
 from tat.learner.config import LearnerConfig
+from tat.machine import machine_description
 from tat.supervise import Supervisor, free_port, port_open
 from tat.supervise import wait_for as poll
 
@@ -126,8 +126,8 @@ class Bench:
     def start_learner(self, episodes_per_update: int) -> Any:
         child = self.sup.start(f"learner-{episodes_per_update}", "learner", "--agent", self.cfg.agent,
                                "--network", "default", "--seed",
-                               str(self.cfg.seed), "--schedule", "thesis", "--episodes-per-update", str(episodes_per_update),
-                               "--dashboard", "off", *self.bus)
+                               str(self.cfg.seed), "--schedule", "thesis", "--episodes-per-update",
+                               str(episodes_per_update), "--dashboard", "off", *self.bus)
 
         def ready() -> bool:
             try:
@@ -315,7 +315,8 @@ def _learner_table(r: dict) -> list[str]:
             "losses, backward, Adam) on the default network, random valid positions, TensorFlow on every core; "
             "median of about one-second chunks.", "",
             "| batch | samples/s | gradient steps/s |", "|---:|---:|---:|"]
-    rows += [f"| {b} | **{x['samples_per_s']:,.0f}** | {x['steps_per_s']:.1f} |" for b, x in sorted(r["learner"].items())]
+    rows += [f"| {b} | **{x['samples_per_s']:,.0f}** | {x['steps_per_s']:.1f} |"
+             for b, x in sorted(r["learner"].items())]
     return rows + [""]
 
 
@@ -340,7 +341,8 @@ def _bus_lines(r: dict, cfg: LoopBenchConfig) -> list[str]:
 
 
 def _capacity_table(r: dict, cfg: LoopBenchConfig) -> list[str]:
-    single = {row["nodes"]: row["positions_per_s"] for row in r["rows"] if row["actors"] == 1 and row["tf_threads"] == 1}
+    single = {row["nodes"]: row["positions_per_s"] for row in r["rows"]
+              if row["actors"] == 1 and row["tf_threads"] == 1}
     batches = sorted(r["learner"])
     ratio = default_of(LearnerConfig, "replay_ratio")
     rows = ["### How many actors one learner serves", "",

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from tat.actor.bench import SearchBenchConfig
 from tat.bench.capacity import TITLE as CAPACITY_TITLE
-from tat.bench.capacity import CapacityConfig, capacity_markdown as capacity_section
+from tat.bench.capacity import CapacityConfig
+from tat.bench.capacity import capacity_markdown as capacity_section
 from tat.bench.loop import loop_markdown as section
 from tat.machine import machine_description
 
@@ -154,7 +155,8 @@ def simulator_markdown(config: BenchConfig) -> str:
     return "\n".join(rows)
 
 
-SEARCH_TITLE = "## Self-play search (issue: policy/value network and expecti-max MCTS, batched across many games per actor)"
+SEARCH_TITLE = ("## Self-play search (issue: policy/value network and expecti-max MCTS, batched across many games "
+                "per actor)")
 
 
 def search_markdown(config: BenchConfig) -> str:

@@ -25,8 +25,6 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from tat.sim.observation import encode_states
-from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES, SEED_LIMIT
 from tat.bus.wire import (
     EPISODE_ID,
     MAX_PAYLOAD,
@@ -39,6 +37,8 @@ from tat.bus.wire import (
     read_array,
     unpack,
 )
+from tat.sim.observation import encode_states
+from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES, SEED_LIMIT
 
 U8, F32, BOOL = "|u1", "<f4", "|b1"
 AGENTS = ("expi", "expire", "dqn")
@@ -520,7 +520,8 @@ class Weights(Message):
                       f.float("train_time", 0.0), f.str("learner", NAME), f.int("boot", 0, MAX_VERSION),
                       _read_signature(f) if f.has("signature") else None)  # added later: optional
         if f.str("checksum", CHECKSUM) != weights.checksum():
-            raise f.fail("checksum", "checksum", "the fields do not match the checksum (corrupted in transit or on disk)")
+            raise f.fail("checksum", "checksum",
+                         "the fields do not match the checksum (corrupted in transit or on disk)")
         return weights
 
 

@@ -213,7 +213,8 @@ def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "clien
                    help="log in to a router that has access control with this `user:password` file "
                         "(written by `tat access init`)")
     g.add_argument("--tls-ca", type=Path, default=None, metavar="FILE",
-                   help="the CA certificate that signed the router's, for tls/ endpoints (`tat access init --tls-host`)")
+                   help="the CA certificate that signed the router's, for tls/ endpoints "
+                        "(`tat access init --tls-host`)")
     g.add_argument("--alive-file", type=Path, default=None, metavar="PATH",
                    help="touch this file every few seconds while the service works (container health checks)")
 

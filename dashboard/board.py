@@ -24,11 +24,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tat.bus.schemas import Episode
+from tat.bus.schemas import MAX_VERSION, Episode
+from tat.dashboard.series import finite
 from tat.sim.board import board_lines, buildings
 from tat.sim.protocol import FIELD_BUILDING, Action, Building
-from tat.bus.schemas import MAX_VERSION
-from tat.dashboard.series import finite
 
 if TYPE_CHECKING:
     from tat.replay.client import ReplayClient

@@ -252,7 +252,8 @@ def actor_row(actor_id: str, seen: Seen, newest_version: int, now: float) -> dic
             "weights_lag": None if lag is None else int(lag), "last_return": finite(v.get("actor/last_return"), 4),
             "spooled": num("actor/spooled"), "weights_refused": num("actor/weights_refused"),
             "weights_invalid": num("actor/weights_invalid"),
-            "memory_mb": finite(v.get("process/rss_mb"), 4), "disk_mb": finite(v.get("process/disk_mb"), 4), "uptime_s": finite(v.get("actor/uptime_s"), 4),
+            "memory_mb": finite(v.get("process/rss_mb"), 4), "disk_mb": finite(v.get("process/disk_mb"), 4),
+            "uptime_s": finite(v.get("actor/uptime_s"), 4),
             "last_seen_s": finite(age, 3), "stale": age >= STALE_S}
 
 
@@ -274,7 +275,8 @@ def eval_health(latest: EvalPoint | None, best: EvalPoint | None, newest_version
             out.append((1, f"no evaluation yet, the learner is at v{newest_version}: is the evaluator running?"))
         return out
     if newest_version - latest.version > behind:
-        out.append((1, f"evaluator behind or silent: newest evaluation v{latest.version}, learner at v{newest_version}"))
+        out.append((1, f"evaluator behind or silent: newest evaluation v{latest.version}, "
+                       f"learner at v{newest_version}"))
     if all(latest.mean_return < value for _, value in BASELINES):
         out.append((1, f"latest evaluation (v{latest.version}) {latest.mean_return:.1f} s is below the "
                        + " and the ".join(f"{name} ({value:g} s)" for name, value in BASELINES) + " baselines"))
@@ -355,7 +357,8 @@ def health(now: float, learner: dict, actors: dict, replay: dict, started: float
                        "actors keep their episodes and will pause when their spools fill"))
     rejected = replay["latest"].get("rejected")
     if rejected:
-        out.append((1, f"{rejected:.0f} episodes rejected: " + ", ".join(f"{k} {v}" for k, v in replay["rejected"].items())))
+        out.append((1, f"{rejected:.0f} episodes rejected: "
+                       + ", ".join(f"{k} {v}" for k, v in replay["rejected"].items())))
     out.sort(key=lambda item: -item[0])
     levels = ("ok", "warn", "bad")
     return [{"level": levels[lvl], "text": text} for lvl, text in out] or [{"level": "ok", "text": "healthy"}]

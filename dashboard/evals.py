@@ -21,8 +21,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tat.bus.session import payload_of
 from tat.bus.schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
+from tat.bus.session import payload_of
 from tat.bus.stats import ci95
 from tat.dashboard.series import finite
 
@@ -259,7 +259,8 @@ def half_width(std: float | None, n: int) -> float | None:
 
 def _point_json(p: EvalPoint) -> dict:
     return {"version": p.version, "train_hours": finite(p.train_time / 3600.0), "mean_return": finite(p.mean_return),
-            "episodes": p.episodes, "wall_time_s": finite(p.wall_time), "half_width": half_width(p.std_return, p.episodes)}
+            "episodes": p.episodes, "wall_time_s": finite(p.wall_time),
+            "half_width": half_width(p.std_return, p.episodes)}
 
 
 def _selfplay_json(p: SelfPlayPoint) -> dict:

@@ -38,8 +38,14 @@ from tat.bus.wire import EPISODE_ID
 from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
 from tat.dashboard.data import Collector, DashboardData
 from tat.dashboard.evals import HISTORY_FILE, EvalBoard
-from tat.dashboard.limits import (MAX_PER_CLIENT, REQUEST_DEADLINE_S, ClientSlots, RequestReader, allowed_hosts,
-                                  host_refusal)
+from tat.dashboard.limits import (
+    MAX_PER_CLIENT,
+    REQUEST_DEADLINE_S,
+    ClientSlots,
+    RequestReader,
+    allowed_hosts,
+    host_refusal,
+)
 from tat.dashboard.prometheus import CONTENT_TYPE, exposition
 from tat.dashboard.series import CAPACITY
 from tat.replay.client import ReplayClient

@@ -104,7 +104,8 @@ def format_summary(label: str, s: Summary) -> str:
             return "not reached"
         return f"first at {first:.0f} min" + ("" if held is None else f", held from {held:.0f} min")
     marks = ", ".join(f">= {k} s: {when(k)}" for k in s.first_at)
-    low = "" if s.lowest_after_first_37 is None else f"; lowest after the first >= 37 s: {s.lowest_after_first_37:.1f} s"
+    low = "" if s.lowest_after_first_37 is None else (
+        f"; lowest after the first >= 37 s: {s.lowest_after_first_37:.1f} s")
     return (f"{label}: {s.versions} versions over {s.minutes:.0f} training minutes; best {s.best_return:.1f} s "
             f"(v{s.best_version} at {s.best_minutes:.0f} min); mean of the last three {s.last3_return:.1f} s, "
             f"of the second half's {s.second_half_versions} {s.second_half_return:.1f} s\n"
@@ -147,7 +148,8 @@ def format_runs(label: str, r: RunsSummary) -> str:
         return " / ".join("never" if v is None else f"{v:.1f}" for v in values)
 
     iqm = "" if r.second_half.iqm_low is None else (
-        f"; IQM {r.second_half.iqm:.1f} s [{r.second_half.iqm_low:.1f}, {r.second_half.iqm_high:.1f}] (bootstrap over runs)")
+        f"; IQM {r.second_half.iqm:.1f} s [{r.second_half.iqm_low:.1f}, {r.second_half.iqm_high:.1f}] "
+        "(bootstrap over runs)")
     return (f"{label}, across {r.runs} runs: second half's mean {r.second_half.text()}{iqm}\n"
             f"{' ' * len(label)}  mean of the last three {r.last3.text()}; best {r.best.text()} (each run's "
             f"highest evaluation: biased up)\n"

@@ -55,7 +55,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the evaluator's store, whose weights/ holds the kept versions (default <dir>/eval: the "
                         "run's; given, it wins over --run and --dir)")
     p.add_argument("--version", type=version_arg, default="best", help="best, or a kept version number (default best)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write model.keras and saved_model/ to")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder to write model.keras and saved_model/ to")
     p.set_defaults(func=run)
 
 

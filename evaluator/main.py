@@ -24,8 +24,8 @@ from tat.bus.options import add_options, values
 from tat.bus.runfiles import add_run_args, missing_store, run_files
 from tat.bus.session import DEFAULT_RUN, add_session_args, config_from_args, open_session
 from tat.bus.signing import SigningError
-from tat.evaluator.config import EvalConfig
 from tat.dashboard.evals import ci95
+from tat.evaluator.config import EvalConfig
 from tat.evaluator.curve import format_runs, format_summary, selfplay_returns, summarise, summarise_runs
 from tat.evaluator.curve import plot as draw
 from tat.evaluator.kept import find_weights, network_of
@@ -149,7 +149,8 @@ def report(stores: list[Path], run: str, plot: Path | None = None, as_json: bool
             raise SystemExit("tat eval --report --selfplay: no store has a replay beside it (<store>/../replay)")
     try:
         if as_json:
-            doc: dict[str, Any] = {"run": run, "stores": [{"label": label, "run": rs[0].run, "summary": summarise(rs).to_dict(),
+            doc: dict[str, Any] = {"run": run, "stores": [{"label": label, "run": rs[0].run,
+                                           "summary": summarise(rs).to_dict(),
                                            "records": [dataclasses.asdict(r) for r in rs],
                                            **({"selfplay": [dataclasses.asdict(g) for g in games[label].values()]}
                                               if label in games else {})}

@@ -74,7 +74,8 @@ class ResultStore:
                             f"VALUES ({', '.join('?' * len(COLUMNS))})", astuple(record))
 
     def has(self, run: str, version: int) -> bool:
-        return self.db.execute("SELECT 1 FROM evals WHERE run = ? AND version = ?", (run, version)).fetchone() is not None
+        return self.db.execute("SELECT 1 FROM evals WHERE run = ? AND version = ?",
+                               (run, version)).fetchone() is not None
 
     def records(self, run: str | None = None) -> list[EvalRecord]:
         """Every stored evaluation (of `run`, if given), by run and version."""
@@ -98,9 +99,10 @@ def _hms(seconds: float) -> str:
 def format_table(records: list[EvalRecord], selfplay: dict | None = None) -> str:
     """The records as an aligned text table, one line per version; with `selfplay` (version ->
     `tat.evaluator.curve.SelfPlay`), the mean return and count of that version's self-play games."""
-    head: tuple[str, ...] = ("run", "version", "train time", "mean return", "std", "min", "max", "episodes", "eval s", "evaluated (UTC)")
-    rows: list[tuple[str, ...]] = [(r.run, str(r.version), _hms(r.train_time), f"{r.mean_return:.2f}", f"{r.std_return:.2f}",
-             f"{r.min_return:.2f}", f"{r.max_return:.2f}", str(r.episodes), f"{r.wall_time:.1f}",
+    head: tuple[str, ...] = ("run", "version", "train time", "mean return", "std", "min", "max", "episodes", "eval s",
+                             "evaluated (UTC)")
+    rows: list[tuple[str, ...]] = [(r.run, str(r.version), _hms(r.train_time), f"{r.mean_return:.2f}",
+             f"{r.std_return:.2f}", f"{r.min_return:.2f}", f"{r.max_return:.2f}", str(r.episodes), f"{r.wall_time:.1f}",
              time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(r.evaluated))) for r in records]
     if selfplay is not None:
         head = (*head, "self-play (games)")
@@ -110,6 +112,7 @@ def format_table(records: list[EvalRecord], selfplay: dict | None = None) -> str
     left = {0, 9}  # text columns; numbers align right
 
     def line(cells: tuple[str, ...]) -> str:
-        return "  ".join(c.ljust(w) if i in left else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+        return "  ".join(c.ljust(w) if i in left else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
 
     return "\n".join([line(head), line(tuple("-" * w for w in widths)), *map(line, rows)])

@@ -22,16 +22,15 @@ from typing import cast
 import numpy as np
 
 from tat.actor.config import SearchConfig
+from tat.actor.game import Trajectory
 from tat.actor.leaf import NetworkEvaluator
 from tat.actor.link import TatLink
-from tat.actor.game import Trajectory
 from tat.actor.selfplay import BatchedSearch
 from tat.bus.stats import ci95
 from tat.evaluator.service import play_greedy
 from tat.net.network import Inference
 from tat.sim.launcher import ServerConfig, TatServer
 from tat.sim.protocol import SEED_LIMIT
-
 
 NETWORK_ALONE, WITH_SEARCH = "network alone", "with search"
 """The two parts of `same_seeds`, as its progress names them."""

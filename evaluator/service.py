@@ -21,19 +21,19 @@ from collections.abc import Sequence
 import numpy as np
 import zenoh
 
+from tat.bus.lifecycle import AliveFile, process_values
+from tat.bus.schemas import EvalResult, Metrics, Weights, encode
 from tat.bus.session import Keys, put_lossy, put_reliable
 from tat.bus.signing import load_verifier
-from tat.net.network import Inference, WeightsMismatch
-from tat.bus.schemas import EvalResult, Metrics, Weights, encode
-from tat.sim.client import TatClient, step_all
-from tat.sim.observation import to_batch
-from tat.sim.protocol import INPUT_RESET, move_seed, seed_input
-from tat.sim.launcher import ServerConfig, TatServer
-from tat.net.weights import Networks, WeightsFeed
 from tat.evaluator.config import EvalConfig
 from tat.evaluator.kept import KeptWeights
 from tat.evaluator.results import EvalRecord, ResultStore
-from tat.bus.lifecycle import AliveFile, process_values
+from tat.net.network import Inference, WeightsMismatch
+from tat.net.weights import Networks, WeightsFeed
+from tat.sim.client import TatClient, step_all
+from tat.sim.launcher import ServerConfig, TatServer
+from tat.sim.observation import to_batch
+from tat.sim.protocol import INPUT_RESET, move_seed, seed_input
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +68,8 @@ def play_greedy(inference: Inference, address: tuple[str, int], episodes: int,
         while active:
             valid = np.stack([state[i].valid for i in active])
             actions = greedy_actions(inference, to_batch([state[i] for i in active]), valid)
-            calls = [seed_input(move_seed(seeds[i], int(moves_of[i]))) + bytes((int(a),)) for i, a in zip(active, actions)] \
-                if seeds else actions
+            calls = [seed_input(move_seed(seeds[i], int(moves_of[i]))) + bytes((int(a),))
+                     for i, a in zip(active, actions)] if seeds else actions
             replies = step_all([clients[i] for i in active], calls)
             moves_of[active] += 1
             for i, a, o in zip(active, actions, replies):
@@ -123,7 +123,8 @@ class EvalService:
         server = TatServer(ServerConfig.for_clients(c.episodes, dt=c.dt, seed=c.seed, max_time=c.max_time)).start()
         self.children = () if server.pid is None else (server.pid,)
         try:
-            log.info("evaluator %s on %s/: %d episodes per version, every %d", c.id, self.keys.root, c.episodes, c.every)
+            log.info("evaluator %s on %s/: %d episodes per version, every %d", c.id, self.keys.root, c.episodes,
+                     c.every)
             self.feed.ask_latest()
             waited = None
             while not stop.is_set():

@@ -24,8 +24,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from tat.bus.schemas import MAX_FIELD_BYTE
 from tat.bus.options import add_options, values
+from tat.bus.schemas import MAX_FIELD_BYTE
 from tat.learner.config import LearnerConfig, network_config
 from tat.learner.device import Device, DeviceError, choose, decide
 from tat.replay.messages import Positions

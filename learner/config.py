@@ -4,8 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from tat.bus.schemas import AGENTS, MAX_MOVES
 from tat.bus.options import option
+from tat.bus.schemas import AGENTS, MAX_MOVES
 from tat.bus.session import check_name
 from tat.learner.device import ACCELERATORS, SWITCHES, check_settings
 from tat.net.architecture import PRESETS, NetworkConfig, preset

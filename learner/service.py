@@ -47,8 +47,15 @@ from tat.learner.config import LearnerConfig
 from tat.learner.device import Device, choose
 from tat.learner.schedule import EpisodeFeed, Item, Progress, Schedule, Trained, make_schedule
 from tat.learner.summary import BY_TRAINING_TIME, ScalarWriter, TrainingTimeCurves
-from tat.learner.training import (LossTotals, PolicyValueTrainer, QTrainer, ValueBootstrap, WeightAverage,
-                                  loss_scaled, make_optimizer)
+from tat.learner.training import (
+    LossTotals,
+    PolicyValueTrainer,
+    QTrainer,
+    ValueBootstrap,
+    WeightAverage,
+    loss_scaled,
+    make_optimizer,
+)
 from tat.net.network import build_model, get_weights, model_fingerprint
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.messages import Positions, Transitions

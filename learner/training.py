@@ -30,8 +30,8 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from tat.net.network import Inference, NetworkConfig
 from tat.bus.schemas import features
+from tat.net.network import Inference, NetworkConfig
 from tat.replay.messages import Positions, Transitions
 
 MASKED = -1e9
@@ -57,7 +57,8 @@ def value_loss(value: tf.Tensor, target: tf.Tensor) -> tf.Tensor:
     return tf.reduce_mean(tf.square(value - target))
 
 
-def make_optimizer(learning_rate: float = 1e-3, beta_1: float = 0.9, beta_2: float = 0.999) -> keras.optimizers.Optimizer:
+def make_optimizer(learning_rate: float = 1e-3, beta_1: float = 0.9,
+                   beta_2: float = 0.999) -> keras.optimizers.Optimizer:
     return keras.optimizers.Adam(learning_rate=learning_rate, beta_1=beta_1, beta_2=beta_2)
 
 
@@ -213,7 +214,8 @@ class ValueBootstrap:
         known = b.known
         if known.any():
             rows = b.take(np.flatnonzero(known))
-            _, later = self.inference(rows.features(), np.ones((len(rows.rewards), self.inference.config.actions), bool))
+            _, later = self.inference(rows.features(),
+                                      np.ones((len(rows.rewards), self.inference.config.actions), bool))
             values[known] = rows.rewards + np.maximum(later, 0.0)
             self.shift += float(np.sum(values[known].astype(np.float64) - p.values[known]))
         self.rows += len(values)

@@ -27,9 +27,9 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import keras
 import numpy as np
 import tensorflow as tf
-import keras
 
 from tat.net.architecture import ENGINES, NetworkConfig
 from tat.net.network import DEFAULT_BUCKETS, BucketedEngine, Inference

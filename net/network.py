@@ -40,13 +40,12 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import keras
 import numpy as np
 import tensorflow as tf
-import keras
 from keras import layers
 
 from tat.net.architecture import HEADS, PRESETS, NetworkConfig, preset  # noqa: F401 (re-exported)
-
 
 # === The model ======================================================================
 

@@ -16,8 +16,8 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from tat.bus.session import BusError, Keys, payload_of, query
 from tat.bus.schemas import SchemaError, Weights, decode
+from tat.bus.session import BusError, Keys, payload_of, query
 from tat.net.architecture import ENGINES
 
 if TYPE_CHECKING:

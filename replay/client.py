@@ -10,11 +10,19 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from tat.bus.session import QUERY_TIMEOUT, BusError, Keys, query
 from tat.bus.schemas import Message, decode, encode
+from tat.bus.session import QUERY_TIMEOUT, BusError, Keys, query
 from tat.bus.wire import MAX_PAYLOAD
-from tat.replay.messages import (EpisodeBatch, EpisodesRequest, Positions, Returns, ReturnsRequest, SampleRequest,
-                                 Transitions, TransitionsRequest)
+from tat.replay.messages import (
+    EpisodeBatch,
+    EpisodesRequest,
+    Positions,
+    Returns,
+    ReturnsRequest,
+    SampleRequest,
+    Transitions,
+    TransitionsRequest,
+)
 
 if TYPE_CHECKING:
     import zenoh

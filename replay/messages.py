@@ -37,8 +37,8 @@ from tat.bus.schemas import (
     read_states,
     state_fields,
 )
-from tat.sim.protocol import N_ACTIONS
 from tat.bus.wire import MAX_PAYLOAD, Fields, Limits, pack, pack_array
+from tat.sim.protocol import N_ACTIONS
 
 I64, F64 = "<i8", "<f8"
 MAX_BATCH = 1 << 16
@@ -215,7 +215,8 @@ class Positions(Message):
         """The positions at `rows` (a shuffle, a batch)."""
         return replace(self, maps=self.maps[rows], gold=self.gold[rows], target=self.target[rows],
                        valid=self.valid[rows], policies=self.policies[rows], values=self.values[rows],
-                       actions=self.actions[rows], root_values=None if self.root_values is None else self.root_values[rows],
+                       actions=self.actions[rows],
+                       root_values=None if self.root_values is None else self.root_values[rows],
                        bootstrap=None if self.bootstrap is None else self.bootstrap.take(rows))
 
     def features(self) -> np.ndarray:

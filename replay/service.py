@@ -24,9 +24,19 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from tat.bus.lifecycle import AliveFile, process_values
+from tat.bus.schemas import (
+    Ack,
+    Episode,
+    Metrics,
+    Reanalysed,
+    SchemaError,
+    StoredPositionsRequest,
+    Weights,
+    decode,
+    encode,
+)
 from tat.bus.session import Keys, payload_of, put_lossy, query
-from tat.bus.schemas import (Ack, Episode, Metrics, Reanalysed, SchemaError, StoredPositionsRequest, Weights,
-                             decode, encode)
 from tat.bus.signing import load_verifier
 from tat.bus.wire import FLOAT_TOL
 from tat.replay.config import ReplayConfig
@@ -35,7 +45,6 @@ from tat.replay.returns import ReturnsByVersion
 from tat.replay.stats import Stats
 from tat.replay.store import CLASH, Store
 from tat.replay.window import MoveWindow
-from tat.bus.lifecycle import AliveFile, process_values
 
 log = logging.getLogger(__name__)
 
@@ -383,5 +392,6 @@ class ReplayService:
                   "transition_buffer": self.window.available(self.config.transitions),
                   "inbox": self.inbox.qsize(), "store_failing": float(self.failing_since is not None),
                   "store_bytes": self.store.size_bytes()}
-        metrics = Metrics("replay", self.config.id, {**self.stats.snapshot(gauges), **process_values(data=(self.config.store,))}, time.time())
+        metrics = Metrics("replay", self.config.id,
+                          {**self.stats.snapshot(gauges), **process_values(data=(self.config.store,))}, time.time())
         self._send(self.keys.metrics("replay", self.config.id), encode(metrics))

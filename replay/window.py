@@ -20,9 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tat.bus.schemas import Episode, Reanalysed, StoredPositions, mass_on_invalid
-from tat.sim.protocol import MAP_SIZE, N_ACTIONS
 from tat.replay.messages import Bootstrap, Positions, Transitions, root_values_of, training_moves
-
+from tat.sim.protocol import MAP_SIZE, N_ACTIONS
 
 POSITION_BYTES = 256
 """Bytes a stored position takes in a StoredPositions reply beside its moves (id, state, seed)."""
@@ -123,7 +122,8 @@ class MoveWindow:
                 u = np.minimum(t + bootstrap, ep.moves)
                 later["maps"][rows], later["gold"][rows], later["target"][rows] = ep.maps[u], ep.gold[u], ep.target[u]
                 # the rewards of moves t..u-1: the return from t less the return from u (0 at the end)
-                later["rewards"][rows] = entry.values[t] - np.where(u < ep.moves, entry.values[np.minimum(u, ep.moves - 1)], 0.0)
+                later["rewards"][rows] = entry.values[t] - np.where(u < ep.moves,
+                                                                    entry.values[np.minimum(u, ep.moves - 1)], 0.0)
         return Positions(**out, window=self.available(last),
                          bootstrap=Bootstrap(bootstrap, **later) if bootstrap else None)
 

@@ -16,7 +16,6 @@ import tempfile
 from pathlib import Path
 
 from tat import cluster_secrets
-
 from tat.bus.access import SERVICE_ROLES, AccessFiles, actor_slots, read_users, tls_hosts, write_access, write_tls
 from tat.bus.lifecycle import write_atomically
 from tat.bus.session import DEFAULT_RUN, run_name

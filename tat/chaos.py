@@ -20,7 +20,8 @@ after a router fault.
 
 The books, after a quiet settling time and a graceful stop of the actors: every episode an
 actor finished is stored exactly once or still in its spool (lost must be 0); duplicates the
-replay dropped (and there are some after a replay freeze); the published versions never went backwards and came from one learner
+replay dropped (and there are some after a replay freeze); the published versions never went
+backwards and came from one learner
 identity; every actor ended on a recent version; the actors' memory stayed bounded while the
 learner was frozen; no process was left running; nothing the rogue sent was stored or changed
 a stored episode, took an actor to its forged version, restarted a process or showed as a
@@ -628,7 +629,8 @@ def print_report(report: dict) -> None:
     if b:
         print(f"books: {b['episodes_finished']} episodes finished, {b['stored_from_the_ledgers']} of them stored, "
               f"{b['still_spooled']} still spooled, lost {b['lost']}; {b['episodes_stored']} stored in all, "
-              f"stored twice {b['stored_twice']}, duplicates dropped by the replay {b['duplicates_dropped_by_the_replay']}")
+              f"stored twice {b['stored_twice']}, duplicates dropped by the replay "
+              f"{b['duplicates_dropped_by_the_replay']}")
         print(f"versions: {b['versions_published']} published by {len(b['learner_identities'])} learner identity "
               f"over {b['learner_starts']} starts, backwards {len(b['versions_backwards'])}; actors on "
               f"{b['actors_playing']} (recent: >= {b['recent_version_floor']})")
@@ -636,7 +638,8 @@ def print_report(report: dict) -> None:
                                      "while the learner was frozen" for a, m in b["memory"].items()))
         rogue = b.get("rogue") or {}
         if rogue:
-            print(f"rogue: sent {sum(rogue['sent'].values())} messages ({', '.join(f'{k} {v}' for k, v in sorted(rogue['sent'].items()))}); "
+            print(f"rogue: sent {sum(rogue['sent'].values())} messages "
+                  f"({', '.join(f'{k} {v}' for k, v in sorted(rogue['sent'].items()))}); "
                   f"{rogue['rogue_episodes_stored']} of its episodes stored, {len(rogue['squatted_altered'])} of the "
                   f"{rogue['squatted']} ids it squatted changed, restarts no fault explains: "
                   f"{rogue['restarts_no_fault_explains'] or 'none'}")

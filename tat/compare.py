@@ -34,29 +34,51 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any
 
 from tat.actor.config import ActorConfig
 from tat.bus.lifecycle import configure_logging, stop_on_signals, write_atomically
 from tat.bus.options import HelpFormatter, argv
 from tat.bus.schemas import AGENTS
-from tat.compare_results import (REBEST_FILE, SEARCHED_FILE, Leg, entry_label, eval_records, format_duration,
-                                 leg_name, report_text, write_results)
+from tat.compare_results import (
+    REBEST_FILE,
+    SEARCHED_FILE,
+    Leg,
+    entry_label,
+    eval_records,
+    format_duration,
+    leg_name,
+    report_text,
+    write_results,
+)
 from tat.dashboard.evals import HISTORY_FILE, EvalPoint, history_line
 from tat.evaluator.main import SEARCH_OPTIONS
 from tat.learner.checkpoint import published_version
-from tat.run import (RUN_FILE, RunConfig, RunSettingsError, add_run_args, as_made, dashboard_url, given, group_of,
-                     option_group, save_settings, service_config, start_router, start_services)
+from tat.run import (
+    RUN_FILE,
+    RunConfig,
+    RunSettingsError,
+    add_run_args,
+    as_made,
+    dashboard_url,
+    given,
+    group_of,
+    option_group,
+    save_settings,
+    service_config,
+    start_router,
+    start_services,
+)
 from tat.supervise import Child, GiveUp, Keeper, Supervisor
 
 SETTINGS_FILE = "compare.json"
 SHARED_FLAGS = ("actors", "games", "nodes", "network", "learning_rate", "schedule", "replay_ratio", "publish_every",
-                "weights_average", "value_mix", "value_bootstrap", "episodes_per_update", "rollout_weight", "rollout_policy",
-                "root_selection", "fast_fraction", "fast_nodes", "forced_playouts", "gumbel_q_floor", "graph_search",
-                "reanalyse", "window",
+                "weights_average", "value_mix", "value_bootstrap", "episodes_per_update", "rollout_weight",
+                "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "forced_playouts", "gumbel_q_floor",
+                "graph_search", "reanalyse", "window",
                 "eval_episodes", "max_time")
 """The `tat run` settings every leg shares (each leg's agent, run name, directory and seed are its own)."""
 VARIANT_FLAGS = tuple(name for name in SHARED_FLAGS if name != "actors")

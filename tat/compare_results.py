@@ -266,7 +266,8 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
         across = r.get("second_half_across")
         if not across:
             return f"{r['second_half']:.1f} (one run)"
-        return f"{r['second_half']:.1f} ± {across['half_width']:.1f} runs ({across['lowest']:.1f}-{across['highest']:.1f})"
+        return (f"{r['second_half']:.1f} ± {across['half_width']:.1f} runs "
+                f"({across['lowest']:.1f}-{across['highest']:.1f})")
 
     def minutes(first: list[float | None], held: list[float | None]) -> str:
         """Each seed's first evaluation at the mark, and from when it held to the end."""
@@ -347,7 +348,8 @@ def write_results(config: Comparison) -> dict[str, Path]:
     write_atomically(paths["table"], table_text(config, doc))
     drawn = plot_seeds({label: [r.records for r in results if r.label == label] for label in labels},
                        paths["plot"].with_name("compare.tmp.png"),
-                       title=f"tat compare: {format_duration(config.budget_s)} per leg, network-only evaluation per version",
+                       title=f"tat compare: {format_duration(config.budget_s)} per leg, "
+                             "network-only evaluation per version",
                        selfplay={label: [r.selfplay for r in results if r.label == label] for label in labels})
     replace_durably(drawn, paths["plot"])  # drawn under another name by matplotlib, then renamed in place
     return paths

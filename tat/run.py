@@ -478,9 +478,10 @@ def smoke(c: RunConfig, timeout_s: float) -> int:
 RUN_OPTIONS = ("actors", "run", "directory", "seed", "secure")
 """RunConfig's own fields that are options of `tat run` and `tat smoke` (--port and
 --dashboard, which a resume may change, are `tat run`'s alone)."""
-RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "learning_rate", "run", "directory", "schedule", "replay_ratio",
-             "publish_every", "weights_average", "value_mix", "value_bootstrap", "episodes_per_update", "rollout_weight",
-             "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "forced_playouts", "gumbel_q_floor", "graph_search", "reanalyse",
+RUN_FLAGS = ("agent", "actors", "games", "nodes", "network", "learning_rate", "run", "directory", "schedule",
+             "replay_ratio", "publish_every", "weights_average", "value_mix", "value_bootstrap", "episodes_per_update",
+             "rollout_weight", "rollout_policy", "root_selection", "fast_fraction", "fast_nodes", "forced_playouts",
+             "gumbel_q_floor", "graph_search", "reanalyse",
              "window", "eval_episodes", "max_time", "resend_after", "seed",
              "secure")
 """Every RunConfig field a command line may set (--help lists them by OPTION_GROUPS)."""

@@ -160,7 +160,8 @@ def test_an_actor_with_its_own_password_publishes_and_hears_only_its_own_keys(tm
             own_acks, others_acks = Inbox(a0, KEYS.ack("actor-0")), Inbox(a0, KEYS.ack("actor-1"))
             acks_of_1 = Inbox(a1, KEYS.ack("actor-1"))
             time.sleep(SETTLE_S)
-            squat, own = reliable_publisher(a0, KEYS.trajectory("actor-1")), reliable_publisher(a0, KEYS.trajectory("actor-0"))
+            squat, own = (reliable_publisher(a0, KEYS.trajectory("actor-1")),
+                          reliable_publisher(a0, KEYS.trajectory("actor-0")))
             time.sleep(SETTLE_S)  # declared a while before they put, as an actor's publisher is
             squat.put(b"squat on actor-1")
             own.put(b"episode of actor-0")

@@ -8,17 +8,18 @@ import sys
 import numpy as np
 import pytest
 
+from support.toy import UniformEvaluator
 from tat.actor.config import expi, expire
 from tat.actor.dqn_play import epsilon, epsilon_greedy
 from tat.actor.episodes import to_episode
-from support.toy import UniformEvaluator
 from tat.actor.link import open_links
 from tat.actor.selfplay import BatchedSearch, SearchCounts
 from tat.actor.service import ActorStats
 from tat.bus.schemas import Episode, decode, encode
 
 
-@pytest.mark.parametrize(("episode", "eps"), [(0, 1.0), (2000, 1.0), (2500, 0.75), (3000, 0.5), (3900, 0.05), (10**6, 0.05)])
+@pytest.mark.parametrize(("episode", "eps"), [(0, 1.0), (2000, 1.0), (2500, 0.75), (3000, 0.5), (3900, 0.05),
+                                              (10**6, 0.05)])
 def test_epsilon_follows_section_8_2_1(episode: int, eps: float) -> None:
     assert epsilon(episode) == pytest.approx(eps)
 

@@ -16,16 +16,27 @@ import pytest
 import zenoh
 
 from support.bus import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
-from tat.cli import build_parser
-from tat.supervise import port_open
 from tat.bus.lifecycle import process_values
+from tat.bus.schemas import (
+    Ack,
+    Episode,
+    EvalResult,
+    Metrics,
+    Reanalysed,
+    SchemaError,
+    StoredPositions,
+    StoredPositionsRequest,
+    Weights,
+    decode,
+    encode,
+)
 from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, query, reliable_publisher, serve_latest
-from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
+from tat.cli import build_parser
 from tat.net.weights import WeightsFeed
-from tat.bus.schemas import (Ack, Episode, EvalResult, Metrics, Reanalysed, SchemaError, StoredPositions,
-                             StoredPositionsRequest, Weights, decode, encode)
+from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
 from tat.sim.observation import to_tensor
 from tat.sim.protocol import decode_observation, encode_observation
+from tat.supervise import port_open
 
 pytestmark = pytest.mark.timeout(60)
 

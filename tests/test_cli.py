@@ -16,7 +16,8 @@ def test_help_lists_every_command() -> None:
                          timeout=60, check=True).stdout
     subparsers = build_parser()._subparsers._group_actions[0]  # type: ignore[union-attr]
     assert len(subparsers.choices) >= len(COMMANDS)  # a module may register several
-    assert {"actor", "baseline", "eval", "learner", "play", "replay", "router", "run", "smoke"} <= set(subparsers.choices)
+    assert {"actor", "baseline", "eval", "learner", "play", "replay", "router", "run",
+            "smoke"} <= set(subparsers.choices)
     for name in subparsers.choices:  # a long name has its help on the next line
         assert re.search(rf"^    {name}(\s|$)", out, re.M), name
 
@@ -53,7 +54,8 @@ def test_bad_environment_value_is_a_clear_error() -> None:
 def test_user_errors_are_one_line_without_a_traceback(tmp_path) -> None:
     for argv, expected in ((["baseline", "--dt", "0"], "argument --dt: must be > 0, not 0"),
                            (["actor", "--connect", "garbage"], "'garbage' is not tcp/<host>:<port>"),
-                           (["replay", "--store", "/proc/forbidden"], "tat replay: cannot write the store /proc/forbidden"),
+                           (["replay", "--store", "/proc/forbidden"],
+                            "tat replay: cannot write the store /proc/forbidden"),
                            (["play"], "tat play: needs a terminal"),
                            (["run", "--nodes", "-5", "--dir", str(tmp_path / "r")], "--nodes must be at least 1")):
         done = subprocess.run([sys.executable, "-m", "tat.cli", *argv], capture_output=True, text=True, timeout=60,

@@ -51,7 +51,8 @@ def test_a_missing_store_is_one_line_naming_the_run(tmp_path: Path) -> None:
                          (["eval", "--report"], "tat eval --report: no evaluation results at runs/default/eval"),
                          (["eval", "--weights", "best"], "tat eval --weights: no evaluator store at runs/default/eval"),
                          (["play", "--agent", "best"], "tat play --agent: no evaluator store at runs/default/eval"),
-                         (["eval", "--weights", "3", "--store", "gone"], "tat eval --weights: no evaluator store at gone"),
+                         (["eval", "--weights", "3", "--store", "gone"],
+                          "tat eval --weights: no evaluator store at gone"),
                          (["tensorboard", "--dir", "gone"], "tat tensorboard: no event files at gone/tensorboard")):
         line = one_line(tat(tmp_path, *argv), starts)
         assert "--run NAME or --dir DIR" in line, line

@@ -14,8 +14,8 @@ import sys
 
 import pytest
 
-from tat.bus.lifecycle import LOG_FORMAT_VARIABLE, configure_logging
 from tat.bus.errors import UserError
+from tat.bus.lifecycle import LOG_FORMAT_VARIABLE, configure_logging
 from tat.bus.options import HelpFormatter, without_code_references
 from tat.cli import TOP_EPILOG, build_parser, env_name
 from tat.completion import script
@@ -136,7 +136,8 @@ def test_every_bench_run_and_compare_option_has_help(parser) -> None:
 
 
 def test_help_leaves_out_references_to_the_source() -> None:
-    assert without_code_references("its own seed drawn from it (`process_seeds`), so") == "its own seed drawn from it, so"
+    assert (without_code_references("its own seed drawn from it (`process_seeds`), so")
+            == "its own seed drawn from it, so")
     assert without_code_references("(weights.pub, `tat.bus.signing`): refused") == "(weights.pub): refused"
     assert without_code_references("see `tat.bus.access` for roles") == "see `tat.bus.access` for roles"  # a clause
     assert without_code_references("(a transposition table; `SearchConfig.graph`)") == "(a transposition table)"

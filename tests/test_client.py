@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from tat.sim.client import ConnectionClosedError, TatClient
-from tat.sim.protocol import (INPUT_RESET, INPUT_RESTORE, INPUT_SAVE, Action, Building,
-                              building_byte, seed_input)
 from tat.sim.launcher import TatServer
+from tat.sim.protocol import INPUT_RESET, INPUT_RESTORE, INPUT_SAVE, Action, Building, building_byte, seed_input
 
 INITIAL_VALID = [0, 1, 2, 3, 4, 5, 8]  # 30 gold at an empty [6, 6]: moves, house (10), wall (20)
 

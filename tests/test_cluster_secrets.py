@@ -18,8 +18,18 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
 
-from tat.cluster_secrets import (ACCESS, ACCESS_KEYS, ACTORS, CA, GENERATION_LABEL, OBJECTS, WEIGHTS, Api,
-                                 ClusterError, ensure)
+from tat.cluster_secrets import (
+    ACCESS,
+    ACCESS_KEYS,
+    ACTORS,
+    CA,
+    GENERATION_LABEL,
+    OBJECTS,
+    WEIGHTS,
+    Api,
+    ClusterError,
+    ensure,
+)
 
 NAMESPACE = "tat"
 HOSTS = ["router", "router.tat.svc.cluster.local"]

@@ -22,15 +22,34 @@ from pathlib import Path
 import pytest
 
 from tat.bus.stats import t975
-from tat.compare import (REBEST_SEED, SETTINGS_FILE, CompareConfig, check_resume, parse_duration, parse_variant,
-                         saved_config, seed_history)
-from tat.compare_results import (LEG_FILE, RESULTS_JSON, RESULTS_PLOT, RESULTS_TABLE, Leg, LegResult, agent_row,
-                                 eval_records, format_rows, pooled, report_text)
-from tat.machine import code_provenance
+from tat.compare import (
+    REBEST_SEED,
+    SETTINGS_FILE,
+    CompareConfig,
+    check_resume,
+    parse_duration,
+    parse_variant,
+    saved_config,
+    seed_history,
+)
+from tat.compare_results import (
+    LEG_FILE,
+    RESULTS_JSON,
+    RESULTS_PLOT,
+    RESULTS_TABLE,
+    Leg,
+    LegResult,
+    agent_row,
+    eval_records,
+    format_rows,
+    pooled,
+    report_text,
+)
 from tat.dashboard.evals import EvalBoard
 from tat.evaluator.curve import SelfPlay, plot_seeds
 from tat.evaluator.results import EvalRecord, ResultStore
 from tat.learner.checkpoint import published_version
+from tat.machine import code_provenance
 from tat.run import RunConfig, RunSettingsError
 from tat.supervise import free_port
 
@@ -87,7 +106,8 @@ def test_variants_are_run_settings_with_a_name(tmp_path: Path) -> None:
             parse_variant(bad)
     c = CompareConfig(budget_s=60, agents=("expire",), directory=tmp_path, shared=RunConfig(dashboard=None),
                       variants=(parse_variant("m16=--nodes 16"), parse_variant("base=")))
-    assert [(leg.name, leg.label) for leg in c.legs] == [("expire-m16-s1", "expire m16"), ("expire-base-s1", "expire base")]
+    assert [(leg.name, leg.label) for leg in c.legs] == [("expire-m16-s1", "expire m16"),
+                                                         ("expire-base-s1", "expire base")]
     assert [c.leg_config(leg, None).nodes for leg in c.legs] == [16, RunConfig().nodes]
     assert c.to_dict()["variants"] == {"m16": {"nodes": 16}, "base": {}}
     with pytest.raises(RunSettingsError) as exc:

@@ -21,19 +21,27 @@ import zenoh
 
 from support.dashboard import actor_values, get_json, request, serve_recorded
 from support.learn import play_uniform
+from tat.bus.monitor import Seen
+from tat.bus.schemas import EvalResult, Metrics, encode
 from tat.bus.session import Keys, make_config, put_lossy, put_reliable
 from tat.cli import build_parser
 from tat.dashboard.board import EpisodeShelf, NoSuchEpisode
 from tat.dashboard.bottleneck import BottleneckWatch
-from tat.dashboard.data import (EVAL_QUIET_S, FORGET_S, DashboardData, actor_row, eval_health, evaluation_every,
-                                evaluator_health, health)
+from tat.dashboard.data import (
+    EVAL_QUIET_S,
+    FORGET_S,
+    DashboardData,
+    actor_row,
+    eval_health,
+    evaluation_every,
+    evaluator_health,
+    health,
+)
 from tat.dashboard.evals import EvalBoard, EvalPoint
 from tat.dashboard.series import Series, downsample, finite
 from tat.dashboard.server import render_docs
-from tat.learner.main import config_from_args
 from tat.dashboard.summary import Summary
-from tat.bus.monitor import Seen
-from tat.bus.schemas import EvalResult, Metrics, encode
+from tat.learner.main import config_from_args
 from tat.supervise import free_port
 
 STATIC = Path(__file__).resolve().parent.parent / "dashboard" / "static"
@@ -83,17 +91,20 @@ def test_every_endpoint_answers_json_of_its_shape(served) -> None:  # type: igno
     assert set(own["points"][0]) == {"version", "train_hours", "mean_return", "episodes", "wall_time_s", "half_width"}
     assert own["points"][0]["half_width"] == pytest.approx(1.96 * 3.0 / math.sqrt(50))  # the evaluator's std
     assert own["selfplay"] == []  # no replay behind this dashboard to ask
-    assert {(r["agent"], r["mean_return"]) for r in ev["references"]} == {("dqn", 27.0), ("expi", 30.0), ("expire", 37.0)}
+    assert {(r["agent"], r["mean_return"]) for r in ev["references"]} == {("dqn", 27.0), ("expi", 30.0),
+                                                                          ("expire", 37.0)}
     assert [b["mean_return"] for b in ev["baselines"]] == [25.72, 26.27]
 
     le = get_json(u + "api/learner")
     assert le["latest"]["losses/value"] == 8.0 and le["newest_version"] == 4
-    assert len(le["series"]["losses/total"]) == 5 and le["series"]["versions"][-1] == [pytest.approx(2 / 3, abs=1e-5), 4.0]
+    assert (len(le["series"]["losses/total"]) == 5
+            and le["series"]["versions"][-1] == [pytest.approx(2 / 3, abs=1e-5), 4.0])
 
     ac = get_json(u + "api/actors")
     assert [r["id"] for r in ac["actors"]] == ["actor-0", "actor-1"]
     row = ac["actors"][1]
-    assert (row["agent"], row["games"], row["weights_version"], row["weights_lag"], row["stale"]) == ("expire", 2, 3, 1, False)
+    assert ((row["agent"], row["games"], row["weights_version"], row["weights_lag"], row["stale"])
+            == ("expire", 2, 3, 1, False))
     assert row["last_return"] is None  # NaN on the bus, null in JSON
     assert ac["total"] == {"live": 2, "stale": 0, "gone": 0, "games": 4, "episodes": 14, "sims_per_s": 800.0}
 
@@ -333,8 +344,8 @@ def test_health_says_what_is_wrong() -> None:
     actors = {"total": {"live": 0, "stale": 2}, "actors": []}
     replay = {"replays": [], "latest": {"rejected": None}, "rejected": {}}
     texts = {h["level"] + ": " + h["text"].split(" for")[0] for h in health(time.time(), learner, actors, replay, 0.0)}
-    assert texts >= {"bad: learner silent", "bad: a loss is NaN or infinite: losses/value", "bad: no live actor (2 stale)",
-                     "bad: no replay metrics in the last 30 s"}
+    assert texts >= {"bad: learner silent", "bad: a loss is NaN or infinite: losses/value",
+                     "bad: no live actor (2 stale)", "bad: no replay metrics in the last 30 s"}
 
 
 def test_health_includes_the_policy_and_the_evaluator() -> None:

@@ -14,8 +14,8 @@ from __future__ import annotations
 import json
 import re
 import sqlite3
-import urllib.request
 import time
+import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,8 +25,7 @@ import pytest
 from support.dashboard import ARTIFACTS, dump_dom, find_chromium, get_json
 from tat.bus.monitor import STALE_S
 from tat.run import RunConfig, dashboard_url, report_dead, start_system
-from tat.supervise import free_port
-from tat.supervise import Child, Supervisor
+from tat.supervise import Child, Supervisor, free_port
 
 CHROMIUM = find_chromium()
 pytestmark = [pytest.mark.slow,
@@ -68,8 +67,8 @@ def _ready(run: LiveRun) -> bool:
 def live_run(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> Iterator[LiveRun]:
     root = tmp_path_factory.mktemp("dashboard-run")
     c = RunConfig(agent="expire", actors=1, games=2, nodes=8, network="tiny", run="dash", directory=root,
-                  port=free_port(), schedule="thesis", episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1,
-                  dashboard=f"127.0.0.1:{free_port()}",
+                  port=free_port(), schedule="thesis", episodes_per_update=2, eval_episodes=4, eval_every=1,
+                  max_time=60.0, seed=1, dashboard=f"127.0.0.1:{free_port()}",
                   secure=False)  # actor-9 joins mid-run: a password per actor is made for those known at the start
     with Supervisor(root / "logs", grace_s=20) as sup:
         start_system(sup, c)

@@ -10,21 +10,33 @@ from __future__ import annotations
 
 import http.server
 import os
-import time
 import re
 import shutil
 import socket
 import subprocess
 import sys
 import threading
+import time
 import tomllib
 from pathlib import Path
 
 import pytest
 import yaml
 
-from support.deploy import (COMPOSE, DEPLOY, REPO, SERVICES, allowed_env, build_parser, cli_flags, subparsers,
-                        dockerfile_stages, image_uid, load_compose, registered_commands)
+from support.deploy import (
+    COMPOSE,
+    DEPLOY,
+    REPO,
+    SERVICES,
+    allowed_env,
+    build_parser,
+    cli_flags,
+    dockerfile_stages,
+    image_uid,
+    load_compose,
+    registered_commands,
+    subparsers,
+)
 from tat.actor.config import ActorConfig
 from tat.bus.access import SERVICE_ROLES, AccessFiles, pool_ids
 from tat.bus.options import dest_of
@@ -328,7 +340,8 @@ def test_runtime_stage_runs_tat_as_non_root(stages):
 
 
 def test_dockerignore_keeps_host_builds_out_but_not_sources(stages):
-    ignored = [l.strip() for l in (REPO / ".dockerignore").read_text().splitlines() if l.strip() and not l.startswith("#")]
+    ignored = [l.strip() for l in (REPO / ".dockerignore").read_text().splitlines()
+               if l.strip() and not l.startswith("#")]
     assert {".git", ".venv", "sim/build"} <= set(ignored)
     for ins, rest in stages[0]:
         if ins == "COPY" and not rest.startswith("--from"):

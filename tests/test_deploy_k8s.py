@@ -339,7 +339,8 @@ def test_k8s_secret_files_hold_what_the_manifests_mount(manifests, tmp_path):
     for name, pod in pods(manifests).items():
         for volume in (v["secret"] for v in pod.get("volumes", []) if "secret" in v):
             wanted = {i["key"] for i in volume.get("items", [])}
-            assert wanted <= set(secrets[volume["secretName"]]), f"{name}: {wanted - set(secrets[volume['secretName']])}"
+            assert wanted <= set(secrets[volume["secretName"]]), (
+                f"{name}: {wanted - set(secrets[volume['secretName']])}")
         for volume in (v["configMap"] for v in pod.get("volumes", []) if "configMap" in v):
             assert volume["name"] in secrets, f"{name} mounts the ConfigMap {volume['name']}, which nothing makes"
     more = render(5)

@@ -28,8 +28,14 @@ import pytest
 from tat.actor.spool import Spool
 from tat.bus.lifecycle import TMP_PREFIX, write_atomically
 from tat.learner import checkpoint
-from tat.learner.checkpoint import (IDENTITY_FILE, PUBLISHED_FILE, CheckpointError, published_version,
-                                    record_published, start_identity)
+from tat.learner.checkpoint import (
+    IDENTITY_FILE,
+    PUBLISHED_FILE,
+    CheckpointError,
+    published_version,
+    record_published,
+    start_identity,
+)
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -181,8 +187,8 @@ NOT_READ_AT_RESTART = {
     ("tat/chaos.py", "run_chaos", "write_text"): "chaos.json, the report of a chaos run",
     ("evaluator/curve.py", "_save", "savefig"): "a learning-curve PNG for people (compare draws it under a temporary "
                                                 "name and renames it with replace_durably)",
-    ("evaluator/export.py", "write_models", "write_text"): "model.json beside an export (Keras's own model.save), for people "
-                                                     "and other tools; no service reads it",
+    ("evaluator/export.py", "write_models", "write_text"): "model.json beside an export (Keras's own model.save), "
+                                                           "for people and other tools; no service reads it",
     ("bench/main.py", "run", "write_text"): "a benchmark's markdown report",
     ("tat/completion.py", "_completion", "os.open"): "/dev/null for stdout once a pipe's reader has gone",
     ("bench/capacity.py", "*", "*"): "the capacity ramp's scratch files in its own temporary folder (worker specs, "
@@ -249,7 +255,8 @@ class Calls(ast.NodeVisitor):
         if owner == "shutil" and name.startswith("copy"):
             return f"shutil.{name}"
         if owner == "os" and name == "open":
-            flags = {n.attr for n in ast.walk(node.args[1]) if isinstance(n, ast.Attribute)} if len(node.args) > 1 else set()
+            flags = ({n.attr for n in ast.walk(node.args[1]) if isinstance(n, ast.Attribute)}
+                     if len(node.args) > 1 else set())
             return "os.open" if flags & WRITE_FLAGS else ""
         if name == "open" and (owner == "" or owner not in ("os", "zenoh")):
             mode = node.args[1] if owner == "" and len(node.args) > 1 else node.args[0] if owner and node.args else None

@@ -15,15 +15,15 @@ import pytest
 import zenoh
 
 from support.bus import endpoint, free_port, start_router, stop, tat_process, wait_until
+from tat.bus.schemas import EvalResult, Metrics, Weights, decode, encode
 from tat.bus.session import Keys, make_config, payload_of, reliable_publisher, serve_latest
-from tat.learner.config import network_config
 from tat.evaluator.curve import format_summary, half_width, summarise
 from tat.evaluator.kept import KeptWeights
-from tat.evaluator.service import greedy_actions, play_greedy
-from tat.net.weights import Networks
 from tat.evaluator.results import EvalRecord, ResultStore, format_table
+from tat.evaluator.service import greedy_actions, play_greedy
+from tat.learner.config import network_config
 from tat.net.network import WeightsMismatch, build_model, get_weights
-from tat.bus.schemas import EvalResult, Metrics, Weights, decode, encode
+from tat.net.weights import Networks
 from tat.sim.client import TatClient
 from tat.sim.observation import to_batch
 
@@ -159,8 +159,8 @@ def test_the_evaluator_process_reports_every_version(tmp_path: Path, server_bina
             assert kept.load(0).version == 0  # every 10th version is kept too
             assert by_version[1].train_time == 65.0 and by_version[1].episodes == 4
             assert all(0 < r.mean_return <= 60.0 + 1e-6 for r in results)
-            wait_until(lambda: any(b.values["eval/version"] == 1.0 and "eval/mean_return" in b.values for b in beats), 10,
-                       "the metrics of version 1's evaluation")
+            wait_until(lambda: any(b.values["eval/version"] == 1.0 and "eval/mean_return" in b.values for b in beats),
+                       10, "the metrics of version 1's evaluation")
             pub.undeclare()
             queryable.undeclare()
             sub.undeclare()

@@ -11,11 +11,10 @@ import keras
 import numpy as np
 import pytest
 
-from tat.learner.config import network_config
-from tat.bus.schemas import encode
+from tat.bus.schemas import Weights, encode
 from tat.evaluator.kept import KeptWeights
+from tat.learner.config import network_config
 from tat.net.network import Inference, build_model, get_weights
-from tat.bus.schemas import Weights
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 

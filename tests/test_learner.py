@@ -20,21 +20,19 @@ import zenoh
 
 from support.bus import endpoint, free_port, make_episode, start_router, stop, wait_until
 from support.learn import play_uniform, publish_episodes, start_learner, start_replay, wait_version
+from tat.actor.dqn_play import epsilon
+from tat.bus.schemas import Episode, Metrics, decode
 from tat.bus.session import Keys, make_config, payload_of
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError
 from tat.learner.config import LearnerConfig, network_config
-from tat.actor.dqn_play import epsilon
-from tat.learner.schedule import (ContinuousSchedule, EpisodeFeed, Progress, ThesisDQNSchedule, ThesisSchedule,
-                                  Trained)
+from tat.learner.schedule import ContinuousSchedule, EpisodeFeed, Progress, ThesisDQNSchedule, ThesisSchedule, Trained
 from tat.learner.service import ReplayTrainer
 from tat.learner.summary import read_scalars
-from tat.replay.messages import Positions
-from tat.learner.training import (LossTotals, PolicyValueTrainer, QTrainer, make_optimizer,
-                                  policy_loss, value_loss)
+from tat.learner.training import LossTotals, PolicyValueTrainer, QTrainer, make_optimizer, policy_loss, value_loss
 from tat.net.network import build_model
+from tat.replay.messages import Positions
 from tat.replay.window import MoveWindow
-from tat.bus.schemas import Episode, Metrics, decode
 from tat.sim.launcher import TatServer
 
 pytestmark = pytest.mark.timeout(60)
@@ -333,7 +331,8 @@ def cluster(tmp_path_factory: pytest.TempPathFactory, server_binary: Path) -> It
     tmp = tmp_path_factory.mktemp("learner")
     port = free_port()
     router = start_router(port, tmp / "router.log")
-    replays = [start_replay(tmp / f"store-{run}", port, run, tmp / f"replay-{run}.log") for run in ("pv", "dqn", "cont", "boot")]
+    replays = [start_replay(tmp / f"store-{run}", port, run, tmp / f"replay-{run}.log")
+               for run in ("pv", "dqn", "cont", "boot")]
     try:
         with zenoh.open(make_config([endpoint(port)], [], "client")) as session, \
                 TatServer(binary=server_binary, seed=5, max_time=20) as server:
@@ -402,7 +401,8 @@ def test_the_learner_publishes_trains_checkpoints_and_resumes(cluster: Cluster) 
 def test_a_dqn_learner_trains_on_transitions_and_syncs_its_target(cluster: Cluster) -> None:
     keys, log = Keys("dqn"), cluster.tmp / "learner-dqn.log"
     metrics, sub = cluster.learner_metrics(keys)
-    proc = start_learner(cluster.port, "dqn", log, "--agent", "dqn", "--schedule", "thesis", "--target-sync", "2", "--dqn-epochs", "2")
+    proc = start_learner(cluster.port, "dqn", log, "--agent", "dqn", "--schedule", "thesis", "--target-sync", "2",
+                         "--dqn-epochs", "2")
     try:
         v0 = wait_version(cluster.session, keys, 0, proc, log)
         publish_episodes(cluster.session, keys, cluster.episodes("dqn", 3, agent="dqn"))

@@ -8,12 +8,11 @@ import threading
 import numpy as np
 import pytest
 
-from tat.actor.simulator import RESTORE, SAVE, ActionRejected, TatEnvironment
 from tat.actor.link import RawOutcome, TatLink, open_links
+from tat.actor.simulator import RESTORE, SAVE, ActionRejected, TatEnvironment
 from tat.sim.client import TatClient
 from tat.sim.observation import encode_raw, to_batch, to_tensor
-from tat.sim.protocol import (Building, building_byte, decode_observation, encode_observation,
-                              infected_byte)
+from tat.sim.protocol import Building, building_byte, decode_observation, encode_observation, infected_byte
 
 
 def play(env, steps: int = 40) -> list:

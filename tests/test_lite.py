@@ -15,12 +15,12 @@ from tat.actor.config import ActorConfig
 from tat.actor.leaf import NetworkEvaluator
 from tat.actor.link import open_links
 from tat.actor.profile import default_search
-from tat.net.engine_bench import random_inputs, random_network
 from tat.actor.selfplay import BatchedSearch
 from tat.actor.service import ActorService
 from tat.bus.schemas import Weights as WeightsMessage
 from tat.bus.session import make_config
 from tat.net import lite
+from tat.net.engine_bench import random_inputs, random_network
 from tat.net.lite import TOLERANCE, EngineMismatch, LiteInference, make_inference, output_gaps
 from tat.net.network import Inference, Weights, get_weights, preset
 from tat.net.weights import Networks

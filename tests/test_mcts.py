@@ -5,12 +5,11 @@ import numpy as np
 import pytest
 
 from support.mdps import GAMBLE, run_search
+from support.toy import ModelEnvironment, OracleEvaluator, TableMDP, UniformEvaluator, exact_q_values
 from tat.actor.config import expi, expire
 from tat.actor.leaf import NetworkEvaluator
-from support.toy import UniformEvaluator
 from tat.actor.mcts import Search
 from tat.actor.selfplay import Game
-from support.toy import ModelEnvironment, OracleEvaluator, TableMDP, exact_q_values
 from tat.actor.tree import subtree
 
 

@@ -6,8 +6,16 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tat.net.network import (Inference, NetworkConfig, Weights, WeightsMismatch, build_model,
-                         get_weights, set_weights, value_target)
+from tat.net.network import (
+    Inference,
+    NetworkConfig,
+    Weights,
+    WeightsMismatch,
+    build_model,
+    get_weights,
+    set_weights,
+    value_target,
+)
 
 TINY = NetworkConfig(filters=(4, 8), blocks_per_stage=1)
 TINY_Q = dataclasses.replace(TINY, head="q")
@@ -82,7 +90,8 @@ def test_no_retracing_within_a_bucket(tiny):
 def test_every_presets_weights_message_fits_the_weights_bound_with_room():
     """Weights are refused unread beyond MAX_WEIGHTS_BYTES (`tat.bus.schemas`); every known
     architecture's snapshot must fit within a quarter of it."""
-    from tat.bus.schemas import Weights as WeightsMessage, MAX_ARRAYS, MAX_WEIGHTS_BYTES, encode
+    from tat.bus.schemas import MAX_ARRAYS, MAX_WEIGHTS_BYTES, encode
+    from tat.bus.schemas import Weights as WeightsMessage
     from tat.net.architecture import PRESETS, preset
 
     for name in PRESETS:

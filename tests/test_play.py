@@ -32,7 +32,8 @@ class Pane:
         self._run("-f", "/dev/null", "new-session", "-d", "-s", "play", "-x", "120", "-y", "40", cmd, env=env)
 
     def _run(self, *args: str, env: dict[str, str] | None = None) -> str:
-        proc = subprocess.run([self.tmux, "-L", self.socket, *args], capture_output=True, text=True, timeout=10, env=env)
+        proc = subprocess.run([self.tmux, "-L", self.socket, *args], capture_output=True, text=True, timeout=10,
+                              env=env)
         if proc.returncode != 0:
             raise RuntimeError(f"tmux {' '.join(args)}: {proc.stderr.strip()}")
         return proc.stdout
@@ -44,7 +45,8 @@ class Pane:
         return self._run("capture-pane", "-p", "-t", "play")
 
     def alive(self) -> bool:
-        return subprocess.run([self.tmux, "-L", self.socket, "has-session", "-t", "play"], capture_output=True, timeout=10).returncode == 0
+        return subprocess.run([self.tmux, "-L", self.socket, "has-session", "-t", "play"], capture_output=True,
+                              timeout=10).returncode == 0
 
     def wait_for(self, check: Callable[[str], bool], what: str, limit: float = POLL_LIMIT) -> str:
         deadline = time.monotonic() + limit
@@ -116,7 +118,8 @@ def test_play_turn_based(pane_factory: Callable[..., Pane]) -> None:
 def test_play_realtime_idles(pane_factory: Callable[..., Pane]) -> None:
     pane = pane_factory("--seed", "2", "--realtime", "0.1")
     pane.wait_for(lambda s: len(board(s)) == 13, "the board")
-    pane.wait_for(lambda s: (status(s) or (0, 0))[0] >= 3.0 and status(s)[1] > 30.0, "time and gold advancing without keys")
+    pane.wait_for(lambda s: (status(s) or (0, 0))[0] >= 3.0 and status(s)[1] > 30.0,
+                  "time and gold advancing without keys")
 
 
 def test_an_agent_plays_a_kept_version_by_itself(pane_factory: Callable[..., Pane], tmp_path: Path) -> None:

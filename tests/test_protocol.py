@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tat.sim import protocol as p
-from tat.sim.observation import encode_raw, to_batch
 from support.decoder import Decoder
 from support.reference import reference_map
+from tat.sim import protocol as p
+from tat.sim.observation import encode_raw, to_batch
 from tat.sim.protocol import ProtocolError, decode_first_output, decode_observation, encode_input
 
 FIRST = bytes([13, 10, 5]) + struct.pack(">5f", 500, 100, 500, 100, 500)
@@ -274,7 +274,8 @@ def test_batch_decodes_as_one_by_one() -> None:
     for raw, grid, head in zip(WELL_FORMED, replies.grids, replies.heads):
         o = decode_observation(raw)
         assert np.array_equal(grid, o.map)
-        assert (float(head["reward"]), float(head["gold"]), tuple(head["target"].tolist())) == (o.reward, o.gold, o.target)
+        assert ((float(head["reward"]), float(head["gold"]), tuple(head["target"].tolist()))
+                == (o.reward, o.gold, o.target))
         assert o.valid_actions == [a for a in range(10) if int(head["valid"]) >> (9 - a) & 1]
         assert bool(head["flags"] & 2) == o.sparse
     np.testing.assert_array_equal(encode_raw(WELL_FORMED), to_batch([decode_observation(r) for r in WELL_FORMED]))

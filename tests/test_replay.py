@@ -17,16 +17,16 @@ import pytest
 import zenoh
 
 from support.bus import endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
-from tat.supervise import WaitTimeout
+from tat.bus.schemas import Ack, Episode, Metrics, Reanalysed, SchemaError, decode, encode
 from tat.bus.session import BusError, Keys, make_config, payload_of, put_reliable, query, reliable_publisher
 from tat.replay.client import ReplayClient, ReplayError
 from tat.replay.config import ReplayConfig
+from tat.replay.messages import Returns
 from tat.replay.service import ReplayService
 from tat.replay.stats import Stats
 from tat.replay.store import FILENAME, Store
 from tat.replay.window import MoveWindow
-from tat.bus.schemas import Ack, Episode, Metrics, Reanalysed, SchemaError, decode, encode
-from tat.replay.messages import Returns
+from tat.supervise import WaitTimeout
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -13,6 +13,7 @@ from collections.abc import Callable
 import pytest
 
 from tat.sim.client import TatClient
+from tat.sim.launcher import TatServer
 from tat.sim.protocol import (
     FLAG_REJECTED,
     FLAG_ROLLOUT,
@@ -23,7 +24,6 @@ from tat.sim.protocol import (
     RolloutPolicy,
     rollout_input,
 )
-from tat.sim.launcher import TatServer
 
 IDLE_MEAN = 25.72  # docs/benchmarks.md, survival baselines over 1000 episodes
 RANDOM_MEAN = 26.27

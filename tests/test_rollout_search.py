@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tat.actor.config import expi
-from tat.actor.simulator import RolloutEnvironment, TatEnvironment
-from tat.actor.leaf import evaluate_requests
 from support.toy import UniformEvaluator
+from tat.actor.config import expi
+from tat.actor.leaf import evaluate_requests
 from tat.actor.link import TatLink
 from tat.actor.mcts import Search
+from tat.actor.simulator import RolloutEnvironment, TatEnvironment
 from tat.sim.client import TatClient
 from tat.sim.protocol import Action
 

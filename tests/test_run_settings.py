@@ -16,8 +16,17 @@ from tat.bus.schemas import Weights
 from tat.bus.signing import Signer, Verifier
 from tat.cli import build_parser
 from tat.machine import KEY_PACKAGES
-from tat.run import (PROVENANCE, RUN_FILE, RunConfig, RunSettingsError, process_seeds, resolve, save_settings,
-                     start_index, start_services)
+from tat.run import (
+    PROVENANCE,
+    RUN_FILE,
+    RunConfig,
+    RunSettingsError,
+    process_seeds,
+    resolve,
+    save_settings,
+    start_index,
+    start_services,
+)
 
 
 def _resolve(*argv: str) -> tuple[RunConfig, bool]:

@@ -10,8 +10,8 @@ import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from test_bus import ROUND_TRIPS
+
 from tat.bus.schemas import SchemaError, decode, decode_strict, encode
 
 pytestmark = pytest.mark.timeout(300)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from tat.actor.config import expire
-from tat.actor.simulator import Environment, TatEnvironment
 from tat.actor.leaf import NetworkEvaluator
 from tat.actor.selfplay import BatchedSearch
+from tat.actor.simulator import Environment, TatEnvironment
 
 
 @pytest.fixture

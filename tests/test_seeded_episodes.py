@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_selfplay_pipelined import RowEvaluator
 
 from tat.actor.config import expire
 from tat.actor.episodes import state_arrays, to_episode
@@ -13,7 +14,6 @@ from tat.actor.selfplay import BatchedSearch
 from tat.bus.schemas import Episode, decode, encode
 from tat.sim.client import TatClient
 from tat.sim.protocol import replay_inputs
-from test_selfplay_pipelined import RowEvaluator
 
 
 @pytest.mark.timeout(120)
@@ -21,7 +21,8 @@ def test_an_actors_episodes_replay_from_their_seeds_on_another_server(start_serv
     played_on = start_server(seed=5, max_time=40)
     links = open_links(played_on.address, 2)
     try:
-        driver = BatchedSearch(links, RowEvaluator(), expire(nodes_per_move=25), np.random.default_rng(3), pipeline=True)
+        driver = BatchedSearch(links, RowEvaluator(), expire(nodes_per_move=25), np.random.default_rng(3),
+                               pipeline=True)
         trajectories = driver.play(2)
     finally:
         for link in links:

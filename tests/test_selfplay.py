@@ -3,12 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from support.mdps import grid_transposition
+from support.toy import ModelEnvironment, RandomMDP, UniformEvaluator
 from tat.actor.config import expi, expire
 from tat.actor.leaf import NetworkEvaluator
-from support.toy import UniformEvaluator
 from tat.actor.selfplay import BatchedSearch
-from support.toy import ModelEnvironment, RandomMDP
-from support.mdps import grid_transposition
 
 
 class RecordingEvaluator(UniformEvaluator):

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from support.toy import ModelEnvironment, PipelinedModelEnvironment, RandomMDP
 from tat.actor.config import expi, expire
-from tat.actor.simulator import ACTION_CALLS, RESET, RESTORE, SAVE, TatEnvironment
 from tat.actor.leaf import evaluate_requests
 from tat.actor.selfplay import BatchedSearch, Game, run_pipelined, run_sequential
-from support.toy import ModelEnvironment, PipelinedModelEnvironment, RandomMDP
+from tat.actor.simulator import ACTION_CALLS, RESET, RESTORE, SAVE, TatEnvironment
 from tat.actor.tree import subtree
 
 
@@ -115,8 +115,8 @@ def test_every_game_progresses_and_calls_have_the_promised_shape():
 
 
 def test_trace_count_stays_constant_over_a_whole_multi_game_run():
-    from tat.net.network import Inference, NetworkConfig, build_model
     from tat.actor.leaf import NetworkEvaluator
+    from tat.net.network import Inference, NetworkConfig, build_model
 
     config = NetworkConfig(board=3, planes=2, actions=4, filters=(4,), blocks_per_stage=1,
                            input_divisors=(1.0, 1.0))

@@ -14,11 +14,10 @@ from pathlib import Path
 import pytest
 
 from support.bus import PYTHON, endpoint, free_port, make_episode, start_router, stop, tat_process, wait_until
-from tat.actor.spool import (LEDGER, SUFFIX, TMP_PREFIX, Spool, SpoolBusy, SpooledSender, claim_pooled_spool,
-                             claim_spool)
+from tat.actor.spool import LEDGER, SUFFIX, TMP_PREFIX, Spool, SpoolBusy, SpooledSender, claim_pooled_spool, claim_spool
 from tat.bus.access import pool_ids, write_access
-from tat.replay.store import FILENAME
 from tat.bus.schemas import Ack, Episode, SchemaError, decode
+from tat.replay.store import FILENAME
 
 pytestmark = pytest.mark.timeout(60)
 

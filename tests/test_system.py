@@ -29,15 +29,14 @@ from typing import Any
 import pytest
 import zenoh
 
+from tat.bus.schemas import Weights, decode
 from tat.bus.session import Keys, authenticate, make_config, payload_of, reliable_publisher
-from tat.learner import checkpoint
+from tat.bus.wire import MAX_PAYLOAD
 from tat.evaluator.results import ResultStore
+from tat.learner import checkpoint
 from tat.replay.store import FILENAME
 from tat.run import RunConfig, open_monitor, start_system
-from tat.supervise import free_port, wait_for
-from tat.bus.schemas import Weights, decode
-from tat.supervise import Child, Supervisor
-from tat.bus.wire import MAX_PAYLOAD
+from tat.supervise import Child, Supervisor, free_port, wait_for
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -267,7 +266,8 @@ def every_episode_is_stored_once(s: System) -> None:
         assert boots and all(n > 0 for _, n in boots), s.procs[a].tail(40)
         expected = {f"{a}.{boot}.{i}" for boot, n in boots for i in range(1, n + 1)}
         stored, spooled = set(s.stored_ids(a)), s.spooled(a)
-        assert stored | spooled == expected, (sorted(expected - stored - spooled)[:5], sorted((stored | spooled) - expected)[:5])
+        assert stored | spooled == expected, (sorted(expected - stored - spooled)[:5],
+                                              sorted((stored | spooled) - expected)[:5])
         say(f"{a}: boots {boots}: {len(expected)} episodes finished = {len(stored)} in the store + "
             f"{len(spooled - stored)} only in the spool ({len(stored & spooled)} in both: acks in flight)")
     say(f"store: {total} rows, {distinct} distinct ids")
@@ -277,8 +277,8 @@ def every_episode_is_stored_once(s: System) -> None:
 
 def test_the_loop_closes_and_survives_crashes_and_bad_input(tmp_path: Path) -> None:
     c = RunConfig(agent="expire", actors=len(ACTORS), games=2, nodes=8, network="tiny", run="system",
-                  directory=tmp_path, port=free_port(), schedule="thesis", episodes_per_update=2, eval_episodes=4, eval_every=1,
-                  max_time=60.0, seed=1, dashboard=f"127.0.0.1:{free_port()}")
+                  directory=tmp_path, port=free_port(), schedule="thesis", episodes_per_update=2, eval_episodes=4,
+                  eval_every=1, max_time=60.0, seed=1, dashboard=f"127.0.0.1:{free_port()}")
     began = time.monotonic()
     with Supervisor(c.root / "logs", grace_s=20) as sup:
         start_system(sup, c)

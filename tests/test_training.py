@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from support.learn import play_uniform
-from tat.net.architecture import preset
-from tat.replay.messages import Positions
 from tat.learner.training import LossTotals, PolicyValueTrainer, WeightAverage, make_optimizer
+from tat.net.architecture import preset
 from tat.net.network import Inference, build_model
+from tat.replay.messages import Positions
 from tat.sim.launcher import TatServer
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from support.mdps import grid_transposition, run_search
-from tat.actor.config import expi, expire
 from support.toy import ModelEnvironment, OracleEvaluator
+from tat.actor.config import expi, expire
 from tat.actor.tree import subtree
 
 UP, RIGHT = 0, 1

@@ -90,7 +90,8 @@ def test_bootstrap_states_survive_the_wire_and_bad_ones_are_refused() -> None:
     assert part.bootstrap is not None and len(part.bootstrap.rewards) == 5
     assert batch.bootstrap is not None
     for bad in (np.full(40, -1.0), np.full(40, np.inf), np.full(40, 1e9)):
-        broken = dataclasses.replace(batch, bootstrap=dataclasses.replace(batch.bootstrap, rewards=bad.astype(np.float32)))
+        broken = dataclasses.replace(batch,
+                                     bootstrap=dataclasses.replace(batch.bootstrap, rewards=bad.astype(np.float32)))
         with pytest.raises(SchemaError, match="bootstrap_rewards"):
             decode(encode(broken), Positions)
     maps = batch.bootstrap.maps.copy()

@@ -21,6 +21,7 @@ import pytest
 
 from tat.sim.board import BUILDING_CHARS
 from tat.sim.client import TatClient
+from tat.sim.launcher import TatServer
 from tat.sim.protocol import (
     FIELD_BUILDING,
     MAX_HEALTH,
@@ -29,7 +30,6 @@ from tat.sim.protocol import (
     encode_observation,
     infected_byte,
 )
-from tat.sim.launcher import TatServer
 
 VECTORS = Path(__file__).parent / "vectors"
 KNOWN_KINDS = ("field", "encode", "session")

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tat.sim.client import TatClient, parse_address
 from tat.sim.arguments import positive_float, positive_int
+from tat.sim.client import TatClient, parse_address
 
 POLICIES = ("idle", "random")
 
@@ -99,9 +99,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "baseline", help="survival time of the idle and random policies",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=positive_int, default=BaselineConfig.episodes, help="episodes per policy (default %(default)s)")
-    parser.add_argument("--policy", choices=(*POLICIES, "both"), default="both", help="which policy (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=BaselineConfig.seed, help="seed of server and policy (default %(default)s)")
-    parser.add_argument("--dt", type=positive_float, default=BaselineConfig.dt, help="seconds per step (default %(default)s)")
+    parser.add_argument("--episodes", type=positive_int, default=BaselineConfig.episodes,
+                        help="episodes per policy (default %(default)s)")
+    parser.add_argument("--policy", choices=(*POLICIES, "both"), default="both",
+                        help="which policy (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=BaselineConfig.seed,
+                        help="seed of server and policy (default %(default)s)")
+    parser.add_argument("--dt", type=positive_float, default=BaselineConfig.dt,
+                        help="seconds per step (default %(default)s)")
     parser.add_argument("--sim", metavar="HOST:PORT", help="use a running tat-server instead of starting one")
     parser.set_defaults(func=run)

@@ -26,6 +26,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from types import TracebackType
 
+from tat.sim.launcher import ServerConfig, TatServer
 from tat.sim.protocol import (
     CONTROL_SHIFT,
     INPUT_RESET,
@@ -48,7 +49,6 @@ from tat.sim.protocol import (
     seed_input,
     split_inputs,
 )
-from tat.sim.launcher import ServerConfig, TatServer
 
 BUFFER_SIZE = 1 << 16
 MAX_PENDING = 4096
@@ -108,7 +108,8 @@ class TatClient:
     ) -> None:
         self.server: TatServer | None = None
         if port is None:
-            self.server = TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time, host=host, once=True), binary=binary)
+            self.server = TatServer(ServerConfig(dt=dt, seed=seed, max_time=max_time, host=host, once=True),
+                                    binary=binary)
             self.server.start()
             host, port = self.server.address
         elif seed is not None or max_time is not None:

@@ -27,8 +27,8 @@ import atheris
 import msgpack
 
 with atheris.instrument_imports(include=["tat"]):
-    from tat.bus.schemas import Message, SchemaError, decode_strict, encode
     import tat.replay.messages  # noqa: F401  (registers the learner <-> replay messages as Message subclasses)
+    from tat.bus.schemas import Message, SchemaError, decode_strict, encode
 
 
 def message_kinds() -> list[type[Message]]:

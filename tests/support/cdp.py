@@ -92,10 +92,12 @@ class Browser:
     def _event(self, message: dict[str, Any]) -> None:
         if message.get("method") == "Runtime.consoleAPICalled":
             p = message["params"]
-            self.console.append(f"{p['type']}: " + " ".join(str(a.get("value", a.get("description", ""))) for a in p["args"]))
+            self.console.append(f"{p['type']}: "
+                                + " ".join(str(a.get("value", a.get("description", ""))) for a in p["args"]))
         elif message.get("method") == "Runtime.exceptionThrown":
             details = message["params"]["exceptionDetails"]
-            self.console.append("exception: " + details.get("exception", {}).get("description", details.get("text", "")))
+            self.console.append("exception: "
+                                + details.get("exception", {}).get("description", details.get("text", "")))
 
     # --- what tests use ------------------------------------------------------------------
 
@@ -126,7 +128,8 @@ class Browser:
     def screenshot(self, path: Path) -> Path:
         """A PNG of the whole page (not only the window)."""
         height = int(self.eval("Math.ceil(document.documentElement.scrollHeight)") or self.height)
-        self.call("Emulation.setDeviceMetricsOverride", width=self.width, height=height, deviceScaleFactor=1, mobile=False)
+        self.call("Emulation.setDeviceMetricsOverride", width=self.width, height=height, deviceScaleFactor=1,
+                  mobile=False)
         time.sleep(0.5)  # let the charts re-lay out at the new size
         data = self.call("Page.captureScreenshot", format="png", captureBeyondViewport=True)["data"]
         self.call("Emulation.setDeviceMetricsOverride", width=self.width, height=self.height, deviceScaleFactor=1,

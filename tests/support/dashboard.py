@@ -20,14 +20,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tat.bus.monitor import RunMonitor
+from tat.bus.schemas import Episode, EvalResult, Metrics, encode
 from tat.bus.session import Keys, put_lossy, put_reliable
-from tat.dashboard.server import DashboardServer, load_static
 from tat.dashboard.board import EpisodeShelf
 from tat.dashboard.data import DashboardData
 from tat.dashboard.evals import EvalBoard
+from tat.dashboard.server import DashboardServer, load_static
 from tat.dashboard.summary import Summary, VersionRecord
-from tat.bus.monitor import RunMonitor
-from tat.bus.schemas import Episode, EvalResult, Metrics, encode
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",

@@ -9,8 +9,8 @@ import numpy as np
 import zenoh
 
 from support.bus import endpoint, tat_process, wait_until
-from tat.bus.session import BusError, Keys, payload_of, query, reliable_publisher
 from tat.bus.schemas import Ack, Episode, Weights, decode, encode
+from tat.bus.session import BusError, Keys, payload_of, query, reliable_publisher
 from tat.sim.client import TatClient
 
 WAIT = 40.0

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from support.toy import ModelEnvironment, TableMDP
 from tat.actor.leaf import evaluate_requests
 from tat.actor.mcts import Search
-from support.toy import ModelEnvironment, TableMDP
 
 # "Gamble": action 0 grabs 2 at once but leads nowhere (2.4), action 2 is a lottery whose
 # best outcome (10) dwarfs everything yet is worth 1.18 in expectation, action 1 pays
