@@ -14,11 +14,27 @@ computes the same directory.
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 from dataclasses import dataclass
 from pathlib import Path
 
 from tat.bus.session import DEFAULT_RUN, run_name
+
+LEG = re.compile(r"(?P<setting>.+)-s(?P<seed>[0-9]+)")
+"""A `tat compare` leg's run name: <agent>[-<variant>]-s<seed> (`leg_name`)."""
+
+
+def leg_name(agent: str, variant: str, seed: int) -> str:
+    """The run name of one leg of `tat compare`: its agent, its variant (if any) and its seed."""
+    return f"{agent}-{variant}-s{seed}" if variant else f"{agent}-s{seed}"
+
+
+def leg_setting(run: str) -> str | None:
+    """The setting a run is a seed of, <agent>[-<variant>], if its name is a compare leg's."""
+    match = LEG.fullmatch(run)
+    return match["setting"] if match else None
+
 
 RUNS = Path("runs")
 """The folder every run's directory is in unless --dir says otherwise."""

@@ -15,15 +15,17 @@ from __future__ import annotations
 import json
 import logging
 import os
+import statistics
 import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tat.bus.runfiles import leg_setting
 from tat.bus.schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
 from tat.bus.session import payload_of
-from tat.bus.stats import ci95
+from tat.bus.stats import across_runs, ci95
 from tat.dashboard.series import finite
 
 if TYPE_CHECKING:
@@ -238,11 +240,43 @@ class EvalBoard:
         lines[0]["selfplay"] = [_selfplay_json(p) for p in _every_kth(selfplay, points)]
         return {
             "x": "train_hours", "y": "mean_return_s", "updated": time.time(), "lines": lines,
+            "across_runs": settings_across_runs(runs),
             "references": [{"agent": a, "mean_return": r, "train_hours": THESIS_HOURS,
                             "source": "thesis Table 8.1"} for a, r in THESIS_RESULTS],
             "baselines": [{"policy": p, "mean_return": r, "source": "docs/benchmarks.md (Simulator)"}
                           for p, r in BASELINES],
         }
+
+
+def second_half(points: list[EvalPoint]) -> float | None:
+    """A run's figure for comparing runs: the mean of its evaluations from half its newest
+    training time on (at the end of a 30-minute run, docs/results.md's "second half")."""
+    if not points:
+        return None
+    newest = max(p.train_time for p in points)
+    return statistics.fmean(p.mean_return for p in points if p.train_time >= newest / 2)
+
+
+def settings_across_runs(runs: dict[str, list[EvalPoint]]) -> list[dict]:
+    """For each setting with two or more runs on the router (the seeds of a `tat compare`
+    leg: <agent>[-<variant>]-s<seed>), the mean of the runs' second halves with Student's t
+    95% interval across the runs: what another run of the setting may give, unlike the band
+    of one evaluation's episodes."""
+    by_setting: dict[str, list[tuple[str, float]]] = {}
+    for run, points in sorted(runs.items()):
+        setting, figure = leg_setting(run), second_half(points)
+        if setting is not None and figure is not None:
+            by_setting.setdefault(setting, []).append((run, figure))
+    rows = []
+    for setting, figures in sorted(by_setting.items()):
+        if len(figures) < 2:
+            continue
+        spread = across_runs([f for _, f in figures])
+        rows.append({"setting": setting, "runs": [r for r, _ in figures],
+                     "second_half": [finite(f) for _, f in figures], "mean": finite(spread.mean),
+                     "half_width": finite(spread.half_width),
+                     "lowest": finite(spread.lowest), "highest": finite(spread.highest)})
+    return rows
 
 
 def history_line(point: EvalPoint, agent: str) -> str:

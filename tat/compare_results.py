@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from tat.bus.lifecycle import replace_durably, write_atomically
+from tat.bus.runfiles import leg_name
 from tat.bus.stats import across_runs, ci95
 from tat.evaluator.curve import MARKS, SelfPlay, plot_seeds, selfplay_returns, summarise
 from tat.evaluator.results import EvalRecord, ResultStore
@@ -42,10 +43,6 @@ SELFPLAY_VERSIONS = 3
 def format_duration(seconds: float) -> str:
     s = int(round(seconds))
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
-
-
-def leg_name(agent: str, variant: str, seed: int) -> str:
-    return f"{agent}-{variant}-s{seed}" if variant else f"{agent}-s{seed}"
 
 
 def entry_label(agent: str, variant: str) -> str:

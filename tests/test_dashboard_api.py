@@ -524,3 +524,27 @@ def test_the_dashboard_shows_a_learner_bound_run() -> None:
     assert warning["level"] == "warn" and warning["text"].startswith("the learner is the bottleneck")
     assert "in gradient steps 97% of the time" in warning["text"]
     assert "4.0 samples per new position of the 8 asked" in warning["text"]
+
+
+def test_settings_with_several_runs_get_the_interval_across_their_runs() -> None:
+    """The seeds of one `tat compare` setting (<agent>[-<variant>]-s<seed>) on one router: each
+    run's second half (its evaluations from half its newest training time on), then their mean
+    with Student's t across the runs; a setting of one run and a run that is no leg get none."""
+    board = EvalBoard("dash", "expire")
+    curves = {"expire-s1": [(600, 30.0), (1200, 50.0), (1800, 54.0)],   # second half: 52.0
+              "expire-s2": [(600, 31.0), (1200, 56.0), (1800, 58.0)],   # 57.0
+              "expire-s3": [(900, 40.0), (1800, 50.0)],                 # 900 s is half of 1,800: 45.0
+              "expire-rr16-s1": [(1800, 60.0)],
+              "dash": [(1800, 70.0)]}
+    for run, points in curves.items():
+        for version, (train, mean) in enumerate(points, 1):
+            board.add(run, EvalResult(version, mean, 50, 3.0, float(train), 4.0))
+    (row,) = board.snapshot(100)["across_runs"]
+    assert row["setting"] == "expire" and row["runs"] == ["expire-s1", "expire-s2", "expire-s3"]
+    assert row["second_half"] == [52.0, 57.0, 45.0]
+    mean = (52.0 + 57.0 + 45.0) / 3
+    std = math.sqrt(sum((x - mean) ** 2 for x in (52.0, 57.0, 45.0)) / 2)
+    assert row["mean"] == pytest.approx(mean, abs=1e-4)  # finite() keeps four decimals
+    assert row["half_width"] == pytest.approx(4.303 * std / math.sqrt(3), abs=1e-4)
+    assert (row["lowest"], row["highest"]) == (45.0, 57.0)
+    assert EvalBoard("dash", "expire").snapshot(100)["across_runs"] == []

@@ -238,3 +238,26 @@ def test_the_page_also_renders_with_plain_dump_dom(live_run: LiveRun) -> None:
     assert 'data-x="6" data-y="11"' in dom and 'class="cell b-main"' in dom
     assert 'data-actor="actor-0"' in dom
     assert 'id="eval-chart"' in dom and 'data-points="0"' not in dom
+
+
+def test_two_runs_of_one_setting_show_their_interval_across_runs(browser, live_run: LiveRun) -> None:  # type: ignore[no-untyped-def]
+    """Two seeds of a `tat compare` setting publish their evaluations on the run's router (as
+    the legs of `tat compare --side-by-side` do): the page, never reloaded, shows the table
+    across runs with their mean and Student's t interval, which it hides while no setting
+    has two runs."""
+    import zenoh
+
+    from tat.bus.schemas import EvalResult, encode
+    from tat.bus.session import Keys, make_config, put_reliable
+    from tat.bus.stats import across_runs
+
+    assert browser.eval("document.getElementById('across-table').hidden") is True
+    with zenoh.open(make_config([live_run.config.endpoint], [], "client")) as session:
+        for run, means in (("expire-s1", (40.0, 50.0, 54.0)), ("expire-s2", (42.0, 56.0, 58.0))):
+            for version, mean in enumerate(means, 1):
+                put_reliable(session, Keys(run).eval(version), encode(EvalResult(version, mean, 50, 3.0,
+                                                                                  600.0 * version, 4.0)))
+        cells = browser.wait("!document.getElementById('across-table').hidden && [...document.querySelectorAll("
+                             "'#across-table tbody td')].map(td => td.textContent)", 20, "the table across runs")
+    spread = across_runs([52.0, 57.0])  # each run's evaluations from 900 s (half of 1,800 s) on
+    assert cells == ["expire", "2", f"{spread.mean:.1f} ± {spread.half_width:.1f} s", "52.0-57.0 s"]

@@ -131,6 +131,19 @@ function renderEval(doc, unit) {
   });
   if (!rows.length) rows.push(emptyRow(6, "no evaluation yet: the evaluator publishes one per weights version"));
   $("eval-table").tBodies[0].replaceChildren(...rows);
+  renderAcrossRuns(doc.across_runs || []);
+}
+
+// dashboard/evals.py settings_across_runs: shown only when a setting has two runs or more.
+function renderAcrossRuns(settings) {
+  const table = $("across-table");
+  table.hidden = !settings.length;
+  table.tBodies[0].replaceChildren(...settings.map((a) => {
+    const tr = el("tr");
+    tr.append(el("td", a.setting), el("td", a.runs.length), el("td", `${fmt(a.mean, 1)} ± ${fmt(a.half_width, 1)} s`),
+      el("td", `${fmt(a.lowest, 1)}-${fmt(a.highest, 1)} s`));
+    return tr;
+  }));
 }
 
 function emptyRow(span, text) {
