@@ -64,16 +64,21 @@ deps-system:
 test: deps-system lint test-c smoke test-py
 
 # Pyflakes and the import rule of pyproject.toml (absolute imports only), then the types.
+# The package's folders, read from pyproject.toml's package-dir (the one list: setuptools, lint,
+# the type check's links and tests/test_layout.py all read it): tat.X=folder pairs, then folders.
+PACKAGE_DIRS := $(shell python3 -c 'import tomllib; d = tomllib.load(open("pyproject.toml", "rb"))["tool"]["setuptools"]["package-dir"]; print(" ".join(f"{k}={v}" for k, v in d.items()))')
+FOLDERS := $(foreach pair,$(PACKAGE_DIRS),$(lastword $(subst =, ,$(pair))))
+
 lint: venv typecheck
-	$(BIN)/ruff check tat bus net bench actor learner evaluator dashboard replay sim/python tests
+	$(BIN)/ruff check $(FOLDERS) tests
 
 # mypy over the package through links that lay the folders out as `tat.*` (pyproject.toml).
 TYPES := build/typecheck
 typecheck: venv
 	@rm -rf $(TYPES) && mkdir -p $(TYPES)/tat
 	@ln -s $(CURDIR)/tat/*.py $(TYPES)/tat/
-	@for d in bus net actor replay learner evaluator dashboard bench; do ln -s $(CURDIR)/$$d $(TYPES)/tat/$$d; done
-	@ln -s $(CURDIR)/sim/python $(TYPES)/tat/sim
+	@for pair in $(filter-out tat=tat,$(PACKAGE_DIRS)); do \
+	  ln -s $(CURDIR)/$${pair#*=} $(TYPES)/$$(echo $${pair%%=*} | tr . /); done
 	cd $(TYPES) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml -p tat
 
 test-c:

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
+from support.packages import package_folders, setuptools_table
+
 ROOT = Path(__file__).resolve().parent.parent
-FOLDERS = {"sim/python": "tat.sim", "bus": "tat.bus", "net": "tat.net", "actor": "tat.actor", "replay": "tat.replay",
-           "dashboard": "tat.dashboard", "learner": "tat.learner", "evaluator": "tat.evaluator", "tat": "tat",
-           "bench": "tat.bench"}
-"""Folder -> package: the one mapping rule of pyproject.toml."""
+FOLDERS = package_folders()
+"""Folder -> package: pyproject.toml's package-dir, the one mapping rule."""
 LAYERS = [["tat.sim"], ["tat.bus"], ["tat.net"], ["tat.actor", "tat.replay"], ["tat.dashboard"], ["tat.learner"],
           ["tat.evaluator"], ["tat"], ["tat.bench"]]
 """Bottom up; a package may import its own layer's packages only if it is itself (services
@@ -126,3 +126,15 @@ def test_imports_inside_functions_are_only_the_heavy_ones() -> None:
         for m, t in trees.items() for f in ast.walk(t) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
         for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom)) and not imported(n, known) & heavy)
     assert light_inside == [], "move these imports to the top of their module"
+
+
+def test_one_list_of_the_packages():
+    """pyproject.toml's package list is its package-dir's keys; every package is a layer; the
+    Makefile reads the same table for lint and the type check (no list of its own)."""
+    table = setuptools_table()
+    assert table["packages"] == list(table["package-dir"])
+    assert set(FOLDERS.values()) == set(LEVEL)
+    makefile = (ROOT / "Makefile").read_text()
+    assert '["tool"]["setuptools"]["package-dir"]' in makefile
+    assert "ruff check $(FOLDERS) tests" in makefile
+    assert "bus net" not in makefile, "a folder list written out in the Makefile"

@@ -19,13 +19,14 @@ import os
 import re
 from pathlib import Path
 
+from support.packages import package_folders
 from tat.actor.service import ActorStats
 from tat.bus.lifecycle import process_values
 from tat.dashboard.metric_names import CATALOGUE, MIB, lookup, markdown_table
 from tat.replay.stats import Stats
 
 ROOT = Path(__file__).resolve().parent.parent
-FOLDERS = ("actor", "learner", "replay", "evaluator", "bus", "net", "bench", "tat", "sim/python")
+FOLDERS = tuple(folder for folder in package_folders() if folder != "dashboard")
 """The folders whose modules may make Metrics (the dashboard only reads them)."""
 FEEDERS = ("learner/training.py",)
 """Modules that build part of a maker's values without making Metrics, and whose builders are
