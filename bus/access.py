@@ -141,14 +141,22 @@ def grants(actors: Sequence[str] = ()) -> dict[str, Grant]:
     return {**{r: g for r, g in ROLES.items() if r != "actor"}, **{a: actor_grant(check_name(a)) for a in actors}}
 
 
-def access_control(run: str, actors: Sequence[str] = ()) -> dict:
-    """The router's `access_control` config for run `run`: deny by default, each role (and
-    each of `actors`, see `grants`) allowed exactly its grant."""
-    keys = Keys(run)
+def access_control(runs: str | Sequence[str], actors: Sequence[str] = ()) -> dict:
+    """The router's `access_control` config for run `runs` (or each of several runs sharing
+    one router, as `tat compare`'s legs do): deny by default, each role (and each of `actors`,
+    see `grants`) allowed exactly its grant, in every one of the runs."""
+    every = [Keys(run) for run in ([runs] if isinstance(runs, str) else runs)]
+    if not every:
+        raise ValueError("an access control needs at least one run")
     rules, subjects, policies = [], [], []
     for role, grant in grants(actors).items():
         ids = []
-        for flow, message, exprs in grant.rules(keys):
+        merged: dict[tuple[str, str], list[str]] = {}
+        for keys in every:
+            for flow, message, exprs in grant.rules(keys):
+                merged.setdefault((flow, message), []).extend(e for e in exprs
+                                                              if e not in merged.get((flow, message), []))
+        for (flow, message), exprs in merged.items():
             ids.append(f"{role}-{flow}-{message}")
             rules.append({"id": ids[-1], "permission": "allow", "flows": [flow], "messages": [message],
                           "key_exprs": list(exprs)})
@@ -232,11 +240,12 @@ def _write(path: Path, text: str, mode: int) -> None:
     write_atomically(path, text, mode=mode)
 
 
-def write_access(directory: Path, run: str, for_containers: bool = False, actors: Sequence[str] = (),
-                 keep_passwords: bool = False) -> AccessFiles:
+def write_access(directory: Path, run: str | Sequence[str], for_containers: bool = False,
+                 actors: Sequence[str] = (), keep_passwords: bool = False) -> AccessFiles:
     """Fresh passwords for every role (and each of `actors`: `grants`) and the router's ACL
-    for `run`, into `directory` (0700). `keep_passwords` keeps the password of every user the
-    folder already has (a resumed run with more actors adds theirs).
+    for `run` (or several runs on one router: `access_control`), into `directory` (0700).
+    `keep_passwords` keeps the password of every user the folder already has (a resumed run
+    with more actors adds theirs).
 
     The files are 0600; `for_containers` makes them 0644 so that a container's own user
     (uid 10001 in deploy/Dockerfile) reads the ones bind-mounted into it, while on the host

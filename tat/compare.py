@@ -5,8 +5,9 @@ trained for the same wall-clock budget, one leg after the other or, with --side-
 all at once with the actors split between them. An ablation compares *variants* instead: the
 same agent with other `tat run` settings (`--variant m16="--nodes 16"`), each variant of each
 agent its own legs. Every leg shares one router (the legs' keys are
-tat/<agent>[-<variant>]-s<seed>/…), so the dashboard of the running leg's learner draws every
-leg's evaluations on one chart; the finished legs' results are written into the next leg's
+tat/<agent>[-<variant>]-s<seed>/…), with one ACL for all their runs and a password per role
+and actor (`CompareConfig.write_access`), so the dashboard of the running leg's learner draws
+every leg's evaluations on one chart; the finished legs' results are written into the next leg's
 dashboard history (`tat.dashboard.evals.history_line`) for the same reason.
 
 When a leg's budget is spent its actors and learner stop (the learner checkpoints), the
@@ -27,8 +28,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -40,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from tat.actor.config import ActorConfig
+from tat.bus.access import AccessFiles, write_access
 from tat.bus.lifecycle import configure_logging, stop_on_signals, write_atomically
 from tat.bus.options import HelpFormatter, argv
 from tat.bus.schemas import AGENTS
@@ -177,7 +181,31 @@ class CompareConfig:
         actors = max(1, self.shared.actors // len(self.legs)) if self.side_by_side else self.shared.actors
         settings = dict(dict(self.variants).get(leg.variant, ()))
         return replace(self.shared, **settings, agent=leg.agent, run=leg.name, directory=leg.directory,
-                       seed=leg.seed, actors=actors, dashboard=dashboard, secure=False)
+                       seed=leg.seed, actors=actors, dashboard=dashboard)
+
+    @property
+    def access(self) -> AccessFiles:
+        """The passwords and the ACL of every leg, for the one router they share."""
+        return AccessFiles(self.directory / "access")
+
+    def write_access(self) -> AccessFiles | None:
+        """With --secure (the default): one ACL for every leg's run on the shared router, one
+        password per role and per actor id (a leg's actor-0 logs in as actor-0 in its own run
+        only), kept by a resume; each leg's <leg>/access names these files (`tat.run.RunConfig.access`).
+        None with --no-secure."""
+        if not self.shared.secure:
+            return None
+        legs = self.legs
+        ids = sorted({i for leg in legs for i in self.leg_config(leg, None).actor_ids}, key=lambda i: int(i[6:]))
+        files = write_access(self.access.directory, [leg.name for leg in legs], actors=ids, keep_passwords=True)
+        for leg in legs:
+            link = self.leg_config(leg, None).access.directory
+            link.parent.mkdir(parents=True, exist_ok=True)
+            if not link.is_symlink():
+                if link.exists():
+                    shutil.rmtree(link)  # a leg of a comparison from before it had one ACL for all
+                link.symlink_to(os.path.relpath(files.directory, link.parent), target_is_directory=True)
+        return files
 
     @property
     def labels(self) -> list[str]:
@@ -381,9 +409,9 @@ def run_comparison(config: CompareConfig, stop: threading.Event) -> int:
     todo = [leg for leg in legs if not leg.progress().get("done")]
     with Supervisor(config.directory / "logs") as routers:
         if todo:
-            # One router for every leg, without access control: an ACL is made for one run, and
-            # each leg is a run of its own (the weights stay signed, each leg by its own learner).
-            start_router(routers, replace(config.shared, secure=False))
+            # One router for every leg, with one ACL for all their runs (`CompareConfig.write_access`);
+            # each leg's weights are signed by its own learner.
+            start_router(routers, config.shared, shared=config.write_access())
         router_keeper = Keeper(routers)
         waves = [todo] if config.side_by_side else [[leg] for leg in todo]
         for wave in waves:

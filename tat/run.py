@@ -197,12 +197,15 @@ def start_system(sup: Supervisor, c: RunConfig) -> None:
     start_services(sup, c)
 
 
-def start_router(sup: Supervisor, c: RunConfig) -> None:
-    """The run's router on 127.0.0.1:<port>, listening when this returns."""
+def start_router(sup: Supervisor, c: RunConfig, shared: AccessFiles | None = None) -> None:
+    """The run's router on 127.0.0.1:<port>, listening when this returns; with `shared`, the
+    access files of several runs on this router (`tat compare`), already written."""
     if port_open(c.port):
         raise RuntimeError(f"127.0.0.1:{c.port} is taken: is another run going? (choose --port)")
     protect = []
-    if c.secure:  # a password per actor; a resumed run keeps the passwords it has
+    if shared is not None:
+        protect = ["--access", str(shared.directory)]
+    elif c.secure:  # a password per actor; a resumed run keeps the passwords it has
         write_access(c.access.directory, c.run, actors=c.actor_ids, keep_passwords=True)
         protect = ["--access", str(c.access.directory)]
     sup.start("router", "router", "--listen", c.endpoint, *protect)

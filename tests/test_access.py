@@ -273,3 +273,15 @@ def test_over_tls_only_clients_that_trust_the_ca_get_in(tmp_path: Path) -> None:
             login(port, files.secret("learner"), files.ca)  # plain TCP to a TLS port
     finally:
         stop(proc)
+
+
+def test_one_acl_for_several_runs_grants_each_role_its_keys_in_each_run_and_nothing_else() -> None:
+    """`tat compare`'s legs share one router: the same grants, in every leg's run only."""
+    one, both = access_control(RUN), access_control([RUN, "other"])
+    assert [r["id"] for r in both["rules"]] == [r["id"] for r in one["rules"]]
+    assert both["subjects"] == one["subjects"] and both["policies"] == one["policies"]
+    for single, double in zip(one["rules"], both["rules"]):
+        assert double["key_exprs"] == single["key_exprs"] + [k.replace(f"tat/{RUN}/", "tat/other/", 1)
+                                                             for k in single["key_exprs"]]
+    with pytest.raises(ValueError, match="at least one run"):
+        access_control([])

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from tat.bus.access import access_control
 from tat.bus.stats import t975
 from tat.compare import (
     REBEST_SEED,
@@ -94,6 +95,29 @@ def test_legs_are_seed_by_seed_and_side_by_side_splits_the_actors(tmp_path: Path
     side = CompareConfig(budget_s=60, agents=("dqn", "expire"), seeds=2, directory=tmp_path, side_by_side=True,
                          shared=RunConfig(actors=4, dashboard=None))
     assert side.leg_config(leg, dashboard=None).actors == 1
+
+
+def test_every_leg_logs_in_on_the_shared_router_with_one_acl_for_their_runs(tmp_path: Path) -> None:
+    """Secure like `tat run`: one ACL for every leg's run, a password per role and actor id,
+    each leg's access folder a link to it, the passwords kept by a resume; --no-secure none."""
+    c = CompareConfig(budget_s=60, agents=("dqn", "expire"), seeds=2, directory=tmp_path, side_by_side=True,
+                      shared=RunConfig(actors=4, dashboard=None))
+    files = c.write_access()
+    assert files is not None and files.directory == tmp_path / "access"
+    acl = json.loads(files.acl.read_text())
+    assert acl == access_control([leg.name for leg in c.legs], ["actor-0"])
+    keys = {k for rule in acl["rules"] for k in rule["key_exprs"]}
+    assert {k.split("/")[1] for k in keys} == {"dqn-s1", "expire-s1", "dqn-s2", "expire-s2"}
+    for leg in c.legs:
+        run = c.leg_config(leg, None)
+        assert run.secure and run.access.directory.is_symlink()
+        assert run.access.secret("learner").read_text() == files.secret("learner").read_text()
+        assert run.credentials("actor-0") == ["--credentials", str(run.access.secret("actor-0"))]
+    before = files.users.read_text()
+    assert c.write_access() is not None and files.users.read_text() == before
+    plain = CompareConfig(budget_s=60, agents=("dqn",), seeds=1, directory=tmp_path / "plain",
+                          shared=RunConfig(actors=2, dashboard=None, secure=False))
+    assert plain.write_access() is None and not (tmp_path / "plain" / "access").exists()
 
 
 def test_variants_are_run_settings_with_a_name(tmp_path: Path) -> None:
