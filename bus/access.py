@@ -151,15 +151,15 @@ def access_control(runs: str | Sequence[str], actors: Sequence[str] = ()) -> dic
     rules, subjects, policies = [], [], []
     for role, grant in grants(actors).items():
         ids = []
-        merged: dict[tuple[str, str], list[str]] = {}
+        merged: dict[tuple[str, str], list[str]] = {}  # (flow, message) -> every run's key expressions
         for keys in every:
             for flow, message, exprs in grant.rules(keys):
-                merged.setdefault((flow, message), []).extend(e for e in exprs
-                                                              if e not in merged.get((flow, message), []))
-        for (flow, message), exprs in merged.items():
+                known = merged.setdefault((flow, message), [])
+                known.extend(e for e in exprs if e not in known)
+        for (flow, message), key_exprs in merged.items():
             ids.append(f"{role}-{flow}-{message}")
             rules.append({"id": ids[-1], "permission": "allow", "flows": [flow], "messages": [message],
-                          "key_exprs": list(exprs)})
+                          "key_exprs": key_exprs})
         subjects.append({"id": role, "usernames": [role]})
         policies.append({"id": role, "rules": ids, "subjects": [role]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
