@@ -18,6 +18,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
 
+from support.tls import verified_names
 from tat.cluster_secrets import (
     ACCESS,
     ACCESS_KEYS,
@@ -141,14 +142,7 @@ def test_the_first_start_makes_four_objects_that_fit_together(cluster, tmp_path)
         assert key == f"{user}.secret" and users[user] == password
     acl = json.loads(made["tat-access"]["acl.json"])
     assert "exp1" in json.dumps(acl)
-    check = tmp_path / "check"
-    check.mkdir()
-    (check / "ca.pem").write_bytes(made["tat-ca"]["ca.pem"])
-    (check / "router.pem").write_bytes(made["tat-access"]["router.pem"])
-    subprocess.run(["openssl", "verify", "-CAfile", str(check / "ca.pem"), str(check / "router.pem")], check=True,
-                   capture_output=True)
-    sans = subprocess.run(["openssl", "x509", "-noout", "-ext", "subjectAltName", "-in", str(check / "router.pem")],
-                          check=True, capture_output=True, text=True).stdout
+    sans = verified_names(made["tat-ca"]["ca.pem"], made["tat-access"]["router.pem"], tmp_path / "check")
     assert "DNS:router," in sans and "DNS:router.tat.svc.cluster.local" in sans
 
 

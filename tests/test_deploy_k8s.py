@@ -16,6 +16,7 @@ import yaml
 from pydantic import ValidationError  # the kubernetes client's models are pydantic models
 
 from support.deploy import DEPLOY, SERVICES, allowed_env, dockerfile_stages, image_uid, load_compose
+from support.tls import verified_names
 from tat.bus.access import SERVICE_ROLES, AccessFiles
 from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 
@@ -321,12 +322,7 @@ def test_k8s_secret_files_hold_what_the_manifests_mount(manifests, tmp_path):
     secrets = render(3)
     assert set(secrets) == {"tat-access", "tat-actors", "tat-weights", "tat-ca"}
     assert set(secrets["tat-ca"]) == {"ca.pem"} and "PRIVATE" not in secrets["tat-ca"]["ca.pem"]
-    (out / "ca.pem").write_text(secrets["tat-ca"]["ca.pem"])
-    (out / "router.pem").write_text(secrets["tat-access"]["router.pem"])
-    subprocess.run(["openssl", "verify", "-CAfile", str(out / "ca.pem"), str(out / "router.pem")], check=True,
-                   capture_output=True)
-    sans = subprocess.run(["openssl", "x509", "-noout", "-ext", "subjectAltName", "-in", str(out / "router.pem")],
-                          check=True, capture_output=True, text=True).stdout
+    sans = verified_names(secrets["tat-ca"]["ca.pem"].encode(), secrets["tat-access"]["router.pem"].encode(), out)
     assert "DNS:router," in sans and "DNS:router.tat.svc.cluster.local" in sans, sans
     assert set(secrets["tat-actors"]) == {"actor-0.secret", "actor-1.secret", "actor-2.secret"}
     users = dict(line.split(":", 1) for line in secrets["tat-access"]["users"].split())
