@@ -8,7 +8,7 @@ Every command that reads a run (`tat eval --report`, `tat eval --weights`, `tat 
 `tat play --agent`, `tat tensorboard`) takes the same `--run NAME` and `--dir DIR` as
 `tat run` (`add_run_args`), so that a command pasted after `make run` finds that run's
 files; an explicit `--store DIR` (or TAT_STORE), where a command has one, names an
-evaluator store directly and wins (`store_of`). `tat run` itself (`tat.run.RunConfig.root`)
+evaluator store directly and wins (`store_of`). `tat run` itself (`tat.run_config.RunConfig.root`)
 computes the same directory.
 """
 from __future__ import annotations

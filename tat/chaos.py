@@ -53,7 +53,9 @@ from tat.bus.session import Keys, authenticate, make_config, payload_of
 from tat.evaluator.results import FILENAME as EVALS_FILENAME
 from tat.learner.checkpoint import published_version
 from tat.rogue import RoguePeer
-from tat.run import SMOKE, RunConfig, open_monitor, start_system
+from tat.run import open_monitor, start_system
+from tat.run_config import RunConfig
+from tat.smoke import SMOKE
 from tat.supervise import GiveUp, Keeper, RestartPolicy, Supervisor, free_port, wait_for
 
 if TYPE_CHECKING:

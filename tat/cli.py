@@ -52,7 +52,7 @@ COMMANDS: tuple[str, ...] = (
     "tat.learner.main",
     "tat.replay.main",
     "tat.router",
-    "tat.run",
+    "tat.run_cli",
     "tat.sim.baseline",
     "tat.tensorboard",
 )

@@ -61,21 +61,10 @@ from tat.compare_results import (
 from tat.dashboard.evals import HISTORY_FILE, EvalPoint, history_line
 from tat.evaluator.main import SEARCH_OPTIONS
 from tat.learner.checkpoint import published_version
-from tat.run import (
-    RUN_FILE,
-    RunConfig,
-    RunSettingsError,
-    add_run_args,
-    as_made,
-    dashboard_url,
-    given,
-    group_of,
-    option_group,
-    save_settings,
-    service_config,
-    start_router,
-    start_services,
-)
+from tat.run import dashboard_url, start_router, start_services
+from tat.run_cli import add_run_args, given, group_of, option_group
+from tat.run_config import RunConfig, RunSettingsError, service_config
+from tat.run_settings import RUN_FILE, as_made, save_settings
 from tat.supervise import Child, GiveUp, Keeper, Supervisor
 
 SETTINGS_FILE = "compare.json"
@@ -191,7 +180,7 @@ class CompareConfig:
     def write_access(self) -> AccessFiles | None:
         """With --secure (the default): one ACL for every leg's run on the shared router, one
         password per role and per actor id (a leg's actor-0 logs in as actor-0 in its own run
-        only), kept by a resume; each leg's <leg>/access names these files (`tat.run.RunConfig.access`).
+        only), kept by a resume; each leg's <leg>/access names these files (`tat.run_config.RunConfig.access`).
         None with --no-secure."""
         if not self.shared.secure:
             return None

@@ -19,7 +19,7 @@ from tat.bus.lifecycle import LOG_FORMAT_VARIABLE, configure_logging
 from tat.bus.options import HelpFormatter, without_code_references
 from tat.cli import TOP_EPILOG, build_parser, env_name
 from tat.completion import script
-from tat.run import OPTION_GROUPS
+from tat.run_cli import OPTION_GROUPS
 
 PLAIN_GROUPS = ("options", "optional arguments", "positional arguments")
 """argparse's own sections (3.10+ says "options"), where an option no section names lands."""
@@ -62,7 +62,7 @@ def test_every_run_option_is_in_a_named_section(parser, command) -> None:
     found = sections(subcommand(parser, command))
     loose = [flag for title, flags in found.items() if title in PLAIN_GROUPS for flag in flags
              if flag not in ("-h", "--timeout")]  # tat smoke's --timeout is its own, alone
-    assert loose == [], f"tat {command}: options in no section; name them in tat.run.OPTION_GROUPS"
+    assert loose == [], f"tat {command}: options in no section; name them in tat.run_cli.OPTION_GROUPS"
     if command != "smoke":
         titles = [t for t in found if t not in PLAIN_GROUPS]
         run_titles = [title for title, _ in OPTION_GROUPS]

@@ -51,7 +51,7 @@ from tat.evaluator.curve import SelfPlay, plot_seeds
 from tat.evaluator.results import EvalRecord, ResultStore
 from tat.learner.checkpoint import published_version
 from tat.machine import code_provenance
-from tat.run import RunConfig, RunSettingsError
+from tat.run_config import RunConfig, RunSettingsError
 from tat.supervise import free_port
 
 TINY = ["--network", "tiny", "--games", "2", "--nodes", "8", "--max-time", "30", "--eval-episodes", "4",

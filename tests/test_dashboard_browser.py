@@ -24,7 +24,8 @@ import pytest
 
 from support.dashboard import ARTIFACTS, dump_dom, find_chromium, get_json
 from tat.bus.monitor import STALE_S
-from tat.run import RunConfig, dashboard_url, report_dead, start_system
+from tat.run import dashboard_url, report_dead, start_system
+from tat.run_config import RunConfig
 from tat.supervise import Child, Supervisor, free_port
 
 CHROMIUM = find_chromium()

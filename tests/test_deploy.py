@@ -44,7 +44,7 @@ from tat.bus.signing import PRIVATE_FILE, PUBLIC_FILE
 from tat.evaluator.config import EvalConfig
 from tat.learner.config import LearnerConfig
 from tat.replay.config import ReplayConfig
-from tat.run import FORWARDED, RunConfig
+from tat.run_config import FORWARDED, RunConfig
 from tat.sim.launcher import ENV_BINARY
 from tat.supervise import free_port
 
@@ -426,7 +426,7 @@ def test_a_service_touches_its_alive_file_without_a_router(tmp_path):
 
 def test_compose_defaults_are_tat_runs() -> None:
     """Every setting compose passes as ${TAT_X:-default} defaults to what `tat run` passes
-    that service (`tat.run.FORWARDED`), or else to the service's own default: one set of
+    that service (`tat.run_config.FORWARDED`), or else to the service's own default: one set of
     defaults everywhere."""
     commands = {ActorConfig: "actor", LearnerConfig: "learner", EvalConfig: "eval", ReplayConfig: "replay"}
     from_run = {(commands[owner], dest_of(owner, theirs)): getattr(RunConfig(), ours)

@@ -154,7 +154,7 @@ RESTART_READS = {
     ("learner/checkpoint.py", "record_published"): "published-version",
     ("actor/spool.py", "Spool.write"): "<id>.episode, the actor's unacknowledged episodes",
     ("evaluator/kept.py", "KeptWeights.consider"): "the evaluator's kept weights and best.json",
-    ("tat/run.py", "save_settings"): "run.json, the settings a resumed run starts with",
+    ("tat/run_settings.py", "save_settings"): "run.json, the settings a resumed run starts with",
     ("tat/compare_results.py", "Leg.record"): "a compare leg's leg.json (time spent, done)",
     ("tat/compare.py", "seed_history"): "a leg's dashboard history, seeded from the finished legs",
     ("tat/compare.py", "play_best"): "a leg's searched.json or rebest.json, which a resumed compare skips",

@@ -18,7 +18,7 @@ from tat.actor.reanalyse import Position, ReanalyseJobs, positions_of, rebuild
 from tat.actor.selfplay import BatchedSearch
 from tat.bus.schemas import Episode, StoredPositions, decode, encode
 from tat.replay.window import MoveWindow
-from tat.run import RunConfig, RunSettingsError
+from tat.run_config import RunConfig, RunSettingsError
 
 
 def _played_episodes(address: tuple[str, int], k: int = 2) -> list[Episode]:

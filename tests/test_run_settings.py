@@ -16,17 +16,10 @@ from tat.bus.schemas import Weights
 from tat.bus.signing import Signer, Verifier
 from tat.cli import build_parser
 from tat.machine import KEY_PACKAGES
-from tat.run import (
-    PROVENANCE,
-    RUN_FILE,
-    RunConfig,
-    RunSettingsError,
-    process_seeds,
-    resolve,
-    save_settings,
-    start_index,
-    start_services,
-)
+from tat.run import process_seeds, start_services
+from tat.run_cli import resolve
+from tat.run_config import RunConfig, RunSettingsError
+from tat.run_settings import PROVENANCE, RUN_FILE, save_settings, start_index
 
 
 def _resolve(*argv: str) -> tuple[RunConfig, bool]:

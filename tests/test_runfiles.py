@@ -11,7 +11,7 @@ from tat.bus.runfiles import RunFiles, run_files, store_of
 from tat.cli import build_parser
 from tat.evaluator.config import EvalConfig
 from tat.evaluator.main import stores_of
-from tat.run import RunConfig
+from tat.run_config import RunConfig
 
 READERS = {"export": ["export", "--out", "x"], "eval --report": ["eval", "--report"],
            "eval --weights": ["eval", "--weights", "best"], "eval": ["eval"], "play": ["play", "--agent", "best"]}

@@ -35,7 +35,8 @@ from tat.bus.wire import MAX_PAYLOAD
 from tat.evaluator.results import ResultStore
 from tat.learner import checkpoint
 from tat.replay.store import FILENAME
-from tat.run import RunConfig, open_monitor, start_system
+from tat.run import open_monitor, start_system
+from tat.run_config import RunConfig
 from tat.supervise import Child, Supervisor, free_port, wait_for
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
