@@ -48,6 +48,13 @@ def option(default: Any = dataclasses.MISSING, *, default_factory: Any = datacla
                              metadata={METADATA_KEY: Option(**spelling)})
 
 
+def check_positive(obj: object, names: tuple[str, ...]) -> None:
+    """ValueError naming the first of the fields `names` of a config that is not > 0."""
+    for name in names:
+        if getattr(obj, name) <= 0:
+            raise ValueError(f"{name} must be > 0, got {getattr(obj, name)}")
+
+
 def spelling(cls: type, name: str) -> Option:
     return field_of(cls, name).metadata.get(METADATA_KEY, Option())
 

@@ -13,6 +13,9 @@ Two kinds of spread, never to be mixed up in a table (issue 31):
   two settings differ by Welch's interval. With 3-5 runs t is wide, as it should be: whole
   runs of one setting here differ by 3-5 s.
 
+Beside them, the figures every result is read against (`THESIS_RESULTS`, `BASELINES`), one
+copy for the evaluator's report and the dashboard.
+
 The t quantiles are a table (exact to 3 decimals; between its rows linear in 1/df), so the
 project needs no scipy for them; tests/test_stats.py checks it against the t density.
 """
@@ -24,6 +27,14 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+THESIS_RESULTS = (("dqn", 27.0), ("expi", 30.0), ("expire", 37.0))
+"""Mean survival (s) of each agent at the end of the thesis's training, Table 8.1 / §8.3."""
+THESIS_HOURS = 96.0
+"""The thesis's training wall-clock time behind those results, about four days."""
+BASELINES = (("idle", 25.72), ("uniformly random", 26.27))
+"""Mean survival (s) without learning, 1000 episodes each, measured on this simulator:
+docs/benchmarks.md, section Simulator, "Survival baselines"."""
 
 T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
         11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093,

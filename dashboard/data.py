@@ -24,9 +24,10 @@ from tat.bus.monitor import STALE_S, RunMonitor, Seen
 from tat.bus.runfiles import RunFiles
 from tat.bus.schemas import AGENTS
 from tat.bus.session import DEFAULT_RUN
+from tat.bus.stats import BASELINES
 from tat.dashboard.board import EpisodeShelf, EpisodeSource
 from tat.dashboard.bottleneck import BottleneckWatch
-from tat.dashboard.evals import BASELINES, EvalBoard, EvalPoint, SelfPlayPoint
+from tat.dashboard.evals import EvalBoard, EvalPoint, SelfPlayPoint
 from tat.dashboard.series import Series, downsample, finite
 from tat.dashboard.summary import Summary
 

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 from tat.bus.runfiles import leg_setting
 from tat.bus.schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
 from tat.bus.session import payload_of
-from tat.bus.stats import across_runs, ci95
+from tat.bus.stats import BASELINES, THESIS_HOURS, THESIS_RESULTS, across_runs, ci95
 from tat.dashboard.series import finite
 
 if TYPE_CHECKING:
@@ -33,13 +33,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-THESIS_RESULTS = (("dqn", 27.0), ("expi", 30.0), ("expire", 37.0))
-"""Mean survival (s) of each agent at the end of the thesis's training, Table 8.1 / §8.3."""
-THESIS_HOURS = 96.0
-"""The thesis's training wall-clock time behind those results, about four days."""
-BASELINES = (("idle", 25.72), ("uniformly random", 26.27))
-"""Mean survival (s) without learning, 1000 episodes each, measured on this simulator:
-docs/benchmarks.md, section Simulator, "Survival baselines"."""
 UNKNOWN = "unknown"
 HISTORY_FILE = "dashboard-evals.jsonl"
 """The board's history in the learner's checkpoint directory: one `history_line` per result."""

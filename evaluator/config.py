@@ -4,10 +4,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tat.bus.options import option
+from tat.bus.options import check_positive, option
 from tat.bus.runfiles import RunFiles
 from tat.bus.session import check_name
-from tat.learner.config import NETWORKS, check_positive
+from tat.net.architecture import PRESETS as NETWORKS
 
 
 @dataclass(frozen=True)

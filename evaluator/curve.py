@@ -17,8 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from tat.bus.stats import AcrossRuns, across_runs, ci95
-from tat.dashboard.evals import BASELINES, THESIS_RESULTS
+from tat.bus.stats import BASELINES, THESIS_RESULTS, AcrossRuns, across_runs, ci95
 from tat.evaluator.results import EvalRecord
 from tat.replay.returns import ReturnsByVersion
 from tat.replay.store import FILENAME as REPLAY_FILE

@@ -24,7 +24,7 @@ from tat.bus.options import add_options, values
 from tat.bus.runfiles import add_run_args, missing_store, run_files
 from tat.bus.session import DEFAULT_RUN, add_session_args, config_from_args, open_session
 from tat.bus.signing import SigningError
-from tat.dashboard.evals import ci95
+from tat.bus.stats import ci95
 from tat.evaluator.config import EvalConfig
 from tat.evaluator.curve import format_runs, format_summary, selfplay_returns, summarise, summarise_runs
 from tat.evaluator.curve import plot as draw

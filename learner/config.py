@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from tat.bus.options import option
+from tat.bus.options import check_positive, option
 from tat.bus.schemas import AGENTS, MAX_MOVES
 from tat.bus.session import check_name
 from tat.learner.device import ACCELERATORS, SWITCHES, check_settings
@@ -28,12 +28,6 @@ def check_address(text: str) -> None:
     if ":" not in text or not text.rpartition(":")[0]:
         raise ValueError(f"dashboard address {text!r} is not host:port")
     parse_address(text)
-
-
-def check_positive(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        if getattr(obj, name) <= 0:
-            raise ValueError(f"{name} must be > 0, got {getattr(obj, name)}")
 
 
 @dataclass(frozen=True)

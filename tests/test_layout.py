@@ -17,8 +17,8 @@ from support.packages import package_folders, setuptools_table
 ROOT = Path(__file__).resolve().parent.parent
 FOLDERS = package_folders()
 """Folder -> package: pyproject.toml's package-dir, the one mapping rule."""
-LAYERS = [["tat.sim"], ["tat.bus"], ["tat.net"], ["tat.actor", "tat.replay"], ["tat.dashboard"], ["tat.learner"],
-          ["tat.evaluator"], ["tat"], ["tat.bench"]]
+LAYERS = [["tat.sim"], ["tat.bus"], ["tat.net"], ["tat.actor", "tat.replay"], ["tat.dashboard", "tat.evaluator"],
+          ["tat.learner"], ["tat"], ["tat.bench"]]
 """Bottom up; a package may import its own layer's packages only if it is itself (services
 do not import each other sideways) and any package of a lower layer."""
 LEVEL = {pkg: i for i, layer in enumerate(LAYERS) for pkg in layer}
