@@ -11,7 +11,8 @@ An episode of T moves carries T+1 *states* s_0..s_T (map field bytes, gold, targ
 mask; s_T is the state after the last move) and T *moves* (action, search policy, reward).
 The final state is what DQN bootstraps from when the episode was cut at the time limit
 (terminal=False), and what the (s, a, r, s', done) of the last move needs. The [13,13,8]
-network tensor is derived, not sent: `features(maps, gold, target)`.
+network tensor is derived, not sent, and not made here: the schemas carry data, and
+`tat.sim.observation.encode_states(maps, gold, target)` makes the tensor of stored states.
 """
 from __future__ import annotations
 
@@ -37,7 +38,6 @@ from tat.bus.wire import (
     read_array,
     unpack,
 )
-from tat.sim.observation import encode_states
 from tat.sim.protocol import MAP_SIZE, N_ACTIONS, N_BUILDING_TYPES, SEED_LIMIT
 
 U8, F32, BOOL = "|u1", "<f4", "|b1"
@@ -140,11 +140,6 @@ def decode_strict(payload: bytes | bytearray | memoryview, kind: type[M], max_si
     message = kind.read(f)
     f.finish()
     return message
-
-
-def features(maps: np.ndarray, gold: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """float32[B, 13, 13, 8] network input of B stored states (`tat.sim.observation.encode_states`)."""
-    return encode_states(maps, gold, target)
 
 
 # === Field groups ===================================================================
@@ -253,10 +248,6 @@ class Episode(Message):
     def returns_to_go(self) -> np.ndarray:
         """float32[T]: sum of the rewards from move t to the end (the value target, gamma = 1)."""
         return np.cumsum(self.rewards[::-1].astype(np.float64))[::-1].astype(np.float32)
-
-    def features(self) -> np.ndarray:
-        """float32[T+1, 13, 13, 8]: the network input of every state."""
-        return features(self.maps, self.gold, self.target)
 
     def fields(self) -> dict[str, Any]:
         return {
@@ -608,5 +599,5 @@ class EvalResult(Message):
 
 __all__ = [
     "AGENTS", "Ack", "Episode", "EvalResult", "MAX_PAYLOAD", "Message", "Metrics", "SchemaError",
-    "Weights", "decode", "encode", "features",
+    "Weights", "decode", "encode",
 ]

@@ -30,9 +30,9 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from tat.bus.schemas import features
 from tat.net.network import Inference, NetworkConfig
 from tat.replay.messages import Positions, Transitions
+from tat.sim.observation import encode_states
 
 MASKED = -1e9
 """Logit of an invalid action: finite, so no inf - inf and no NaN gradient anywhere."""
@@ -294,13 +294,13 @@ class QTrainer:
 
     def targets(self, t: Transitions) -> np.ndarray:
         """float32[n]: (r + max_a' Q_target(s', a')) / value_scale, bootstrap 0 when done."""
-        next_obs = features(t.next_maps, t.next_gold, t.next_target)
+        next_obs = encode_states(t.next_maps, t.next_gold, t.next_target)
         return self._targets(tf.constant(t.rewards, tf.float32), tf.constant(next_obs),
                              tf.constant(t.next_valid, tf.bool), tf.constant(t.done, tf.bool)).numpy()
 
     def step(self, t: Transitions, epochs: int, totals: LossTotals) -> int:
         """One DQN training step: targets once, then `epochs` gradient steps on the batch."""
-        obs = tf.constant(features(t.maps, t.gold, t.target))
+        obs = tf.constant(encode_states(t.maps, t.gold, t.target))
         actions = tf.constant(t.actions.astype(np.int32))
         targets = tf.constant(self.targets(t))
         for _ in range(epochs):

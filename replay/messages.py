@@ -31,13 +31,13 @@ from tat.bus.schemas import (
     Message,
     decode,
     encode,
-    features,
     read_actions,
     read_bounded,
     read_states,
     state_fields,
 )
 from tat.bus.wire import MAX_PAYLOAD, Fields, Limits, pack, pack_array
+from tat.sim.observation import encode_states
 from tat.sim.protocol import N_ACTIONS
 
 I64, F64 = "<i8", "<f8"
@@ -220,7 +220,7 @@ class Positions(Message):
                        bootstrap=None if self.bootstrap is None else self.bootstrap.take(rows))
 
     def features(self) -> np.ndarray:
-        return features(self.maps, self.gold, self.target)
+        return encode_states(self.maps, self.gold, self.target)
 
     def fields(self) -> dict[str, Any]:
         return {**state_fields(self.maps, self.gold, self.target), "valid": pack_array(self.valid, BOOL),
@@ -268,7 +268,7 @@ class Bootstrap:
         return Bootstrap(self.moves, self.maps[rows], self.gold[rows], self.target[rows], self.rewards[rows])
 
     def features(self) -> np.ndarray:
-        return features(self.maps, self.gold, self.target)
+        return encode_states(self.maps, self.gold, self.target)
 
     def fields(self) -> dict[str, Any]:
         return {"bootstrap_moves": int(self.moves), **state_fields(self.maps, self.gold, self.target, "bootstrap_"),

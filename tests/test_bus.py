@@ -34,7 +34,7 @@ from tat.bus.session import BusError, Keys, make_config, payload_of, put_lossy, 
 from tat.cli import build_parser
 from tat.net.weights import WeightsFeed
 from tat.replay.messages import EpisodeBatch, EpisodesRequest, Positions, SampleRequest, Transitions
-from tat.sim.observation import to_tensor
+from tat.sim.observation import encode_states, to_tensor
 from tat.sim.protocol import decode_observation, encode_observation
 from tat.supervise import port_open
 
@@ -127,7 +127,7 @@ def test_dqn_episodes_may_carry_no_policy() -> None:
 
 def test_episode_tensor_matches_the_simulator_encoding() -> None:
     ep = make_episode("a", 5, moves=8)
-    tensor = ep.features()
+    tensor = encode_states(ep.maps, ep.gold, ep.target)
     for t in range(ep.moves + 1):
         raw = encode_observation(0.0, float(ep.gold[t]), tuple(ep.target[t]), ep.valid[t], ep.maps[t])
         np.testing.assert_array_equal(tensor[t], to_tensor(decode_observation(raw)))

@@ -107,9 +107,9 @@ def test_dqn_targets_bootstrap_from_the_target_network_over_valid_actions() -> N
 
 
 def _features(t, prefix: str = "") -> np.ndarray:
-    from tat.bus.schemas import features
+    from tat.sim.observation import encode_states
 
-    return features(getattr(t, prefix + "maps"), getattr(t, prefix + "gold"), getattr(t, prefix + "target"))
+    return encode_states(getattr(t, prefix + "maps"), getattr(t, prefix + "gold"), getattr(t, prefix + "target"))
 
 
 @dataclass
