@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tat.actor.bench import SearchBenchConfig
-from tat.bench.capacity import TITLE as CAPACITY_TITLE
-from tat.bench.capacity import CapacityConfig
 from tat.bench.capacity import capacity_markdown as capacity_section
+from tat.bench.capacity_config import CapacityConfig
+from tat.bench.capacity_render import TITLE as CAPACITY_TITLE
 from tat.bench.loop import loop_markdown as section
 from tat.machine import machine_description
 

@@ -83,7 +83,7 @@ class Leg:
 
 
 class Comparison(Protocol):
-    """What the results need of a comparison (`tat.compare.CompareConfig`)."""
+    """What the results need of a comparison (`tat.compare_config.CompareConfig`)."""
 
     @property
     def budget_s(self) -> float: ...

@@ -8,7 +8,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from tat.bench.capacity import TITLE, CapacityConfig, measure, quantile, render, weights_version
+from tat.bench.capacity import measure
+from tat.bench.capacity_config import CapacityConfig
+from tat.bench.capacity_render import TITLE, render
+from tat.bench.capacity_step import quantile
+from tat.bench.capacity_worker import weights_version
 from tat.bus.schemas import Weights, encode
 
 SMALL = CapacityConfig(actors=(4, 8), rate=2.0, workers=2, warmup_s=2.0, window_s=5.0, drain_s=15.0, heartbeat_s=1.0,

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from support.bus import PYTHON
-from tat.chaos import KINDS, ChaosConfig, schedule
+from tat.chaos_schedule import KINDS, ChaosConfig, schedule
 
 pytestmark = pytest.mark.slow  # `make test-fast` leaves it out
 

@@ -23,16 +23,16 @@ import pytest
 
 from tat.bus.access import access_control
 from tat.bus.stats import t975
-from tat.compare import (
-    REBEST_SEED,
+from tat.compare import REBEST_SEED
+from tat.compare_config import (
     SETTINGS_FILE,
     CompareConfig,
     check_resume,
     parse_duration,
     parse_variant,
     saved_config,
-    seed_history,
 )
+from tat.compare_legs import seed_history
 from tat.compare_results import (
     LEG_FILE,
     RESULTS_JSON,

@@ -156,10 +156,10 @@ RESTART_READS = {
     ("evaluator/kept.py", "KeptWeights.consider"): "the evaluator's kept weights and best.json",
     ("tat/run_settings.py", "save_settings"): "run.json, the settings a resumed run starts with",
     ("tat/compare_results.py", "Leg.record"): "a compare leg's leg.json (time spent, done)",
-    ("tat/compare.py", "seed_history"): "a leg's dashboard history, seeded from the finished legs",
+    ("tat/compare_legs.py", "seed_history"): "a leg's dashboard history, seeded from the finished legs",
     ("tat/compare.py", "play_best"): "a leg's searched.json or rebest.json, which a resumed compare skips",
     ("tat/compare_results.py", "write_results"): "results.json (and its table and plot)",
-    ("tat/compare.py", "_compare"): "compare's settings file, which a resume checks",
+    ("tat/compare_cli.py", "_compare"): "compare's settings file, which a resume checks",
     ("bus/access.py", "_write"): "the router's acl.json and users, and each role's secret",
     ("bus/signing.py", "make_pair"): "weights.key, the learner's signing key",
     ("bus/signing.py", "write_public"): "weights.pub, what every consumer checks weights with",
@@ -191,8 +191,12 @@ NOT_READ_AT_RESTART = {
                                                            "for people and other tools; no service reads it",
     ("bench/main.py", "run", "write_text"): "a benchmark's markdown report",
     ("tat/completion.py", "_completion", "os.open"): "/dev/null for stdout once a pipe's reader has gone",
-    ("bench/capacity.py", "*", "*"): "the capacity ramp's scratch files in its own temporary folder (worker specs, "
-                                     "reports, the result); a ramp is never resumed",
+    ("bench/capacity.py", "*", "*"): "the capacity ramp's scratch files in its own temporary folder (the result); "
+                                     "a ramp is never resumed",
+    ("bench/capacity_step.py", "*", "*"): "the capacity ramp's scratch files in its own temporary folder (worker "
+                                          "specs, their logs); a ramp is never resumed",
+    ("bench/capacity_worker.py", "*", "*"): "the capacity ramp's scratch files in its own temporary folder (a "
+                                            "worker's ready file); a ramp is never resumed",
     ("bench/sampling.py", "measure", "shutil.copytree"): "a throwaway copy of a store for one measurement",
     ("bus/access.py", "write_tls", "write_text"): "the openssl extensions file, in a temporary folder",
     ("deploy/compose_test.py", "*", "*"): "the compose test's scratch files, logs and report",
