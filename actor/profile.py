@@ -26,23 +26,19 @@ import cProfile
 import json
 import os
 import pstats
-import subprocess
 import sys
 import time
-import types
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import MISSING, asdict, dataclass, fields, replace
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
 from functools import partial
-from pathlib import Path
 
 import numpy as np
 
-from tat.actor import mcts
 from tat.actor.bench import Actor, SearchBenchConfig, pin_one_core
 from tat.actor.config import ActorConfig
 from tat.actor.leaf import Evaluator
 from tat.actor.profile_markdown import markdown
+from tat.actor.search_revision import search_code
 from tat.actor.selfplay import run_pipelined
 from tat.actor.simulator import CONTROL_MASK, ROLLOUT, Call, Outcome, PipelinedEnvironment
 
@@ -176,61 +172,6 @@ def play_moves(inference, cfg: ProfileConfig, *, tree: str | None = None, execut
             "round_s": stats.round_s, "env_s": stats.env_s, "encode_s": stats.encode_s,
             "network_s": stats.network_s, "tree_s": stats.tree_s, "rounds": stats.rounds,
             "leaves": stats.leaves, "env_calls": stats.env_calls}
-
-
-SEARCH_MODULES = ("gumbel", "redundancy")
-"""The search code `search_code` can take from another revision: what `tat.actor.mcts` builds
-its Gumbel root (`GumbelRoot`, `GumbelConfig`) and EXPIRE index (`RedundancyIndex`) from."""
-_loaded: dict[tuple[str, str], types.ModuleType] = {}
-
-
-def _module_at(revision: str, name: str) -> types.ModuleType:
-    """tat.actor.<name> as it was at git `revision`, loaded under a name of its own."""
-    key = (revision, name)
-    if key not in _loaded:
-        root = Path(__file__).resolve().parent.parent
-        source = subprocess.run(["git", "-C", str(root), "show", f"{revision}:actor/{name}.py"], check=True,
-                                capture_output=True, text=True).stdout
-        module = types.ModuleType(f"tat.actor._at_{revision}_{name}")
-        sys.modules[module.__name__] = module  # dataclasses look their module up
-        exec(compile(source, f"{revision}:actor/{name}.py", "exec"), module.__dict__)
-        _loaded[key] = module
-    return _loaded[key]
-
-
-def _older_config(older: type, newer: type) -> Callable[..., object]:
-    """Builds `older` from the keywords today's code passes: a field `older` lacks is dropped when
-    it holds `newer`'s default (the setting did not exist then, and its default is the old
-    behaviour), and refused otherwise, so that a profile never runs a setting the old code ignores."""
-    known = {f.name for f in fields(older)}
-    defaults = {f.name: f.default for f in fields(newer)}
-
-    def build(**keywords: object) -> object:
-        for name in set(keywords) - known:
-            if keywords[name] != defaults.get(name, MISSING):
-                raise ValueError(f"{older.__module__} has no {name}; it runs only with {name} at its default")
-        return older(**{k: v for k, v in keywords.items() if k in known})
-    return build
-
-
-@contextmanager
-def search_code(revision: str | None) -> Iterator[None]:
-    """Searches made inside use the Gumbel root and EXPIRE index of git `revision` (None: the
-    ones installed), so that old and new code run side by side in one process."""
-    if revision is None:
-        yield
-        return
-    gumbel, redundancy = (_module_at(revision, name) for name in SEARCH_MODULES)
-    taken = {"GumbelRoot": gumbel.GumbelRoot, "GumbelConfig": _older_config(gumbel.GumbelConfig, mcts.GumbelConfig),
-             "RedundancyIndex": redundancy.RedundancyIndex}
-    saved = {name: getattr(mcts, name) for name in taken}
-    for name, value in taken.items():
-        setattr(mcts, name, value)
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            setattr(mcts, name, value)
 
 
 # === (a) The profile ====================================================================

@@ -32,7 +32,7 @@ from tat.bus.schemas import Episode, Metrics, encode
 from tat.bus.session import Keys, put_lossy
 from tat.bus.signing import load_verifier
 from tat.net.weights import Networks, WeightsFeed
-from tat.sim.client import parse_address
+from tat.sim.address import parse_address
 from tat.sim.launcher import ServerConfig, TatServer
 
 if TYPE_CHECKING:

@@ -7,7 +7,7 @@
 The HTTP server (standard library `ThreadingHTTPServer`, a thread per connection, at most
 `MAX_CONNECTIONS`) answers GET and HEAD only: the page and its static files (read once at
 start from dashboard/static/), /docs (dashboard/README.md, made HTML once at start, under the
-same limits as every path), and the API sections, which the `Collector` thread
+same limits as every path; both `tat.dashboard.files`), and the API sections, which the `Collector` thread
 (`tat.dashboard.data`) prepares every second. Nothing here runs on the training
 thread, and no request can change the run. What it refuses (`tat.dashboard.limits`): more
 than `MAX_PER_CLIENT` connections from one address, a request not complete within
@@ -15,12 +15,10 @@ than `MAX_PER_CLIENT` connections from one address, a request not complete withi
 """
 from __future__ import annotations
 
-import html
 import io
 import json
 import logging
 import math
-import posixpath
 import socket
 import threading
 from http import HTTPStatus
@@ -28,16 +26,13 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs, urlsplit
-from xml.etree.ElementTree import Element
-
-import markdown
-from markdown.treeprocessors import Treeprocessor
 
 from tat.bus.monitor import RunMonitor
 from tat.bus.wire import EPISODE_ID
 from tat.dashboard.board import EpisodeShelf, EpisodeSource, NoSuchEpisode
 from tat.dashboard.data import Collector, DashboardData
 from tat.dashboard.evals import HISTORY_FILE, EvalBoard
+from tat.dashboard.files import load_static
 from tat.dashboard.limits import (
     MAX_PER_CLIENT,
     REQUEST_DEADLINE_S,
@@ -49,7 +44,7 @@ from tat.dashboard.limits import (
 from tat.dashboard.prometheus import CONTENT_TYPE, exposition
 from tat.dashboard.series import CAPACITY
 from tat.replay.client import ReplayClient
-from tat.sim.client import parse_address
+from tat.sim.address import parse_address
 
 if TYPE_CHECKING:
     import zenoh
@@ -59,15 +54,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-STATIC = Path(__file__).parent / "static"
-DOCS = Path(__file__).parent / "README.md"
-"""The dashboard's documentation, shipped with the package and served at /docs as HTML (`render_docs`)."""
 MAX_CONNECTIONS = 64
 """Connections served at once (a browser keeps about 6 open); more are answered 503 at once."""
 DEFAULT_POINTS = 600
-TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-         ".css": "text/css; charset=utf-8", ".md": "text/plain; charset=utf-8", ".txt": "text/plain; charset=utf-8",
-         ".png": "image/png", ".svg": "image/svg+xml", "": "text/plain; charset=utf-8"}
 SECURITY = {"X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer",
             "Content-Security-Policy": "default-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:"}
 API = {
@@ -91,93 +80,6 @@ PARAMETERS = {"/api/eval": ("points",), "/api/learner": ("points",), "/api/actor
 
 class BadRequest(ValueError):
     """A query parameter the endpoint does not take, or a bad value (answered 400)."""
-
-
-def load_static(root: Path = STATIC, docs: Path = DOCS) -> dict[str, tuple[bytes, str]]:
-    """URL path -> (content, type) of every file under `root` ("/" is index.html) and of
-    the documentation ("/docs")."""
-    files = {}
-    for path in sorted(root.rglob("*")):
-        if path.is_file():
-            url = "/static/" + path.relative_to(root).as_posix()
-            files[url] = (path.read_bytes(), TYPES.get(path.suffix, "application/octet-stream"))
-    if "/static/index.html" not in files:
-        raise FileNotFoundError(f"{root / 'index.html'} is missing: is the package installed with its data?")
-    files["/"] = files["/static/index.html"]
-    if docs.is_file():
-        files["/docs"] = (render_docs(docs, root), TYPES[".html"])
-    return files
-
-
-# === /docs ==============================================================================
-
-DOCS_EXTENSIONS = ("tables", "fenced_code", "toc")
-"""Python-Markdown's own extensions the README needs: its tables, its ```json blocks, and an
-id on every heading, so that /docs#limits opens that section."""
-DOCS_PAGE = """<!doctype html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<title>{title}</title>
-<link rel="stylesheet" href="/static/docs.css">
-</head>
-<body>
-<nav><a href="/">the dashboard</a> · <a href="/api">/api</a> · <a href="/metrics">/metrics</a></nav>
-<main>
-{body}
-</main>
-</body>
-</html>
-"""
-
-
-def static_url(src: str, docs_dir: Path, root: Path) -> str | None:
-    """The URL under which the dashboard serves the image `src` of the documentation in
-    `docs_dir` (a path relative to it that lands in the static folder `root`), else None."""
-    if not src or urlsplit(src).scheme or src.startswith("/"):
-        return None  # the page may load nothing from elsewhere (SECURITY), and /-paths name no file
-    target, root = (docs_dir / src).resolve(), root.resolve()
-    if not (target.is_file() and target.is_relative_to(root)):
-        return None
-    return "/static/" + target.relative_to(root).as_posix()
-
-
-class StaticImages(Treeprocessor):
-    """Points each image of the documentation at the dashboard's copy of it; an image the
-    dashboard does not serve (the screenshot lives in the repository's docs/, not in the
-    package) becomes a note naming the file, instead of a broken image."""
-
-    def __init__(self, md: markdown.Markdown, docs_dir: Path, root: Path) -> None:
-        super().__init__(md)
-        self.docs_dir, self.root = docs_dir, root
-
-    def run(self, root: Element) -> None:
-        for image in list(root.iter("img")):
-            src = image.get("src", "")
-            url = static_url(src, self.docs_dir, self.root)
-            if url is not None:
-                image.set("src", url)
-                continue
-            relative = bool(src) and not urlsplit(src).scheme and not src.startswith("/")
-            where = (f"{posixpath.normpath(posixpath.join(self.docs_dir.name, src))} in the project's repository"
-                     if relative else src)
-            alt = image.get("alt") or "an image"
-            image.attrib.clear()
-            image.tag, image.text = "span", f"({alt}: {where}, not served here)"
-            image.set("class", "not-served")
-
-
-def render_docs(docs: Path, root: Path = STATIC) -> bytes:
-    """The documentation `docs` (Markdown) as one HTML page, styled by static/docs.css.
-    Python-Markdown with its defaults otherwise: the README is this project's own text."""
-    md = markdown.Markdown(extensions=list(DOCS_EXTENSIONS), output_format="html")
-    # After "inline" (20), which makes the <img> elements, before "prettify" (10).
-    md.treeprocessors.register(StaticImages(md, docs.parent, root), "static-images", 15)
-    text = docs.read_text(encoding="utf-8")
-    first = text.lstrip().splitlines()[0] if text.strip() else ""
-    title = first.removeprefix("# ") if first.startswith("# ") else "the dashboard's documentation"
-    return DOCS_PAGE.format(title=html.escape(title), body=md.convert(text)).encode()
 
 
 def json_safe(value: Any) -> Any:

@@ -9,7 +9,7 @@ from tat.bus.schemas import AGENTS, MAX_MOVES
 from tat.bus.session import check_name
 from tat.learner.device import ACCELERATORS, SWITCHES, check_settings
 from tat.net.architecture import PRESETS, NetworkConfig, preset
-from tat.sim.client import parse_address
+from tat.sim.address import parse_address
 
 SCHEDULES = ("thesis", "continuous")
 NETWORKS = PRESETS
@@ -24,7 +24,7 @@ def network_config(network: str, agent: str) -> NetworkConfig:
 
 
 def check_address(text: str) -> None:
-    """ValueError unless `text` is host:port (`tat.sim.client.parse_address`, with a host)."""
+    """ValueError unless `text` is host:port (`tat.sim.address.parse_address`, with a host)."""
     if ":" not in text or not text.rpartition(":")[0]:
         raise ValueError(f"dashboard address {text!r} is not host:port")
     parse_address(text)

@@ -242,7 +242,7 @@ def test_env_var_selects_binary(server_binary, monkeypatch: pytest.MonkeyPatch) 
 
 
 def test_parse_address() -> None:
-    from tat.sim.client import parse_address
+    from tat.sim.address import parse_address
 
     assert parse_address("127.0.0.1:7000") == ("127.0.0.1", 7000)
     assert parse_address(":7000") == ("127.0.0.1", 7000) == parse_address("7000")

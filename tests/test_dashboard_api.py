@@ -38,8 +38,8 @@ from tat.dashboard.data import (
     health,
 )
 from tat.dashboard.evals import EvalBoard, EvalPoint
+from tat.dashboard.files import render_docs
 from tat.dashboard.series import Series, downsample, finite
-from tat.dashboard.server import render_docs
 from tat.dashboard.summary import Summary
 from tat.learner.main import config_from_args
 from tat.supervise import free_port

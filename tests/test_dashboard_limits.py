@@ -14,8 +14,9 @@ import pytest
 
 from tat.dashboard.data import DashboardData
 from tat.dashboard.evals import EvalBoard
+from tat.dashboard.files import load_static
 from tat.dashboard.limits import MAX_PER_CLIENT, REQUEST_DEADLINE_S, allowed_hosts, host_refusal
-from tat.dashboard.server import MAX_CONNECTIONS, DashboardServer, load_static
+from tat.dashboard.server import MAX_CONNECTIONS, DashboardServer
 from tat.dashboard.summary import Summary
 
 TRICKLE_S = 2.0

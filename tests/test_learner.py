@@ -26,8 +26,8 @@ from tat.bus.session import Keys, make_config, payload_of
 from tat.learner import checkpoint
 from tat.learner.checkpoint import Checkpoint, CheckpointError
 from tat.learner.config import LearnerConfig, network_config
+from tat.learner.replay_trainer import ReplayTrainer
 from tat.learner.schedule import ContinuousSchedule, EpisodeFeed, Progress, ThesisDQNSchedule, ThesisSchedule, Trained
-from tat.learner.service import ReplayTrainer
 from tat.learner.summary import read_scalars
 from tat.learner.training import LossTotals, PolicyValueTrainer, QTrainer, make_optimizer, policy_loss, value_loss
 from tat.net.network import build_model

@@ -1,4 +1,4 @@
-"""The profile's side-by-side run of another revision's search code (`tat.actor.profile`)."""
+"""The profile's side-by-side run of another revision's search code (`tat.actor.search_revision`)."""
 from __future__ import annotations
 
 import subprocess
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from tat.actor import mcts
-from tat.actor.profile import _older_config, search_code
+from tat.actor.search_revision import _older_config, search_code
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tat.sim.address import parse_address
 from tat.sim.arguments import positive_float, positive_int
-from tat.sim.client import TatClient, parse_address
+from tat.sim.client import TatClient
 
 POLICIES = ("idle", "random")
 

@@ -34,8 +34,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from tat.sim.address import parse_address
 from tat.sim.board import render_board
-from tat.sim.client import TatClient, parse_address
+from tat.sim.client import TatClient
 from tat.sim.observation import CH_GOLD, CH_INFECTED, CH_TARGET, SHAPE, to_tensor
 from tat.sim.protocol import MAX_HEALTH, MAX_INFECTED, N_ACTIONS, N_BUILDING_TYPES, Observation
 

@@ -15,8 +15,9 @@ import curses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from tat.sim.address import parse_address
 from tat.sim.board import BUILDING_CHARS, board_lines, buildings
-from tat.sim.client import TatClient, parse_address
+from tat.sim.client import TatClient
 from tat.sim.protocol import MAP_SIZE, Action, Observation
 
 ACTION_NAMES = ("idle", "left", "right", "up", "down", "house", "turret", "tesla", "wall", "remove")

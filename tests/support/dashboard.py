@@ -26,7 +26,8 @@ from tat.bus.session import Keys, put_lossy, put_reliable
 from tat.dashboard.board import EpisodeShelf
 from tat.dashboard.data import DashboardData
 from tat.dashboard.evals import EvalBoard
-from tat.dashboard.server import DashboardServer, load_static
+from tat.dashboard.files import load_static
+from tat.dashboard.server import DashboardServer
 from tat.dashboard.summary import Summary, VersionRecord
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
