@@ -48,6 +48,19 @@ def option(default: Any = dataclasses.MISSING, *, default_factory: Any = datacla
                              metadata={METADATA_KEY: Option(**spelling)})
 
 
+class ExtendAfterDefault(argparse.Action):
+    """An option that takes several values and may be repeated (`--store A --store B C` is
+    [A, B, C]), whose first use on the command line replaces its default (one the environment
+    gave, say) instead of adding to it: argparse's "extend" and "append" add to the default."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        current = getattr(namespace, self.dest, None)
+        items = [] if current is None or current is self.default else list(current)
+        items.extend(values if isinstance(values, list) else [values])
+        setattr(namespace, self.dest, items)
+
+
 def check_positive(obj: object, names: tuple[str, ...]) -> None:
     """ValueError naming the first of the fields `names` of a config that is not > 0."""
     for name in names:

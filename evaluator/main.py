@@ -20,7 +20,7 @@ from tat.actor.config import ActorConfig
 from tat.bus.errors import UserError
 from tat.bus.lifecycle import AliveFile, configure_logging, import_tensorflow, stop_on_signals
 from tat.bus.monitor import hms
-from tat.bus.options import add_options, values
+from tat.bus.options import ExtendAfterDefault, add_options, values
 from tat.bus.runfiles import add_run_args, missing_store, run_files
 from tat.bus.session import DEFAULT_RUN, add_session_args, config_from_args, open_session
 from tat.bus.signing import SigningError
@@ -58,7 +58,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="print the stored results of --run as a table with a summary and exit; with several "
                         "--store, one block per store (labelled by the store's parent folder, e.g. runs/A/eval -> A); "
                         "without --run, a store that holds one other run (a `tat compare` leg's) reports that one")
-    p.add_argument("--store", type=Path, nargs="+", default=None, metavar="DIR",
+    p.add_argument("--store", type=Path, nargs="+", default=None, metavar="DIR", action=ExtendAfterDefault,
                    help="directory of the results database and the kept weights (default <dir>/eval: the run's, "
                         "as `tat run` lays it out; given, it wins over --dir); --report takes several")
     p.add_argument("--weights", default=None, metavar="best|VERSION|FILE",

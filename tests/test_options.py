@@ -141,3 +141,17 @@ def test_each_service_defaults_to_its_config_defaults(command: str, cls: type, n
     if cls is EvalConfig:  # --store is `tat eval`'s own (several for --report)
         built = replace(built, store=expected.store)
     assert built == expected
+
+
+def test_several_stores_by_repeating_the_option_or_listing_them_and_the_command_line_wins() -> None:
+    """`tat eval --report --store A --store B C` reports three stores (argparse's plain nargs
+    kept only the last --store); TAT_STORE is the default, which a --store replaces."""
+    from tat.cli import build_parser
+
+    parse = build_parser({}).parse_args
+    assert parse(["eval", "--report", "--store", "a", "--store", "b", "c"]).store == [Path("a"), Path("b"), Path("c")]
+    assert parse(["eval", "--report", "--store", "a", "b"]).store == [Path("a"), Path("b")]
+    assert parse(["eval", "--report"]).store is None
+    with_env = build_parser({"TAT_STORE": "x,y"}).parse_args
+    assert with_env(["eval", "--report"]).store == [Path("x"), Path("y")]
+    assert with_env(["eval", "--report", "--store", "a"]).store == [Path("a")]
