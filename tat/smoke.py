@@ -19,6 +19,8 @@ SMOKE = RunConfig(agent="expire", actors=2, games=2, nodes=8, network="tiny", ru
                   publish_every=5, episodes_per_update=2, eval_episodes=4, eval_every=1, max_time=60.0, seed=1,
                   secure=True)
 
+PROGRESS_EVERY_S = 10.0
+
 
 @dataclass
 class SmokeVerdict:
@@ -28,6 +30,12 @@ class SmokeVerdict:
     @property
     def passed(self) -> bool:
         return all(self.checks.values())
+
+    def progress(self, elapsed_s: float) -> str:
+        """The line `tat smoke` prints while it waits: how many checks pass and which it waits for."""
+        waiting = [name for name, ok in self.checks.items() if not ok]
+        return (f"tat smoke: {elapsed_s:.0f} s, {len(self.checks) - len(waiting)} of {len(self.checks)} checks pass"
+                + (f"; waiting until {', '.join(waiting)}" if waiting else ""))
 
 
 def dashboard_answers(address: str, run: str) -> bool:
@@ -75,11 +83,15 @@ def smoke(c: RunConfig, timeout_s: float) -> int:
             start_system(sup, c)
             session, monitor = open_monitor(c)
             try:
+                said = began
                 while time.monotonic() - began < timeout_s:
                     problem = report_dead(sup)
                     verdict = judge(monitor, c.actors, c.dashboard, c.run, reanalyse=c.reanalyse > 0)
                     if problem or verdict.passed:
                         break
+                    if time.monotonic() - said >= PROGRESS_EVERY_S:
+                        said = time.monotonic()
+                        print(verdict.progress(said - began), flush=True)
                     time.sleep(1.0)
             finally:
                 monitor.close()

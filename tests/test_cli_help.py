@@ -230,3 +230,13 @@ def test_text_logs_stay_the_default() -> None:
 def test_an_unknown_log_format_is_a_user_error() -> None:
     with pytest.raises(UserError, match="TAT_LOG_FORMAT='xml' is not a log format"):
         configure_logging(log_format="xml")
+
+
+def test_tat_smoke_says_what_it_waits_for_while_it_waits() -> None:
+    from tat.smoke import SmokeVerdict
+
+    waiting = SmokeVerdict({"episodes were stored": True, "an evaluation was published": False,
+                            "the dashboard answered": False}, [])
+    assert waiting.progress(20.4) == ("tat smoke: 20 s, 1 of 3 checks pass; waiting until an evaluation was "
+                                      "published, the dashboard answered")
+    assert SmokeVerdict({"episodes were stored": True}, []).progress(3) == "tat smoke: 3 s, 1 of 1 checks pass"
