@@ -265,7 +265,8 @@ def test_the_docs_are_a_page_whose_images_all_load(served) -> None:  # type: ign
     for url in named:
         assert url.startswith("/") and request(served.url + url[1:])[0] == 200, url
     # The screenshot is the repository's (docs/), not package data: a note instead of a broken image.
-    assert "(The dashboard of a small run: docs/dashboard.png in the project's repository, not served here)" in page
+    note = "The dashboard of make run at 12 training minutes: docs/dashboard.png in the project's repository"
+    assert f"({note}, not served here)" in page
     address = urlsplit(served.url)
     conn = http.client.HTTPConnection(address.hostname, address.port, timeout=10)
     try:
