@@ -106,8 +106,8 @@ class ActorService:
         head = "q" if config.agent == "dqn" else "policy_value"
         self.networks = Networks(heads=(head,), engine=config.inference, threads=config.tf_threads)
         self.feed = WeightsFeed(session, self.keys, verifier=load_verifier(config.weights_key))
-        self.sender = BusSender(session, self.keys, config.actor_id, Spool(config.spool_dir / config.actor_id),
-                                retry_after=config.retry_after_s)
+        spool = Spool(config.spool_dir / config.actor_id, owned=True)  # claimed in tat.actor.main
+        self.sender = BusSender(session, self.keys, config.actor_id, spool, retry_after=config.retry_after_s)
         self.stats = ActorStats()
         self.inference: Engine | None = None
         """The network of the newest weights: None until `wait_for_weights` has them."""

@@ -52,14 +52,20 @@ NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
 
 
 class Spool:
-    """A directory of encoded episodes keyed by id; writes are atomic and durable."""
+    """A directory of encoded episodes keyed by id; writes are atomic and durable.
 
-    def __init__(self, directory: Path) -> None:
+    `owned`: this process holds the spool (`claim_spool`), so a temporary file in it is a
+    write cut short by a crash of an earlier owner, and is removed. Anyone else (a reader
+    counting the books while the actor runs) leaves them alone: one may be the owner's write
+    in flight, and removing it made that write fail at its rename."""
+
+    def __init__(self, directory: Path, owned: bool = False) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self._ledger_failed = False
-        for stale in self.directory.glob(TMP_PREFIX + "*"):  # a write cut short by a crash
-            stale.unlink(missing_ok=True)
+        if owned:
+            for stale in self.directory.glob(TMP_PREFIX + "*"):
+                stale.unlink(missing_ok=True)
 
     def path(self, episode_id: str) -> Path:
         if not EPISODE_ID.fullmatch(episode_id):

@@ -126,7 +126,7 @@ class SyntheticActor:
     def __init__(self, session: Any, keys: Keys, actor: str, spool: Path, spec: WorkerSpec,
                  weights: WeightsCheck) -> None:
         self.session, self.keys, self.actor, self.weights = session, keys, actor, weights
-        self.sender = LoadSender(session, keys, actor, Spool(spool / actor), retry_after=spec.retry_after_s)
+        self.sender = LoadSender(session, keys, actor, Spool(spool / actor, owned=True), retry_after=spec.retry_after_s)
         self.arrivals: dict[int, float] = {}
         """Weights version -> when it first reached this actor."""
         self.sent = 0

@@ -34,7 +34,9 @@ class FakeClock:
 
 def test_spool_writes_atomically_and_lists_oldest_first(tmp_path: Path) -> None:
     (tmp_path / f"{TMP_PREFIX}half-written-1").write_bytes(b"partial")  # a crash mid-write
-    spool = Spool(tmp_path)
+    Spool(tmp_path)  # a reader: the file may be a live owner's write in flight
+    assert [p.name for p in tmp_path.glob(TMP_PREFIX + "*")] == [f"{TMP_PREFIX}half-written-1"]
+    spool = Spool(tmp_path, owned=True)  # the claimant: it is an earlier owner's, cut short
     assert not list(tmp_path.glob(TMP_PREFIX + "*"))
     for i in range(3):
         spool.write(f"a.b.{i}", b"payload %d" % i)
