@@ -48,6 +48,13 @@ BOOTSTRAP_SEED = 20211206
 """The bootstrap is seeded: a report printed twice prints the same interval."""
 
 
+def second_half(times: Sequence[float], values: Sequence[float]) -> list[float]:
+    """The values from half the newest time on: a run's "second half" of its evaluations
+    against training time (docs/results.md), which the report and the dashboard compare."""
+    newest = max(times)
+    return [v for t, v in zip(times, values) if t >= newest / 2]
+
+
 def ci95(std: float, n: int) -> float:
     """Half-width of the 95% interval of a mean of n samples with this standard deviation
     (normal approximation, for the tens of episodes of one evaluation): the interval over

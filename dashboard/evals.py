@@ -26,6 +26,7 @@ from tat.bus.runfiles import leg_setting
 from tat.bus.schemas import AGENTS, EvalResult, Metrics, SchemaError, decode
 from tat.bus.session import payload_of
 from tat.bus.stats import BASELINES, THESIS_HOURS, THESIS_RESULTS, across_runs, ci95
+from tat.bus.stats import second_half as second_half_of
 from tat.dashboard.series import finite
 
 if TYPE_CHECKING:
@@ -246,8 +247,7 @@ def second_half(points: list[EvalPoint]) -> float | None:
     training time on (at the end of a 30-minute run, docs/results.md's "second half")."""
     if not points:
         return None
-    newest = max(p.train_time for p in points)
-    return statistics.fmean(p.mean_return for p in points if p.train_time >= newest / 2)
+    return statistics.fmean(second_half_of([p.train_time for p in points], [p.mean_return for p in points]))
 
 
 def settings_across_runs(runs: dict[str, list[EvalPoint]]) -> list[dict]:

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from tat.bus.stats import BASELINES, THESIS_RESULTS, AcrossRuns, across_runs, ci95
+from tat.bus.stats import BASELINES, THESIS_RESULTS, AcrossRuns, across_runs, ci95, second_half
 from tat.evaluator.results import EvalRecord
 from tat.replay.returns import ReturnsByVersion
 from tat.replay.store import FILENAME as REPLAY_FILE
@@ -82,7 +82,7 @@ def summarise(records: Sequence[EvalRecord]) -> Summary:
         below = [i for i, r in enumerate(rs) if r.mean_return < mark]
         held = 0 if not below else below[-1] + 1
         held_from[f"{mark:g}"] = rs[held].train_time / 60 if held < len(rs) else None
-    later = [r.mean_return for r in rs if r.train_time >= rs[-1].train_time / 2]
+    later = second_half([r.train_time for r in rs], [r.mean_return for r in rs])
     first37 = next((i for i, r in enumerate(rs) if r.mean_return >= 37.0), None)
     after = rs[first37 + 1:] if first37 is not None else []
     return Summary(versions=len(rs), minutes=rs[-1].train_time / 60, best_version=best.version,

@@ -120,9 +120,7 @@ def run_cluster(args: argparse.Namespace) -> int:
                else cluster_secrets.Api.in_cluster(os.environ))
         with tempfile.TemporaryDirectory(prefix="tat-credentials-") as work:
             print(cluster_secrets.ensure(api, args.run, args.actors, hosts, Path(work)), flush=True)
-    except cluster_secrets.ClusterError as exc:
-        raise SystemExit(f"tat access cluster: {exc}") from None
-    except ValueError as exc:
+    except (cluster_secrets.ClusterError, ValueError) as exc:
         raise SystemExit(f"tat access cluster: {exc}") from None
     return 0
 

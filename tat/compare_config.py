@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from tat.bus.access import AccessFiles, write_access
+from tat.bus.access import AccessFiles, actor_slots, write_access
 from tat.bus.schemas import AGENTS
 from tat.compare_results import Leg, entry_label, leg_name
 from tat.run_cli import add_run_args, given
@@ -133,7 +133,7 @@ class CompareConfig:
         if not self.shared.secure:
             return None
         legs = self.legs
-        ids = sorted({i for leg in legs for i in self.leg_config(leg, None).actor_ids}, key=lambda i: int(i[6:]))
+        ids = actor_slots(max(self.leg_config(leg, None).actors for leg in legs))
         files = write_access(self.access.directory, [leg.name for leg in legs], actors=ids, keep_passwords=True)
         for leg in legs:
             link = self.leg_config(leg, None).access.directory
